@@ -1,0 +1,365 @@
+"""Typed, frozen configuration with documented defaults.
+
+The defaults follow the paper and, where the paper is silent, the authors' code
+(``shared/docs/original-code.md`` §11 has the numbers; "OC §n" below points there).
+YAML files hold overrides only, nested by section::
+
+    goals:
+      fixed: true          # exp1: pretrained goal SOM, never updated
+
+Unknown keys and wrong types fail loudly with a :class:`~pemj.errors.PemjError` that names
+the key and the file. ``--set section.key=value`` overrides parse their value as YAML.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping
+
+import yaml
+
+from pemj.errors import PemjError
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """The gantry world and how a move is sampled."""
+
+    scene: str = "scene.xml"
+    """MJCF scene: a file name in the shipped ``mjcf/`` folder, or a path."""
+    motor_range_mm: float = 750.0
+    """Commands in [0, 1] map linearly to [0, motor_range_mm] mm on both axes (OC §1.2)."""
+    sample_spacing_mm: float = 1.0
+    """A sample is taken each time the carriage has travelled this much path (OC §1.3: one per mm)."""
+    settle_position_mm: float = 0.5
+    """A move has settled when both axes are within this distance of the target, in mm ..."""
+    settle_velocity_mm_s: float = 5.0
+    """... and both joint speeds are below this, in mm/s."""
+    move_timeout_s: float = 5.0
+    """Simulated seconds after which a move ends even if it has not settled."""
+
+
+@dataclass(frozen=True)
+class DatasetConfig:
+    """The synthetic visuo-motor dataset (raster scan) and the fixed test set."""
+
+    grid_step_mm: float = 5.0
+    """Scan grid spacing, mm (the authors' dataset: 5 mm, OC §1.1)."""
+    grid_max_mm: float = 785.0
+    """Last grid coordinate on both axes, mm: 0..785 gives 158 × 158 = 24,964 points (OC §1.1)."""
+    test_size: int = 200
+    """Samples in the fixed test set (paper footnote; OC §9)."""
+    test_seed: int = 10
+    """Seed of the test-set draw; the same test set serves every run and experiment (OC §9)."""
+    test_with_replacement: bool = False
+    """The authors drew with replacement (duplicates possible, OC §9); pemj draws distinct samples."""
+    path: str = ""
+    """Dataset file (``.npz``); empty: the cache, regenerated when missing."""
+    authors_folder: str = ""
+    """A folder of ``x{XXX}_y{YYY}.jpeg`` frames (the authors' recording) to use instead of the scan."""
+
+
+@dataclass(frozen=True)
+class CAEConfig:
+    """The convolutional autoencoder, pretrained offline and frozen during experiments."""
+
+    architecture: str = "light"
+    """``light`` (pemj's default, cheap on a CPU) or ``paper`` (the authors' layers, OC §2.1)."""
+    epochs: int = 40
+    """Pretraining epochs (paper: 40)."""
+    batch_size: int = 32
+    """Pretraining minibatch (OC §2.1)."""
+    learning_rate: float = 1e-3
+    """Adam learning rate (Keras default, OC §2.1)."""
+    code_size: int = 32
+    """Dimension of the sigmoid code (OC §2.1)."""
+    weights: str = ""
+    """CAE weights file; empty: the cache, trained when missing."""
+    precision: str = "float32"
+    """Encoder arithmetic on the hot path: ``float32``, ``channels_last`` or ``bfloat16``."""
+
+
+@dataclass(frozen=True)
+class ModelsConfig:
+    """Forward model F (motor → code) and inverse model I (code → motor), trained online."""
+
+    learning_rate: float = 1.0
+    """Adadelta learning rate; 1.0 is the Keras-1 default the paper's runs most likely used (OC §2.3)."""
+    rho: float = 0.95
+    """Adadelta decay (Keras default)."""
+    epsilon: float = 1e-7
+    """Adadelta epsilon (Keras ``K.epsilon()``)."""
+    batch_size: int = 16
+    """Minibatch of the online epoch (OC §2.4)."""
+    recent_samples: int = 16
+    """Newest samples of the stream added to the memory content at each update (OC §2.4)."""
+    forward_hidden: tuple[int, ...] = (32, 320)
+    """Hidden ReLU widths of F; its output is 32 sigmoid units (OC §2.2)."""
+    inverse_hidden: tuple[int, ...] = (32, 320, 320)
+    """Hidden widths of I, each followed by dropout after the first two (OC §2.3)."""
+    inverse_activation: str = "linear"
+    """Activation of I's hidden layers: ``linear`` as in the authors' code (OC §2.3), ``relu`` or ``tanh``."""
+    inverse_dropout: float = 0.1
+    """Dropout after I's first two hidden layers (OC §2.3)."""
+
+
+@dataclass(frozen=True)
+class MemoryConfig:
+    """Episodic memory of (motor, code) pairs (OC §3)."""
+
+    capacity: int = 1000
+    """Slots."""
+    offer_probability: float = 0.01
+    """Chance that an offered sample enters (not full) or replaces a random slot (full)."""
+
+
+@dataclass(frozen=True)
+class GoalsConfig:
+    """The goal SOM (OC §4)."""
+
+    grid: int = 3
+    """The SOM is grid × grid neurons; each neuron's weight vector is a goal."""
+    fixed: bool = False
+    """True: pretrained on dataset codes and never updated ("fixed goals"); False: online ("moving")."""
+    sigma: float = 0.5
+    """Neighbourhood width of the online SOM (OC §4.1)."""
+    learning_rate: float = 0.5
+    """MiniSom learning rate before the divisor (OC §4.1)."""
+    learning_rate_divisor: float = 2000.0
+    """The online learning rate is learning_rate / divisor = 2.5e-4 (OC §4.1)."""
+    pretrain_iterations: int = 100
+    """Single-sample updates that pretrain the fixed SOM from 9 random data codes (OC §4.2)."""
+    authors_two_sample_update: bool = False
+    """Authors' quirk: the online update learns from only the 2 oldest of the 16 window codes (OC §10.9)."""
+
+
+@dataclass(frozen=True)
+class MonitorConfig:
+    """Multi-level prediction-error monitoring, exploration noise and goal selection (OC §5)."""
+
+    mse_buffer_size: int = 10
+    """Entries of the forward-MSE buffer (general level)."""
+    mse_update_period: int = 40
+    """Iterations between MSE-buffer updates."""
+    pe_buffer_initial: int = 10
+    """Initial size B of every goal-error buffer."""
+    pe_buffer_min: int = 10
+    """Lower bound of B."""
+    pe_buffer_max: int = 50
+    """Upper bound of B."""
+    min_errors_for_slope: int = 5
+    """A goal buffer needs this many errors for a slope; paper: "more than four" (authors: 4, OC §10.17)."""
+    switch_threshold: float = 0.001
+    """A goal is kept while its slope is below −switch_threshold (OC §5.6)."""
+    min_dwell: int = 50
+    """Non-improving iterations a goal is kept before a switch (OC §5.6)."""
+    random_goal_probability: float = 0.01
+    """Chance of a uniformly random goal at each selection (paper: 1 %)."""
+    fixed_noise: bool = False
+    """True: σ is ``fixed_sigma``; False: σ follows the MSE slope (OC §5.5)."""
+    fixed_sigma: float = 0.05
+    """Fixed exploration noise, normalised motor units (0.05 = 37.5 mm)."""
+    sigma_initial: float = 0.15
+    """Adaptive σ before the MSE buffer has two entries."""
+    sigma_min: float = 0.01
+    """Adaptive σ at and below ``slope_at_sigma_min``."""
+    sigma_max: float = 0.15
+    """Adaptive σ at and above ``slope_at_sigma_max``."""
+    slope_at_sigma_min: float = -0.001
+    """MSE slope (per buffer entry) mapped to ``sigma_min``."""
+    slope_at_sigma_max: float = 0.0001
+    """MSE slope mapped to ``sigma_max``; between the two the map is affine (OC §5.5)."""
+    valence_scale: float = 0.001
+    """Slope magnitude at which valence = tanh(−slope / scale) reaches ±0.76."""
+    authors_switch_bug: bool = False
+    """Authors' argsort bug: test the slope at the loop position, not the candidate's (OC §10.6)."""
+    authors_skip_updates_on_random: bool = False
+    """Authors' behaviour: a random command at a multiple of 40 skips the MSE, σ and B update (OC §10.13)."""
+    authors_crash_on_first_random: bool = False
+    """Authors' behaviour: stop the run if iteration 0 was a random command (OC §10.12)."""
+
+
+@dataclass(frozen=True)
+class RunConfig:
+    """One experiment run."""
+
+    iterations: int = 5000
+    """Iterations of the loop (paper: 5000)."""
+    seed: int = 0
+    """The one seed every generator of the run is spawned from."""
+    greedy_probability: float = 0.0
+    """Chance of a uniformly random motor command instead of I(goal) + noise (paper: 0 or 3 %)."""
+    checkpoint_every: int = 250
+    """Iterations between checkpoints (a killed run resumes from the last one)."""
+    video_frames: int = 200
+    """Camera frames kept for the run's GIF, spread evenly over the run (0: none)."""
+
+
+@dataclass(frozen=True)
+class Config:
+    """Everything a run needs, one frozen tree."""
+
+    sim: SimConfig = field(default_factory=SimConfig)
+    dataset: DatasetConfig = field(default_factory=DatasetConfig)
+    cae: CAEConfig = field(default_factory=CAEConfig)
+    models: ModelsConfig = field(default_factory=ModelsConfig)
+    memory: MemoryConfig = field(default_factory=MemoryConfig)
+    goals: GoalsConfig = field(default_factory=GoalsConfig)
+    monitor: MonitorConfig = field(default_factory=MonitorConfig)
+    run: RunConfig = field(default_factory=RunConfig)
+
+
+_CHOICES: dict[str, tuple[str, ...]] = {
+    "cae.architecture": ("light", "paper"),
+    "cae.precision": ("float32", "channels_last", "bfloat16"),
+    "models.inverse_activation": ("linear", "relu", "tanh"),
+}
+
+
+def _check_value(key: str, value: Any) -> None:
+    """Range and choice checks that types alone cannot express."""
+    if key in _CHOICES and value not in _CHOICES[key]:
+        raise PemjError(f"{key} must be one of {', '.join(_CHOICES[key])}, not {value!r}")
+    name = key.rsplit(".", 1)[-1]
+    if "probability" in name and not 0.0 <= value <= 1.0:
+        raise PemjError(f"{key} is a probability and must lie in [0, 1], not {value}")
+    positive = ("iterations", "capacity", "batch_size", "grid", "size", "period", "epochs", "spacing",
+                "range_mm", "step_mm", "timeout", "code_size", "learning_rate", "divisor", "scale")
+    if isinstance(value, (int, float)) and not isinstance(value, bool):
+        if any(part in name for part in positive) and value <= 0:
+            raise PemjError(f"{key} must be positive, not {value}")
+        if value < 0 and name not in ("seed",) and not name.startswith("slope_at"):
+            raise PemjError(f"{key} must not be negative, not {value}")
+
+
+def _coerce(key: str, annotation: Any, value: Any, source: str) -> Any:
+    """Check ``value`` against a field's type; ints are accepted where floats are expected."""
+    origin = typing.get_origin(annotation)
+    if origin is tuple:
+        if not isinstance(value, (list, tuple)) or not all(isinstance(v, int) and not isinstance(v, bool)
+                                                          for v in value):
+            raise PemjError(f"{key} in {source} must be a list of integers, not {value!r}")
+        return tuple(value)
+    if annotation is bool:
+        if not isinstance(value, bool):
+            raise PemjError(f"{key} in {source} must be true or false, not {value!r}")
+        return value
+    if annotation is int:
+        if isinstance(value, bool) or not isinstance(value, int):
+            raise PemjError(f"{key} in {source} must be an integer, not {value!r}")
+        return value
+    if annotation is float:
+        if isinstance(value, bool) or not isinstance(value, (int, float)):
+            raise PemjError(f"{key} in {source} must be a number, not {value!r}")
+        return float(value)
+    if annotation is str:
+        if not isinstance(value, str):
+            raise PemjError(f"{key} in {source} must be a string, not {value!r}")
+        return value
+    raise TypeError(f"unsupported config type {annotation!r} for {key}")
+
+
+def _apply(node: Any, overrides: Mapping[str, Any], prefix: str, source: str) -> Any:
+    """Return a copy of the dataclass ``node`` with the nested ``overrides`` applied."""
+    if not isinstance(overrides, Mapping):
+        raise PemjError(f"{prefix or 'the top level'} in {source} must be a mapping of keys, not {overrides!r}")
+    hints = typing.get_type_hints(type(node))
+    names = [f.name for f in dataclasses.fields(node)]
+    changes: dict[str, Any] = {}
+    for key, value in overrides.items():
+        dotted = f"{prefix}{key}"
+        if key not in names:
+            raise PemjError(f"unknown key '{dotted}' in {source}; valid keys here: {', '.join(names)}")
+        current = getattr(node, key)
+        if dataclasses.is_dataclass(current):
+            changes[key] = _apply(current, value, f"{dotted}.", source)
+        else:
+            coerced = _coerce(dotted, hints[key], value, source)
+            _check_value(dotted, coerced)
+            changes[key] = coerced
+    return dataclasses.replace(node, **changes)
+
+
+def _check_consistency(config: Config, source: str) -> None:
+    """Cross-field checks: ranges that only make sense together."""
+    m = config.monitor
+    if not m.pe_buffer_min <= m.pe_buffer_initial <= m.pe_buffer_max:
+        raise PemjError(f"monitor.pe_buffer_min <= pe_buffer_initial <= pe_buffer_max must hold in {source}")
+    if not m.sigma_min <= m.sigma_max:
+        raise PemjError(f"monitor.sigma_min must not exceed monitor.sigma_max in {source}")
+    if not m.slope_at_sigma_min < m.slope_at_sigma_max:
+        raise PemjError(f"monitor.slope_at_sigma_min must be below monitor.slope_at_sigma_max in {source}")
+    if m.min_errors_for_slope < 2:
+        raise PemjError(f"monitor.min_errors_for_slope must be at least 2 (a slope needs two points) in {source}")
+    if config.sim.motor_range_mm > config.dataset.grid_max_mm:
+        raise PemjError(f"sim.motor_range_mm may not exceed dataset.grid_max_mm (the scanned area) in {source}")
+
+
+def parse_set(assignment: str) -> tuple[list[str], Any]:
+    """Parse ``section.key=value`` (value as YAML) into (["section", "key"], value)."""
+    if "=" not in assignment:
+        raise PemjError(f"--set expects section.key=value, got '{assignment}'")
+    key, raw = assignment.split("=", 1)
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else ""
+    except yaml.YAMLError:
+        raise PemjError(f"--set {key}: cannot parse value '{raw}' as YAML") from None
+    return key.strip().split("."), value
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML override file into a mapping (empty file → {})."""
+    path = Path(path)
+    if not path.is_file():
+        raise PemjError(f"config file {path} does not exist; pass an existing file, e.g. configs/exp4.yaml")
+    try:
+        data = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as exc:
+        mark = getattr(exc, "problem_mark", None)
+        where = f" at line {mark.line + 1}" if mark is not None else ""
+        raise PemjError(f"config file {path} is not valid YAML{where}; fix its syntax") from None
+    if data is None:
+        return {}
+    if not isinstance(data, dict):
+        raise PemjError(f"config file {path} must hold a mapping of sections, not {type(data).__name__}")
+    return data
+
+
+def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
+    """Defaults, then each YAML file in order, then each ``--set`` assignment."""
+    config = Config()
+    for path in files:
+        config = _apply(config, load_yaml(path), "", str(path))
+    for assignment in sets:
+        keys, value = parse_set(assignment)
+        nested: Any = value
+        for key in reversed(keys):
+            nested = {key: nested}
+        config = _apply(config, nested, "", f"--set {assignment}")
+    _check_consistency(config, "the configuration")
+    return config
+
+
+def config_from_dict(data: Mapping[str, Any], source: str = "a resolved config") -> Config:
+    """Rebuild a :class:`Config` from :func:`config_to_dict` output (e.g. a run folder's config.yaml)."""
+    config = _apply(Config(), data, "", source)
+    _check_consistency(config, source)
+    return config
+
+
+def config_to_dict(config: Config) -> dict[str, Any]:
+    """The full resolved config as plain YAML-able data (tuples become lists)."""
+
+    def plain(value: Any) -> Any:
+        if isinstance(value, tuple):
+            return list(value)
+        return value
+
+    return {
+        section.name: {f.name: plain(getattr(getattr(config, section.name), f.name))
+                       for f in dataclasses.fields(getattr(config, section.name))}
+        for section in dataclasses.fields(config)
+    }

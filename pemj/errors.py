@@ -1,0 +1,13 @@
+"""The one exception type that reaches the user as a one-line message.
+
+Library code raises :class:`PemjError` for bad input (a wrong config key, a missing or
+corrupt file, no GL backend, an impossible range). The CLI prints ``pemj: error: <message>``
+and exits with :data:`EXIT_USAGE`; it never shows a traceback for these.
+"""
+
+EXIT_USAGE = 2
+"""Exit status for bad input, as argparse uses for usage errors."""
+
+
+class PemjError(Exception):
+    """A user-facing error: the message says what is wrong and how to fix it, on one line."""
