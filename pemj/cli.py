@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 from typing import Callable, Sequence
 
 from pemj.errors import EXIT_USAGE, PemjError
@@ -52,7 +53,93 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("part", nargs="?", default="world", choices=("world", "learning", "loop"),
                        help="which benchmark (default: world)")
     bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported")
+    run = sub.add_parser("run", help="run one experiment (or resume one with --resume RUN_DIR)")
+    _add_config_arguments(run)
+    run.add_argument("--seed", type=int, help="run seed (run.seed)")
+    run.add_argument("--iterations", type=int, help="iterations (run.iterations)")
+    run.add_argument("--out", metavar="DIR", help="run folder (default: runs/<config>-seed<N>)")
+    run.add_argument("--resume", metavar="RUN_DIR", help="continue a killed run from its last checkpoint")
+    run.add_argument("--no-plots", action="store_true", help="skip the figures at the end")
+
+    plot = sub.add_parser("plot", help="(re)make the figures of a run folder")
+    plot.add_argument("run_dir", metavar="RUN_DIR")
     return parser
+
+
+def _run_folder(args: argparse.Namespace, seed: int) -> Path:
+    if args.out:
+        return Path(args.out)
+    stem = "-".join(Path(path).stem for path in args.config) or "default"
+    return Path("runs") / f"{stem}-seed{seed}"
+
+
+def _progress_bar(total: int, initial: int):
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, file=sys.stderr)
+
+    def update(iteration: int, row: dict) -> None:
+        bar.update(iteration - bar.n)
+        if iteration % 10 == 0 or iteration == total:
+            bar.set_postfix(mse=f"{row['forward_mse']:.4f}", goal=row["goal"], sigma=f"{row['sigma']:.3f}",
+                            refresh=False)
+
+    return bar, update
+
+
+def _say(message: str) -> None:
+    print(f"pemj: preparing {message}", file=sys.stderr)
+
+
+@_command("run")
+def _cmd_run(args: argparse.Namespace) -> int:
+    from pemj.gl import ensure_backend
+
+    ensure_backend()
+    from pemj.config import build_config
+    from pemj.loop import resume_run, start_run
+    from pemj.plots import plot_run
+    from pemj.runlog import RunLog
+
+    if args.resume:
+        if args.config or args.sets or args.seed is not None or args.iterations is not None or args.out:
+            raise PemjError("--resume continues a run exactly as it was configured; drop the other options")
+        folder = Path(args.resume)
+        info = RunLog(folder).read_info()
+        total = int(RunLog(folder).read_config()["run"]["iterations"])
+        bar, update = _progress_bar(total, int(info.get("iterations_done", 0)))
+        with bar:
+            info = resume_run(folder, update, _say)
+    else:
+        sets = list(args.sets)
+        if args.seed is not None:
+            sets.append(f"run.seed={args.seed}")
+        if args.iterations is not None:
+            sets.append(f"run.iterations={args.iterations}")
+        config = build_config(args.config, sets)
+        folder = _run_folder(args, config.run.seed)
+        if (folder / "run.json").exists():
+            raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
+                            f"or pass another --out")
+        bar, update = _progress_bar(config.run.iterations, 0)
+        with bar:
+            info = start_run(config, folder, update, _say)
+    if not args.no_plots:
+        plot_run(folder)
+    timings = info.get("timings_s", {})
+    print(f"pemj: run finished in {folder} ({info['iterations_done']} iterations, "
+          f"{info.get('wall_s_last_session', 0):.0f} s this session; "
+          + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ")")
+    return 0
+
+
+@_command("plot")
+def _cmd_plot(args: argparse.Namespace) -> int:
+    from pemj.plots import plot_run
+
+    for path in plot_run(args.run_dir):
+        print(path)
+    return 0
 
 
 def main(argv: Sequence[str] | None = None) -> int:

@@ -1,0 +1,343 @@
+"""The experiment: one run of the intrinsic-motivation loop (paper §2; OC §6).
+
+Each iteration t (pemj's order, which follows the authors' code except where noted):
+
+1. log the test-set MSE of F and I, measured before this iteration's training (OC §9);
+2. select a goal from the goal slopes (:class:`~pemj.monitor.GoalSelector`);
+3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability, a uniform random
+   command; both clamped to [0, 1]² (OC §5.7);
+4. move the gantry to the command with real dynamics; the samples along the move are the
+   measured carriage positions, one per ``sim.sample_spacing_mm`` of path;
+5. offer every sample to the episodic memory, then render and encode only the frames that
+   are used: the newest ``models.recent_samples`` samples and those the memory takes;
+6. every ``mse_update_period`` iterations: the forward MSE enters the MSE buffer, whose
+   slope sets the goal-buffer size B and σ (OC §5.3–5.5);
+7. on goal-directed iterations, the goal error ‖goal − F(I(goal))‖ (F before training, no
+   noise, OC §5.2) enters that goal's buffer;
+8. train F and I one epoch on the newest samples plus the memory (OC §2.4);
+9. with moving goals, update the goal SOM with the newest codes (OC §4.1);
+10. write one metrics row; every ``run.checkpoint_every`` iterations, a checkpoint.
+
+The simulator, the learning stack and the monitor meet only here.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import numpy as np
+
+from pemj.config import Config, config_to_dict
+from pemj.errors import PemjError
+from pemj.monitor import GoalErrorBuffers, GoalSelector, MseMonitor, valence
+from pemj.runlog import GOALS_FILE, VIDEO_FILE, RunLog
+from pemj.seeding import Seeds
+
+TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging")
+"""Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
+
+Progress = Callable[[int, dict[str, Any]], None]
+
+
+@dataclass
+class Timings:
+    """Accumulated wall-clock seconds per part of the loop."""
+
+    seconds: dict[str, float] = field(default_factory=lambda: {part: 0.0 for part in TIMED_PARTS})
+
+    def add(self, part: str, since: float) -> float:
+        now = time.perf_counter()
+        self.seconds[part] += now - since
+        return now
+
+
+class RecentWindow:
+    """The newest ``size`` (motor, code) samples of the whole sample stream (OC §2.4)."""
+
+    def __init__(self, size: int, code_size: int) -> None:
+        self.size = size
+        self.motor = np.zeros((0, 2))
+        self.codes = np.zeros((0, code_size), dtype=np.float32)
+
+    def extend(self, motor: np.ndarray, codes: np.ndarray) -> None:
+        self.motor = np.concatenate([self.motor, motor])[-self.size:]
+        self.codes = np.concatenate([self.codes, codes])[-self.size:]
+
+    def state(self) -> dict[str, np.ndarray]:
+        return {"motor": self.motor.copy(), "codes": self.codes.copy()}
+
+    def restore(self, state: dict[str, np.ndarray]) -> None:
+        self.motor, self.codes = state["motor"].copy(), state["codes"].copy()
+
+
+class Experiment:
+    """One run: builds every part from the config, runs, checkpoints and logs."""
+
+    def __init__(self, config: Config, progress_messages: Callable[[str], None] | None = None) -> None:
+        from pemj.cae import ensure_cae
+        from pemj.dataset import ensure_dataset
+        from pemj.goals import GoalSOM
+        from pemj.memory import EpisodicMemory
+        from pemj.sim import Gantry
+        from pemj.training import OnlineLearner
+
+        say = progress_messages or (lambda message: None)
+        self.config = config
+        seeds = Seeds(config.run.seed)
+        say("dataset")
+        self.dataset = ensure_dataset(config)
+        say("cae")
+        self.encoder = ensure_cae(config, self.dataset)
+        test = self.dataset.test_indices
+        self.test_motor = self.dataset.positions(config.sim.motor_range_mm)[test]
+        self.test_codes = self.encoder.encode(self.dataset.frames[test])
+        self.gantry = Gantry(config.sim, render=True)
+        self.gantry.reset((0.0, 0.0))
+        self.learner = OnlineLearner(config.models, seeds.torch_seed("models"))
+        self.goal_som = GoalSOM(config.goals, config.cae.code_size, seeds.torch_seed("som"))
+        if config.goals.fixed:
+            say("goal SOM")
+            train = self.dataset.train_indices()
+            self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
+        self.n_goals = config.goals.grid ** 2
+        self.memory = EpisodicMemory(config.memory, seeds.generator("memory"))
+        self.selector = GoalSelector(self.n_goals, config.monitor, seeds.generator("goals"))
+        self.goal_buffers = GoalErrorBuffers(self.n_goals, config.monitor)
+        self.mse_monitor = MseMonitor(config.monitor)
+        self.command_rng = seeds.generator("command")
+        self.window = RecentWindow(config.models.recent_samples, config.cae.code_size)
+        self.previous_command = self.gantry.mm_to_normalised(self.gantry.position_mm)
+        self.iteration = 0
+        self.timings = Timings()
+        self.video_iterations: list[int] = []
+        self.video_frames: list[np.ndarray] = []
+        self.goal_history: list[tuple[int, np.ndarray, np.ndarray]] = []
+        every = config.run.iterations // config.run.video_frames if config.run.video_frames else 0
+        self.video_every = max(every, 1) if config.run.video_frames else 0
+
+    # --- one iteration -------------------------------------------------------------------------
+
+    def step(self) -> dict[str, Any]:
+        """Run iteration ``self.iteration`` and return its metrics row."""
+        config, monitor_config = self.config, self.config.monitor
+        t = self.iteration
+        clock = time.perf_counter()
+        forward_mse, inverse_mse = self.learner.evaluate(self.test_motor, self.test_codes)
+        clock = self.timings.add("evaluation", clock)
+
+        goal = self.selector.select(self.goal_buffers.slopes())
+        goal_code = self.goal_som.goals[goal]
+        intended = np.clip(self.learner.predict_inverse(goal_code[None])[0], 0.0, 1.0)
+        draw_greedy = self.command_rng.random()
+        noise = self.command_rng.normal(0.0, 1.0, size=2) * self.mse_monitor.sigma
+        uniform = self.command_rng.random(2)
+        random_command = draw_greedy < config.run.greedy_probability
+        if random_command and t == 0 and monitor_config.authors_crash_on_first_random:
+            raise PemjError("iteration 0 was a random command: the authors' code exits here (OC §10.12); "
+                            "set monitor.authors_crash_on_first_random=false to go on")
+        command = uniform if random_command else np.clip(intended + noise, 0.0, 1.0)
+        clock = self.timings.add("monitoring", clock)
+
+        move = self.gantry.move(command)
+        clock = self.timings.add("physics", clock)
+        n_samples = len(move.positions)
+        plan = self.memory.plan(n_samples)
+        recent = range(max(0, n_samples - config.models.recent_samples), n_samples)
+        used = sorted(set(recent) | {index for index, _ in plan})
+        frames = self.gantry.render_states(move, used)
+        clock = self.timings.add("rendering", clock)
+        codes = self.encoder.encode(frames)
+        clock = self.timings.add("encoding", clock)
+        code_of = {index: codes[k] for k, index in enumerate(used)}
+        for index, slot in plan:
+            self.memory.write(slot, move.positions[index], code_of[index])
+        recent_codes = np.stack([code_of[index] for index in recent])
+        self.window.extend(move.positions[recent.start:], recent_codes)
+
+        mse_updated = t % monitor_config.mse_update_period == 0 and not (
+            random_command and monitor_config.authors_skip_updates_on_random)
+        if mse_updated:
+            self.goal_buffers.resize(self.mse_monitor.update(forward_mse, self.goal_buffers.max_size))
+        goal_error = None
+        if not random_command:
+            predicted = self.learner.predict_forward(intended[None])[0]
+            goal_error = float(np.linalg.norm(goal_code - predicted))
+            self.goal_buffers.append(goal, goal_error)
+        slopes = self.goal_buffers.slopes()
+        clock = self.timings.add("monitoring", clock)
+
+        train_motor = np.concatenate([self.window.motor, self.memory.motor])
+        train_codes = np.concatenate([self.window.codes, self.memory.codes])
+        self.learner.update(train_motor, train_codes)
+        clock = self.timings.add("training", clock)
+        if not config.goals.fixed:
+            self.goal_som.update(self.window.codes)
+        clock = self.timings.add("goal_som", clock)
+
+        range_mm = config.sim.motor_range_mm
+        path_mm = float(np.sum(np.linalg.norm(np.diff(move.positions_mm, axis=0), axis=1)))
+        row = {
+            "iteration": t,
+            "forward_mse": forward_mse,
+            "inverse_mse": inverse_mse,
+            "goal": goal,
+            "goal_error": goal_error,
+            "random_command": random_command,
+            "sigma": self.mse_monitor.sigma,
+            "mse_slope": self.mse_monitor.slope,
+            "mse_updated": mse_updated,
+            "buffer_size": self.goal_buffers.max_size,
+            "amplitude_mm": float(np.linalg.norm(command - self.previous_command) * range_mm),
+            "path_mm": path_mm,
+            "command_x": command[0], "command_y": command[1],
+            "intended_x": intended[0], "intended_y": intended[1],
+            "position_x": move.positions[-1, 0], "position_y": move.positions[-1, 1],
+            "settled": move.settled,
+            "samples": n_samples,
+            "memory_size": len(self.memory),
+            "valence_system": valence(self.mse_monitor.slope, monitor_config.valence_scale),
+            "valence_goal": valence(slopes[goal], monitor_config.valence_scale),
+        }
+        lengths = self.goal_buffers.lengths()
+        for g in range(self.n_goals):
+            row[f"slope_goal_{g}"] = slopes[g]
+            row[f"buffer_goal_{g}"] = lengths[g]
+        if self.video_every and t % self.video_every == 0:
+            self.video_iterations.append(t)
+            self.video_frames.append(frames[-1])
+        self.previous_command = command
+        self.iteration += 1
+        return row
+
+    # --- goals for the exploration map ----------------------------------------------------------
+
+    def record_goals(self) -> None:
+        """Keep the goal codes and where I sends them, (n_goals, 32) and (n_goals, 2)."""
+        goals = np.array(self.goal_som.goals, dtype=np.float64)
+        commands = np.clip(self.learner.predict_inverse(goals), 0.0, 1.0)
+        self.goal_history.append((self.iteration, goals, commands))
+
+    # --- checkpoints ----------------------------------------------------------------------------
+
+    def state(self) -> dict[str, Any]:
+        return {
+            "iteration": self.iteration,
+            "learner": self.learner.state(),
+            "goal_som": self.goal_som.state(),
+            "memory": self.memory.state(),
+            "selector": self.selector.state(),
+            "goal_buffers": self.goal_buffers.state(),
+            "mse_monitor": self.mse_monitor.state(),
+            "command_rng": self.command_rng.bit_generator.state,
+            "gantry": self.gantry.state(),
+            "window": self.window.state(),
+            "previous_command": self.previous_command.copy(),
+            "video": (list(self.video_iterations), [f.copy() for f in self.video_frames]),
+            "goal_history": list(self.goal_history),
+            "timings": dict(self.timings.seconds),
+        }
+
+    def restore(self, state: dict[str, Any]) -> None:
+        self.iteration = int(state["iteration"])
+        self.learner.restore(state["learner"])
+        self.goal_som.restore(state["goal_som"])
+        self.memory.restore(state["memory"])
+        self.selector.restore(state["selector"])
+        self.goal_buffers.restore(state["goal_buffers"])
+        self.mse_monitor.restore(state["mse_monitor"])
+        self.command_rng.bit_generator.state = state["command_rng"]
+        self.gantry.restore(state["gantry"])
+        self.window.restore(state["window"])
+        self.previous_command = np.array(state["previous_command"])
+        self.video_iterations, self.video_frames = list(state["video"][0]), list(state["video"][1])
+        self.goal_history = list(state["goal_history"])
+        self.timings.seconds.update(state["timings"])
+
+    def save_arrays(self, log: RunLog) -> None:
+        if self.goal_history:
+            log.save_arrays(GOALS_FILE, {
+                "iterations": np.array([entry[0] for entry in self.goal_history]),
+                "goals": np.stack([entry[1] for entry in self.goal_history]),
+                "commands": np.stack([entry[2] for entry in self.goal_history]),
+            })
+        if self.video_frames:
+            log.save_arrays(VIDEO_FILE, {"iterations": np.array(self.video_iterations),
+                                         "frames": np.stack(self.video_frames)})
+
+
+def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
+    log.flush_metrics()
+    experiment.save_arrays(log)
+    log.save_checkpoint(experiment.state())
+    log.update_info(status=status, iterations_done=experiment.iteration,
+                    timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()})
+
+
+def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | None = None) -> dict[str, Any]:
+    """Run ``experiment`` to ``run.iterations``, writing into ``log``; returns run.json's content.
+
+    Resumes from the log's checkpoint when there is one. Metrics rows after the checkpoint
+    are discarded and recomputed, so the final metrics equal those of an uninterrupted run.
+    """
+    config = experiment.config
+    checkpoint = log.load_checkpoint()
+    if checkpoint is not None:
+        experiment.restore(checkpoint)
+    elif experiment.iteration == 0:
+        experiment.record_goals()
+    log.open_metrics(keep_rows=experiment.iteration)
+    started = time.perf_counter()
+    already = experiment.timings.seconds.copy()
+    try:
+        while experiment.iteration < config.run.iterations:
+            row = experiment.step()
+            clock = time.perf_counter()
+            log.append_metrics(row)
+            if experiment.iteration % config.run.checkpoint_every == 0 or \
+                    experiment.iteration == config.run.iterations:
+                experiment.record_goals()
+                _checkpoint(experiment, log, "running")
+            experiment.timings.add("logging", clock)
+            if progress is not None:
+                progress(experiment.iteration, row)
+    finally:
+        log.close()
+    wall = time.perf_counter() - started
+    spent = {k: experiment.timings.seconds[k] - already[k] for k in TIMED_PARTS}
+    return log.update_info(status="finished", iterations_done=experiment.iteration,
+                           wall_s_last_session=round(wall, 3),
+                           timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
+                           timings_last_session_s={k: round(v, 3) for k, v in spent.items()})
+
+
+def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
+              messages: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Build an experiment, create its run folder, and run it from iteration 0."""
+    from pemj.gl import backend
+
+    experiment = Experiment(config, messages)
+    log = RunLog(folder)
+    log.create(config_to_dict(config), {
+        "seed": config.run.seed,
+        "gl_backend": backend(),
+        "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
+    })
+    return run_experiment(experiment, log, progress)
+
+
+def resume_run(folder: str | Path, progress: Progress | None = None,
+               messages: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none)."""
+    from pemj.config import config_from_dict
+
+    log = RunLog(folder)
+    info = log.read_info()
+    config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
+    if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
+        return info
+    experiment = Experiment(config, messages)
+    log.update_info(resumed=info.get("resumed", 0) + 1)
+    return run_experiment(experiment, log, progress)

@@ -1,0 +1,242 @@
+"""The run folder: a run that describes itself, its metrics, and its checkpoints.
+
+Layout of ``RUN_DIR``::
+
+    config.yaml      the fully resolved configuration (every key, defaults included)
+    run.json         command, seed, versions, GL backend, status, iterations done, timings
+    metrics.csv      one row per iteration (columns: :data:`METRIC_COLUMNS`)
+    checkpoint.pkl   the state of every component at the last checkpoint (pickled dict)
+    goals.npz        goal codes and I(goal) at each checkpoint, for the exploration map
+    video.npz        camera frames kept for the GIF, with their iterations
+    figures/         made by ``pemj plot RUN_DIR`` from the files above
+
+Floats in metrics.csv are written with ``repr`` (shortest round-trip), so the same run
+gives the same bytes. Every file except metrics.csv is written atomically (temporary file,
+then rename). metrics.csv is appended and flushed at each checkpoint; on resume it is cut
+back to the rows the checkpoint covers, so a resumed run ends with exactly the rows of an
+uninterrupted one.
+"""
+
+from __future__ import annotations
+
+import csv
+import io
+import json
+import os
+import pickle
+import platform
+import sys
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Iterable, Mapping
+
+import numpy as np
+import yaml
+
+from pemj.errors import PemjError
+
+N_GOALS_LOGGED = 9
+"""Per-goal columns in metrics.csv (the paper's 3 × 3 SOM)."""
+
+METRIC_COLUMNS: tuple[str, ...] = (
+    "iteration",
+    "forward_mse",            # test-set MSE of F before this iteration's training (OC §9)
+    "inverse_mse",            # test-set MSE of I, likewise
+    "goal",                   # selected goal index 0..8
+    "goal_error",             # ‖goal − F(I(goal))‖, empty on random-command iterations
+    "random_command",         # 1 if the greedy random command replaced I(goal) + noise
+    "sigma",                  # exploration σ in force, normalised motor units
+    "mse_slope",              # slope of the MSE buffer (general level)
+    "mse_updated",            # 1 if the MSE buffer was updated this iteration
+    "buffer_size",            # goal-buffer size B
+    "amplitude_mm",           # distance between this command and the previous one, mm
+    "path_mm",                # path length the carriage travelled in this move, mm
+    "command_x", "command_y",     # executed command, normalised [0, 1]
+    "intended_x", "intended_y",   # I(goal) clamped, before noise, normalised
+    "position_x", "position_y",   # measured carriage position at the end of the move, normalised
+    "settled",                # 1 if the move settled before its time-out
+    "samples",                # samples recorded along the move
+    "memory_size",            # episodic memory fill
+    "valence_system",         # tanh(−mse_slope / scale): > 0 while the MSE falls
+    "valence_goal",           # valence of the selected goal's error trend
+    *(f"slope_goal_{g}" for g in range(N_GOALS_LOGGED)),
+    *(f"buffer_goal_{g}" for g in range(N_GOALS_LOGGED)),
+)
+
+CONFIG_FILE = "config.yaml"
+RUN_FILE = "run.json"
+METRICS_FILE = "metrics.csv"
+CHECKPOINT_FILE = "checkpoint.pkl"
+GOALS_FILE = "goals.npz"
+VIDEO_FILE = "video.npz"
+CHECKPOINT_FORMAT = 1
+
+
+def _format(value: Any) -> str:
+    if value is None:
+        return ""
+    if isinstance(value, (bool, np.bool_)):
+        return "1" if value else "0"
+    if isinstance(value, (int, np.integer)):
+        return str(int(value))
+    return repr(float(value))
+
+
+def atomic_write_bytes(path: Path, data: bytes) -> None:
+    """Write ``data`` to ``path`` through a temporary file and a rename."""
+    tmp = path.with_name(f".{path.name}.tmp")
+    with open(tmp, "wb") as handle:
+        handle.write(data)
+        handle.flush()
+        os.fsync(handle.fileno())
+    os.replace(tmp, path)
+
+
+def atomic_write_text(path: Path, text: str) -> None:
+    atomic_write_bytes(path, text.encode())
+
+
+def versions() -> dict[str, str]:
+    """Versions of Python and the libraries whose numbers can change a run's results."""
+    import importlib.metadata as metadata
+
+    found = {"python": platform.python_version(), "platform": platform.platform()}
+    for package in ("pemj", "mujoco", "numpy", "torch", "minisom"):
+        try:
+            found[package] = metadata.version(package)
+        except metadata.PackageNotFoundError:
+            found[package] = "not installed"
+    return found
+
+
+class RunLog:
+    """Writes and reads one run folder."""
+
+    def __init__(self, folder: str | Path) -> None:
+        self.folder = Path(folder)
+        self._metrics_handle: io.TextIOWrapper | None = None
+        self._writer: Any = None
+
+    # --- creation and description ---------------------------------------------------------
+
+    def create(self, resolved_config: Mapping[str, Any], info: Mapping[str, Any]) -> None:
+        """Start a new run folder; refuses a folder that already holds a run."""
+        if (self.folder / RUN_FILE).exists():
+            raise PemjError(f"{self.folder} already holds a run; resume it with "
+                            f"'pemj run --resume {self.folder}' or choose another --out")
+        self.folder.mkdir(parents=True, exist_ok=True)
+        atomic_write_text(self.folder / CONFIG_FILE, yaml.safe_dump(dict(resolved_config), sort_keys=False))
+        description = {
+            "status": "running",
+            "iterations_done": 0,
+            "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
+            "command": " ".join(sys.argv),
+            "versions": versions(),
+            **info,
+        }
+        self.write_info(description)
+        with open(self.folder / METRICS_FILE, "w", newline="") as handle:
+            csv.writer(handle).writerow(METRIC_COLUMNS)
+
+    def read_info(self) -> dict[str, Any]:
+        path = self.folder / RUN_FILE
+        if not path.is_file():
+            raise PemjError(f"{self.folder} is not a pemj run folder (no {RUN_FILE}); "
+                            f"pass a folder made by 'pemj run'")
+        try:
+            return json.loads(path.read_text())
+        except json.JSONDecodeError:
+            raise PemjError(f"{path} is corrupt (not JSON); the run cannot be read") from None
+
+    def write_info(self, info: Mapping[str, Any]) -> None:
+        atomic_write_text(self.folder / RUN_FILE, json.dumps(dict(info), indent=2, sort_keys=False) + "\n")
+
+    def update_info(self, **changes: Any) -> dict[str, Any]:
+        info = self.read_info()
+        info.update(changes)
+        self.write_info(info)
+        return info
+
+    def read_config(self) -> dict[str, Any]:
+        path = self.folder / CONFIG_FILE
+        if not path.is_file():
+            raise PemjError(f"{self.folder} has no {CONFIG_FILE}; it is not a complete pemj run folder")
+        return yaml.safe_load(path.read_text())
+
+    # --- metrics ------------------------------------------------------------------------
+
+    def open_metrics(self, keep_rows: int) -> None:
+        """Open metrics.csv for appending after cutting it back to its header + ``keep_rows`` rows."""
+        path = self.folder / METRICS_FILE
+        lines = path.read_text().splitlines(keepends=True) if path.exists() else []
+        if not lines or lines[0].rstrip("\n").split(",") != list(METRIC_COLUMNS):
+            raise PemjError(f"{path} is missing or has other columns; the run folder is damaged")
+        if len(lines) - 1 < keep_rows:
+            raise PemjError(f"{path} holds {len(lines) - 1} rows but the checkpoint needs {keep_rows}; "
+                            f"the run folder is damaged")
+        atomic_write_text(path, "".join(lines[: keep_rows + 1]))
+        self._metrics_handle = open(path, "a", newline="")
+        self._writer = csv.writer(self._metrics_handle)
+
+    def append_metrics(self, row: Mapping[str, Any]) -> None:
+        self._writer.writerow([_format(row.get(column)) for column in METRIC_COLUMNS])
+
+    def flush_metrics(self) -> None:
+        if self._metrics_handle is not None:
+            self._metrics_handle.flush()
+            os.fsync(self._metrics_handle.fileno())
+
+    def close(self) -> None:
+        if self._metrics_handle is not None:
+            self._metrics_handle.close()
+            self._metrics_handle = None
+
+    def read_metrics(self) -> dict[str, np.ndarray]:
+        """metrics.csv as columns of float64 (empty cells are NaN)."""
+        path = self.folder / METRICS_FILE
+        if not path.is_file():
+            raise PemjError(f"{path} does not exist; run 'pemj run' first")
+        with open(path, newline="") as handle:
+            rows = list(csv.reader(handle))
+        if not rows or rows[0] != list(METRIC_COLUMNS):
+            raise PemjError(f"{path} has unexpected columns; it was not written by this pemj version")
+        body = [[float(cell) if cell else np.nan for cell in row] for row in rows[1:]]
+        table = np.array(body, dtype=np.float64).reshape(len(body), len(METRIC_COLUMNS))
+        return {column: table[:, i] for i, column in enumerate(METRIC_COLUMNS)}
+
+    # --- checkpoints and arrays ----------------------------------------------------------------
+
+    def save_checkpoint(self, state: Mapping[str, Any]) -> None:
+        payload = {"format": CHECKPOINT_FORMAT, **state}
+        atomic_write_bytes(self.folder / CHECKPOINT_FILE, pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
+
+    def load_checkpoint(self) -> dict[str, Any] | None:
+        path = self.folder / CHECKPOINT_FILE
+        if not path.is_file():
+            return None
+        try:
+            payload = pickle.loads(path.read_bytes())
+        except Exception:
+            raise PemjError(f"{path} is corrupt; delete it to restart the run from iteration 0") from None
+        if payload.get("format") != CHECKPOINT_FORMAT:
+            raise PemjError(f"{path} has checkpoint format {payload.get('format')}, this pemj reads "
+                            f"{CHECKPOINT_FORMAT}; rerun the experiment")
+        return payload
+
+    def save_arrays(self, name: str, arrays: Mapping[str, np.ndarray]) -> None:
+        buffer = io.BytesIO()
+        np.savez_compressed(buffer, **arrays)
+        atomic_write_bytes(self.folder / name, buffer.getvalue())
+
+    def load_arrays(self, name: str) -> dict[str, np.ndarray] | None:
+        path = self.folder / name
+        if not path.is_file():
+            return None
+        with np.load(path) as data:
+            return {key: data[key] for key in data.files}
+
+
+def stack_rows(rows: Iterable[np.ndarray]) -> np.ndarray:
+    """Stack a list of equally shaped arrays (an empty list gives an empty float array)."""
+    rows = list(rows)
+    return np.stack(rows) if rows else np.zeros((0,))
