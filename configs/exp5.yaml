@@ -1,0 +1,8 @@
+# Experiment 5 of the paper's table (OC §7): fixed goals, adaptive noise, greedy random commands 3 %.
+# Overrides only; every other value is the documented default in pemj/config.py.
+# 5000 iterations (paper §3) is the default run.iterations.
+goals:
+  fixed: true            # goal SOM pretrained on dataset codes, never updated
+# monitor.fixed_noise stays false: sigma follows the MSE slope (adaptive noise).
+run:
+  greedy_probability: 0.03   # 3 % uniform random motor commands (the greedy strategy)
