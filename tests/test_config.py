@@ -1,0 +1,68 @@
+"""Config: defaults, overrides, loud failures that name the key and the file."""
+
+import pytest
+
+from pemj.config import Config, build_config, config_from_dict, config_to_dict
+from pemj.errors import PemjError
+
+
+def test_defaults_follow_the_paper():
+    config = Config()
+    assert config.run.iterations == 5000
+    assert config.goals.grid == 3 and not config.goals.fixed
+    assert config.monitor.mse_update_period == 40 and config.monitor.min_dwell == 50
+    assert config.models.learning_rate == 1.0
+
+
+@pytest.mark.parametrize("experiment, fixed_goals, fixed_noise, greedy", [
+    (0, False, False, 0.0), (1, True, False, 0.0), (2, False, True, 0.0), (3, True, True, 0.0),
+    (4, False, False, 0.03), (5, True, False, 0.03), (6, False, True, 0.03), (7, True, True, 0.03)])
+def test_experiment_configs_match_the_papers_table(experiment, fixed_goals, fixed_noise, greedy):
+    config = build_config([f"configs/exp{experiment}.yaml"])
+    assert (config.goals.fixed, config.monitor.fixed_noise, config.run.greedy_probability) == \
+        (fixed_goals, fixed_noise, greedy)
+
+
+def test_set_overrides_after_files(tmp_path):
+    path = tmp_path / "a.yaml"
+    path.write_text("run:\n  seed: 3\n  iterations: 10\n")
+    config = build_config([path], ["run.seed=7", "models.forward_hidden=[8, 8]"])
+    assert config.run.seed == 7 and config.run.iterations == 10
+    assert config.models.forward_hidden == (8, 8)
+
+
+def test_unknown_key_names_key_and_file(tmp_path):
+    path = tmp_path / "bad.yaml"
+    path.write_text("monitor:\n  min_dwel: 3\n")
+    with pytest.raises(PemjError, match=r"unknown key 'monitor.min_dwel' in .*bad.yaml"):
+        build_config([path])
+
+
+@pytest.mark.parametrize("assignment, message", [
+    ("run.iterations=ten", "run.iterations .* must be an integer"),
+    ("goals.fixed=3", "goals.fixed .* must be true or false"),
+    ("memory.offer_probability=1.5", "probability"),
+    ("run.iterations=0", "must be positive"),
+    ("cae.architecture=huge", "must be one of light, paper"),
+    ("monitor.pe_buffer_min=60", "pe_buffer_min <= pe_buffer_initial"),
+    ("nosection.key=1", "unknown key 'nosection'"),
+    ("run=3", "must be a mapping"),
+])
+def test_bad_values_fail_with_one_line(assignment, message):
+    with pytest.raises(PemjError, match=message) as error:
+        build_config([], [assignment])
+    assert "\n" not in str(error.value)
+
+
+def test_missing_and_malformed_files(tmp_path):
+    with pytest.raises(PemjError, match="does not exist"):
+        build_config([tmp_path / "nope.yaml"])
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("run: [unclosed\n")
+    with pytest.raises(PemjError, match="not valid YAML"):
+        build_config([bad])
+
+
+def test_resolved_config_round_trips():
+    config = build_config(["configs/exp7.yaml"], ["run.seed=4"])
+    assert config_from_dict(config_to_dict(config)) == config
