@@ -1,0 +1,350 @@
+"""The experiment grid: every (experiment config, seed) pair as its own run folder.
+
+``pemj grid --configs configs/exp*.yaml --seeds 5`` lays out ``GRID_DIR/<experiment>/seed<N>/``
+(each a normal run folder, see :mod:`pemj.runlog`) and runs them
+
+* locally (default): one process per run, started with ``spawn`` so that each has its own
+  GL context and nothing is shared by fork; at most ``--workers`` at a time (default: the
+  number of cores). A run that crashes, even its whole process, is reported and the others go on.
+* on Ray (``--backend ray [--address ADDR]``): the same runs as Ray tasks; each task gets the
+  run folder as it stands (so killed runs resume), the dataset and CAE from the driver through
+  the object store, and returns the finished folder, which the driver writes into the same layout.
+
+The grid is resumable: finished runs are skipped, killed or failed ones restart from their
+last checkpoint. ``GRID_DIR/grid.json`` records every run's status, error and wall time.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import multiprocessing
+import os
+import queue
+import tarfile
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable
+
+from pemj.config import build_config
+from pemj.errors import PemjError
+from pemj.runlog import RUN_FILE, atomic_write_text
+
+GRID_FILE = "grid.json"
+PROGRESS_EVERY = 10
+"""Iterations between progress messages from a local worker."""
+POLL_SECONDS = 0.2
+
+
+@dataclass(frozen=True)
+class RunSpec:
+    """One run of the grid: which configs, which seed, where (relative to the grid folder)."""
+
+    experiment: str
+    config_files: tuple[str, ...]
+    sets: tuple[str, ...]
+    seed: int
+    folder: str
+
+    @property
+    def name(self) -> str:
+        return self.folder
+
+
+def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = None,
+              sets: Iterable[str] = ()) -> list[RunSpec]:
+    """The runs of a grid, validated up front so that a bad config fails before anything runs."""
+    config_files = [str(Path(path)) for path in config_files]
+    if not config_files:
+        raise PemjError("--configs matched no file; pass e.g. --configs configs/exp*.yaml")
+    if seeds < 1:
+        raise PemjError(f"--seeds must be at least 1, not {seeds}")
+    extra = list(sets) + ([f"run.iterations={iterations}"] if iterations is not None else [])
+    stems = [Path(path).stem for path in config_files]
+    if len(set(stems)) != len(stems):
+        raise PemjError("two --configs files share a name; experiment folders are named after the files")
+    specs = []
+    for path, stem in zip(config_files, stems):
+        build_config([path], extra)
+        for seed in range(seeds):
+            specs.append(RunSpec(stem, (path,), tuple(extra + [f"run.seed={seed}"]), seed, f"{stem}/seed{seed}"))
+    return specs
+
+
+def run_state(folder: Path) -> str:
+    """``new`` (no run yet), ``finished``, ``failed`` or ``partial`` (killed or still running)."""
+    path = folder / RUN_FILE
+    if not path.is_file():
+        return "new"
+    try:
+        info = json.loads(path.read_text())
+    except json.JSONDecodeError:
+        return "partial"
+    config_path = folder / "config.yaml"
+    if info.get("status") == "finished" and config_path.is_file():
+        return "finished"
+    return "failed" if info.get("status") == "failed" else "partial"
+
+
+def _mark_failed(folder: Path, error: str) -> None:
+    path = folder / RUN_FILE
+    if path.is_file():
+        try:
+            info = json.loads(path.read_text())
+        except json.JSONDecodeError:
+            return
+        info.update(status="failed", error=error)
+        atomic_write_text(path, json.dumps(info, indent=2) + "\n")
+
+
+def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], None] | None = None) -> dict[str, Any]:
+    """Run (or resume) one spec in ``folder``; returns {"status", "error", "wall_s", "iterations"}.
+
+    Never raises for a failing run: the error is returned, and recorded in the run's run.json.
+    """
+    started = time.perf_counter()
+    try:
+        from pemj.gl import ensure_backend
+
+        ensure_backend()
+        from pemj.loop import resume_run, start_run
+
+        config = build_config(list(spec.config_files), list(spec.sets))
+        state = run_state(folder)
+        if state == "finished":
+            info = json.loads((folder / RUN_FILE).read_text())
+        elif state == "new":
+            info = start_run(config, folder, progress)
+        else:
+            info = resume_run(folder, progress)
+        return {"status": "finished", "error": None, "wall_s": time.perf_counter() - started,
+                "iterations": info.get("iterations_done")}
+    except Exception as error:  # one failing run must never stop the grid
+        message = f"{type(error).__name__}: {error}".splitlines()[0]
+        _mark_failed(folder, message)
+        return {"status": "failed", "error": message, "wall_s": time.perf_counter() - started, "iterations": None}
+
+
+def _local_worker(spec: RunSpec, folder: str, messages: Any) -> None:
+    """Body of one local worker process: runs the spec and reports through ``messages``."""
+
+    def progress(iteration: int, row: dict) -> None:
+        if iteration % PROGRESS_EVERY == 0:
+            messages.put(("progress", spec.name, iteration))
+
+    result = execute_run(spec, Path(folder), progress)
+    messages.put(("done", spec.name, result))
+
+
+def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
+    """Build the datasets and CAEs the runs need, once, in this process; returns the files by name.
+
+    Without this every worker would find the cache empty and build the same thing at once.
+    """
+    from pemj.gl import ensure_backend
+
+    ensure_backend()
+    from pemj.cae import cae_cache_path, ensure_cae
+    from pemj.dataset import dataset_cache_path, ensure_dataset
+
+    files: dict[str, Path] = {}
+    seen = set()
+    for spec in specs:
+        config = build_config(list(spec.config_files), list(spec.sets))
+        key = (config.sim, config.dataset, config.cae)
+        if key in seen:
+            continue
+        seen.add(key)
+        dataset = ensure_dataset(config)
+        ensure_cae(config, dataset)
+        for path in (dataset_cache_path(config), cae_cache_path(config, dataset)):
+            if path is not None and Path(path).is_file():
+                files[Path(path).name] = Path(path)
+    return files
+
+
+class GridRecord:
+    """grid.json: the plan and every run's outcome, rewritten atomically after each change."""
+
+    def __init__(self, out: Path, specs: list[RunSpec], backend: str, workers: int) -> None:
+        self.path = out / GRID_FILE
+        previous = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        self.data = {
+            "backend": backend,
+            "workers": workers,
+            "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+            "sessions": previous.get("sessions", 0) + 1,
+            "runs": {spec.name: previous.get("runs", {}).get(spec.name, {"spec": asdict(spec)}) for spec in specs},
+        }
+        self.write()
+
+    def update(self, name: str, **fields: Any) -> None:
+        self.data["runs"][name].update(fields)
+        self.write()
+
+    def finish(self, wall_s: float) -> None:
+        self.data["wall_s"] = round(wall_s, 3)
+        self.data["run_wall_s_sum"] = round(sum(run.get("wall_s", 0.0) or 0.0 for run in self.data["runs"].values()
+                                                if run.get("ran_this_session")), 3)
+        self.write()
+
+    def write(self) -> None:
+        atomic_write_text(self.path, json.dumps(self.data, indent=2) + "\n")
+
+
+def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
+              on_event: Callable[[str, str, Any], None]) -> None:
+    """Run the specs as separate spawned processes, at most ``workers`` at once."""
+    context = multiprocessing.get_context("spawn")
+    messages = context.Queue()
+    pending = list(specs)
+    active: dict[str, tuple[Any, float]] = {}
+    finished: set[str] = set()
+    while pending or active:
+        while pending and len(active) < workers:
+            spec = pending.pop(0)
+            process = context.Process(target=_local_worker, args=(spec, str(out / spec.folder), messages),
+                                      name=f"pemj-{spec.name}", daemon=False)
+            process.start()
+            active[spec.name] = (process, time.perf_counter())
+            record.update(spec.name, status="running", ran_this_session=True)
+            on_event("start", spec.name, None)
+        try:
+            kind, name, payload = messages.get(timeout=POLL_SECONDS)
+            if kind == "progress":
+                on_event("progress", name, payload)
+            else:
+                finished.add(name)
+                record.update(name, **payload)
+                on_event(payload["status"], name, payload)
+        except queue.Empty:
+            pass
+        for name, (process, began) in list(active.items()):
+            if process.is_alive():
+                continue
+            process.join()
+            if name not in finished:
+                try:
+                    while True:
+                        kind, other, payload = messages.get(timeout=1.0)
+                        if kind == "done":
+                            finished.add(other)
+                            record.update(other, **payload)
+                            on_event(payload["status"], other, payload)
+                        if other == name and kind == "done":
+                            break
+                except queue.Empty:
+                    pass
+            if name not in finished:
+                error = f"worker process exited with code {process.exitcode} before reporting"
+                _mark_failed(out / name, error)
+                payload = {"status": "failed", "error": error, "wall_s": time.perf_counter() - began,
+                           "iterations": None}
+                finished.add(name)
+                record.update(name, **payload)
+                on_event("failed", name, payload)
+            del active[name]
+
+
+def _tar_folder(folder: Path) -> bytes:
+    buffer = io.BytesIO()
+    with tarfile.open(fileobj=buffer, mode="w:gz") as archive:
+        if folder.is_dir():
+            archive.add(folder, arcname=".")
+    return buffer.getvalue()
+
+
+def _untar_folder(data: bytes, folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    with tarfile.open(fileobj=io.BytesIO(data), mode="r:gz") as archive:
+        archive.extractall(folder, filter="data")
+
+
+def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, bytes]) -> tuple[dict[str, Any], bytes]:
+    """Body of one Ray task: rebuild the folder and the cache locally, run, return the folder."""
+    import tempfile
+
+    from pemj.cache import cache_dir
+
+    cache = cache_dir()
+    for name, data in inputs.items():
+        target = cache / name
+        if not target.is_file():
+            tmp = target.with_name(f".{name}.{os.getpid()}.tmp")
+            tmp.write_bytes(data)
+            os.replace(tmp, target)
+    with tempfile.TemporaryDirectory(prefix="pemj-ray-") as scratch:
+        folder = Path(scratch) / "run"
+        _untar_folder(folder_archive, folder)
+        if not any(folder.iterdir()):
+            folder.rmdir()
+        result = execute_run(spec, folder)
+        return result, _tar_folder(folder)
+
+
+def run_ray(specs: list[RunSpec], out: Path, address: str | None, inputs: dict[str, Path], record: GridRecord,
+            on_event: Callable[[str, str, Any], None]) -> None:
+    """Run the specs as Ray tasks on the cluster at ``address`` (None: start or join a local Ray)."""
+    try:
+        import ray
+    except ImportError:
+        raise PemjError("the ray backend needs Ray: pip install 'pemj[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    try:
+        shared = {name: ray.put(path.read_bytes()) for name, path in inputs.items()}
+        task = ray.remote(num_cpus=1)(_ray_task)
+        futures = {}
+        for spec in specs:
+            archive = _tar_folder(out / spec.folder)
+            futures[task.remote(spec, archive, {n: ref for n, ref in shared.items()})] = spec
+            record.update(spec.name, status="running", ran_this_session=True)
+            on_event("start", spec.name, None)
+        remaining = list(futures)
+        while remaining:
+            done, remaining = ray.wait(remaining, num_returns=1)
+            spec = futures[done[0]]
+            try:
+                result, archive = ray.get(done[0])
+                _untar_folder(archive, out / spec.folder)
+            except Exception as error:  # a task lost with its node is one failed run
+                result = {"status": "failed", "error": f"{type(error).__name__}: {error}".splitlines()[0],
+                          "wall_s": None, "iterations": None}
+            record.update(spec.name, **result)
+            on_event(result["status"], spec.name, result)
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, backend: str = "local",
+             address: str | None = None, on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
+    """Run every spec not yet finished; returns grid.json's content."""
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    on_event = on_event or (lambda kind, name, payload: None)
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise PemjError(f"--workers must be at least 1, not {workers}")
+    if backend not in ("local", "ray"):
+        raise PemjError(f"--backend must be local or ray, not {backend}")
+    record = GridRecord(out, specs, backend, workers)
+    todo = []
+    for spec in specs:
+        state = run_state(out / spec.folder)
+        if state == "finished":
+            record.update(spec.name, status="finished", ran_this_session=False)
+            on_event("skipped", spec.name, None)
+        else:
+            todo.append(spec)
+    started = time.perf_counter()
+    if todo:
+        inputs = prepare_inputs(todo)
+        if backend == "local":
+            run_local(todo, out, workers, record, on_event)
+        else:
+            run_ray(todo, out, address, inputs, record, on_event)
+    record.finish(time.perf_counter() - started)
+    return record.data

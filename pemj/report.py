@@ -1,0 +1,328 @@
+"""Aggregate a grid of runs into the paper's figures, tables, tests and a markdown report.
+
+``pemj report GRID_DIR`` reads only the run folders (``GRID_DIR/<experiment>/seed<N>/``) and
+writes ``GRID_DIR/report/``: ``report.md``, ``report.json`` and the figures.
+
+Statistics, and why:
+
+* Curves: mean over seeds with a 95 % confidence band, mean ± t(0.975, n−1)·s/√n.
+* A run's *final* MSE is the mean over its last :data:`FINAL_WINDOW` iterations, and its
+  *initial* MSE the mean over its first :data:`INITIAL_WINDOW`: single iterations are noisy.
+* Pairwise comparisons: Welch's t-test on final MSE (no equal-variance assumption; with 5 seeds
+  a rank test cannot reach significance after correction: the smallest two-sided
+  Mann–Whitney p for 5 vs 5 is 0.008, times 28 pairs > 0.05), Holm-corrected over all pairs.
+* Claims of the paper are judged at α = 0.05 after correction: "holds" (right direction and
+  significant), "direction only" (right direction, not significant), "does not hold".
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pemj.errors import PemjError
+from pemj.runlog import RUN_FILE, RunLog
+
+FINAL_WINDOW = 200
+"""Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
+INITIAL_WINDOW = 40
+"""Iterations averaged for a run's initial MSE (up to the first MSE-buffer update after 0)."""
+ALPHA = 0.05
+CONFIDENCE = 0.95
+MODELS = (("forward_mse", "forward"), ("inverse_mse", "inverse"))
+
+
+@dataclass
+class Experiment:
+    """The finished runs of one experiment: curves (seeds × iterations) per model."""
+
+    name: str
+    seeds: list[int]
+    curves: dict[str, np.ndarray]
+
+    def final(self, key: str) -> np.ndarray:
+        window = min(FINAL_WINDOW, self.curves[key].shape[1])
+        return self.curves[key][:, -window:].mean(axis=1)
+
+    def initial(self, key: str) -> np.ndarray:
+        window = min(INITIAL_WINDOW, self.curves[key].shape[1])
+        return self.curves[key][:, :window].mean(axis=1)
+
+
+def _sort_key(name: str) -> tuple[int, str]:
+    digits = "".join(ch for ch in name if ch.isdigit())
+    return (int(digits) if digits else 10**6, name)
+
+
+def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
+    """Finished runs by experiment, and the names of runs left out (unfinished or damaged)."""
+    grid_dir = Path(grid_dir)
+    if not grid_dir.is_dir():
+        raise PemjError(f"{grid_dir} is not a folder; pass the --out folder of 'pemj grid'")
+    experiments: dict[str, Experiment] = {}
+    left_out: list[str] = []
+    for run_file in sorted(grid_dir.glob(f"*/seed*/{RUN_FILE}")):
+        folder = run_file.parent
+        name = f"{folder.parent.name}/{folder.name}"
+        log = RunLog(folder)
+        try:
+            info = log.read_info()
+            metrics = log.read_metrics()
+        except PemjError:
+            left_out.append(f"{name} (damaged)")
+            continue
+        iterations = int(log.read_config()["run"]["iterations"])
+        if info.get("status") != "finished" or metrics["iteration"].size != iterations:
+            left_out.append(f"{name} ({info.get('status')}, {metrics['iteration'].size}/{iterations} iterations)")
+            continue
+        experiment = experiments.setdefault(folder.parent.name, Experiment(folder.parent.name, [], {}))
+        experiment.seeds.append(int(info.get("seed", -1)))
+        for key, _ in MODELS:
+            experiment.curves.setdefault(key, []).append(metrics[key])
+    for experiment in experiments.values():
+        lengths = {len(curve) for curves in experiment.curves.values() for curve in curves}
+        if len(lengths) != 1:
+            raise PemjError(f"runs of {experiment.name} have different lengths {sorted(lengths)}; "
+                            f"report runs of one --iterations only")
+        experiment.curves = {key: np.stack(curves) for key, curves in experiment.curves.items()}
+    if not experiments:
+        raise PemjError(f"{grid_dir} holds no finished run (expected <experiment>/seed<N>/run.json); "
+                        f"run 'pemj grid' first")
+    return dict(sorted(experiments.items(), key=lambda item: _sort_key(item[0]))), left_out
+
+
+def mean_and_halfwidth(samples: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
+    """Mean and 95 % t-interval half-width along ``axis`` (half-width NaN for a single sample)."""
+    from scipy import stats
+
+    samples = np.asarray(samples, dtype=np.float64)
+    n = samples.shape[axis]
+    mean = samples.mean(axis=axis)
+    if n < 2:
+        return mean, np.full_like(mean, np.nan)
+    sem = samples.std(axis=axis, ddof=1) / np.sqrt(n)
+    return mean, sem * stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1)
+
+
+def holm(p_values: list[float]) -> list[float]:
+    """Holm–Bonferroni adjusted p-values, in the input order."""
+    order = np.argsort(p_values)
+    m = len(p_values)
+    adjusted = np.empty(m)
+    running = 0.0
+    for rank, index in enumerate(order):
+        running = max(running, min(1.0, (m - rank) * p_values[index]))
+        adjusted[index] = running
+    return adjusted.tolist()
+
+
+def pairwise_tests(experiments: dict[str, Experiment], key: str) -> list[dict[str, Any]]:
+    """Welch's t-test of final MSE for every pair of experiments, Holm-corrected."""
+    from scipy import stats
+
+    rows = []
+    for a, b in itertools.combinations(experiments, 2):
+        x, y = experiments[a].final(key), experiments[b].final(key)
+        if len(x) < 2 or len(y) < 2:
+            p, t = float("nan"), float("nan")
+        else:
+            result = stats.ttest_ind(x, y, equal_var=False)
+            t, p = float(result.statistic), float(result.pvalue)
+        rows.append({"a": a, "b": b, "mean_a": float(x.mean()), "mean_b": float(y.mean()),
+                     "difference": float(x.mean() - y.mean()), "t": t, "p": p})
+    valid = [i for i, row in enumerate(rows) if np.isfinite(row["p"])]
+    adjusted = holm([rows[i]["p"] for i in valid]) if valid else []
+    for i, row in enumerate(rows):
+        row["p_holm"] = float("nan")
+    for i, p_holm in zip(valid, adjusted):
+        rows[i]["p_holm"] = p_holm
+    return rows
+
+
+def _pair(tests: list[dict[str, Any]], a: str, b: str) -> dict[str, Any] | None:
+    """The test of a vs b, oriented so that ``difference`` = mean(a) − mean(b)."""
+    for row in tests:
+        if (row["a"], row["b"]) == (a, b):
+            return row
+        if (row["a"], row["b"]) == (b, a):
+            return {**row, "a": a, "b": b, "mean_a": row["mean_b"], "mean_b": row["mean_a"],
+                    "difference": -row["difference"], "t": -row["t"]}
+    return None
+
+
+def _verdict(right_direction: bool, significant: bool) -> str:
+    if right_direction and significant:
+        return "holds"
+    return "direction only (not significant)" if right_direction else "does not hold"
+
+
+def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """The paper's three claims about forward (and inverse) MSE, each with its numbers and verdict."""
+    claims = []
+    names = set(experiments)
+
+    def lower(a: str, b: str, key: str) -> dict[str, Any]:
+        row = _pair(tests[key], a, b)
+        better = row["difference"] < 0
+        return {"comparison": f"{a} < {b} ({key})", "mean_a": row["mean_a"], "mean_b": row["mean_b"],
+                "p_holm": row["p_holm"], "verdict": _verdict(better, row["p_holm"] < ALPHA)}
+
+    if {"exp3"} <= names and len(names) > 1:
+        parts = [lower(other, "exp3", key) for key, _ in MODELS for other in experiments if other != "exp3"]
+        finals = {name: float(e.final("forward_mse").mean()) for name, e in experiments.items()}
+        slowest = max(finals, key=finals.get)
+        rise = experiments["exp3"].final("forward_mse") - experiments["exp3"].initial("forward_mse")
+        claims.append({
+            "claim": "experiment 3 (fixed goals, fixed noise, no greedy) learns slowest; its forward MSE may even rise",
+            "details": parts,
+            "highest_final_forward": slowest,
+            "exp3_forward_final_minus_initial_mean": float(rise.mean()),
+            "exp3_runs_with_rising_forward_mse": int(np.sum(rise > 0)),
+            "verdict": _verdict(slowest == "exp3", all(p["verdict"] == "holds" for p in parts)),
+        })
+    if {"exp4"} <= names and len(names) > 1:
+        parts = [lower("exp4", other, key) for key, _ in MODELS for other in experiments if other != "exp4"]
+        best = {key: min(experiments, key=lambda n: experiments[n].final(key).mean()) for key, _ in MODELS}
+        claims.append({
+            "claim": "experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best",
+            "details": parts,
+            "lowest_final": best,
+            "verdict": _verdict(all(b == "exp4" for b in best.values()), all(p["verdict"] == "holds" for p in parts)),
+        })
+    if {"exp0", "exp4", "exp7"} <= names:
+        parts = [lower(a, "exp7", key) for key, _ in MODELS for a in ("exp0", "exp4")]
+        claims.append({
+            "claim": "experiments 0 and 4 beat experiment 7 (fixed goals, fixed noise, greedy)",
+            "details": parts,
+            "verdict": _verdict(all(p["verdict"] != "does not hold" for p in parts),
+                                all(p["verdict"] == "holds" for p in parts)),
+        })
+    return claims
+
+
+# --- figures ----------------------------------------------------------------------------------------
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: str, path: Path) -> Path:
+    plt = _pyplot()
+    figure, axis = plt.subplots(figsize=(9, 5))
+    colours = plt.get_cmap("tab10")
+    for i, (name, experiment) in enumerate(experiments.items()):
+        mean, half = mean_and_halfwidth(experiment.curves[key])
+        t = np.arange(mean.size)
+        axis.plot(t, mean, lw=1.0, color=colours(i % 10), label=f"{name} (n={len(experiment.seeds)})")
+        if np.all(np.isfinite(half)):
+            axis.fill_between(t, mean - half, mean + half, color=colours(i % 10), alpha=0.15, lw=0)
+    axis.set_xlabel("iteration")
+    axis.set_ylabel(f"{label} MSE on the test set")
+    axis.set_title(f"{label} model: mean over seeds, 95 % confidence band")
+    axis.grid(alpha=0.3)
+    axis.legend(fontsize=8, ncol=2)
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+def plot_experiment(experiment: Experiment, path: Path) -> Path:
+    plt = _pyplot()
+    figure, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    for axis, (key, label) in zip(axes, MODELS):
+        curves = experiment.curves[key]
+        t = np.arange(curves.shape[1])
+        for seed, curve in zip(experiment.seeds, curves):
+            axis.plot(t, curve, lw=0.5, alpha=0.6, label=f"seed {seed}")
+        mean, half = mean_and_halfwidth(curves)
+        axis.plot(t, mean, color="k", lw=1.2, label="mean")
+        if np.all(np.isfinite(half)):
+            axis.fill_between(t, mean - half, mean + half, color="k", alpha=0.12, lw=0)
+        axis.set_ylabel(f"{label} MSE")
+        axis.grid(alpha=0.3)
+    axes[0].legend(fontsize=7, ncol=3)
+    axes[0].set_title(f"{experiment.name}: every seed, mean and 95 % band")
+    axes[1].set_xlabel("iteration")
+    figure.tight_layout()
+    figure.savefig(path, dpi=110)
+    plt.close(figure)
+    return path
+
+
+# --- the report -------------------------------------------------------------------------------------
+
+def _fmt(value: float, digits: int = 4) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}g}"
+
+
+def build_report(grid_dir: str | Path) -> Path:
+    """Write GRID_DIR/report/{report.md, report.json, *.png}; returns the markdown path."""
+    grid_dir = Path(grid_dir)
+    experiments, left_out = load_grid(grid_dir)
+    out = grid_dir / "report"
+    out.mkdir(exist_ok=True)
+    figures = [plot_all_experiments(experiments, key, label, out / f"mse_{label}.png") for key, label in MODELS]
+    figures += [plot_experiment(e, out / f"{name}.png") for name, e in experiments.items()]
+    tests = {key: pairwise_tests(experiments, key) for key, _ in MODELS}
+    claims = judge_claims(experiments, tests)
+    tables = {}
+    for key, _ in MODELS:
+        rows = []
+        for name, experiment in experiments.items():
+            final_mean, final_half = mean_and_halfwidth(experiment.final(key))
+            initial_mean, _ = mean_and_halfwidth(experiment.initial(key))
+            rows.append({"experiment": name, "n": len(experiment.seeds), "initial": float(initial_mean),
+                         "final": float(final_mean), "ci95": float(final_half)})
+        tables[key] = sorted(rows, key=lambda row: row["final"])
+
+    lines = [f"# pemj grid report: {grid_dir.name}", "",
+             f"Runs: {sum(len(e.seeds) for e in experiments.values())} finished in {len(experiments)} experiments"
+             + (f"; left out: {', '.join(left_out)}" if left_out else "") + ".",
+             f"Final MSE = mean over the last {FINAL_WINDOW} iterations of a run; initial = first {INITIAL_WINDOW}.",
+             "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals.", ""]
+    lines += ["## The paper's claims", ""]
+    for claim in claims:
+        lines.append(f"- **{claim['claim']}**: {claim['verdict']}.")
+        if "highest_final_forward" in claim:
+            lines.append(f"  Highest final forward MSE: {claim['highest_final_forward']}; exp3 final − initial "
+                         f"forward MSE {_fmt(claim['exp3_forward_final_minus_initial_mean'])} "
+                         f"({claim['exp3_runs_with_rising_forward_mse']} of {len(experiments['exp3'].seeds)} runs rise).")
+        if "lowest_final" in claim:
+            lines.append(f"  Lowest final MSE: forward {claim['lowest_final']['forward_mse']}, "
+                         f"inverse {claim['lowest_final']['inverse_mse']}.")
+        for part in claim["details"]:
+            lines.append(f"  - {part['comparison']}: {_fmt(part['mean_a'])} vs {_fmt(part['mean_b'])}, "
+                         f"p(Holm) {_fmt(part['p_holm'], 3)}: {part['verdict']}")
+    if not claims:
+        lines.append("No claim can be judged: the grid lacks exp0/exp3/exp4/exp7.")
+    for key, label in MODELS:
+        lines += ["", f"## Final {label} MSE, ranked", "", "| rank | experiment | n | initial | final | 95 % CI |",
+                  "|---|---|---|---|---|---|"]
+        for rank, row in enumerate(tables[key], 1):
+            lines.append(f"| {rank} | {row['experiment']} | {row['n']} | {_fmt(row['initial'])} | "
+                         f"{_fmt(row['final'])} | ± {_fmt(row['ci95'], 2)} |")
+        lines += ["", f"![{label} MSE](mse_{label}.png)"]
+    for key, label in MODELS:
+        lines += ["", f"## Pairwise tests, final {label} MSE", "", "| a | b | mean a − mean b | t | p | p (Holm) |",
+                  "|---|---|---|---|---|---|"]
+        for row in tests[key]:
+            lines.append(f"| {row['a']} | {row['b']} | {_fmt(row['difference'])} | {_fmt(row['t'], 3)} | "
+                         f"{_fmt(row['p'], 3)} | {_fmt(row['p_holm'], 3)} |")
+    lines += ["", "## Per experiment", ""] + [f"![{name}]({name}.png)" for name in experiments]
+    markdown = out / "report.md"
+    markdown.write_text("\n".join(lines) + "\n")
+    (out / "report.json").write_text(json.dumps({"tables": tables, "tests": tests, "claims": claims,
+                                                 "left_out": left_out, "final_window": FINAL_WINDOW,
+                                                 "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
+    return markdown

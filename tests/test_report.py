@@ -1,0 +1,80 @@
+"""The report is built from run folders alone: statistics, claims and files."""
+
+import numpy as np
+import pytest
+
+from pemj.config import Config, config_to_dict
+from pemj.errors import PemjError
+from pemj.report import build_report, holm, load_grid, mean_and_halfwidth
+from pemj.runlog import RunLog
+
+ITERATIONS = 300
+
+
+def _fake_run(folder, seed, start, end, noise_rng):
+    """A finished run folder whose forward MSE goes linearly from start to end."""
+    config = config_to_dict(Config())
+    config["run"]["iterations"] = ITERATIONS
+    config["run"]["seed"] = seed
+    log = RunLog(folder)
+    log.create(config, {"seed": seed})
+    log.open_metrics(0)
+    forward = np.linspace(start, end, ITERATIONS) + noise_rng.normal(0, 0.01, ITERATIONS)
+    for t in range(ITERATIONS):
+        log.append_metrics({"iteration": t, "forward_mse": forward[t], "inverse_mse": forward[t] / 10, "goal": 0})
+    log.close()
+    log.update_info(status="finished", iterations_done=ITERATIONS)
+
+
+@pytest.fixture
+def grid(tmp_path):
+    rng = np.random.default_rng(0)
+    finals = {"exp0": 1.0, "exp3": 2.2, "exp4": 0.5, "exp7": 1.5}
+    for name, final in finals.items():
+        for seed in range(4):
+            _fake_run(tmp_path / name / f"seed{seed}", seed, 2.0, final + 0.02 * seed, rng)
+    return tmp_path
+
+
+def test_holm_matches_hand_computation():
+    assert holm([0.01, 0.04, 0.03]) == pytest.approx([0.03, 0.06, 0.06])
+
+
+def test_confidence_halfwidth_of_known_samples():
+    mean, half = mean_and_halfwidth(np.array([1.0, 2.0, 3.0]))
+    assert mean == pytest.approx(2.0)
+    assert half == pytest.approx(4.302653 * 1.0 / np.sqrt(3), rel=1e-5)
+
+
+def test_report_judges_claims_from_folders(grid):
+    markdown = build_report(grid)
+    text = markdown.read_text()
+    assert (grid / "report" / "mse_forward.png").stat().st_size > 10_000
+    assert (grid / "report" / "exp4.png").is_file()
+    assert "experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best**: holds" in text
+    assert "experiments 0 and 4 beat experiment 7" in text
+    assert "learns slowest; its forward MSE may even rise**: holds" in text
+    assert "| 1 | exp4 |" in text
+
+
+def test_report_says_when_a_claim_fails(tmp_path):
+    rng = np.random.default_rng(1)
+    for name, final in {"exp0": 1.0, "exp4": 1.8, "exp7": 1.4, "exp3": 0.3}.items():
+        for seed in range(3):
+            _fake_run(tmp_path / name / f"seed{seed}", seed, 2.0, final, rng)
+    text = build_report(tmp_path).read_text()
+    assert "learns best**: does not hold" in text
+    assert "may even rise**: does not hold" in text
+
+
+def test_unfinished_runs_are_left_out_and_named(grid):
+    log = RunLog(grid / "exp0" / "seed3")
+    log.update_info(status="running")
+    experiments, left_out = load_grid(grid)
+    assert len(experiments["exp0"].seeds) == 3
+    assert left_out and "exp0/seed3" in left_out[0]
+
+
+def test_empty_folder_is_a_one_line_error(tmp_path):
+    with pytest.raises(PemjError, match="no finished run"):
+        build_report(tmp_path)
