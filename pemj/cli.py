@@ -63,6 +63,19 @@ def _parser() -> argparse.ArgumentParser:
 
     plot = sub.add_parser("plot", help="(re)make the figures of a run folder")
     plot.add_argument("run_dir", metavar="RUN_DIR")
+    grid = sub.add_parser("grid", help="run experiments x seeds in parallel (locally or on Ray), resumable")
+    grid.add_argument("--configs", nargs="+", required=True, metavar="YAML", help="one config per experiment")
+    grid.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per experiment (default 5)")
+    grid.add_argument("--iterations", type=int, help="iterations per run (default: the configs')")
+    grid.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
+                      help="an override for every run")
+    grid.add_argument("--workers", type=int, help="parallel local runs (default: number of cores)")
+    grid.add_argument("--out", default="runs/grid", metavar="DIR", help="grid folder (default runs/grid)")
+    grid.add_argument("--backend", choices=("local", "ray"), default="local")
+    grid.add_argument("--address", help="Ray cluster address, e.g. ray://head:10001 (default: local Ray)")
+
+    report = sub.add_parser("report", help="figures, tables, tests and a markdown report of a grid")
+    report.add_argument("grid_dir", metavar="GRID_DIR")
     return parser
 
 
@@ -139,6 +152,55 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
     for path in plot_run(args.run_dir):
         print(path)
+    return 0
+
+
+@_command("grid")
+def _cmd_grid(args: argparse.Namespace) -> int:
+    from tqdm import tqdm
+
+    from pemj.grid import plan_grid, run_grid
+
+    specs = plan_grid(args.configs, args.seeds, args.iterations, args.sets)
+    total = len(specs) * _iterations_of(specs[0])
+    bar = tqdm(total=total, unit="it", dynamic_ncols=True, file=sys.stderr)
+    reached: dict[str, int] = {}
+    outcome = {"finished": 0, "failed": 0, "skipped": 0}
+
+    def on_event(kind: str, name: str, payload) -> None:
+        if kind == "progress":
+            reached[name] = payload
+        elif kind in ("finished", "skipped"):
+            reached[name] = _iterations_of(next(s for s in specs if s.name == name))
+            outcome[kind] += 1
+        elif kind == "failed":
+            outcome["failed"] += 1
+            tqdm.write(f"pemj: run {name} failed: {payload['error']}", file=sys.stderr)
+        bar.n = sum(reached.values())
+        bar.set_postfix(done=outcome["finished"] + outcome["skipped"], failed=outcome["failed"], refresh=False)
+        bar.refresh()
+
+    with bar:
+        data = run_grid(specs, args.out, args.workers, args.backend, args.address, on_event)
+    failed = {name: run for name, run in data["runs"].items() if run.get("status") != "finished"}
+    print(f"pemj: grid {args.out}: {len(specs) - len(failed)} of {len(specs)} runs finished "
+          f"(wall {data['wall_s']:.0f} s, sum of this session's run times {data['run_wall_s_sum']:.0f} s)")
+    for name, run in failed.items():
+        print(f"  failed: {name}: {run.get('error')}")
+    return 1 if failed else 0
+
+
+def _iterations_of(spec) -> int:
+    from pemj.config import build_config
+
+    return build_config(list(spec.config_files), list(spec.sets)).run.iterations
+
+
+@_command("report")
+def _cmd_report(args: argparse.Namespace) -> int:
+    from pemj.report import build_report
+
+    print(build_report(args.grid_dir))
     return 0
 
 
