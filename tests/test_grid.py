@@ -1,0 +1,105 @@
+"""The grid: local processes and Ray, resume, failures, and a report from the folders."""
+
+import json
+from pathlib import Path
+
+import pytest
+
+from pemj.grid import plan_grid, run_grid, run_state
+from pemj.errors import PemjError
+from pemj.report import build_report
+
+pytestmark = pytest.mark.gl
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "tiny.yaml")
+ITERATIONS = 12
+
+
+def _events():
+    seen = []
+    return seen, lambda kind, name, payload: seen.append((kind, name))
+
+
+def test_plan_validates_before_running(tmp_path):
+    with pytest.raises(PemjError, match="matched no file"):
+        plan_grid([], 2)
+    bad = tmp_path / "bad.yaml"
+    bad.write_text("run:\n  iteration: 3\n")
+    with pytest.raises(PemjError, match="unknown key 'run.iteration'"):
+        plan_grid([str(bad)], 2)
+    specs = plan_grid([TINY], 3, iterations=5)
+    assert [spec.folder for spec in specs] == ["tiny/seed0", "tiny/seed1", "tiny/seed2"]
+
+
+def test_local_grid_runs_resumes_and_reports(tmp_path, tiny_cache):
+    specs = plan_grid([TINY], 2, iterations=ITERATIONS)
+    seen, on_event = _events()
+    data = run_grid(specs, tmp_path, workers=2, on_event=on_event)
+    assert all(run["status"] == "finished" for run in data["runs"].values())
+    assert ("finished", "tiny/seed0") in seen and ("finished", "tiny/seed1") in seen
+    a = (tmp_path / "tiny/seed0/metrics.csv").read_bytes()
+    assert a != (tmp_path / "tiny/seed1/metrics.csv").read_bytes()
+
+    seen, on_event = _events()
+    run_grid(specs, tmp_path, workers=2, on_event=on_event)
+    assert seen == [("skipped", "tiny/seed0"), ("skipped", "tiny/seed1")]
+    assert (tmp_path / "tiny/seed0/metrics.csv").read_bytes() == a
+
+    report = build_report(tmp_path).read_text()
+    assert "| 1 | tiny | 2 |" in report
+
+
+def test_a_killed_run_restarts_from_its_checkpoint(tmp_path, tiny_cache):
+    from pemj.loop import start_run
+    from pemj.config import build_config
+
+    spec = plan_grid([TINY], 1, iterations=ITERATIONS)[0]
+    folder = tmp_path / spec.folder
+
+    def die(iteration, row):
+        if iteration == 7:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        start_run(build_config(list(spec.config_files), list(spec.sets)), folder, die)
+    assert run_state(folder) == "partial"
+    seen, on_event = _events()
+    run_grid([spec], tmp_path, workers=1, on_event=on_event)
+    assert run_state(folder) == "finished"
+    info = json.loads((folder / "run.json").read_text())
+    assert info["resumed"] == 1 and info["iterations_done"] == ITERATIONS
+    fresh = tmp_path / "fresh"
+    start_run(build_config(list(spec.config_files), list(spec.sets)), fresh)
+    assert (folder / "metrics.csv").read_bytes() == (fresh / "metrics.csv").read_bytes()
+
+
+def test_a_failing_run_is_reported_and_the_others_complete(tmp_path, tiny_cache):
+    failing = tmp_path / "crash.yaml"
+    text = Path(TINY).read_text().replace("run:\n", "run:\n  greedy_probability: 1.0\n", 1)
+    failing.write_text(text + "monitor:\n  authors_crash_on_first_random: true\n")
+    specs = plan_grid([TINY, str(failing)], 1, iterations=ITERATIONS)
+    seen, on_event = _events()
+    data = run_grid(specs, tmp_path, workers=2, on_event=on_event)
+    assert data["runs"]["tiny/seed0"]["status"] == "finished"
+    crash = data["runs"]["crash/seed0"]
+    assert crash["status"] == "failed" and "authors' code exits here" in crash["error"]
+    assert ("failed", "crash/seed0") in seen
+    assert json.loads((tmp_path / "grid.json").read_text())["runs"]["crash/seed0"]["status"] == "failed"
+
+
+def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
+    ray = pytest.importorskip("ray")
+    specs = plan_grid([TINY], 2, iterations=ITERATIONS)
+    run_grid(specs, tmp_path / "local", workers=2)
+    ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
+             runtime_env={"env_vars": {"PEMJ_CACHE": str(tmp_path / "ray-cache")}})
+    try:
+        data = run_grid(specs, tmp_path / "ray", backend="ray")
+    finally:
+        ray.shutdown()
+    assert all(run["status"] == "finished" for run in data["runs"].values())
+    for spec in specs:
+        local = (tmp_path / "local" / spec.folder / "metrics.csv").read_bytes()
+        assert (tmp_path / "ray" / spec.folder / "metrics.csv").read_bytes() == local
+        assert (tmp_path / "ray" / spec.folder / "checkpoint.pkl").is_file()
