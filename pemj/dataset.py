@@ -1,0 +1,405 @@
+"""The synthetic visuo-motor dataset: raster scan, fixed test set, file format, readers.
+
+**Scan.** The gantry drives under its actuators over the 5 mm grid 0..785 mm (158 × 158 =
+24,964 points, OC §1.1) in a serpentine raster (x fast, y slow; every move is one 5 mm step),
+settles at each point (``sim.settle_*`` tolerances) and takes one 64×64 grayscale frame there.
+Samples are stored in grid order, index = ix · n + iy with x = ix · step, y = iy · step (the
+authors' table ``[x/5][y/5]``, OC §1.3), so the order does not depend on the scan path.
+
+**Test set.** ``dataset.test_size`` (200) indices drawn uniformly from all N samples by
+``Seeds(dataset.test_seed).generator("test_set")``, distinct unless
+``dataset.test_with_replacement`` (the authors' draw, which allowed duplicates, OC §9); kept
+in draw order. As in the authors' code it may include points beyond the 750 mm motor range.
+
+**File.** One ``.npz`` (zip of arrays) holding ``frames``, ``positions_mm``, ``grid_mm``,
+``test_indices`` and ``manifest`` (a JSON string: scene hash, camera, GL backend, versions,
+grid, seed, time). It is written to a temporary file beside the target and renamed, so a
+killed write never leaves a half file under the real name.
+
+**Authors' layout.** A folder of ``x{XXX}_y{YYY}.jpeg`` files, coordinates in mm (OC §1.1);
+:func:`read_jpeg_folder` converts to gray with the BT.601 weights and resizes to 64×64 by
+bilinear interpolation with half-pixel centres and no antialiasing, which is what the authors'
+``cv2.cvtColor`` + ``cv2.resize`` did, without needing OpenCV.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import re
+import tempfile
+import time
+import zipfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable
+
+import imageio.v3 as iio
+import numpy as np
+
+from pemj.config import Config, DatasetConfig, SimConfig
+from pemj.errors import PemjError
+from pemj.seeding import Seeds
+
+FORMAT = "pemj-dataset"
+"""The ``manifest["format"]`` tag of a pemj dataset file."""
+FORMAT_VERSION = 1
+"""Bumped when the file layout changes."""
+FRAME_SIZE = 64
+"""Frame side, pixels (OC §1.1)."""
+ARRAYS = ("frames", "positions_mm", "grid_mm", "test_indices")
+"""The arrays of a dataset file besides the manifest."""
+JPEG_NAME = re.compile(r"^x(-?\d+(?:\.\d+)?)_y(-?\d+(?:\.\d+)?)\.jpe?g$", re.IGNORECASE)
+"""File names of the authors' layout: ``x{XXX}_y{YYY}.jpeg``, mm (OC §1.1)."""
+LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114])
+"""ITU-R BT.601 R, G, B weights (OpenCV's BGR2GRAY, OC §1.1)."""
+JPEG_QUALITY = 95
+"""Quality of the JPEGs :func:`write_jpeg_folder` writes."""
+
+Progress = Callable[[int, int], None]
+"""``progress(done, total)``, called as work proceeds; library code never prints."""
+
+
+@dataclass
+class Dataset:
+    """N visuo-motor samples and the fixed test set.
+
+    ``frames`` (N, 64, 64) uint8 grayscale; ``positions_mm`` (N, 2) float64 measured settled
+    positions, mm; ``grid_mm`` (N, 2) float64 commanded grid points, mm; ``test_indices``
+    (test_size,) int64 into the N samples; ``manifest`` describes where the data came from.
+    """
+
+    frames: np.ndarray
+    positions_mm: np.ndarray
+    grid_mm: np.ndarray
+    test_indices: np.ndarray
+    manifest: dict[str, Any] = field(default_factory=dict)
+
+    def __len__(self) -> int:
+        return len(self.frames)
+
+    def train_indices(self) -> np.ndarray:
+        """Indices of the samples not in the test set, (N − distinct test,) int64, ascending."""
+        return np.setdiff1d(np.arange(len(self.frames), dtype=np.int64), self.test_indices)
+
+    def positions(self, motor_range_mm: float) -> np.ndarray:
+        """Measured positions normalised by ``motor_range_mm`` (N, 2) float64 (OC §1.2; not clamped)."""
+        return self.positions_mm / motor_range_mm
+
+
+def grid_axis(dataset_config: DatasetConfig) -> np.ndarray:
+    """Grid coordinates of one axis, mm: 0, step, …, max (158 values by default)."""
+    count = int(round(dataset_config.grid_max_mm / dataset_config.grid_step_mm)) + 1
+    axis = np.arange(count) * dataset_config.grid_step_mm
+    if abs(axis[-1] - dataset_config.grid_max_mm) > 1e-9:
+        raise PemjError(f"dataset.grid_max_mm ({dataset_config.grid_max_mm}) must be a multiple of "
+                        f"dataset.grid_step_mm ({dataset_config.grid_step_mm})")
+    return axis
+
+
+def draw_test_indices(n: int, dataset_config: DatasetConfig) -> np.ndarray:
+    """The fixed test set: ``test_size`` indices in [0, n), (test_size,) int64 (see module doc)."""
+    size = dataset_config.test_size
+    if size > n and not dataset_config.test_with_replacement:
+        raise PemjError(f"dataset.test_size ({size}) exceeds the {n} samples; lower it or allow replacement")
+    rng = Seeds(dataset_config.test_seed).generator("test_set")
+    return rng.choice(n, size=size, replace=dataset_config.test_with_replacement).astype(np.int64)
+
+
+def _versions() -> dict[str, str]:
+    import mujoco
+
+    import pemj
+
+    return {"mujoco": mujoco.__version__, "numpy": np.__version__,
+            "pemj": getattr(pemj, "__version__", "unknown")}
+
+
+def scene_hash(sim_config: SimConfig) -> str:
+    """The hash of the scene folder (XML and textures) that ``sim_config.scene`` lives in."""
+    from pemj.assets import scene_path, tree_hash
+
+    return tree_hash(scene_path(sim_config.scene).parent)
+
+
+def scan(sim_config: SimConfig, dataset_config: DatasetConfig, progress: Progress | None = None) -> Dataset:
+    """Raster-scan the grid with the simulated gantry; one settled frame per point (module doc)."""
+    from pemj.sim import Gantry
+
+    axis = grid_axis(dataset_config)
+    n = len(axis)
+    start = time.perf_counter()
+    with Gantry(sim_config, render=True) as gantry:
+        reach = gantry.travel_mm
+        if axis[-1] > reach[:, 1].min() + 1e-9:
+            raise PemjError(f"dataset.grid_max_mm ({axis[-1]}) lies beyond the gantry's travel "
+                            f"({reach[:, 1].min()} mm) in {gantry.scene_file}")
+        frames = np.empty((n * n, FRAME_SIZE, FRAME_SIZE), np.uint8)
+        positions = np.empty((n * n, 2))
+        grid = np.empty((n * n, 2))
+        unsettled = 0
+        gantry.reset((axis[0], axis[0]))
+        for iy in range(n):
+            columns = range(n) if iy % 2 == 0 else range(n - 1, -1, -1)
+            for ix in columns:
+                index = ix * n + iy
+                target = (axis[ix], axis[iy])
+                unsettled += not gantry.drive_mm(target)
+                frames[index] = gantry.render()
+                positions[index] = gantry.position_mm
+                grid[index] = target
+            if progress is not None:
+                progress((iy + 1) * n, n * n)
+        warnings = gantry.warnings()
+        camera = gantry.camera
+        camera_height_mm = _camera_height_mm(gantry)
+        manifest = {
+            "format": FORMAT,
+            "format_version": FORMAT_VERSION,
+            "source": "scan",
+            "scene": str(sim_config.scene),
+            "scene_hash": scene_hash(sim_config),
+            "camera": {"name": camera.name, "size": camera.size, "fovy_deg": camera.fovy_deg,
+                       "height_mm": camera_height_mm},
+            "gl_backend": camera.backend,
+            "versions": _versions(),
+            "grid": {"step_mm": dataset_config.grid_step_mm, "max_mm": dataset_config.grid_max_mm,
+                     "points_per_axis": n, "order": "index = ix * points_per_axis + iy"},
+            "test": {"seed": dataset_config.test_seed, "size": dataset_config.test_size,
+                     "with_replacement": dataset_config.test_with_replacement},
+            "settle": {"position_mm": sim_config.settle_position_mm,
+                       "velocity_mm_s": sim_config.settle_velocity_mm_s, "unsettled_points": unsettled},
+            "mujoco_warnings": warnings,
+            "scan_wall_s": round(time.perf_counter() - start, 2),
+            "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
+        }
+    return Dataset(frames=frames, positions_mm=positions, grid_mm=grid,
+                   test_indices=draw_test_indices(n * n, dataset_config), manifest=manifest)
+
+
+def _camera_height_mm(gantry: Any) -> float:
+    """Height of the carriage camera above the desk plane z = 0, mm."""
+    import mujoco
+
+    mujoco.mj_kinematics(gantry.model, gantry.data)
+    return round(float(gantry.data.camera("down").xpos[2]) * 1000.0, 3)
+
+
+def save_dataset(dataset: Dataset, path: str | Path) -> Path:
+    """Write ``dataset`` to one compressed ``.npz`` at ``path`` atomically; return the path."""
+    path = Path(path).expanduser()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    handle, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
+    try:
+        with os.fdopen(handle, "wb") as stream:
+            np.savez_compressed(stream, frames=dataset.frames, positions_mm=dataset.positions_mm,
+                                grid_mm=dataset.grid_mm, test_indices=dataset.test_indices,
+                                manifest=np.array(json.dumps(dataset.manifest, sort_keys=True)))
+        os.replace(tmp, path)
+    except BaseException:
+        Path(tmp).unlink(missing_ok=True)
+        raise
+    return path
+
+
+def load_dataset(path: str | Path, expected_scene_hash: str | None = None) -> Dataset:
+    """Read a file written by :func:`save_dataset`; one-line :class:`PemjError` if it is unusable.
+
+    ``expected_scene_hash``: refuse a file made from another scene (``manifest["scene_hash"]``).
+    """
+    path = Path(path).expanduser()
+    fix = "regenerate it with `pemj dataset --force`"
+    if not path.is_file():
+        raise PemjError(f"dataset file {path} does not exist; create it with `pemj dataset --out {path}`")
+    try:
+        with np.load(path, allow_pickle=False) as archive:
+            names = set(archive.files)
+            if "manifest" not in names:
+                raise PemjError(f"dataset file {path} is not a pemj dataset (no manifest inside)")
+            missing = [name for name in ARRAYS if name not in names]
+            if missing:
+                raise PemjError(f"dataset file {path} is not a pemj dataset (missing {', '.join(missing)})")
+            manifest = json.loads(str(archive["manifest"]))
+            arrays = {name: archive[name] for name in ARRAYS}
+    except PemjError:
+        raise
+    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as error:
+        kind = "truncated" if _looks_truncated(path) else "corrupt"
+        raise PemjError(f"dataset file {path} is {kind} or unreadable ({type(error).__name__}); {fix}") from None
+    if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
+        raise PemjError(f"dataset file {path} is not a pemj dataset (its manifest has no format '{FORMAT}')")
+    if manifest.get("format_version") != FORMAT_VERSION:
+        raise PemjError(f"dataset file {path} has format version {manifest.get('format_version')}, "
+                        f"this pemj reads {FORMAT_VERSION}; {fix}")
+    _check_shapes(path, arrays)
+    if expected_scene_hash is not None and manifest.get("scene_hash") != expected_scene_hash:
+        raise PemjError(f"dataset file {path} was made from another scene (hash {manifest.get('scene_hash')}, "
+                        f"this scene {expected_scene_hash}); {fix}")
+    return Dataset(frames=arrays["frames"], positions_mm=arrays["positions_mm"].astype(np.float64),
+                   grid_mm=arrays["grid_mm"].astype(np.float64),
+                   test_indices=arrays["test_indices"].astype(np.int64), manifest=manifest)
+
+
+def _looks_truncated(path: Path) -> bool:
+    """A zip whose end-of-central-directory record is missing was most likely cut short."""
+    with path.open("rb") as stream:
+        stream.seek(0, os.SEEK_END)
+        size = stream.tell()
+        stream.seek(max(0, size - 65_557))
+        tail = stream.read()
+    return b"PK\x05\x06" not in tail
+
+
+def _check_shapes(path: Path, arrays: dict[str, np.ndarray]) -> None:
+    frames, positions, grid, test = (arrays[name] for name in ARRAYS)
+    n = len(frames)
+    problems = []
+    if frames.dtype != np.uint8 or frames.ndim != 3 or frames.shape[1:] != (FRAME_SIZE, FRAME_SIZE):
+        problems.append(f"frames are {frames.dtype} {frames.shape}, not uint8 (N, 64, 64)")
+    if positions.shape != (n, 2) or grid.shape != (n, 2):
+        problems.append(f"positions {positions.shape} / grid {grid.shape} do not match {n} frames")
+    if test.ndim != 1 or (test.size and (test.min() < 0 or test.max() >= n)):
+        problems.append("test indices are out of range")
+    if problems:
+        raise PemjError(f"dataset file {path} is corrupt: {'; '.join(problems)}")
+
+
+def write_jpeg_folder(dataset: Dataset, folder: str | Path) -> Path:
+    """Write every frame as ``folder/x{XXX}_y{YYY}.jpeg`` (grid mm, zero-padded to 3 digits)."""
+    folder = Path(folder).expanduser()
+    folder.mkdir(parents=True, exist_ok=True)
+    for frame, (x, y) in zip(dataset.frames, dataset.grid_mm):
+        iio.imwrite(folder / f"x{_mm_text(x)}_y{_mm_text(y)}.jpeg", frame, extension=".jpeg",
+                    quality=JPEG_QUALITY)
+    return folder
+
+
+def _mm_text(value: float) -> str:
+    """Grid mm as in the authors' names: an integer, zero-padded to 3 digits; else a decimal."""
+    return f"{int(round(value)):03d}" if abs(value - round(value)) < 1e-9 else f"{value:g}"
+
+
+def to_gray(image: np.ndarray) -> np.ndarray:
+    """(H, W), (H, W, 3) or (H, W, 4) uint8 → (H, W) float64 luma (BT.601; alpha ignored)."""
+    if image.ndim == 2:
+        return image.astype(np.float64)
+    if image.ndim == 3 and image.shape[2] in (3, 4):
+        return image[:, :, :3].astype(np.float64) @ LUMA_WEIGHTS
+    if image.ndim == 3 and image.shape[2] == 1:
+        return image[:, :, 0].astype(np.float64)
+    raise ValueError(f"not an image: shape {image.shape}")
+
+
+def resize_bilinear(image: np.ndarray, size: int = FRAME_SIZE) -> np.ndarray:
+    """(H, W) float → (size, size) float, bilinear with half-pixel centres, no antialiasing (cv2 INTER_LINEAR)."""
+
+    def weights(source: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        coordinate = np.clip((np.arange(size) + 0.5) * source / size - 0.5, 0.0, source - 1)
+        low = np.floor(coordinate).astype(int)
+        high = np.minimum(low + 1, source - 1)
+        return low, high, coordinate - low
+
+    r0, r1, fr = weights(image.shape[0])
+    c0, c1, fc = weights(image.shape[1])
+    rows = image[r0] * (1 - fr)[:, None] + image[r1] * fr[:, None]
+    return rows[:, c0] * (1 - fc)[None, :] + rows[:, c1] * fc[None, :]
+
+
+def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Dataset:
+    """Read the authors' layout: every ``x{XXX}_y{YYY}.jpeg`` in ``folder``, sorted by (x, y).
+
+    Each image is converted to gray and resized to 64×64 as the authors did (module doc);
+    positions and grid points are the coordinates in the names, mm. The test set is drawn as
+    for a scan, from the files found.
+    """
+    folder = Path(folder).expanduser()
+    if not folder.is_dir():
+        raise PemjError(f"JPEG folder {folder} does not exist; point dataset.authors_folder at the "
+                        "folder of x{XXX}_y{YYY}.jpeg files")
+    entries = []
+    for path in folder.iterdir():
+        match = JPEG_NAME.match(path.name)
+        if match:
+            entries.append((float(match.group(1)), float(match.group(2)), path))
+    if not entries:
+        raise PemjError(f"JPEG folder {folder} holds no x{{XXX}}_y{{YYY}}.jpeg files")
+    entries.sort(key=lambda entry: (entry[0], entry[1]))
+    frames = np.empty((len(entries), FRAME_SIZE, FRAME_SIZE), np.uint8)
+    for k, (_, _, path) in enumerate(entries):
+        try:
+            image = iio.imread(path)
+        except Exception as error:
+            raise PemjError(f"JPEG file {path} cannot be read ({type(error).__name__}); "
+                            "remove or replace it") from None
+        gray = to_gray(image)
+        if gray.shape != (FRAME_SIZE, FRAME_SIZE):
+            gray = resize_bilinear(gray)
+        frames[k] = np.clip(np.rint(gray), 0, 255).astype(np.uint8)
+    grid = np.array([(x, y) for x, y, _ in entries], dtype=np.float64)
+    manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "source": "jpeg-folder",
+                "folder": str(folder), "scene_hash": None, "versions": _versions(),
+                "test": {"seed": dataset_config.test_seed, "size": dataset_config.test_size,
+                         "with_replacement": dataset_config.test_with_replacement},
+                "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
+    return Dataset(frames=frames, positions_mm=grid.copy(), grid_mm=grid,
+                   test_indices=draw_test_indices(len(entries), dataset_config), manifest=manifest)
+
+
+def cache_dir() -> Path:
+    """``$PEMJ_CACHE``, else ``~/.cache/pemj``."""
+    return Path(os.environ.get("PEMJ_CACHE") or Path.home() / ".cache" / "pemj").expanduser()
+
+
+def cache_path(config: Config) -> Path:
+    """Where :func:`ensure_dataset` keeps the scan of this scene, grid and test set."""
+    d = config.dataset
+    replacement = "r" if d.test_with_replacement else ""
+    name = (f"dataset-{scene_hash(config.sim)}-grid{d.grid_step_mm:g}x{d.grid_max_mm:g}"
+            f"-test{d.test_size}s{d.test_seed}{replacement}.npz")
+    return cache_dir() / name
+
+
+def ensure_dataset(config: Config, progress: Progress | None = None) -> Dataset:
+    """The dataset a run uses: ``dataset.path`` if set, else ``dataset.authors_folder`` if set,
+    else the cached scan (:func:`cache_path`), scanned and written first when missing."""
+    if config.dataset.path:
+        return load_dataset(config.dataset.path)
+    if config.dataset.authors_folder:
+        return read_jpeg_folder(config.dataset.authors_folder, config.dataset)
+    path = cache_path(config)
+    expected = scene_hash(config.sim)
+    if path.is_file():
+        return load_dataset(path, expected_scene_hash=expected)
+    dataset = scan(config.sim, config.dataset, progress=progress)
+    save_dataset(dataset, path)
+    return dataset
+
+
+def contact_sheet(dataset: Dataset, path: str | Path, cells: int = 16, gap: int = 2) -> Path:
+    """A PNG of ``cells`` × ``cells`` frames laid out by position (x → right, y → up); returns the path.
+
+    Each cell shows the sample nearest to an evenly spaced point of the covered area;
+    ``gap`` white pixels separate the frames.
+    """
+    path = Path(path).expanduser()
+    low, high = dataset.grid_mm.min(axis=0), dataset.grid_mm.max(axis=0)
+    size = dataset.frames.shape[1]
+    sheet = np.full((cells * (size + gap) - gap, cells * (size + gap) - gap), 255, np.uint8)
+    targets = np.linspace(0.0, 1.0, cells)
+    for column, fx in enumerate(targets):
+        for row, fy in enumerate(targets[::-1]):
+            point = low + np.array([fx, fy]) * (high - low)
+            nearest = int(np.argmin(np.sum((dataset.grid_mm - point) ** 2, axis=1)))
+            top, left = row * (size + gap), column * (size + gap)
+            sheet[top:top + size, left:left + size] = dataset.frames[nearest]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, sheet)
+    return path
+
+
+def save_frame_png(frame: np.ndarray, path: str | Path, scale: int = 8) -> Path:
+    """One (H, W) uint8 frame as a PNG, enlarged ``scale`` times by pixel repetition (nearest)."""
+    path = Path(path).expanduser()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, np.kron(frame, np.ones((scale, scale), np.uint8)))
+    return path

@@ -1,0 +1,121 @@
+"""Choose the offscreen OpenGL backend once, at the process edge, before ``import mujoco``.
+
+MuJoCo's Python bindings read ``MUJOCO_GL`` when ``mujoco`` is first imported and PyOpenGL reads
+``PYOPENGL_PLATFORM`` when ``OpenGL`` is first imported; neither can change afterwards. So
+:func:`ensure_backend` runs before either import (``pemj.camera`` and ``pemj.sim`` call it at the
+top): it takes ``MUJOCO_GL`` if set, else tries EGL and then OSMesa, each in a short subprocess
+that creates a real MuJoCo GL context, sets both variables for this process (and its children),
+and records the backend that works. Only :mod:`pemj.camera` ever creates a context.
+
+Where no backend works, the physics still runs (``MUJOCO_GL=disable``), and anything that needs
+frames raises a one-line :class:`~pemj.errors.PemjError` that names the packages to install.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+from pemj.errors import PemjError
+
+CANDIDATES = ("egl", "osmesa")
+"""Backends tried, in order, when ``MUJOCO_GL`` is not set: EGL (Mesa or a GPU driver), then OSMesa."""
+VALID = ("egl", "osmesa", "glfw")
+"""Values of ``MUJOCO_GL`` pemj accepts (glfw needs a display)."""
+PACKAGES = "apt-get install libegl1 libgl1-mesa-dri (EGL) or libosmesa6 (OSMesa)"
+"""What to install on Debian/Ubuntu when no backend works."""
+PROBE_TIMEOUT_S = 60.0
+"""Seconds a probe subprocess may take (llvmpipe start-up is well under one)."""
+
+_PROBE = (
+    "import mujoco\n"
+    "context = mujoco.GLContext(16, 16)\n"
+    "context.make_current()\n"
+    "context.free()\n"
+)
+
+_state: dict[str, str | None] = {"backend": None, "error": None}
+
+
+def _environment(name: str) -> dict[str, str]:
+    """The environment variables that select backend ``name`` for mujoco and PyOpenGL."""
+    env = {"MUJOCO_GL": name}
+    if name in ("egl", "osmesa"):
+        env["PYOPENGL_PLATFORM"] = name
+    return env
+
+
+def probe(name: str) -> str | None:
+    """Try to create a MuJoCo GL context with backend ``name`` in a subprocess.
+
+    Returns None when it works, else the last line of the subprocess's error output.
+    """
+    env = {**os.environ, **_environment(name)}
+    if name == "glfw":
+        env.pop("PYOPENGL_PLATFORM", None)
+    try:
+        result = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                                text=True, timeout=PROBE_TIMEOUT_S)
+    except subprocess.TimeoutExpired:
+        return f"no answer in {PROBE_TIMEOUT_S:.0f} s"
+    if result.returncode == 0:
+        return None
+    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
+    return lines[-1] if lines else f"exit status {result.returncode}"
+
+
+def _choose() -> None:
+    """Fill ``_state`` once: the working backend, or the error message that explains why none works."""
+    requested = os.environ.get("MUJOCO_GL", "").strip().lower()
+    if "mujoco" in sys.modules:
+        if requested in VALID:
+            _state["backend"] = requested
+        else:
+            _state["error"] = ("mujoco was imported before pemj chose a GL backend; set MUJOCO_GL=egl "
+                               "or MUJOCO_GL=osmesa, or import pemj.camera before mujoco")
+        return
+    if requested:
+        if requested not in VALID:
+            raise PemjError(f"MUJOCO_GL={requested} is not supported; use one of {', '.join(VALID)}, "
+                            "or leave it unset to try EGL, then OSMesa")
+        failure = probe(requested)
+        if failure is None:
+            _state["backend"] = requested
+            os.environ.update(_environment(requested))
+        else:
+            _state["error"] = (f"MUJOCO_GL={requested} is set but no {requested} context can be created "
+                               f"({failure}); {PACKAGES}, or unset MUJOCO_GL")
+            os.environ["MUJOCO_GL"] = "disable"
+        return
+    failures = []
+    for name in CANDIDATES:
+        failure = probe(name)
+        if failure is None:
+            _state["backend"] = name
+            os.environ.update(_environment(name))
+            return
+        failures.append(f"{name}: {failure}")
+    _state["error"] = f"no offscreen GL backend works ({'; '.join(failures)}); {PACKAGES}"
+    os.environ["MUJOCO_GL"] = "disable"
+
+
+def ensure_backend(required: bool = True) -> str:
+    """Choose the GL backend (once per process) and return its name: ``egl``, ``osmesa`` or ``glfw``.
+
+    With ``required=False`` (what the module imports use) a missing backend returns ``""``
+    and leaves mujoco importable for physics only; with ``required=True`` it raises a one-line
+    :class:`PemjError` naming the packages to install.
+    """
+    if _state["backend"] is None and _state["error"] is None:
+        _choose()
+    if _state["backend"] is not None:
+        return _state["backend"]
+    if required:
+        raise PemjError(_state["error"])
+    return ""
+
+
+def backend() -> str | None:
+    """The backend recorded by :func:`ensure_backend`, or None if none has been chosen or none works."""
+    return _state["backend"]
