@@ -104,6 +104,8 @@ class ModelsConfig:
     """Activation of I's hidden layers: ``linear`` as in the authors' code (OC §2.3), ``relu`` or ``tanh``."""
     inverse_dropout: float = 0.1
     """Dropout after I's first two hidden layers (OC §2.3)."""
+    compiled_adadelta: bool = True
+    """Use the one-pass C Adadelta kernel (built once with the system C compiler); false or no compiler: torch ops."""
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,119 @@
+"""Forward model F (motor → code) and inverse model I (code → motor), as torch modules.
+
+Both are small dense networks initialised as Keras does by default (glorot-uniform kernels,
+zero biases; OC §2), from an explicit :class:`torch.Generator`, never from torch's global seed.
+
+* F (OC §2.2): motor (n, 2) in [0, 1] → Dense 32 ReLU → Dense 320 ReLU → Dense 32 sigmoid → code
+  (n, 32) in (0, 1).
+* I (OC §2.3): code (n, 32) → Dense 32 → Dropout 0.1 → Dense 320 → Dropout 0.1 → Dense 320 →
+  Dense 2 → motor (n, 2), unbounded. The hidden layers have no activation in the authors' code
+  (``linear``); ``relu`` and ``tanh`` are selectable through :class:`~pemj.config.ModelsConfig`.
+
+These modules are the single source of the parameters; :class:`pemj.training.OnlineLearner`
+trains them with a hand-written minibatch Adadelta step on views into one flat buffer.
+"""
+
+from __future__ import annotations
+
+import math
+
+import torch
+from torch import nn
+
+from pemj.config import ModelsConfig
+
+MOTOR_SIZE = 2
+"""Motor command dimensions: x and y of the gantry, normalised to [0, 1] (OC §1.2)."""
+
+ACTIVATIONS = ("linear", "relu", "tanh")
+"""Hidden activations the inverse model accepts (OC §2.3: the authors' code uses none)."""
+
+
+def glorot_uniform_(weight: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
+    """Keras ``glorot_uniform`` in place: U(−l, l) with l = sqrt(6 / (fan_in + fan_out)).
+
+    ``weight`` has torch's Linear layout (out, in); the limit is symmetric in the two fans.
+    """
+    fan_out, fan_in = weight.shape
+    limit = math.sqrt(6.0 / (fan_in + fan_out))
+    with torch.no_grad():
+        weight.uniform_(-limit, limit, generator=generator)
+    return weight
+
+
+def _dense(n_in: int, n_out: int, generator: torch.Generator) -> nn.Linear:
+    """A Keras-initialised dense layer: glorot-uniform weight, zero bias."""
+    layer = nn.Linear(n_in, n_out)
+    glorot_uniform_(layer.weight, generator)
+    with torch.no_grad():
+        layer.bias.zero_()
+    return layer
+
+
+def _activation(name: str) -> nn.Module:
+    """The module of hidden activation ``name`` (one of :data:`ACTIVATIONS`)."""
+    if name == "linear":
+        return nn.Identity()
+    if name == "relu":
+        return nn.ReLU()
+    if name == "tanh":
+        return nn.Tanh()
+    raise ValueError(f"unknown activation {name!r}; choose one of {', '.join(ACTIVATIONS)}")
+
+
+class ForwardModel(nn.Module):
+    """F: motor (n, 2) in [0, 1] → predicted code (n, code_size) in (0, 1).
+
+    Hidden ReLU layers of ``hidden`` widths (default 32, 320; OC §2.2), sigmoid output.
+    """
+
+    def __init__(self, generator: torch.Generator, code_size: int = 32,
+                 hidden: tuple[int, ...] = (32, 320)) -> None:
+        super().__init__()
+        widths = (MOTOR_SIZE, *hidden, code_size)
+        self.layers = nn.ModuleList(_dense(a, b, generator) for a, b in zip(widths[:-1], widths[1:]))
+        self.hidden_activation = "relu"
+
+    def forward(self, motor: torch.Tensor) -> torch.Tensor:
+        """(n, 2) float32 → (n, code_size) float32 in (0, 1)."""
+        x = motor
+        for layer in self.layers[:-1]:
+            x = torch.relu(layer(x))
+        return torch.sigmoid(self.layers[-1](x))
+
+
+class InverseModel(nn.Module):
+    """I: code (n, code_size) → motor command (n, 2), normalised units, linear output.
+
+    Hidden layers of ``hidden`` widths (default 32, 320, 320; OC §2.3), each followed by
+    ``activation``; dropout of rate ``dropout`` follows every hidden layer except the last.
+    """
+
+    def __init__(self, generator: torch.Generator, code_size: int = 32,
+                 hidden: tuple[int, ...] = (32, 320, 320), activation: str = "linear",
+                 dropout: float = 0.1) -> None:
+        super().__init__()
+        widths = (code_size, *hidden, MOTOR_SIZE)
+        self.layers = nn.ModuleList(_dense(a, b, generator) for a, b in zip(widths[:-1], widths[1:]))
+        self.act = _activation(activation)
+        self.hidden_activation = activation
+        self.dropout_rate = float(dropout)
+        self.dropouts = nn.ModuleList(nn.Dropout(dropout) for _ in hidden[:-1])
+
+    def forward(self, codes: torch.Tensor) -> torch.Tensor:
+        """(n, code_size) float32 → (n, 2) float32; dropout is active only in training mode."""
+        x = codes
+        for i, layer in enumerate(self.layers[:-1]):
+            x = self.act(layer(x))
+            if i < len(self.dropouts):
+                x = self.dropouts[i](x)
+        return self.layers[-1](x)
+
+
+def build_models(config: ModelsConfig, seed: int, code_size: int = 32) -> tuple[ForwardModel, InverseModel]:
+    """F and I initialised from one torch generator seeded with ``seed`` (F first, then I)."""
+    generator = torch.Generator().manual_seed(int(seed))
+    forward = ForwardModel(generator, code_size, tuple(config.forward_hidden))
+    inverse = InverseModel(generator, code_size, tuple(config.inverse_hidden), config.inverse_activation,
+                           config.inverse_dropout)
+    return forward, inverse

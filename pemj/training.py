@@ -1,0 +1,473 @@
+"""Online training of F and I: one epoch of minibatch Adadelta per iteration (OC §2.4).
+
+The authors call Keras ``fit(epochs=1, batch_size=16, shuffle=True)`` on F, then on I, every
+iteration, over the 16 newest samples stacked with the whole episodic memory (≤ 1,016 samples,
+≤ 64 minibatch steps per model). Done naively in torch that costs about 190 ms on a 2-core CPU;
+:class:`OnlineLearner` does the same maths in a few milliseconds:
+
+* all parameters of F and I are views into ONE flat float buffer, their gradients views into a
+  second one, so the Adadelta step is a handful of element-wise ops on one vector per minibatch
+  (F's and I's k-th steps share it: the update is element-wise, so this changes nothing);
+* forward and backward are written out by hand (no autograd) into preallocated buffers with
+  ``out=`` and in-place ops;
+* with the authors' linear inverse model, the last two dense layers of I (320→320→2, no dropout
+  between them) are contracted through their product ``W4 @ W3`` (2 × 320), which gives the same
+  gradients as the layer-by-layer chain rule at an eighth of the arithmetic;
+* each epoch's shuffles and dropout masks are drawn up front from one seeded torch generator.
+
+The maths is Keras-1 minibatch Adadelta on the Keras MSE loss (mean over output dimensions and
+over the minibatch): a ← ρa + (1−ρ)g², Δ = g·sqrt(d+ε)/sqrt(a+ε), d ← ρd + (1−ρ)Δ², p ← p − lr·Δ,
+the same form as ``torch.optim.Adadelta``; ``tests/test_training.py`` checks the parameters
+against an autograd + ``torch.optim.Adadelta`` reference fed the same batches and masks.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import copy
+import ctypes
+import functools
+import hashlib
+import os
+import platform
+import shutil
+import subprocess
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Callable, Iterator
+
+import numpy as np
+import torch
+
+from pemj.config import ModelsConfig
+from pemj.models import MOTOR_SIZE, build_models
+from pemj.seeding import Seeds
+
+UPDATE_THREADS = 1
+"""Torch threads during :meth:`OnlineLearner.update`: the tensors are too small for a second thread
+to pay (measured in ``pemj bench learning``; docs/learning.md)."""
+
+
+ADADELTA_C = r"""
+#include <math.h>
+void adadelta(float *restrict p, const float *restrict g, float *restrict a, float *restrict d,
+              long n, float rho, float eps, float lr) {
+    const float keep = 1.0f - rho;
+    for (long i = 0; i < n; ++i) {
+        float gi = g[i];
+        float ai = rho * a[i] + keep * (gi * gi);
+        float step = sqrtf((d[i] + eps) / (ai + eps)) * gi;
+        a[i] = ai;
+        d[i] = rho * d[i] + keep * (step * step);
+        p[i] -= lr * step;
+    }
+}
+"""
+"""One fused pass of Keras-1 Adadelta over float32 vectors (p, g, a, d of length n).
+
+The step is bound by its square root and division, not by memory: fused it costs ~60 µs for
+F+I's 135,906 parameters on one core, the same ten torch element-wise ops ~200-330 µs."""
+
+_CC_FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-ffp-contract=off", "-shared", "-fPIC")
+"""No fast-math and no FMA contraction: IEEE arithmetic, so the kernel is deterministic."""
+
+
+def cache_dir() -> Path:
+    """pemj's cache folder: ``$PEMJ_CACHE``, default ``~/.cache/pemj``."""
+    return Path(os.environ.get("PEMJ_CACHE", "~/.cache/pemj")).expanduser()
+
+
+def _cpu_signature() -> str:
+    """The CPU model and flags: a ``-march=native`` library is only valid on the same CPU kind."""
+    try:
+        lines = Path("/proc/cpuinfo").read_text().splitlines()
+    except OSError:
+        return platform.processor()
+    wanted = [line for line in lines if line.startswith(("model name", "flags"))][:2]
+    return platform.machine() + "\n".join(wanted)
+
+
+@functools.lru_cache(maxsize=None)
+def adadelta_kernel() -> Callable | None:
+    """The compiled Adadelta kernel (ctypes function), built once into the cache; None without a C compiler."""
+    compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
+    if compiler is None:
+        return None
+    key = hashlib.sha256((ADADELTA_C + " ".join(_CC_FLAGS) + _cpu_signature()).encode()).hexdigest()[:16]
+    target = cache_dir() / "kernels" / f"adadelta-{key}.so"
+    try:
+        if not target.is_file():
+            target.parent.mkdir(parents=True, exist_ok=True)
+            with tempfile.TemporaryDirectory(dir=target.parent) as tmp:
+                source = Path(tmp) / "adadelta.c"
+                source.write_text(ADADELTA_C)
+                built = Path(tmp) / target.name
+                subprocess.run([compiler, *_CC_FLAGS, str(source), "-o", str(built)], check=True,
+                               capture_output=True, timeout=120)
+                os.replace(built, target)
+        function = ctypes.CDLL(str(target)).adadelta
+    except (OSError, subprocess.SubprocessError):
+        return None
+    function.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long, ctypes.c_float, ctypes.c_float, ctypes.c_float]
+    function.restype = None
+    return function
+
+
+@contextlib.contextmanager
+def torch_threads(n: int) -> Iterator[None]:
+    """Run the block with ``n`` torch intra-op threads, restoring the previous count after."""
+    previous = torch.get_num_threads()
+    if previous != n:
+        torch.set_num_threads(n)
+    try:
+        yield
+    finally:
+        if previous != n:
+            torch.set_num_threads(previous)
+
+
+@dataclass
+class EpochDraws:
+    """The random draws of one online epoch over n samples.
+
+    ``forward_order`` and ``inverse_order``: (n,) int64 permutations (F's and I's shuffles).
+    ``masks``: one (n, width) float tensor per dropout layer of I, row j for the j-th sample in
+    I's shuffled order; entries are 0 (dropped) or 1/(1 − rate) (kept, inverted dropout).
+    """
+
+    forward_order: torch.Tensor
+    inverse_order: torch.Tensor
+    masks: list[torch.Tensor]
+
+
+class OnlineLearner:
+    """F (motor → code) and I (code → motor) with their Adadelta state and training randomness.
+
+    ``seed`` seeds two named torch streams: ``models.init`` (glorot-uniform weights) and
+    ``models.train`` (shuffles and dropout masks). Arrays in and out are numpy; motor values are
+    normalised commands (nominally [0, 1]), codes are CAE codes in (0, 1).
+    """
+
+    def __init__(self, config: ModelsConfig, seed: int, code_size: int = 32,
+                 dtype: torch.dtype = torch.float32) -> None:
+        self.config = config
+        self.code_size = int(code_size)
+        self.dtype = dtype
+        seeds = Seeds(seed)
+        forward, inverse = build_models(config, seeds.torch_seed("models.init"), code_size)
+        self.forward = forward.to(dtype).eval()
+        self.inverse = inverse.to(dtype).eval()
+        self.rng = seeds.generator("models.train")
+        self._flatten()
+        self._fuse_tail = config.inverse_activation == "linear" and len(self._inv_w) >= 2
+        use_kernel = config.compiled_adadelta and dtype == torch.float32
+        self._kernel = adadelta_kernel() if use_kernel else None
+        self._ptrs = [t.data_ptr() for t in (self.flat, self.grad, self.acc_grad, self.acc_delta)]
+        self._batch_buffers: dict[tuple[str, int, int], torch.Tensor] = {}
+        self._transposes: dict[int, torch.Tensor] = {}
+
+    # ----------------------------------------------------------------------------------- layout
+
+    def _flatten(self) -> None:
+        """Make every parameter of F and I a view into ``self.flat``; gradients into ``self.grad``."""
+        params = list(self.forward.parameters()) + list(self.inverse.parameters())
+        sizes = [p.numel() for p in params]
+        self.flat = torch.cat([p.detach().reshape(-1) for p in params]).to(self.dtype)
+        self.grad = torch.zeros_like(self.flat)
+        self.acc_grad = torch.zeros_like(self.flat)
+        self.acc_delta = torch.zeros_like(self.flat)
+        self._tmp1 = torch.zeros_like(self.flat)
+        self._tmp2 = torch.zeros_like(self.flat)
+        grads = []
+        offset = 0
+        for p, n in zip(params, sizes):
+            p.requires_grad_(False)
+            p.data = self.flat[offset:offset + n].view(p.shape)
+            grads.append(self.grad[offset:offset + n].view(p.shape))
+            offset += n
+        self.n_forward_params = sum(p.numel() for p in self.forward.parameters())
+        n_fw = len(list(self.forward.parameters()))
+        fw_grads, inv_grads = grads[:n_fw], grads[n_fw:]
+        self._fw_w = [layer.weight for layer in self.forward.layers]
+        self._fw_b = [layer.bias for layer in self.forward.layers]
+        self._fw_gw, self._fw_gb = fw_grads[0::2], fw_grads[1::2]
+        self._inv_w = [layer.weight for layer in self.inverse.layers]
+        self._inv_b = [layer.bias for layer in self.inverse.layers]
+        self._inv_gw, self._inv_gb = inv_grads[0::2], inv_grads[1::2]
+        self._fw_wt = [w.t() for w in self._fw_w]
+        self._inv_wt = [w.t() for w in self._inv_w]
+
+    def _buffer(self, name: str, rows: int, cols: int) -> torch.Tensor:
+        """A preallocated (rows, cols) work buffer, reused across steps and updates (no slicing:
+        a torch slice costs ~2 µs, which matters at ~60 buffer uses per minibatch step)."""
+        key = (name, rows, cols)
+        buf = self._batch_buffers.get(key)
+        if buf is None:
+            buf = torch.empty(rows, cols, dtype=self.dtype)
+            self._batch_buffers[key] = buf
+            self._transposes[id(buf)] = buf.t()
+        return buf
+
+    def _t(self, buffer: torch.Tensor) -> torch.Tensor:
+        """The cached transposed view of a work buffer (``.t()`` itself costs ~1.7 µs)."""
+        return self._transposes[id(buffer)]
+
+    # ----------------------------------------------------------------------------------- draws
+
+    def draw_epoch(self, n: int) -> EpochDraws:
+        """Draw the shuffles and dropout masks of one epoch over ``n`` samples (advances the RNG)."""
+        rng = self.rng
+        forward_order = torch.from_numpy(rng.permutation(n))
+        inverse_order = torch.from_numpy(rng.permutation(n))
+        rate = self.inverse.dropout_rate
+        widths = [self._inv_w[i].shape[0] for i in range(len(self.inverse.dropouts))]
+        masks = []
+        for width in widths:
+            keep = rng.random((n, width), dtype=np.float32) >= rate
+            masks.append(torch.from_numpy(keep).to(self.dtype).mul_(1.0 / (1.0 - rate)))
+        return EpochDraws(forward_order, inverse_order, masks)
+
+    # ----------------------------------------------------------------------------------- update
+
+    def update(self, motor: np.ndarray, codes: np.ndarray) -> dict[str, float]:
+        """One epoch of minibatch Adadelta for F (motor → codes) and I (codes → motor).
+
+        ``motor``: (n, 2) normalised commands; ``codes``: (n, code_size) in (0, 1); n ≥ 1.
+        Batches of ``config.batch_size`` (the last one smaller), shuffled per model.
+        Returns ``{"forward_loss", "inverse_loss", "batches"}``: the Keras epoch losses (per-element
+        MSE, sample-weighted mean over the epoch's batches, before each step's update).
+        """
+        motor_t, codes_t = self._as_pair(motor, codes)
+        n = motor_t.shape[0]
+        if n == 0:
+            return {"forward_loss": float("nan"), "inverse_loss": float("nan"), "batches": 0}
+        draws = self.draw_epoch(n)
+        return self.update_with(motor_t, codes_t, draws)
+
+    def update_with(self, motor: torch.Tensor, codes: torch.Tensor, draws: EpochDraws) -> dict[str, float]:
+        """:meth:`update` with given draws (tensors of this learner's dtype)."""
+        n = motor.shape[0]
+        bs = self.config.batch_size
+        fw_x = motor.index_select(0, draws.forward_order).split(bs)
+        fw_t = codes.index_select(0, draws.forward_order).split(bs)
+        inv_x = codes.index_select(0, draws.inverse_order).split(bs)
+        inv_t = motor.index_select(0, draws.inverse_order).split(bs)
+        masks = list(zip(*(m.split(bs) for m in draws.masks))) or [[]] * len(fw_x)
+        batches = len(fw_x)
+        fw_diff = torch.empty(n, self.code_size, dtype=self.dtype)
+        inv_diff = torch.empty(n, MOTOR_SIZE, dtype=self.dtype)
+        fw_diffs, inv_diffs = fw_diff.split(bs), inv_diff.split(bs)
+        with torch_threads(UPDATE_THREADS):
+            for k in range(batches):
+                self._forward_step(fw_x[k], fw_t[k], fw_diffs[k])
+                self._inverse_step(inv_x[k], inv_t[k], masks[k], inv_diffs[k])
+                self._adadelta()
+        return {"forward_loss": float(fw_diff.square().mean()), "inverse_loss": float(inv_diff.square().mean()),
+                "batches": batches}
+
+    def _forward_step(self, x: torch.Tensor, t: torch.Tensor, diff: torch.Tensor) -> None:
+        """Gradients of F's minibatch MSE into ``self.grad``; prediction − target into ``diff``."""
+        rows = x.shape[0]
+        ws, wts, bs, gws, gbs = self._fw_w, self._fw_wt, self._fw_b, self._fw_gw, self._fw_gb
+        hidden = []
+        h = x
+        for i in range(len(ws) - 1):
+            out = self._buffer(f"f_h{i}", rows, ws[i].shape[0])
+            torch.addmm(bs[i], h, wts[i], out=out)
+            out.clamp_min_(0.0)
+            hidden.append(out)
+            h = out
+        y = self._buffer("f_y", rows, ws[-1].shape[0])
+        torch.addmm(bs[-1], h, wts[-1], out=y)
+        y.sigmoid_()
+        torch.sub(y, t, out=diff)
+        # dL/dz = 2 (y − t) / (rows · dims) · y (1 − y)
+        delta = self._buffer("f_d_out", rows, y.shape[1])
+        torch.ops.aten.sigmoid_backward.grad_input(diff, y, grad_input=delta)
+        delta.mul_(2.0 / (rows * y.shape[1]))
+        inputs = [x, *hidden]
+        for i in range(len(ws) - 1, -1, -1):
+            torch.mm(self._t(delta), inputs[i], out=gws[i])
+            torch.sum(delta, 0, out=gbs[i])
+            if i == 0:
+                break
+            back = self._buffer(f"f_d{i - 1}", rows, ws[i].shape[1])
+            torch.mm(delta, ws[i], out=back)
+            # ReLU': the activation is positive exactly where the pre-activation was
+            torch.ops.aten.threshold_backward.grad_input(back, inputs[i], 0.0, grad_input=back)
+            delta = back
+
+    def _inverse_step(self, x: torch.Tensor, t: torch.Tensor, masks: list[torch.Tensor],
+                      diff: torch.Tensor) -> None:
+        """Gradients of I's minibatch MSE into ``self.grad``; prediction − target into ``diff``."""
+        rows = x.shape[0]
+        ws, wts, bs, gws, gbs = self._inv_w, self._inv_wt, self._inv_b, self._inv_gw, self._inv_gb
+        act = self.inverse.hidden_activation
+        n_layers = len(ws)
+        last_dense = n_layers - 2 if self._fuse_tail else n_layers - 1
+        pre, post = [], []  # pre-activation outputs and the (activated, dropped) inputs of each layer
+        h = x
+        for i in range(last_dense):
+            z = self._buffer(f"i_z{i}", rows, ws[i].shape[0])
+            torch.addmm(bs[i], h, wts[i], out=z)
+            a = self._activate(z, act, f"i_a{i}")
+            pre.append(z)
+            if i < len(masks):
+                dropped = self._buffer(f"i_drop{i}", rows, ws[i].shape[0])
+                torch.mul(a, masks[i], out=dropped)
+                a = dropped
+            post.append(a)
+            h = a
+        y = self._buffer("i_y", rows, MOTOR_SIZE)
+        if self._fuse_tail:
+            # Linear tail: y = (h W3ᵀ + b3) W4ᵀ + b4 = h (W4 W3)ᵀ + (W4 b3 + b4)
+            w3, w4, b3, b4 = ws[-2], ws[-1], bs[-2], bs[-1]
+            tail_w = self._buffer("i_tail_w", MOTOR_SIZE, w3.shape[1])
+            torch.mm(w4, w3, out=tail_w)
+            tail_b = self._buffer("i_tail_b", 1, MOTOR_SIZE)[0]
+            torch.addmv(b4, w4, b3, out=tail_b)
+            torch.addmm(tail_b, h, self._t(tail_w), out=y)
+        else:
+            torch.addmm(bs[-1], h, wts[-1], out=y)
+        torch.sub(y, t, out=diff)
+        delta = self._buffer("i_d_out", rows, MOTOR_SIZE)
+        torch.mul(diff, 2.0 / (rows * MOTOR_SIZE), out=delta)
+        if self._fuse_tail:
+            w3, w4, b3 = ws[-2], ws[-1], bs[-2]
+            # z3 = h W3ᵀ + b3; gW4 = δᵀ z3 = (δᵀ h) W3ᵀ + (Σδ) b3ᵀ; gb4 = Σδ
+            dth = self._buffer("i_dth", MOTOR_SIZE, h.shape[1])
+            torch.mm(self._t(delta), h, out=dth)
+            torch.sum(delta, 0, out=gbs[-1])
+            torch.mm(dth, wts[-2], out=gws[-1])
+            gws[-1].addr_(gbs[-1], b3)
+            # δ3 = δ W4; gW3 = δ3ᵀ h = W4ᵀ (δᵀ h); gb3 = W4ᵀ Σδ; δ into h = δ3 W3 = δ (W4 W3)
+            torch.mm(wts[-1], dth, out=gws[-2])
+            torch.mv(wts[-1], gbs[-1], out=gbs[-2])
+            back = self._buffer(f"i_back{last_dense - 1}", rows, h.shape[1])
+            torch.mm(delta, self._buffer("i_tail_w", MOTOR_SIZE, w3.shape[1]), out=back)
+        else:
+            back = None
+        inputs = [x, *post]
+        top = last_dense if self._fuse_tail else n_layers - 1
+        if not self._fuse_tail:
+            torch.mm(self._t(delta), inputs[top], out=gws[top])
+            torch.sum(delta, 0, out=gbs[top])
+            back = self._buffer(f"i_back{top - 1}", rows, ws[top].shape[1])
+            torch.mm(delta, ws[top], out=back)
+        for i in range(top - 1, -1, -1):
+            # back = dL/d(post[i]); undo dropout, then the activation, to get dL/d(pre[i])
+            if i < len(masks):
+                back.mul_(masks[i])
+            self._activation_backward(back, pre[i], post[i], act, f"i_ab{i}")
+            torch.mm(self._t(back), inputs[i], out=gws[i])
+            torch.sum(back, 0, out=gbs[i])
+            if i == 0:
+                break
+            nxt = self._buffer(f"i_back{i - 1}", rows, ws[i].shape[1])
+            torch.mm(back, ws[i], out=nxt)
+            back = nxt
+
+    def _activate(self, z: torch.Tensor, act: str, name: str) -> torch.Tensor:
+        """The hidden activation of ``z``: z itself (linear) or a new buffer."""
+        if act == "linear":
+            return z
+        out = self._buffer(name, z.shape[0], z.shape[1])
+        if act == "relu":
+            torch.clamp_min(z, 0.0, out=out)
+        else:
+            torch.tanh(z, out=out)
+        return out
+
+    def _activation_backward(self, grad: torch.Tensor, z: torch.Tensor, post: torch.Tensor, act: str,
+                             name: str) -> None:
+        """In place: grad ← grad · act'(z); ``post`` is unused (tanh' is recomputed from z)."""
+        if act == "linear":
+            return
+        work = self._buffer(name, z.shape[0], z.shape[1])
+        if act == "relu":
+            torch.gt(z, 0.0, out=work)
+            grad.mul_(work)
+        else:
+            torch.tanh(z, out=work)
+            work.mul_(work).neg_().add_(1.0)
+            grad.mul_(work)
+
+    def _adadelta(self) -> None:
+        """Keras-1 Adadelta on the flat buffer: a, Δ, d, p as in the module docstring.
+
+        Δ = g·sqrt((d+ε)/(a+ε)) (one square root instead of two: equal up to rounding). Uses the
+        compiled kernel when one is available (one pass, ~60 µs for F+I), else 10 torch ops (~200-330 µs).
+        """
+        rho, eps, lr = self.config.rho, self.config.epsilon, self.config.learning_rate
+        if self._kernel is not None:
+            self._kernel(self._ptrs[0], self._ptrs[1], self._ptrs[2], self._ptrs[3], self.flat.numel(),
+                         rho, eps, lr)
+            return
+        g, a, d = self.grad, self.acc_grad, self.acc_delta
+        a.mul_(rho).addcmul_(g, g, value=1.0 - rho)
+        step = torch.add(d, eps, out=self._tmp1)
+        step.div_(torch.add(a, eps, out=self._tmp2)).sqrt_().mul_(g)
+        d.mul_(rho).addcmul_(step, step, value=1.0 - rho)
+        self.flat.add_(step, alpha=-lr)
+
+    # ----------------------------------------------------------------------------------- use
+
+    def _as_pair(self, motor: np.ndarray, codes: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
+        """Validate and convert (n, 2) motor and (n, code_size) codes to contiguous tensors."""
+        motor = np.asarray(motor)
+        codes = np.asarray(codes)
+        if motor.ndim != 2 or motor.shape[1] != MOTOR_SIZE:
+            raise ValueError(f"motor must have shape (n, {MOTOR_SIZE}), not {motor.shape}")
+        if codes.ndim != 2 or codes.shape[1] != self.code_size:
+            raise ValueError(f"codes must have shape (n, {self.code_size}), not {codes.shape}")
+        if motor.shape[0] != codes.shape[0]:
+            raise ValueError(f"motor and codes differ in length: {motor.shape[0]} vs {codes.shape[0]}")
+        return self._tensor(motor), self._tensor(codes)
+
+    def _tensor(self, array: np.ndarray) -> torch.Tensor:
+        return torch.as_tensor(np.ascontiguousarray(array), dtype=self.dtype)
+
+    def predict_forward(self, motor: np.ndarray) -> np.ndarray:
+        """F: (n, 2) normalised motor → (n, code_size) float32 predicted codes in (0, 1)."""
+        with torch.no_grad():
+            return self.forward(self._tensor(np.atleast_2d(motor))).to(torch.float32).numpy()
+
+    def predict_inverse(self, codes: np.ndarray) -> np.ndarray:
+        """I: (n, code_size) codes → (n, 2) float32 normalised motor commands (dropout off)."""
+        with torch.no_grad():
+            return self.inverse(self._tensor(np.atleast_2d(codes))).to(torch.float32).numpy()
+
+    def evaluate(self, motor_test: np.ndarray, codes_test: np.ndarray) -> tuple[float, float]:
+        """(forward MSE, inverse MSE) on a test set, as the authors define them (OC §9).
+
+        Squared error summed over output dimensions (32 for F, 2 for I), averaged over the n
+        test samples: forward = (1/n) Σᵢ ‖F(mᵢ) − sᵢ‖², inverse = (1/n) Σᵢ ‖I(sᵢ) − mᵢ‖².
+        """
+        motor_t, codes_t = self._as_pair(motor_test, codes_test)
+        with torch.no_grad():
+            fw = (self.forward(motor_t) - codes_t).square_().sum() / motor_t.shape[0]
+            inv = (self.inverse(codes_t) - motor_t).square_().sum() / motor_t.shape[0]
+        return float(fw), float(inv)
+
+    # ----------------------------------------------------------------------------------- state
+
+    def state(self) -> dict:
+        """Parameters, Adadelta accumulators and RNG state (tensors, copies) for bit-identical resume."""
+        return {"params": self.flat.clone(), "acc_grad": self.acc_grad.clone(),
+                "acc_delta": self.acc_delta.clone(), "rng": copy.deepcopy(self.rng.bit_generator.state),
+                "layout": self._layout()}
+
+    def restore(self, state: dict) -> None:
+        """Load a :meth:`state` dict taken from a learner of the same configuration."""
+        if state.get("layout") != self._layout():
+            raise ValueError(f"learner state has layout {state.get('layout')}, expected {self._layout()}")
+        self.flat.copy_(state["params"])
+        self.acc_grad.copy_(state["acc_grad"])
+        self.acc_delta.copy_(state["acc_delta"])
+        self.rng.bit_generator.state = copy.deepcopy(state["rng"])
+
+    def _layout(self) -> list:
+        """Parameter shapes and the inverse activation: what makes two states compatible."""
+        shapes = [list(p.shape) for p in (*self.forward.parameters(), *self.inverse.parameters())]
+        return [shapes, self.config.inverse_activation, str(self.dtype)]
