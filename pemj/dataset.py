@@ -122,14 +122,18 @@ def scene_hash(sim_config: SimConfig) -> str:
     return tree_hash(scene_path(sim_config.scene).parent)
 
 
-def scan(sim_config: SimConfig, dataset_config: DatasetConfig, progress: Progress | None = None) -> Dataset:
-    """Raster-scan the grid with the simulated gantry; one settled frame per point (module doc)."""
+def scan(sim_config: SimConfig, dataset_config: DatasetConfig, progress: Progress | None = None,
+         fake_camera: bool = False) -> Dataset:
+    """Raster-scan the grid with the simulated gantry; one settled frame per point (module doc).
+
+    ``fake_camera``: frames from :class:`pemj.camera.FakeCamera` (no GL; for tests of other modules).
+    """
     from pemj.sim import Gantry
 
     axis = grid_axis(dataset_config)
     n = len(axis)
     start = time.perf_counter()
-    with Gantry(sim_config, render=True) as gantry:
+    with Gantry(sim_config, render=not fake_camera, fake_camera=fake_camera) as gantry:
         reach = gantry.travel_mm
         if axis[-1] > reach[:, 1].min() + 1e-9:
             raise PemjError(f"dataset.grid_max_mm ({axis[-1]}) lies beyond the gantry's travel "

@@ -1,0 +1,74 @@
+"""Shared fixtures: the ``gl`` marker's skip, small configs and small datasets others can reuse.
+
+The GL backend is chosen here, at collection time and before any test module imports mujoco,
+exactly as the CLI does at the process edge. Tests marked ``@pytest.mark.gl`` skip cleanly
+(with the reason) where no backend works; everything else runs on the fake camera.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+
+from pemj import gl
+from pemj.config import Config, DatasetConfig, SimConfig
+
+gl.ensure_backend(required=False)
+
+SMALL_GRID_MAX_MM = 60.0
+"""Small test grid: 0..60 mm at 5 mm = 13 × 13 = 169 points (the full scan has 24,964)."""
+SMALL_TEST_SIZE = 20
+"""Test-set size of the small datasets."""
+
+
+def pytest_runtest_setup(item: pytest.Item) -> None:
+    if item.get_closest_marker("gl") is not None and not gl.backend():
+        try:
+            gl.ensure_backend()
+        except Exception as error:  # the PemjError that names the packages to install
+            pytest.skip(f"no offscreen GL backend: {error}")
+
+
+@pytest.fixture
+def sim_config() -> SimConfig:
+    """The default simulator settings."""
+    return SimConfig()
+
+
+@pytest.fixture(scope="session")
+def small_dataset_config() -> DatasetConfig:
+    """A 13 × 13 grid over 0..60 mm with a 20-sample test set."""
+    return DatasetConfig(grid_max_mm=SMALL_GRID_MAX_MM, test_size=SMALL_TEST_SIZE)
+
+
+@pytest.fixture(scope="session")
+def small_config(small_dataset_config: DatasetConfig) -> Config:
+    """A full :class:`Config` whose dataset is the small grid (not validated: 60 mm < motor range)."""
+    return dataclasses.replace(Config(), dataset=small_dataset_config)
+
+
+@pytest.fixture(scope="session")
+def small_dataset(small_dataset_config: DatasetConfig):
+    """A real scan of the small grid (needs GL: skips without a backend). Do not modify it."""
+    from pemj.dataset import scan
+
+    if not gl.backend():
+        pytest.skip("no offscreen GL backend for the scan")
+    return scan(SimConfig(), small_dataset_config)
+
+
+@pytest.fixture(scope="session")
+def fake_dataset(small_dataset_config: DatasetConfig):
+    """The small grid scanned with the fake camera (no GL needed). Do not modify it."""
+    from pemj.dataset import scan
+
+    return scan(SimConfig(), small_dataset_config, fake_camera=True)
+
+
+@pytest.fixture
+def pemj_cache(tmp_path, monkeypatch):
+    """A private ``$PEMJ_CACHE`` folder for the test."""
+    folder = tmp_path / "cache"
+    monkeypatch.setenv("PEMJ_CACHE", str(folder))
+    return folder

@@ -1,0 +1,76 @@
+"""GL backend choice: recorded once, validated, and a one-line error naming packages when none works."""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+
+import pytest
+
+from pemj import gl
+
+
+def _run(code: str, **env: str | None) -> subprocess.CompletedProcess:
+    """Run ``code`` in a fresh interpreter (the backend choice is once per process)."""
+    environment = dict(os.environ)
+    for key, value in env.items():
+        if value is None:
+            environment.pop(key, None)
+        else:
+            environment[key] = value
+    return subprocess.run([sys.executable, "-c", code], env=environment, capture_output=True, text=True,
+                          timeout=120)
+
+
+@pytest.mark.gl
+def test_backend_is_recorded_and_exported():
+    name = gl.ensure_backend()
+    assert name in gl.VALID
+    assert gl.backend() == name
+    assert os.environ["MUJOCO_GL"] == name
+    if name in ("egl", "osmesa"):
+        assert os.environ["PYOPENGL_PLATFORM"] == name
+
+
+def test_unsupported_value_is_a_one_line_error():
+    result = _run("from pemj import gl\n"
+                  "from pemj.errors import PemjError\n"
+                  "try:\n    gl.ensure_backend()\nexcept PemjError as e:\n    print('ERR', e)\n",
+                  MUJOCO_GL="vulkan")
+    assert result.returncode == 0, result.stderr
+    line = result.stdout.strip()
+    assert line.startswith("ERR MUJOCO_GL=vulkan is not supported") and "\n" not in line
+
+
+NO_BACKEND = (
+    "import os\n"
+    "from pemj import gl\n"
+    "from pemj.errors import PemjError\n"
+    "gl.probe = lambda name: 'simulated failure'\n"
+    "print('OPTIONAL', repr(gl.ensure_backend(required=False)), os.environ['MUJOCO_GL'], gl.backend())\n"
+    "try:\n    gl.ensure_backend()\nexcept PemjError as e:\n    print('ERR', e)\n"
+    "from pemj.config import SimConfig\n"
+    "from pemj.sim import Gantry\n"
+    "g = Gantry(SimConfig(), render=False)\n"
+    "print('PHYSICS', g.move([0.1, 0.1]).settled)\n"
+    "try:\n    Gantry(SimConfig())\nexcept PemjError as e:\n    print('CAMERA', e)\n"
+)
+
+
+def test_no_backend_names_the_packages_and_keeps_physics():
+    result = _run(NO_BACKEND, MUJOCO_GL=None, PYOPENGL_PLATFORM=None)
+    assert result.returncode == 0, result.stderr
+    lines = dict(line.split(" ", 1) for line in result.stdout.strip().splitlines())
+    assert lines["OPTIONAL"] == "'' disable None"
+    for key in ("ERR", "CAMERA"):
+        assert "libosmesa6" in lines[key] and "libegl1" in lines[key]
+        assert "egl: simulated failure" in lines[key] and "osmesa: simulated failure" in lines[key]
+    assert lines["PHYSICS"] == "True"
+
+
+def test_broken_requested_backend_is_reported():
+    code = NO_BACKEND.split("from pemj.config")[0]
+    result = _run(code, MUJOCO_GL="osmesa")
+    assert result.returncode == 0, result.stderr
+    assert "MUJOCO_GL=osmesa is set but no osmesa context can be created (simulated failure)" in result.stdout
