@@ -30,6 +30,7 @@ import re
 import tempfile
 import time
 import zipfile
+import zlib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -227,7 +228,7 @@ def load_dataset(path: str | Path, expected_scene_hash: str | None = None) -> Da
             arrays = {name: archive[name] for name in ARRAYS}
     except PemjError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, KeyError, json.JSONDecodeError) as error:
+    except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as error:
         kind = "truncated" if _looks_truncated(path) else "corrupt"
         raise PemjError(f"dataset file {path} is {kind} or unreadable ({type(error).__name__}); {fix}") from None
     if not isinstance(manifest, dict) or manifest.get("format") != FORMAT:
@@ -273,8 +274,8 @@ def write_jpeg_folder(dataset: Dataset, folder: str | Path) -> Path:
     folder = Path(folder).expanduser()
     folder.mkdir(parents=True, exist_ok=True)
     for frame, (x, y) in zip(dataset.frames, dataset.grid_mm):
-        iio.imwrite(folder / f"x{_mm_text(x)}_y{_mm_text(y)}.jpeg", frame, extension=".jpeg",
-                    quality=JPEG_QUALITY)
+        iio.imwrite(folder / f"x{_mm_text(x)}_y{_mm_text(y)}.jpeg", frame, plugin="pillow",
+                    extension=".jpeg", quality=JPEG_QUALITY)
     return folder
 
 
@@ -331,7 +332,7 @@ def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Datas
     frames = np.empty((len(entries), FRAME_SIZE, FRAME_SIZE), np.uint8)
     for k, (_, _, path) in enumerate(entries):
         try:
-            image = iio.imread(path)
+            image = iio.imread(path, plugin="pillow")
         except Exception as error:
             raise PemjError(f"JPEG file {path} cannot be read ({type(error).__name__}); "
                             "remove or replace it") from None

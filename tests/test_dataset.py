@@ -1,0 +1,178 @@
+"""Dataset: scan layout, fixed test set, file round trip and its errors, the authors' JPEG layout,
+the cache, the contact sheet."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+
+import imageio.v3 as iio
+import numpy as np
+import pytest
+
+from pemj import dataset as ds
+from pemj.config import DatasetConfig, SimConfig
+from pemj.errors import PemjError
+
+
+def test_scan_layout_and_settled_positions(fake_dataset, small_dataset_config):
+    n = 13
+    assert len(fake_dataset) == n * n
+    assert fake_dataset.frames.shape == (n * n, 64, 64) and fake_dataset.frames.dtype == np.uint8
+    ix, iy = 4, 9
+    assert np.array_equal(fake_dataset.grid_mm[ix * n + iy], [20.0, 45.0])
+    tol = SimConfig().settle_position_mm
+    assert np.all(np.abs(fake_dataset.positions_mm - fake_dataset.grid_mm) < tol)
+    assert not np.array_equal(fake_dataset.positions_mm, fake_dataset.grid_mm), "measured, not commanded"
+    assert fake_dataset.manifest["settle"]["unsettled_points"] == 0
+    assert fake_dataset.manifest["mujoco_warnings"] == {}
+    assert np.allclose(fake_dataset.positions(750.0), fake_dataset.positions_mm / 750.0)
+
+
+@pytest.mark.gl
+def test_real_scan_frames_distinct_and_manifest(small_dataset):
+    frames = small_dataset.frames.reshape(len(small_dataset), -1)
+    assert len(np.unique(frames, axis=0)) == len(small_dataset), "distinct positions, distinct frames"
+    manifest = small_dataset.manifest
+    assert manifest["camera"] == {"name": "down", "size": 64, "fovy_deg": 40.0, "height_mm": 300.0}
+    assert manifest["gl_backend"] in ("egl", "osmesa", "glfw")
+    assert manifest["scene_hash"] == ds.scene_hash(SimConfig())
+    assert set(manifest["versions"]) == {"mujoco", "numpy", "pemj"}
+    assert manifest["grid"]["points_per_axis"] == 13
+
+
+def test_test_set_is_seeded_distinct_and_in_range(fake_dataset, small_dataset_config):
+    test = fake_dataset.test_indices
+    assert test.shape == (20,) and test.dtype == np.int64
+    assert len(np.unique(test)) == 20 and test.min() >= 0 and test.max() < len(fake_dataset)
+    assert np.array_equal(test, ds.draw_test_indices(len(fake_dataset), small_dataset_config))
+    other = ds.draw_test_indices(len(fake_dataset), dataclasses.replace(small_dataset_config, test_seed=11))
+    assert not np.array_equal(test, other)
+    train = fake_dataset.train_indices()
+    assert len(train) == len(fake_dataset) - 20 and not np.intersect1d(train, test).size
+    big = dataclasses.replace(small_dataset_config, test_size=500)
+    with pytest.raises(PemjError, match="test_size"):
+        ds.draw_test_indices(169, big)
+    assert len(ds.draw_test_indices(169, dataclasses.replace(big, test_with_replacement=True))) == 500
+
+
+def test_file_round_trip_is_exact_and_atomic(fake_dataset, tmp_path):
+    path = ds.save_dataset(fake_dataset, tmp_path / "sub" / "d.npz")
+    assert [p.name for p in path.parent.iterdir()] == ["d.npz"], "no temporary file left behind"
+    loaded = ds.load_dataset(path, expected_scene_hash=fake_dataset.manifest["scene_hash"])
+    for name in ds.ARRAYS:
+        assert np.array_equal(getattr(loaded, name), getattr(fake_dataset, name))
+        assert getattr(loaded, name).dtype == getattr(fake_dataset, name).dtype
+    assert loaded.manifest == json.loads(json.dumps(fake_dataset.manifest))
+
+
+def test_missing_truncated_corrupt_and_foreign_files(fake_dataset, tmp_path):
+    good = ds.save_dataset(fake_dataset, tmp_path / "good.npz")
+    with pytest.raises(PemjError, match=r"none\.npz does not exist"):
+        ds.load_dataset(tmp_path / "none.npz")
+    truncated = tmp_path / "truncated.npz"
+    truncated.write_bytes(good.read_bytes()[: good.stat().st_size // 2])
+    with pytest.raises(PemjError, match=r"truncated\.npz is truncated"):
+        ds.load_dataset(truncated)
+    corrupt = tmp_path / "corrupt.npz"
+    data = bytearray(good.read_bytes())
+    data[2000:2400] = bytes(400)
+    corrupt.write_bytes(bytes(data))
+    with pytest.raises(PemjError, match=r"corrupt\.npz is corrupt"):
+        ds.load_dataset(corrupt)
+    foreign = tmp_path / "foreign.npz"
+    np.savez(foreign, frames=np.zeros((2, 64, 64), np.uint8))
+    with pytest.raises(PemjError, match=r"foreign\.npz is not a pemj dataset"):
+        ds.load_dataset(foreign)
+    text = tmp_path / "text.npz"
+    text.write_text("hello")
+    with pytest.raises(PemjError, match=r"text\.npz is (truncated|corrupt)"):
+        ds.load_dataset(text)
+    with pytest.raises(PemjError, match="made from another scene"):
+        ds.load_dataset(good, expected_scene_hash="0123456789abcdef")
+    shaped = dataclasses.replace(fake_dataset, positions_mm=fake_dataset.positions_mm[:5])
+    with pytest.raises(PemjError, match="is corrupt: positions"):
+        ds.load_dataset(ds.save_dataset(shaped, tmp_path / "shaped.npz"))
+
+
+def test_jpeg_folder_round_trip(fake_dataset, small_dataset_config, tmp_path):
+    folder = ds.write_jpeg_folder(fake_dataset, tmp_path / "jpeg")
+    names = sorted(p.name for p in folder.iterdir())
+    assert len(names) == len(fake_dataset) and "x020_y045.jpeg" in names
+    back = ds.read_jpeg_folder(folder, small_dataset_config)
+    assert np.array_equal(back.grid_mm, fake_dataset.grid_mm), "sorted by (x, y) = grid order"
+    assert np.array_equal(back.positions_mm, back.grid_mm)
+    error = np.abs(back.frames.astype(int) - fake_dataset.frames)
+    assert error.mean() < 2.0 and error.max() < 40
+    assert back.manifest["source"] == "jpeg-folder"
+    assert np.array_equal(back.test_indices, fake_dataset.test_indices)
+
+
+def test_authors_jpegs_are_grayed_and_resized_like_opencv(tmp_path, small_dataset_config):
+    rgb = np.zeros((128, 128, 3), np.uint8)
+    rgb[..., 0], rgb[..., 1], rgb[..., 2] = 200, 100, 50
+    iio.imwrite(tmp_path / "x5_y790.jpeg", rgb, plugin="pillow", extension=".jpeg", quality=100)
+    (tmp_path / "notes.txt").write_text("ignored")
+    one = ds.read_jpeg_folder(tmp_path, dataclasses.replace(small_dataset_config, test_size=1))
+    assert one.frames.shape == (1, 64, 64) and np.array_equal(one.grid_mm, [[5.0, 790.0]])
+    assert abs(int(np.median(one.frames)) - round(0.299 * 200 + 0.587 * 100 + 0.114 * 50)) <= 2
+    image = np.arange(128 * 128, dtype=float).reshape(128, 128)
+    halves = image.reshape(64, 2, 64, 2).mean(axis=(1, 3))
+    assert np.allclose(ds.resize_bilinear(image), halves), "2x down = 2x2 means (half-pixel centres)"
+
+
+def test_jpeg_folder_errors(tmp_path, small_dataset_config):
+    with pytest.raises(PemjError, match="does not exist"):
+        ds.read_jpeg_folder(tmp_path / "nope", small_dataset_config)
+    with pytest.raises(PemjError, match="holds no"):
+        ds.read_jpeg_folder(tmp_path, small_dataset_config)
+    (tmp_path / "x000_y000.jpeg").write_bytes(b"not a jpeg")
+    with pytest.raises(PemjError, match="cannot be read"):
+        ds.read_jpeg_folder(tmp_path, small_dataset_config)
+
+
+def test_grid_must_fit_the_step_and_the_travel():
+    with pytest.raises(PemjError, match="multiple"):
+        ds.grid_axis(DatasetConfig(grid_max_mm=62.0))
+    with pytest.raises(PemjError, match="beyond the gantry's travel"):
+        ds.scan(SimConfig(), DatasetConfig(grid_max_mm=800.0), fake_camera=True)
+
+
+def test_ensure_dataset_uses_path_folder_then_cache(small_config, fake_dataset, pemj_cache, tmp_path,
+                                                     monkeypatch):
+    calls = []
+
+    def fake_scan(sim_config, dataset_config, progress=None):
+        calls.append(1)
+        if progress is not None:
+            progress(1, 1)
+        return fake_dataset
+
+    monkeypatch.setattr(ds, "scan", fake_scan)
+    first = ds.ensure_dataset(small_config)
+    path = ds.cache_path(small_config)
+    assert path.parent == pemj_cache and path.is_file() and len(calls) == 1
+    assert ds.scene_hash(small_config.sim) in path.name and "grid5x60" in path.name
+    second = ds.ensure_dataset(small_config)
+    assert len(calls) == 1 and np.array_equal(second.frames, first.frames), "loaded from the cache"
+    explicit = dataclasses.replace(small_config, dataset=dataclasses.replace(small_config.dataset,
+                                                                             path=str(tmp_path / "x.npz")))
+    with pytest.raises(PemjError, match="x.npz does not exist"):
+        ds.ensure_dataset(explicit)
+    ds.save_dataset(fake_dataset, tmp_path / "x.npz")
+    assert len(ds.ensure_dataset(explicit)) == len(fake_dataset)
+    folder = ds.write_jpeg_folder(fake_dataset, tmp_path / "authors")
+    authors = dataclasses.replace(small_config, dataset=dataclasses.replace(small_config.dataset,
+                                                                            authors_folder=str(folder)))
+    assert ds.ensure_dataset(authors).manifest["source"] == "jpeg-folder"
+    assert len(calls) == 1
+
+
+def test_contact_sheet_and_frame_png(fake_dataset, tmp_path):
+    sheet = iio.imread(ds.contact_sheet(fake_dataset, tmp_path / "sheet.png", cells=4, gap=2))
+    assert sheet.shape == (4 * 66 - 2, 4 * 66 - 2)
+    n = 13
+    top_left = fake_dataset.frames[0 * n + (n - 1)]
+    assert np.array_equal(sheet[:64, :64], top_left), "top left = min x, max y"
+    frame = iio.imread(ds.save_frame_png(fake_dataset.frames[0], tmp_path / "f.png", scale=8))
+    assert frame.shape == (512, 512) and np.array_equal(frame[::8, ::8], fake_dataset.frames[0])
