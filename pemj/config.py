@@ -80,6 +80,8 @@ class CAEConfig:
     """CAE weights file; empty: the cache, trained when missing."""
     precision: str = "float32"
     """Encoder arithmetic on the hot path: ``float32``, ``channels_last`` or ``bfloat16``."""
+    seed: int = 0
+    """Seed of the CAE's initial weights and epoch shuffles (one CAE serves every run, so not the run seed)."""
 
 
 @dataclass(frozen=True)

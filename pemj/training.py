@@ -73,11 +73,6 @@ _CC_FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-err
 """No fast-math and no FMA contraction: IEEE arithmetic, so the kernel is deterministic."""
 
 
-def cache_dir() -> Path:
-    """pemj's cache folder: ``$PEMJ_CACHE``, default ``~/.cache/pemj``."""
-    return Path(os.environ.get("PEMJ_CACHE", "~/.cache/pemj")).expanduser()
-
-
 def _cpu_signature() -> str:
     """The CPU model and flags: a ``-march=native`` library is only valid on the same CPU kind."""
     try:
@@ -95,6 +90,8 @@ def adadelta_kernel() -> Callable | None:
     if compiler is None:
         return None
     key = hashlib.sha256((ADADELTA_C + " ".join(_CC_FLAGS) + _cpu_signature()).encode()).hexdigest()[:16]
+    from pemj.cache import cache_dir
+
     target = cache_dir() / "kernels" / f"adadelta-{key}.so"
     try:
         if not target.is_file():
