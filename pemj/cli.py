@@ -47,12 +47,16 @@ def _parser() -> argparse.ArgumentParser:
                          help="also write the frames in the authors' x{XXX}_y{YYY}.jpeg layout")
     dataset.add_argument("--contact-sheet", metavar="PNG", help="where to write the contact sheet")
     dataset.add_argument("--force", action="store_true", help="rescan even if the file exists")
+    dataset.add_argument("--frame", metavar="PNG",
+                         help="also write the centre frame enlarged 8x (nearest) to look at")
 
     bench = sub.add_parser("bench", help="benchmarks: rendering, physics, scan, learning, loop")
     _add_config_arguments(bench)
     bench.add_argument("part", nargs="?", default="world", choices=("world", "learning", "loop"),
                        help="which benchmark (default: world)")
     bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported")
+    bench.add_argument("--quick", action="store_true",
+                       help="world: scan a 31x31 corner and extrapolate instead of the full scan")
     run = sub.add_parser("run", help="run one experiment (or resume one with --resume RUN_DIR)")
     _add_config_arguments(run)
     run.add_argument("--seed", type=int, help="run seed (run.seed)")
@@ -202,6 +206,55 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
     print(build_report(args.grid_dir))
     return 0
+
+
+@_command("dataset")
+def _cmd_dataset(args: argparse.Namespace) -> int:
+    from pemj.gl import ensure_backend
+
+    backend = ensure_backend()
+    import numpy as np
+    from tqdm import tqdm
+
+    from pemj import dataset as ds
+    from pemj.config import build_config
+
+    config = build_config(args.config, args.sets)
+    out = Path(args.out or config.dataset.path or ds.cache_path(config)).expanduser()
+    if out.exists() and not args.force:
+        data = ds.load_dataset(out, expected_scene_hash=ds.scene_hash(config.sim))
+        print(f"pemj: {out} exists and matches the scene; kept it (--force rescans)")
+    else:
+        total = len(ds.grid_axis(config.dataset)) ** 2
+        with tqdm(total=total, unit="pt", dynamic_ncols=True, file=sys.stderr, desc=f"scan ({backend})") as bar:
+            data = ds.scan(config.sim, config.dataset, progress=lambda done, _: bar.update(done - bar.n))
+        ds.save_dataset(data, out)
+        print(f"pemj: wrote {out} ({len(data):,} frames, test set of {len(data.test_indices)}, "
+              f"scan {data.manifest['scan_wall_s']:.1f} s, {out.stat().st_size / 1e6:.1f} MB)")
+    sheet = Path(args.contact_sheet) if args.contact_sheet else out.with_name(out.stem + "-contact.png")
+    print(f"pemj: wrote {ds.contact_sheet(data, sheet)} (contact sheet)")
+    if args.frame:
+        centre = int(np.argmin(np.sum((data.grid_mm - data.grid_mm.mean(axis=0)) ** 2, axis=1)))
+        x, y = data.grid_mm[centre]
+        print(f"pemj: wrote {ds.save_frame_png(data.frames[centre], args.frame)} "
+              f"(frame at x={x:g} mm, y={y:g} mm, 8x)")
+    if args.jpeg_folder:
+        print(f"pemj: wrote {ds.write_jpeg_folder(data, args.jpeg_folder)} ({len(data):,} JPEG files)")
+    return 0
+
+
+@_command("bench")
+def _cmd_bench(args: argparse.Namespace) -> int:
+    import importlib
+
+    name = f"pemj.bench_{args.part}"
+    try:
+        module = importlib.import_module(name)
+    except ModuleNotFoundError as error:
+        if error.name != name:
+            raise
+        raise PemjError(f"benchmark '{args.part}' is not part of this pemj yet ({name} is missing)") from None
+    return module.main(args)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
