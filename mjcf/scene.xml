@@ -138,5 +138,14 @@
     <body name="eraser" pos="0.28 0.55 0" euler="0 0 40">
       <geom name="eraser_block" type="box" pos="0 0 0.006" size="0.025 0.012 0.006" material="white"/>
     </body>
+
+    <body name="coaster" pos="0.52 0.57 0">
+      <geom name="coaster_disc" type="cylinder" pos="0 0 0.002" size="0.045 0.002" material="light"/>
+      <geom name="coaster_ring" type="cylinder" pos="0 0 0.0042" size="0.03 0.0002" material="mid"/>
+    </body>
+
+    <body name="battery" pos="0.25 0.42 0" euler="0 0 75">
+      <geom name="battery_cell" type="capsule" fromto="-0.022 0 0.007 0.022 0 0.007" size="0.007" material="dark"/>
+    </body>
   </worldbody>
 </mujoco>

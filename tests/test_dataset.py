@@ -176,3 +176,44 @@ def test_contact_sheet_and_frame_png(fake_dataset, tmp_path):
     assert np.array_equal(sheet[:64, :64], top_left), "top left = min x, max y"
     frame = iio.imread(ds.save_frame_png(fake_dataset.frames[0], tmp_path / "f.png", scale=8))
     assert frame.shape == (512, 512) and np.array_equal(frame[::8, ::8], fake_dataset.frames[0])
+
+
+SMALL_CLI = ["--set", "dataset.grid_max_mm=60", "--set", "sim.motor_range_mm=60", "--set", "dataset.test_size=10"]
+"""A 13 × 13 scan through the CLI (the motor range may not exceed the scanned area)."""
+
+
+@pytest.mark.gl
+def test_cli_dataset_writes_file_sheet_frame_and_jpegs(tmp_path, capsys):
+    from pemj.cli import main
+
+    out = tmp_path / "d.npz"
+    args = ["dataset", *SMALL_CLI, "--out", str(out), "--frame", str(tmp_path / "f.png"),
+            "--jpeg-folder", str(tmp_path / "jpeg")]
+    assert main(args) == 0
+    printed = capsys.readouterr().out
+    assert f"wrote {out} (169 frames" in printed and "d-contact.png" in printed
+    assert len(ds.load_dataset(out)) == 169 and len(list((tmp_path / "jpeg").iterdir())) == 169
+    assert iio.imread(tmp_path / "f.png").shape == (512, 512)
+    assert main(["dataset", *SMALL_CLI, "--out", str(out)]) == 0
+    assert "kept it" in capsys.readouterr().out
+    out.write_bytes(b"garbage")
+    assert main(["dataset", *SMALL_CLI, "--out", str(out)]) == 2
+    error = capsys.readouterr().err.strip()
+    assert error.startswith("pemj: error: dataset file") and "--force" in error and "\n" not in error
+
+
+def test_cli_bench_part_that_is_missing_is_a_clean_error(capsys, monkeypatch):
+    import importlib
+
+    from pemj.cli import main
+
+    real = importlib.import_module
+
+    def missing(name, *rest):
+        if name == "pemj.bench_learning":
+            raise ModuleNotFoundError(f"No module named '{name}'", name=name)
+        return real(name, *rest)
+
+    monkeypatch.setattr(importlib, "import_module", missing)
+    assert main(["bench", "learning"]) == 2
+    assert "benchmark 'learning' is not part of this pemj yet" in capsys.readouterr().err
