@@ -274,7 +274,7 @@ def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarra
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
-            loss_sum += float(loss) * len(x)
+            loss_sum += float(loss.detach()) * len(x)
             done += 1
             if progress is not None:
                 progress(done, total)
@@ -393,7 +393,7 @@ def train_and_save(config: Config, dataset: Any, path: Path, progress: Progress 
                 "learning_rate": config.cae.learning_rate, "n_train": int(len(train)),
                 "train_loss": history["train_loss"], "val_loss": history["val_loss"],
                 "seconds": history["seconds"], "wall_seconds_last_call": time.perf_counter() - began,
-                "torch": torch.__version__, "torch_threads": torch.get_num_threads()}
+                "torch": str(torch.__version__), "torch_threads": torch.get_num_threads()}
     save_cae(model, path, metadata)
     checkpoint.unlink(missing_ok=True)
     return model, history, metadata

@@ -1,0 +1,146 @@
+"""The fast online learner: same parameters as autograd + torch.optim.Adadelta, fits, resumes, evaluates."""
+
+import copy
+
+import numpy as np
+import pytest
+import torch
+
+from pemj.config import ModelsConfig
+from pemj.training import OnlineLearner, adadelta_kernel
+
+
+class Reference:
+    """Plain autograd + torch.optim.Adadelta copies of a learner's F and I (persistent optimizer state)."""
+
+    def __init__(self, learner: OnlineLearner):
+        self.forward = copy.deepcopy(learner.forward)
+        self.inverse = copy.deepcopy(learner.inverse)
+        cfg = learner.config
+        for module in (self.forward, self.inverse):
+            for p in module.parameters():
+                p.data = p.data.clone()
+                p.requires_grad_(True)
+        self.opt_f = torch.optim.Adadelta(self.forward.parameters(), lr=cfg.learning_rate, rho=cfg.rho,
+                                          eps=cfg.epsilon)
+        self.opt_i = torch.optim.Adadelta(self.inverse.parameters(), lr=cfg.learning_rate, rho=cfg.rho,
+                                          eps=cfg.epsilon)
+        self.batch = cfg.batch_size
+
+    def epoch(self, motor, codes, draws):
+        fx, ft = motor[draws.forward_order], codes[draws.forward_order]
+        ix, it = codes[draws.inverse_order], motor[draws.inverse_order]
+        for s in range(0, len(motor), self.batch):
+            e = s + self.batch
+            self.opt_f.zero_grad()
+            torch.nn.functional.mse_loss(self.forward(fx[s:e]), ft[s:e]).backward()
+            self.opt_f.step()
+            self.opt_i.zero_grad()
+            h = ix[s:e]
+            for k, layer in enumerate(self.inverse.layers[:-1]):
+                h = self.inverse.act(layer(h))
+                if k < len(draws.masks):
+                    h = h * draws.masks[k][s:e]
+            torch.nn.functional.mse_loss(self.inverse.layers[-1](h), it[s:e]).backward()
+            self.opt_i.step()
+
+    def flat(self):
+        return torch.cat([p.detach().reshape(-1) for p in (*self.forward.parameters(), *self.inverse.parameters())])
+
+
+def _data(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.random((n, 2)), rng.random((n, 32)).astype(np.float32)
+
+
+@pytest.mark.parametrize("activation", ["linear", "relu", "tanh"])
+@pytest.mark.parametrize("dtype,compiled,tol", [(torch.float64, False, 1e-10), (torch.float32, True, 2e-5),
+                                                (torch.float32, False, 2e-5)])
+def test_fast_update_matches_autograd_adadelta(activation, dtype, compiled, tol):
+    config = ModelsConfig(inverse_activation=activation, compiled_adadelta=compiled)
+    learner = OnlineLearner(config, seed=3, dtype=dtype)
+    reference = Reference(learner)
+    for update in range(3):
+        motor, codes = _data(41 + 30 * update, seed=update)  # partial last batches too
+        m, c = torch.as_tensor(motor, dtype=dtype), torch.as_tensor(codes, dtype=dtype)
+        draws = learner.draw_epoch(len(m))
+        reference.epoch(m, c, draws)
+        learner.update_with(m, c, draws)
+    diff = (learner.flat - reference.flat()).abs().max().item()
+    moved = (learner.flat - OnlineLearner(config, seed=3, dtype=dtype).flat).abs().max().item()
+    assert moved > 1e-3  # training really changed the parameters
+    assert diff < tol, f"max |fast - reference| = {diff:.3g}"
+
+
+def test_compiled_kernel_is_available_here():
+    """This machine has a C compiler; without one the learner falls back to torch ops (tested above)."""
+    assert adadelta_kernel() is not None
+
+
+def test_forward_and_inverse_fit_a_small_known_mapping():
+    rng = np.random.default_rng(0)
+    motor = rng.random((256, 2))
+    basis = rng.normal(size=(2, 32))
+    codes = (1 / (1 + np.exp(-(motor - 0.5) @ basis))).astype(np.float32)  # smooth, invertible map
+    learner = OnlineLearner(ModelsConfig(), seed=0)
+    before = learner.evaluate(motor, codes)
+    for _ in range(60):
+        learner.update(motor, codes)
+    forward_mse, inverse_mse = learner.evaluate(motor, codes)
+    assert forward_mse < 0.1 * before[0] and forward_mse < 0.05
+    assert inverse_mse < 0.1 * before[1] and inverse_mse < 0.01
+
+
+def test_update_reports_losses_and_batches():
+    learner = OnlineLearner(ModelsConfig(), seed=0)
+    out = learner.update(*_data(1016))
+    assert out["batches"] == 64
+    assert 0 < out["forward_loss"] < 1 and out["inverse_loss"] > 0
+
+
+def test_predictions_shapes_dtypes_ranges_and_no_dropout():
+    learner = OnlineLearner(ModelsConfig(), seed=0)
+    codes = learner.predict_forward(np.array([[0.2, 0.9], [1.5, -0.2]]))
+    assert codes.shape == (2, 32) and codes.dtype == np.float32 and np.all((codes > 0) & (codes < 1))
+    c = np.random.default_rng(0).random((3, 32))
+    motor = learner.predict_inverse(c)
+    assert motor.shape == (3, 2) and motor.dtype == np.float32
+    assert np.array_equal(motor, learner.predict_inverse(c))
+
+
+def test_evaluate_sums_over_dimensions_and_averages_over_samples():
+    learner = OnlineLearner(ModelsConfig(), seed=0)
+    motor, codes = _data(200)
+    forward_mse, inverse_mse = learner.evaluate(motor, codes)
+    expected_f = np.mean(np.sum((learner.predict_forward(motor) - codes) ** 2, axis=1))
+    expected_i = np.mean(np.sum((learner.predict_inverse(codes) - motor) ** 2, axis=1))
+    assert forward_mse == pytest.approx(expected_f, rel=1e-5)
+    assert inverse_mse == pytest.approx(expected_i, rel=1e-5)
+
+
+def test_state_restore_resumes_bit_identically():
+    a = OnlineLearner(ModelsConfig(), seed=4)
+    b = OnlineLearner(ModelsConfig(), seed=4)
+    a.update(*_data(100, 1))
+    saved = copy.deepcopy(a.state())
+    a.update(*_data(100, 2))
+    b.restore(saved)
+    b.update(*_data(100, 2))
+    assert torch.equal(a.flat, b.flat) and torch.equal(a.acc_delta, b.acc_delta)
+
+
+def test_same_seed_same_training_other_seed_differs():
+    runs = []
+    for seed in (7, 7, 8):
+        learner = OnlineLearner(ModelsConfig(), seed=seed)
+        learner.update(*_data(64))
+        runs.append(learner.flat.clone())
+    assert torch.equal(runs[0], runs[1]) and not torch.equal(runs[0], runs[2])
+
+
+def test_shapes_are_validated():
+    learner = OnlineLearner(ModelsConfig(), seed=0)
+    with pytest.raises(ValueError, match="motor must have shape"):
+        learner.update(np.zeros((4, 3)), np.zeros((4, 32)))
+    with pytest.raises(ValueError, match="differ in length"):
+        learner.update(np.zeros((4, 2)), np.zeros((5, 32)))
