@@ -57,6 +57,13 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported")
     bench.add_argument("--quick", action="store_true",
                        help="world: scan a 31x31 corner and extrapolate instead of the full scan")
+    train_cae = sub.add_parser("train-cae", help="pretrain the CAE on the dataset minus the test set (resumable)")
+    _add_config_arguments(train_cae)
+    train_cae.add_argument("--epochs", type=int, help="pretraining epochs (cae.epochs; paper: 40)")
+    train_cae.add_argument("--out", default="runs/cae", metavar="DIR",
+                           help="folder for the loss curve, reconstructions and history (default runs/cae)")
+    train_cae.add_argument("--weights", metavar="FILE", help="weights file to write (default: the CAE cache)")
+    train_cae.add_argument("--force", action="store_true", help="retrain even if the weights exist")
     run = sub.add_parser("run", help="run one experiment (or resume one with --resume RUN_DIR)")
     _add_config_arguments(run)
     run.add_argument("--seed", type=int, help="run seed (run.seed)")
@@ -106,6 +113,63 @@ def _progress_bar(total: int, initial: int):
 
 def _say(message: str) -> None:
     print(f"pemj: preparing {message}", file=sys.stderr)
+
+
+@_command("train-cae")
+def _cmd_train_cae(args: argparse.Namespace) -> int:
+    import json
+    import platform
+    import shlex
+    import time
+
+    from tqdm import tqdm
+
+    from pemj.cae import FrozenEncoder, cae_cache_path, load_cae, train_and_save
+    from pemj.cae_plots import plot_loss_curve, plot_reconstructions
+    from pemj.config import build_config
+    from pemj.dataset import ensure_dataset
+    from pemj.gl import ensure_backend
+
+    ensure_backend(required=False)
+    sets = list(args.sets) + ([f"cae.epochs={args.epochs}"] if args.epochs is not None else [])
+    config = build_config(args.config, sets)
+    began = time.perf_counter()
+    dataset = ensure_dataset(config)
+    path = Path(args.weights) if args.weights else cae_cache_path(config, dataset)
+    if path.is_file() and not args.force:
+        model, metadata = load_cae(path, {"architecture": config.cae.architecture})
+        _say(f"nothing to train: {path} exists (use --force to retrain)")
+    else:
+        if args.force:
+            path.unlink(missing_ok=True)
+        bar = tqdm(total=1, unit="step", dynamic_ncols=True, file=sys.stderr, desc=f"CAE {config.cae.architecture}")
+
+        def progress(done: int, total: int) -> None:
+            bar.total = total
+            bar.update(done - bar.n)
+
+        with bar:
+            model, _, metadata = train_and_save(config, dataset, path, progress)
+    history = {"epoch": list(range(1, len(metadata["train_loss"]) + 1)), "train_loss": metadata["train_loss"],
+               "val_loss": metadata["val_loss"], "seconds": metadata["seconds"]}
+    out = Path(args.out)
+    title = f"CAE {config.cae.architecture}, {len(history['epoch'])} epochs, {metadata['n_train']} frames"
+    plot_loss_curve(history, out / "loss_curve.png", title)
+    test = dataset.test_indices[:10]
+    encoder = FrozenEncoder(model)
+    decoded = encoder.decode(encoder.encode(dataset.frames[test]))
+    plot_reconstructions(dataset.frames[test], decoded, out / "reconstructions.png",
+                         f"{title}: test frames (top) and decodings (bottom)")
+    summary = {"command": "pemj " + shlex.join(sys.argv[1:]), "weights": str(path),
+               "architecture": config.cae.architecture, "epochs": len(history["epoch"]),
+               "train_seconds": sum(history["seconds"]), "wall_seconds_this_call": time.perf_counter() - began,
+               "final_train_loss": history["train_loss"][-1], "final_test_loss": history["val_loss"][-1],
+               "machine": f"{platform.processor() or platform.machine()}, torch {metadata.get('torch')}, "
+                          f"{metadata.get('torch_threads')} threads",
+               "history": history}
+    (out / "history.json").write_text(json.dumps(summary, indent=2) + "\n")
+    print(f"CAE weights: {path}\nfigures: {out / 'loss_curve.png'}, {out / 'reconstructions.png'}")
+    return 0
 
 
 @_command("run")
