@@ -108,12 +108,16 @@ def draw_test_indices(n: int, dataset_config: DatasetConfig) -> np.ndarray:
 
 
 def _versions() -> dict[str, str]:
-    import mujoco
+    """Versions of mujoco, numpy and pemj (read from the metadata: no mujoco import before the GL choice)."""
+    from importlib.metadata import PackageNotFoundError, version
 
     import pemj
 
-    return {"mujoco": mujoco.__version__, "numpy": np.__version__,
-            "pemj": getattr(pemj, "__version__", "unknown")}
+    try:
+        mujoco_version = version("mujoco")
+    except PackageNotFoundError:
+        mujoco_version = "unknown"
+    return {"mujoco": mujoco_version, "numpy": np.__version__, "pemj": getattr(pemj, "__version__", "unknown")}
 
 
 def scene_hash(sim_config: SimConfig) -> str:
