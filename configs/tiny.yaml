@@ -2,6 +2,7 @@
 # trained for 2 epochs, 40 iterations. Not a scientific configuration.
 dataset:
   grid_step_mm: 50.0      # 256 frames instead of 24,964: seconds, not minutes
+  grid_max_mm: 750.0      # the grid must end on a multiple of its step
   test_size: 20           # the test set must fit in the small scan
 cae:
   epochs: 2               # enough to give codes that vary with the view

@@ -98,17 +98,25 @@ def _run_folder(args: argparse.Namespace, seed: int) -> Path:
 
 
 def _progress_bar(total: int, initial: int):
+    """A tqdm bar that appears at the first iteration (after the preparation messages)."""
     from tqdm import tqdm
 
-    bar = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, file=sys.stderr)
+    holder: dict = {}
 
     def update(iteration: int, row: dict) -> None:
+        if "bar" not in holder:
+            holder["bar"] = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, file=sys.stderr)
+        bar = holder["bar"]
         bar.update(iteration - bar.n)
         if iteration % 10 == 0 or iteration == total:
             bar.set_postfix(mse=f"{row['forward_mse']:.4f}", goal=row["goal"], sigma=f"{row['sigma']:.3f}",
                             refresh=False)
 
-    return bar, update
+    def close() -> None:
+        if "bar" in holder:
+            holder["bar"].close()
+
+    return close, update
 
 
 def _say(message: str) -> None:
@@ -188,9 +196,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         folder = Path(args.resume)
         info = RunLog(folder).read_info()
         total = int(RunLog(folder).read_config()["run"]["iterations"])
-        bar, update = _progress_bar(total, int(info.get("iterations_done", 0)))
-        with bar:
+        close, update = _progress_bar(total, int(info.get("iterations_done", 0)))
+        try:
             info = resume_run(folder, update, _say)
+        finally:
+            close()
     else:
         sets = list(args.sets)
         if args.seed is not None:
@@ -202,9 +212,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if (folder / "run.json").exists():
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        bar, update = _progress_bar(config.run.iterations, 0)
-        with bar:
+        close, update = _progress_bar(config.run.iterations, 0)
+        try:
             info = start_run(config, folder, update, _say)
+        finally:
+            close()
     if not args.no_plots:
         plot_run(folder)
     timings = info.get("timings_s", {})

@@ -138,15 +138,18 @@ def _local_worker(spec: RunSpec, folder: str, messages: Any) -> None:
 
 
 def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
-    """Build the datasets and CAEs the runs need, once, in this process; returns the files by name.
+    """Build the datasets and CAEs the runs need, once, in this process.
+
+    Returns the cache files the runs read, keyed by their path relative to the cache folder.
 
     Without this every worker would find the cache empty and build the same thing at once.
     """
     from pemj.gl import ensure_backend
 
     ensure_backend()
+    from pemj.cache import cache_dir
     from pemj.cae import cae_cache_path, ensure_cae
-    from pemj.dataset import dataset_cache_path, ensure_dataset
+    from pemj.dataset import cache_path, ensure_dataset
 
     files: dict[str, Path] = {}
     seen = set()
@@ -158,9 +161,10 @@ def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
         seen.add(key)
         dataset = ensure_dataset(config)
         ensure_cae(config, dataset)
-        for path in (dataset_cache_path(config), cae_cache_path(config, dataset)):
-            if path is not None and Path(path).is_file():
-                files[Path(path).name] = Path(path)
+        for path in (cache_path(config), cae_cache_path(config, dataset)):
+            path = Path(path)
+            if path.is_file() and path.is_relative_to(cache_dir()):
+                files[path.relative_to(cache_dir()).as_posix()] = path
     return files
 
 
@@ -271,7 +275,8 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, bytes]) ->
     for name, data in inputs.items():
         target = cache / name
         if not target.is_file():
-            tmp = target.with_name(f".{name}.{os.getpid()}.tmp")
+            target.parent.mkdir(parents=True, exist_ok=True)
+            tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
             tmp.write_bytes(data)
             os.replace(tmp, target)
     with tempfile.TemporaryDirectory(prefix="pemj-ray-") as scratch:

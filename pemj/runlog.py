@@ -24,6 +24,7 @@ import io
 import json
 import os
 import pickle
+import shlex
 import platform
 import sys
 from datetime import datetime, timezone
@@ -96,6 +97,13 @@ def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
 
 
+def command_line() -> str:
+    """The command that started this process, as a user would type it (``pemj …`` for the CLI)."""
+    if Path(sys.argv[0]).name in ("pemj", "__main__.py"):
+        return shlex.join(["pemj", *sys.argv[1:]])
+    return shlex.join(sys.argv)
+
+
 def versions() -> dict[str, str]:
     """Versions of Python and the libraries whose numbers can change a run's results."""
     import importlib.metadata as metadata
@@ -130,13 +138,13 @@ class RunLog:
             "status": "running",
             "iterations_done": 0,
             "created": datetime.now(timezone.utc).isoformat(timespec="seconds"),
-            "command": " ".join(sys.argv),
+            "command": command_line(),
             "versions": versions(),
             **info,
         }
         self.write_info(description)
         with open(self.folder / METRICS_FILE, "w", newline="") as handle:
-            csv.writer(handle).writerow(METRIC_COLUMNS)
+            csv.writer(handle, lineterminator="\n").writerow(METRIC_COLUMNS)
 
     def read_info(self) -> dict[str, Any]:
         path = self.folder / RUN_FILE
@@ -169,6 +177,7 @@ class RunLog:
         """Open metrics.csv for appending after cutting it back to its header + ``keep_rows`` rows."""
         path = self.folder / METRICS_FILE
         lines = path.read_text().splitlines(keepends=True) if path.exists() else []
+        lines = [line for line in lines if line.endswith("\n")]
         if not lines or lines[0].rstrip("\n").split(",") != list(METRIC_COLUMNS):
             raise PemjError(f"{path} is missing or has other columns; the run folder is damaged")
         if len(lines) - 1 < keep_rows:
@@ -176,7 +185,7 @@ class RunLog:
                             f"the run folder is damaged")
         atomic_write_text(path, "".join(lines[: keep_rows + 1]))
         self._metrics_handle = open(path, "a", newline="")
-        self._writer = csv.writer(self._metrics_handle)
+        self._writer = csv.writer(self._metrics_handle, lineterminator="\n")
 
     def append_metrics(self, row: Mapping[str, Any]) -> None:
         self._writer.writerow([_format(row.get(column)) for column in METRIC_COLUMNS])

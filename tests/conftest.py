@@ -72,3 +72,31 @@ def pemj_cache(tmp_path, monkeypatch):
     folder = tmp_path / "cache"
     monkeypatch.setenv("PEMJ_CACHE", str(folder))
     return folder
+
+
+@pytest.fixture(scope="session")
+def tiny_cache(tmp_path_factory):
+    """A session-wide ``$PEMJ_CACHE`` holding the dataset and CAE of ``configs/tiny.yaml``.
+
+    Built once (a 16 × 16 scan and a 2-epoch CAE, a few seconds), then shared by the loop,
+    CLI and grid tests; subprocesses inherit it through the environment.
+    """
+    import os
+    from pathlib import Path
+
+    from pemj.cae import ensure_cae
+    from pemj.config import build_config
+    from pemj.dataset import ensure_dataset
+
+    if not gl.backend():
+        pytest.skip("no offscreen GL backend")
+    folder = tmp_path_factory.mktemp("pemj-cache")
+    previous = os.environ.get("PEMJ_CACHE")
+    os.environ["PEMJ_CACHE"] = str(folder)
+    config = build_config([Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml"])
+    ensure_cae(config, ensure_dataset(config))
+    yield folder
+    if previous is None:
+        os.environ.pop("PEMJ_CACHE", None)
+    else:
+        os.environ["PEMJ_CACHE"] = previous

@@ -1,0 +1,52 @@
+"""``pemj bench loop``: the whole experiment loop, and where its time goes.
+
+Runs the configured experiment (default: configs/exp4.yaml's settings if passed with
+``--config``) for ``--iterations`` iterations into a temporary run folder, ``--repeats`` times,
+and prints the median wall time per iteration, the share of each part of the loop (physics,
+rendering, encoding, training, goal SOM, evaluation, monitoring, logging), and the projected
+time of a full run. The dataset and CAE are prepared before timing starts.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import platform
+import statistics
+import tempfile
+import time
+
+from pemj.config import build_config
+
+
+def main(args: argparse.Namespace) -> int:
+    from pemj.gl import ensure_backend
+
+    backend = ensure_backend()
+    from pemj.loop import TIMED_PARTS, Experiment, run_experiment
+    from pemj.runlog import RunLog
+    from pemj.config import config_to_dict
+
+    iterations = args.iterations or 200
+    config = build_config(args.config, list(args.sets) + [f"run.iterations={iterations}",
+                                                          f"run.checkpoint_every={iterations}"])
+    full = build_config(args.config, list(args.sets)).run.iterations
+    per_iteration, parts = [], []
+    for repeat in range(args.repeats):
+        experiment = Experiment(config)
+        with tempfile.TemporaryDirectory(prefix="pemj-bench-") as folder:
+            log = RunLog(folder)
+            log.create(config_to_dict(config), {"seed": config.run.seed})
+            started = time.perf_counter()
+            run_experiment(experiment, log)
+            wall = time.perf_counter() - started
+        per_iteration.append(wall / iterations)
+        parts.append({part: experiment.timings.seconds[part] / iterations for part in TIMED_PARTS})
+    median = statistics.median(per_iteration)
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend}")
+    print(f"config: {' '.join(args.config) or 'defaults'}; {iterations} iterations x {args.repeats} repeats")
+    print(f"per iteration (median): {median * 1e3:.1f} ms  ->  {full} iterations: {median * full / 60:.1f} min")
+    for part in TIMED_PARTS:
+        value = statistics.median(p[part] for p in parts)
+        print(f"  {part:<11} {value * 1e3:7.2f} ms  {100 * value / median:5.1f} %")
+    return 0
