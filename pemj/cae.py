@@ -33,6 +33,7 @@ from torch import nn
 
 from pemj.config import CAEConfig, Config
 from pemj.errors import PemjError
+from pemj.training import torch_threads
 
 FRAME_SIZE = 64
 """Frame side in pixels (OC §1.1)."""
@@ -48,6 +49,9 @@ WEIGHTS_VERSION = 1
 """Bumped when the weights file layout changes."""
 ENCODE_BATCH = 256
 """Frames per encoder call inside :meth:`FrozenEncoder.encode` (bounds peak memory)."""
+ENCODE_THREADS = 1
+"""Torch threads while encoding: on a loaded 2-core CPU two spinning OpenMP threads made 20 frames
+cost 66 ms instead of 1 ms (docs/learning.md); idle, the second thread gains little at these sizes."""
 
 Progress = Callable[[int, int], None]
 """``progress(done_steps, total_steps)``: called after each training step; library code never prints."""
@@ -179,7 +183,7 @@ class FrozenEncoder:
         if frames.ndim == 2:
             frames = frames[None]
         out = np.empty((len(frames), self.code_size), dtype=np.float32)
-        with torch.inference_mode():
+        with torch.inference_mode(), torch_threads(ENCODE_THREADS):
             for start in range(0, len(frames), ENCODE_BATCH):
                 x = frames_to_tensor(frames[start:start + ENCODE_BATCH])
                 out[start:start + len(x)] = self._encode_tensor(x).float().numpy()
@@ -263,6 +267,18 @@ def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarra
     done = steps_per_epoch * min(start_epoch, config.epochs)
     if progress is not None:
         progress(done, total)
+    with torch_threads(config.train_threads or torch.get_num_threads()):
+        _run_epochs(model, optimizer, history, config, frames_train, frames_val, seed, signature, start_epoch,
+                    done, total, progress, checkpoint)
+    return model.eval(), history
+
+
+def _run_epochs(model: CAE, optimizer: torch.optim.Optimizer, history: dict, config: CAEConfig,
+                frames_train: np.ndarray, frames_val: np.ndarray, seed: int, signature: Mapping[str, Any],
+                start_epoch: int, done: int, total: int, progress: Progress | None,
+                checkpoint: Path | None) -> None:
+    """Epochs ``start_epoch`` .. ``config.epochs`` − 1 of :func:`train_cae`, checkpointing after each."""
+    n = len(frames_train)
     for epoch in range(start_epoch, config.epochs):
         began = time.perf_counter()
         order = np.random.default_rng([int(seed), epoch]).permutation(n)
@@ -286,7 +302,6 @@ def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarra
             _atomic_torch_save({"format": WEIGHTS_FORMAT + "-checkpoint", "signature": signature,
                                 "epoch": epoch + 1, "model": model.state_dict(),
                                 "optimizer": optimizer.state_dict(), "history": history}, checkpoint)
-    return model.eval(), history
 
 
 def _read_checkpoint(path: Path, signature: Mapping[str, Any]) -> dict:
@@ -393,7 +408,7 @@ def train_and_save(config: Config, dataset: Any, path: Path, progress: Progress 
                 "learning_rate": config.cae.learning_rate, "n_train": int(len(train)),
                 "train_loss": history["train_loss"], "val_loss": history["val_loss"],
                 "seconds": history["seconds"], "wall_seconds_last_call": time.perf_counter() - began,
-                "torch": str(torch.__version__), "torch_threads": torch.get_num_threads()}
+                "torch": str(torch.__version__), "torch_threads": config.cae.train_threads or torch.get_num_threads()}
     save_cae(model, path, metadata)
     checkpoint.unlink(missing_ok=True)
     return model, history, metadata

@@ -1,0 +1,171 @@
+"""``pemj bench learning``: what the learning stack costs per iteration, on this machine.
+
+Medians over ``--repeats`` repetitions (short operations are timed over an inner loop and
+divided): encoding one frame and a batch of 20 (each precision), one online update of F and I
+on 1,016 samples (the fast learner, its torch-only fallback, and a plain autograd +
+``torch.optim.Adadelta`` loop for comparison), one goal-SOM update from a 16-code window, one
+test-set (200 samples) MSE evaluation, and one CAE training step (batch 32) per architecture.
+The precision check reports the largest code difference from float32 on real frames with the
+cached CAE when both exist (else on synthetic frames with an untrained CAE).
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import platform
+import statistics
+import time
+from typing import Callable
+
+import numpy as np
+import torch
+
+from pemj.cae import PRECISIONS, FrozenEncoder, build_cae, frames_to_tensor
+from pemj.config import Config, GoalsConfig, build_config
+from pemj.goals import GoalSOM
+from pemj.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel
+
+UPDATE_SAMPLES = 1016
+"""16 recent samples + a full 1000-slot memory (OC §2.4)."""
+TEST_SAMPLES = 200
+"""Test-set size (OC §9)."""
+
+
+def _median_seconds(function: Callable[[], object], repeats: int, inner: int = 1) -> float:
+    """Median over ``repeats`` of the mean time of ``inner`` calls, after one warm-up call."""
+    function()
+    times = []
+    for _ in range(max(repeats, 1)):
+        began = time.perf_counter()
+        for _ in range(inner):
+            function()
+        times.append((time.perf_counter() - began) / inner)
+    return statistics.median(times)
+
+
+def _naive_update(learner: OnlineLearner) -> Callable[[np.ndarray, np.ndarray], None]:
+    """A plain torch loop (autograd, torch.optim.Adadelta, minibatch 16) over copies of F and I."""
+    import copy
+
+    forward, inverse = copy.deepcopy(learner.forward), copy.deepcopy(learner.inverse)
+    for p in (*forward.parameters(), *inverse.parameters()):
+        p.data = p.data.clone()
+        p.requires_grad_(True)
+    cfg = learner.config
+    opt_f = torch.optim.Adadelta(forward.parameters(), lr=cfg.learning_rate, rho=cfg.rho, eps=cfg.epsilon)
+    opt_i = torch.optim.Adadelta(inverse.parameters(), lr=cfg.learning_rate, rho=cfg.rho, eps=cfg.epsilon)
+    inverse.train()
+
+    def update(motor: np.ndarray, codes: np.ndarray) -> None:
+        m, c = torch.as_tensor(motor, dtype=torch.float32), torch.as_tensor(codes)
+        for model, opt, x, y in ((forward, opt_f, m, c), (inverse, opt_i, c, m)):
+            order = torch.randperm(len(x))
+            for s in range(0, len(x), cfg.batch_size):
+                idx = order[s:s + cfg.batch_size]
+                opt.zero_grad()
+                torch.nn.functional.mse_loss(model(x[idx]), y[idx]).backward()
+                opt.step()
+
+    return update
+
+
+def _real_frames_and_cae(config: Config):
+    """(test frames, trained CAE) from the caches when both exist, else (None, None); never trains."""
+    try:
+        from pemj.cae import cae_cache_path, load_cae
+        from pemj.dataset import cache_path, load_dataset
+
+        if not cache_path(config).is_file():
+            return None, None
+        dataset = load_dataset(cache_path(config))
+        weights = cae_cache_path(config, dataset)
+        if not weights.is_file():
+            return None, None
+        return dataset.frames[dataset.test_indices], load_cae(weights)[0]
+    except Exception:  # a benchmark must not fail on a missing or stale cache
+        return None, None
+
+
+def main(args: argparse.Namespace) -> int:
+    """Print the benchmark table; returns 0."""
+    repeats = int(getattr(args, "repeats", 5))
+    config = build_config(getattr(args, "config", []) or [], getattr(args, "sets", []) or [])
+    rng = np.random.default_rng(0)
+    rows: list[tuple[str, str, str]] = []
+
+    def add(name: str, seconds: float, note: str = "") -> None:
+        rows.append((name, f"{seconds * 1e3:.2f} ms", note))
+
+    # --- encoding
+    frames = rng.integers(0, 256, (200, 64, 64), dtype=np.uint8)
+    real_frames, trained = _real_frames_and_cae(config)
+    check_frames = real_frames if real_frames is not None else frames
+    source = "trained CAE, real test frames" if trained is not None else "untrained CAE, synthetic frames"
+    reference_codes = None
+    for architecture in ("light", "paper"):
+        for precision in PRECISIONS:
+            if trained is not None and architecture == trained.architecture:
+                model = build_cae(architecture)
+                model.load_state_dict(trained.state_dict())
+            else:
+                model = build_cae(architecture)
+            encoder = FrozenEncoder(model, precision)
+            inner = 20 if architecture == "light" else 2
+            one = _median_seconds(lambda: encoder.encode(frames[:1]), repeats, inner)
+            twenty = _median_seconds(lambda: encoder.encode(frames[:20]), repeats, max(inner // 4, 1))
+            note = ""
+            if architecture == config.cae.architecture:
+                codes = encoder.encode(check_frames)
+                if precision == "float32":
+                    reference_codes = codes
+                else:
+                    note = f"max |code − float32| = {np.abs(codes - reference_codes).max():.1e} ({source})"
+            add(f"encode 1 frame, {architecture}, {precision}", one)
+            add(f"encode 20 frames, {architecture}, {precision}", twenty, note)
+
+    # --- online update of F and I
+    motor, codes = rng.random((UPDATE_SAMPLES, 2)), rng.random((UPDATE_SAMPLES, 32)).astype(np.float32)
+    fast = OnlineLearner(config.models, seed=0)
+    kernel = "compiled Adadelta kernel" if adadelta_kernel() is not None else "no C compiler: torch ops"
+    add(f"update F+I, {UPDATE_SAMPLES} samples, fast", _median_seconds(lambda: fast.update(motor, codes), repeats),
+        f"{kernel}; {UPDATE_THREADS} torch thread(s)")
+    fallback = OnlineLearner(dataclasses.replace(config.models, compiled_adadelta=False), seed=0)
+    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops only",
+        _median_seconds(lambda: fallback.update(motor, codes), repeats))
+    naive = _naive_update(fast)
+    add(f"update F+I, {UPDATE_SAMPLES} samples, naive autograd loop",
+        _median_seconds(lambda: naive(motor, codes), max(repeats // 2, 1)),
+        f"{torch.get_num_threads()} torch thread(s)")
+
+    # --- goal SOM, evaluation
+    som = GoalSOM(GoalsConfig(), 32, 0)
+    window = rng.random((16, 32))
+    add("goal SOM update, 16 codes", _median_seconds(lambda: som.update(window), repeats, 20))
+    test_motor, test_codes = rng.random((TEST_SAMPLES, 2)), rng.random((TEST_SAMPLES, 32)).astype(np.float32)
+    add(f"test-set MSE evaluation, {TEST_SAMPLES} samples",
+        _median_seconds(lambda: fast.evaluate(test_motor, test_codes), repeats, 20))
+
+    # --- CAE training steps
+    batch = frames_to_tensor(frames[:32])
+    for architecture, steps in (("light", repeats), ("paper", 1)):
+        model = build_cae(architecture).train()
+        optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
+
+        def step() -> None:
+            loss = torch.nn.functional.mse_loss(model(batch), batch)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+
+        seconds = _median_seconds(step, steps)
+        epochs_40 = seconds * 774 * 40 / 60
+        add(f"CAE train step, batch 32, {architecture}", seconds,
+            f"≈ {epochs_40:.0f} min for 40 epochs of 24,764 frames")
+
+    print(f"pemj bench learning — {platform.processor() or platform.machine()}, {torch.get_num_threads()} "
+          f"torch threads (update: {UPDATE_THREADS}), torch {torch.__version__}, medians of {repeats}")
+    width = max(len(r[0]) for r in rows)
+    for name, value, note in rows:
+        print(f"{name:<{width}}  {value:>11}  {note}")
+    return 0
