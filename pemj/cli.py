@@ -271,9 +271,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
 
 def _iterations_of(spec) -> int:
-    from pemj.config import build_config
-
-    return build_config(list(spec.config_files), list(spec.sets)).run.iterations
+    return spec.config().run.iterations
 
 
 @_command("report")

@@ -23,11 +23,11 @@ import os
 import queue
 import tarfile
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable
 
-from pemj.config import build_config
+from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
 from pemj.runlog import RUN_FILE, atomic_write_text
 
@@ -39,13 +39,21 @@ POLL_SECONDS = 0.2
 
 @dataclass(frozen=True)
 class RunSpec:
-    """One run of the grid: which configs, which seed, where (relative to the grid folder)."""
+    """One run of the grid: which configs, which seed, where (relative to the grid folder).
+
+    ``resolved`` is the full configuration, resolved on the driver, so that a worker on another
+    machine needs none of the driver's files.
+    """
 
     experiment: str
     config_files: tuple[str, ...]
     sets: tuple[str, ...]
     seed: int
     folder: str
+    resolved: dict = field(default_factory=dict, compare=False)
+
+    def config(self) -> Config:
+        return config_from_dict(self.resolved, f"the grid's config for {self.folder}")
 
     @property
     def name(self) -> str:
@@ -68,7 +76,9 @@ def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = 
     for path, stem in zip(config_files, stems):
         build_config([path], extra)
         for seed in range(seeds):
-            specs.append(RunSpec(stem, (path,), tuple(extra + [f"run.seed={seed}"]), seed, f"{stem}/seed{seed}"))
+            sets_of_run = tuple(extra + [f"run.seed={seed}"])
+            resolved = config_to_dict(build_config([path], list(sets_of_run)))
+            specs.append(RunSpec(stem, (path,), sets_of_run, seed, f"{stem}/seed{seed}", resolved))
     return specs
 
 
@@ -110,7 +120,7 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
         ensure_backend()
         from pemj.loop import resume_run, start_run
 
-        config = build_config(list(spec.config_files), list(spec.sets))
+        config = spec.config()
         state = run_state(folder)
         if state == "finished":
             info = json.loads((folder / RUN_FILE).read_text())
@@ -154,7 +164,7 @@ def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
     files: dict[str, Path] = {}
     seen = set()
     for spec in specs:
-        config = build_config(list(spec.config_files), list(spec.sets))
+        config = spec.config()
         key = (config.sim, config.dataset, config.cae)
         if key in seen:
             continue
@@ -168,6 +178,13 @@ def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
     return files
 
 
+def _describe(spec: RunSpec) -> dict[str, Any]:
+    """The spec as grid.json shows it (the resolved config is in each run's config.yaml)."""
+    description = asdict(spec)
+    description.pop("resolved")
+    return description
+
+
 class GridRecord:
     """grid.json: the plan and every run's outcome, rewritten atomically after each change."""
 
@@ -179,7 +196,8 @@ class GridRecord:
             "workers": workers,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "sessions": previous.get("sessions", 0) + 1,
-            "runs": {spec.name: previous.get("runs", {}).get(spec.name, {"spec": asdict(spec)}) for spec in specs},
+            "runs": {spec.name: {**previous.get("runs", {}).get(spec.name, {}), "spec": _describe(spec)}
+                     for spec in specs},
         }
         self.write()
 
@@ -265,16 +283,22 @@ def _untar_folder(data: bytes, folder: Path) -> None:
         archive.extractall(folder, filter="data")
 
 
-def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, bytes]) -> tuple[dict[str, Any], bytes]:
-    """Body of one Ray task: rebuild the folder and the cache locally, run, return the folder."""
+def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any]) -> tuple[dict[str, Any], bytes]:
+    """Body of one Ray task: rebuild the folder and the cache locally, run, return the folder.
+
+    ``inputs`` maps cache-relative paths to object-store references of the files' bytes.
+    """
     import tempfile
+
+    import ray
 
     from pemj.cache import cache_dir
 
     cache = cache_dir()
-    for name, data in inputs.items():
+    for name, reference in inputs.items():
         target = cache / name
         if not target.is_file():
+            data = ray.get(reference)
             target.parent.mkdir(parents=True, exist_ok=True)
             tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
             tmp.write_bytes(data)
@@ -304,7 +328,7 @@ def run_ray(specs: list[RunSpec], out: Path, address: str | None, inputs: dict[s
         futures = {}
         for spec in specs:
             archive = _tar_folder(out / spec.folder)
-            futures[task.remote(spec, archive, {n: ref for n, ref in shared.items()})] = spec
+            futures[task.remote(spec, archive, shared)] = spec
             record.update(spec.name, status="running", ran_this_session=True)
             on_event("start", spec.name, None)
         remaining = list(futures)
@@ -315,7 +339,8 @@ def run_ray(specs: list[RunSpec], out: Path, address: str | None, inputs: dict[s
                 result, archive = ray.get(done[0])
                 _untar_folder(archive, out / spec.folder)
             except Exception as error:  # a task lost with its node is one failed run
-                result = {"status": "failed", "error": f"{type(error).__name__}: {error}".splitlines()[0],
+                cause = getattr(error, "cause", None) or error
+                result = {"status": "failed", "error": f"{type(cause).__name__}: {cause}".splitlines()[0],
                           "wall_s": None, "iterations": None}
             record.update(spec.name, **result)
             on_event(result["status"], spec.name, result)
