@@ -21,10 +21,10 @@ from typing import Callable
 import numpy as np
 import torch
 
-from pemj.cae import PRECISIONS, FrozenEncoder, build_cae, frames_to_tensor
+from pemj.cae import ENCODE_THREADS, PRECISIONS, FrozenEncoder, build_cae, frames_to_tensor
 from pemj.config import Config, GoalsConfig, build_config
 from pemj.goals import GoalSOM
-from pemj.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel
+from pemj.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel, torch_threads
 
 UPDATE_SAMPLES = 1016
 """16 recent samples + a full 1000-slot memory (OC §2.4)."""
@@ -158,13 +158,15 @@ def main(args: argparse.Namespace) -> int:
             loss.backward()
             optimizer.step()
 
-        seconds = _median_seconds(step, steps)
+        with torch_threads(config.cae.train_threads or torch.get_num_threads()):
+            seconds = _median_seconds(step, steps)
         epochs_40 = seconds * 774 * 40 / 60
         add(f"CAE train step, batch 32, {architecture}", seconds,
-            f"≈ {epochs_40:.0f} min for 40 epochs of 24,764 frames")
+            f"≈ {epochs_40:.0f} min for 40 epochs of 24,764 frames; {config.cae.train_threads or 'default'} thread(s)")
 
-    print(f"pemj bench learning — {platform.processor() or platform.machine()}, {torch.get_num_threads()} "
-          f"torch threads (update: {UPDATE_THREADS}), torch {torch.__version__}, medians of {repeats}")
+    print(f"pemj bench learning — {platform.processor() or platform.machine()}, torch {torch.__version__}, "
+          f"{torch.get_num_threads()} torch threads by default (encode: {ENCODE_THREADS}, update: {UPDATE_THREADS}, "
+          f"CAE training: {config.cae.train_threads or 'default'}), medians of {repeats}")
     width = max(len(r[0]) for r in rows)
     for name, value, note in rows:
         print(f"{name:<{width}}  {value:>11}  {note}")
