@@ -45,8 +45,8 @@ from pemj.models import MOTOR_SIZE, build_models
 from pemj.seeding import Seeds
 
 UPDATE_THREADS = 1
-"""Torch threads during :meth:`OnlineLearner.update`: the tensors are too small for a second thread
-to pay (measured in ``pemj bench learning``; docs/learning.md)."""
+"""Torch threads during updates, predictions and evaluations: the tensors are too small for a second
+thread to pay, and on a busy CPU two spinning OpenMP threads cost 10-60x (docs/learning.md)."""
 
 
 ADADELTA_C = r"""
@@ -427,12 +427,12 @@ class OnlineLearner:
 
     def predict_forward(self, motor: np.ndarray) -> np.ndarray:
         """F: (n, 2) normalised motor → (n, code_size) float32 predicted codes in (0, 1)."""
-        with torch.no_grad():
+        with torch.no_grad(), torch_threads(UPDATE_THREADS):
             return self.forward(self._tensor(np.atleast_2d(motor))).to(torch.float32).numpy()
 
     def predict_inverse(self, codes: np.ndarray) -> np.ndarray:
         """I: (n, code_size) codes → (n, 2) float32 normalised motor commands (dropout off)."""
-        with torch.no_grad():
+        with torch.no_grad(), torch_threads(UPDATE_THREADS):
             return self.inverse(self._tensor(np.atleast_2d(codes))).to(torch.float32).numpy()
 
     def evaluate(self, motor_test: np.ndarray, codes_test: np.ndarray) -> tuple[float, float]:
@@ -442,7 +442,7 @@ class OnlineLearner:
         test samples: forward = (1/n) Σᵢ ‖F(mᵢ) − sᵢ‖², inverse = (1/n) Σᵢ ‖I(sᵢ) − mᵢ‖².
         """
         motor_t, codes_t = self._as_pair(motor_test, codes_test)
-        with torch.no_grad():
+        with torch.no_grad(), torch_threads(UPDATE_THREADS):
             fw = (self.forward(motor_t) - codes_t).square_().sum() / motor_t.shape[0]
             inv = (self.inverse(codes_t) - motor_t).square_().sum() / motor_t.shape[0]
         return float(fw), float(inv)
