@@ -55,6 +55,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("part", nargs="?", default="world", choices=("world", "learning", "loop"),
                        help="which benchmark (default: world)")
     bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported")
+    bench.add_argument("--iterations", type=int, help="loop benchmark: iterations per repeat (default 200)")
     bench.add_argument("--quick", action="store_true",
                        help="world: scan a 31x31 corner and extrapolate instead of the full scan")
     train_cae = sub.add_parser("train-cae", help="pretrain the CAE on the dataset minus the test set (resumable)")
