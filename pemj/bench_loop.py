@@ -40,6 +40,7 @@ def main(args: argparse.Namespace) -> int:
             started = time.perf_counter()
             run_experiment(experiment, log)
             wall = time.perf_counter() - started
+        experiment.close()
         per_iteration.append(wall / iterations)
         parts.append({part: experiment.timings.seconds[part] / iterations for part in TIMED_PARTS})
     median = statistics.median(per_iteration)

@@ -35,6 +35,8 @@ GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
 """Iterations between progress messages from a local worker."""
 POLL_SECONDS = 0.2
+LLVMPIPE_THREADS_PER_RUN = 1
+"""Software-GL render threads per local run (Mesa's ``LP_NUM_THREADS``)."""
 
 
 @dataclass(frozen=True)
@@ -62,7 +64,11 @@ class RunSpec:
 
 def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = None,
               sets: Iterable[str] = ()) -> list[RunSpec]:
-    """The runs of a grid, validated up front so that a bad config fails before anything runs."""
+    """The runs of a grid, validated up front so that a bad config fails before anything runs.
+
+    Seed-major order (every experiment's seed 0, then every seed 1, ...), so that a grid cut
+    short still covers every experiment.
+    """
     config_files = [str(Path(path)) for path in config_files]
     if not config_files:
         raise PemjError("--configs matched no file; pass e.g. --configs configs/exp*.yaml")
@@ -73,9 +79,10 @@ def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = 
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
     specs = []
-    for path, stem in zip(config_files, stems):
+    for path in config_files:
         build_config([path], extra)
-        for seed in range(seeds):
+    for seed in range(seeds):
+        for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])
             resolved = config_to_dict(build_config([path], list(sets_of_run)))
             specs.append(RunSpec(stem, (path,), sets_of_run, seed, f"{stem}/seed{seed}", resolved))
@@ -137,7 +144,12 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
 
 
 def _local_worker(spec: RunSpec, folder: str, messages: Any) -> None:
-    """Body of one local worker process: runs the spec and reports through ``messages``."""
+    """Body of one local worker process: runs the spec and reports through ``messages``.
+
+    llvmpipe renders on one thread (``LP_NUM_THREADS``) unless told otherwise: with one run
+    per core, extra render threads only compete with the other runs.
+    """
+    os.environ.setdefault("LP_NUM_THREADS", str(LLVMPIPE_THREADS_PER_RUN))
 
     def progress(iteration: int, row: dict) -> None:
         if iteration % PROGRESS_EVERY == 0:

@@ -212,6 +212,10 @@ class Experiment:
         self.iteration += 1
         return row
 
+    def close(self) -> None:
+        """Free the camera's GL context (before interpreter exit, where OSMesa cannot free it)."""
+        self.gantry.close()
+
     # --- goals for the exploration map ----------------------------------------------------------
 
     def record_goals(self) -> None:
@@ -319,13 +323,16 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
     from pemj.gl import backend
 
     experiment = Experiment(config, messages)
-    log = RunLog(folder)
-    log.create(config_to_dict(config), {
-        "seed": config.run.seed,
-        "gl_backend": backend(),
-        "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
-    })
-    return run_experiment(experiment, log, progress)
+    try:
+        log = RunLog(folder)
+        log.create(config_to_dict(config), {
+            "seed": config.run.seed,
+            "gl_backend": backend(),
+            "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
+        })
+        return run_experiment(experiment, log, progress)
+    finally:
+        experiment.close()
 
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
@@ -339,5 +346,8 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
     if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
         return info
     experiment = Experiment(config, messages)
-    log.update_info(resumed=info.get("resumed", 0) + 1)
-    return run_experiment(experiment, log, progress)
+    try:
+        log.update_info(resumed=info.get("resumed", 0) + 1)
+        return run_experiment(experiment, log, progress)
+    finally:
+        experiment.close()
