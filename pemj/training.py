@@ -63,8 +63,29 @@ void adadelta(float *restrict p, const float *restrict g, float *restrict a, flo
         p[i] -= lr * step;
     }
 }
+
+/* The same step for a block whose gradient is the rank-2 product g[i][j] = u0[i] v0[j] + u1[i] v1[j]
+   (rows x cols, row-major), computed in place instead of read from memory. */
+void adadelta_rank2(float *restrict p, float *restrict a, float *restrict d, const float *restrict u0,
+                    const float *restrict u1, const float *restrict v0, const float *restrict v1,
+                    long rows, long cols, float rho, float eps, float lr) {
+    const float keep = 1.0f - rho;
+    for (long i = 0; i < rows; ++i) {
+        const float x0 = u0[i], x1 = u1[i];
+        float *restrict pi = p + i * cols, *restrict ai = a + i * cols, *restrict di = d + i * cols;
+        for (long j = 0; j < cols; ++j) {
+            float gi = x0 * v0[j] + x1 * v1[j];
+            float an = rho * ai[j] + keep * (gi * gi);
+            float step = sqrtf((di[j] + eps) / (an + eps)) * gi;
+            ai[j] = an;
+            di[j] = rho * di[j] + keep * (step * step);
+            pi[j] -= lr * step;
+        }
+    }
+}
 """
-"""One fused pass of Keras-1 Adadelta over float32 vectors (p, g, a, d of length n).
+"""One fused pass of Keras-1 Adadelta over float32 vectors (p, g, a, d of length n), and the same
+for a block whose gradient is a rank-2 outer product (the linear inverse model's 320×320 layer).
 
 The step is bound by its square root and division, not by memory: fused it costs ~60 µs for
 F+I's 135,906 parameters on one core, the same ten torch element-wise ops ~200-330 µs."""
@@ -83,9 +104,21 @@ def _cpu_signature() -> str:
     return platform.machine() + "\n".join(wanted)
 
 
-@functools.lru_cache(maxsize=None)
 def adadelta_kernel() -> Callable | None:
     """The compiled Adadelta kernel (ctypes function), built once into the cache; None without a C compiler."""
+    library = _kernel_library()
+    return None if library is None else library.adadelta
+
+
+def adadelta_rank2_kernel() -> Callable | None:
+    """The compiled rank-2 Adadelta kernel (ctypes function); None without a C compiler."""
+    library = _kernel_library()
+    return None if library is None else library.adadelta_rank2
+
+
+@functools.lru_cache(maxsize=None)
+def _kernel_library() -> ctypes.CDLL | None:
+    """The kernels' shared library, built once into ``$PEMJ_CACHE/kernels``; None without a C compiler."""
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None:
         return None
@@ -103,12 +136,15 @@ def adadelta_kernel() -> Callable | None:
                 subprocess.run([compiler, *_CC_FLAGS, str(source), "-o", str(built)], check=True,
                                capture_output=True, timeout=120)
                 os.replace(built, target)
-        function = ctypes.CDLL(str(target)).adadelta
+        library = ctypes.CDLL(str(target))
     except (OSError, subprocess.SubprocessError):
         return None
-    function.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long, ctypes.c_float, ctypes.c_float, ctypes.c_float]
-    function.restype = None
-    return function
+    floats = [ctypes.c_float] * 3
+    library.adadelta.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long] + floats
+    library.adadelta.restype = None
+    library.adadelta_rank2.argtypes = [ctypes.c_void_p] * 7 + [ctypes.c_long] * 2 + floats
+    library.adadelta_rank2.restype = None
+    return library
 
 
 @contextlib.contextmanager
@@ -148,6 +184,8 @@ class OnlineLearner:
 
     def __init__(self, config: ModelsConfig, seed: int, code_size: int = 32,
                  dtype: torch.dtype = torch.float32) -> None:
+        if not 0.0 <= config.inverse_dropout < 1.0:
+            raise ValueError(f"models.inverse_dropout must lie in [0, 1), not {config.inverse_dropout}")
         self.config = config
         self.code_size = int(code_size)
         self.dtype = dtype
@@ -156,13 +194,19 @@ class OnlineLearner:
         self.forward = forward.to(dtype).eval()
         self.inverse = inverse.to(dtype).eval()
         self.rng = seeds.generator("models.train")
+        self._batch_buffers: dict[tuple[str, int, int], torch.Tensor] = {}
+        self._transposes: dict[int, torch.Tensor] = {}
         self._flatten()
         self._fuse_tail = config.inverse_activation == "linear" and len(self._inv_w) >= 2
         use_kernel = config.compiled_adadelta and dtype == torch.float32
         self._kernel = adadelta_kernel() if use_kernel else None
-        self._ptrs = [t.data_ptr() for t in (self.flat, self.grad, self.acc_grad, self.acc_delta)]
-        self._batch_buffers: dict[tuple[str, int, int], torch.Tensor] = {}
-        self._transposes: dict[int, torch.Tensor] = {}
+        buffers = (self.flat, self.grad, self.acc_grad, self.acc_delta, self._tmp1, self._tmp2)
+        bounds = ((0, self.n_forward_params), (self.n_forward_params, self.flat.numel()))
+        self._segments = [tuple(b[lo:hi] for b in buffers) for lo, hi in bounds]
+        self._kernel_args = [[(*(t.data_ptr() for t in seg[:4]), seg[0].numel())] for seg in self._segments]
+        self._rank2 = adadelta_rank2_kernel() if self._kernel is not None and self._fuse_tail else None
+        if self._rank2 is not None:
+            self._setup_rank2(buffers)
 
     # ----------------------------------------------------------------------------------- layout
 
@@ -194,6 +238,24 @@ class OnlineLearner:
         self._inv_gw, self._inv_gb = inv_grads[0::2], inv_grads[1::2]
         self._fw_wt = [w.t() for w in self._fw_w]
         self._inv_wt = [w.t() for w in self._inv_w]
+
+    def _setup_rank2(self, buffers: tuple[torch.Tensor, ...]) -> None:
+        """Let the rank-2 kernel update I's 320×320 weight W3 from (W4, δᵀh) without forming its gradient.
+
+        I's flat segment splits into [before W3], W3, [after W3]; W3 is stepped first, while W4
+        (after it) still holds the values its gradient was computed with.
+        """
+        w3, w4 = self._inv_w[-2], self._inv_w[-1]
+        start = (w3.data_ptr() - self.flat.data_ptr()) // self.flat.element_size()
+        stop = start + w3.numel()
+        dth = self._buffer("i_dth", MOTOR_SIZE, w3.shape[1])
+        row = w4.shape[1] * w4.element_size()
+        p, _, a, d = (b[start:stop] for b in buffers[:4])
+        self._rank2_args = (p.data_ptr(), a.data_ptr(), d.data_ptr(), w4.data_ptr(), w4.data_ptr() + row,
+                            dth.data_ptr(), dth.data_ptr() + dth.shape[1] * dth.element_size(),
+                            w3.shape[0], w3.shape[1])
+        around = ((self.n_forward_params, start), (stop, self.flat.numel()))
+        self._kernel_args[1] = [(*(b[lo].data_ptr() for b in buffers[:4]), hi - lo) for lo, hi in around if hi > lo]
 
     def _buffer(self, name: str, rows: int, cols: int) -> torch.Tensor:
         """A preallocated (rows, cols) work buffer, reused across steps and updates (no slicing:
@@ -258,8 +320,9 @@ class OnlineLearner:
         with torch_threads(UPDATE_THREADS):
             for k in range(batches):
                 self._forward_step(fw_x[k], fw_t[k], fw_diffs[k])
+                self._adadelta(0)
                 self._inverse_step(inv_x[k], inv_t[k], masks[k], inv_diffs[k])
-                self._adadelta()
+                self._adadelta(1)
         return {"forward_loss": float(fw_diff.square().mean()), "inverse_loss": float(inv_diff.square().mean()),
                 "batches": batches}
 
@@ -339,7 +402,8 @@ class OnlineLearner:
             torch.mm(dth, wts[-2], out=gws[-1])
             gws[-1].addr_(gbs[-1], b3)
             # δ3 = δ W4; gW3 = δ3ᵀ h = W4ᵀ (δᵀ h); gb3 = W4ᵀ Σδ; δ into h = δ3 W3 = δ (W4 W3)
-            torch.mm(wts[-1], dth, out=gws[-2])
+            if self._rank2 is None:  # else the rank-2 kernel steps W3 straight from W4 and dth
+                torch.mm(wts[-1], dth, out=gws[-2])
             torch.mv(wts[-1], gbs[-1], out=gbs[-2])
             back = self._buffer(f"i_back{last_dense - 1}", rows, h.shape[1])
             torch.mm(delta, self._buffer("i_tail_w", MOTOR_SIZE, w3.shape[1]), out=back)
@@ -390,23 +454,26 @@ class OnlineLearner:
             work.mul_(work).neg_().add_(1.0)
             grad.mul_(work)
 
-    def _adadelta(self) -> None:
-        """Keras-1 Adadelta on the flat buffer: a, Δ, d, p as in the module docstring.
+    def _adadelta(self, segment: int) -> None:
+        """Keras-1 Adadelta on segment 0 (F's parameters) or 1 (I's) of the flat buffers.
 
         Δ = g·sqrt((d+ε)/(a+ε)) (one square root instead of two: equal up to rounding). Uses the
         compiled kernel when one is available (one pass, ~60 µs for F+I), else 10 torch ops (~200-330 µs).
+        Each model's step runs right after its gradients, while they are still in cache.
         """
         rho, eps, lr = self.config.rho, self.config.epsilon, self.config.learning_rate
         if self._kernel is not None:
-            self._kernel(self._ptrs[0], self._ptrs[1], self._ptrs[2], self._ptrs[3], self.flat.numel(),
-                         rho, eps, lr)
+            if segment == 1 and self._rank2 is not None:
+                self._rank2(*self._rank2_args, rho, eps, lr)
+            for p_ptr, g_ptr, a_ptr, d_ptr, n in self._kernel_args[segment]:
+                self._kernel(p_ptr, g_ptr, a_ptr, d_ptr, n, rho, eps, lr)
             return
-        g, a, d = self.grad, self.acc_grad, self.acc_delta
+        p, g, a, d, tmp1, tmp2 = self._segments[segment]
         a.mul_(rho).addcmul_(g, g, value=1.0 - rho)
-        step = torch.add(d, eps, out=self._tmp1)
-        step.div_(torch.add(a, eps, out=self._tmp2)).sqrt_().mul_(g)
+        step = torch.add(d, eps, out=tmp1)
+        step.div_(torch.add(a, eps, out=tmp2)).sqrt_().mul_(g)
         d.mul_(rho).addcmul_(step, step, value=1.0 - rho)
-        self.flat.add_(step, alpha=-lr)
+        p.add_(step, alpha=-lr)
 
     # ----------------------------------------------------------------------------------- use
 
