@@ -38,6 +38,7 @@ from typing import Any, Callable
 import imageio.v3 as iio
 import numpy as np
 
+from pemj.cache import cache_dir
 from pemj.config import Config, DatasetConfig, SimConfig
 from pemj.errors import PemjError
 from pemj.seeding import Seeds
@@ -352,11 +353,6 @@ def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Datas
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}
     return Dataset(frames=frames, positions_mm=grid.copy(), grid_mm=grid,
                    test_indices=draw_test_indices(len(entries), dataset_config), manifest=manifest)
-
-
-def cache_dir() -> Path:
-    """``$PEMJ_CACHE``, else ``~/.cache/pemj``."""
-    return Path(os.environ.get("PEMJ_CACHE") or Path.home() / ".cache" / "pemj").expanduser()
 
 
 def cache_path(config: Config) -> Path:
