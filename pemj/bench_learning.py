@@ -134,9 +134,10 @@ def main(args: argparse.Namespace) -> int:
     add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops only",
         _median_seconds(lambda: fallback.update(motor, codes), repeats))
     naive = _naive_update(fast)
-    add(f"update F+I, {UPDATE_SAMPLES} samples, naive autograd loop",
-        _median_seconds(lambda: naive(motor, codes), max(repeats // 2, 1)),
-        f"{torch.get_num_threads()} torch thread(s)")
+    with torch_threads(UPDATE_THREADS):
+        naive_seconds = _median_seconds(lambda: naive(motor, codes), max(repeats // 2, 1))
+    add(f"update F+I, {UPDATE_SAMPLES} samples, naive autograd loop", naive_seconds,
+        f"{UPDATE_THREADS} torch thread(s), for comparison")
 
     # --- goal SOM, evaluation
     som = GoalSOM(GoalsConfig(), 32, 0)
