@@ -32,8 +32,10 @@ TEST_SAMPLES = 200
 """Test-set size (OC §9)."""
 
 
-def _median_seconds(function: Callable[[], object], repeats: int, inner: int = 1) -> float:
-    """Median over ``repeats`` of the mean time of ``inner`` calls, after one warm-up call."""
+def _median_seconds(function: Callable[[], object], repeats: int, inner: int = 1) -> tuple[float, float]:
+    """(median, minimum) over ``repeats`` of the mean time of ``inner`` calls, after one warm-up call.
+
+    The minimum estimates the cost on an idle machine; on a shared CPU the median can be far above it."""
     function()
     times = []
     for _ in range(max(repeats, 1)):
@@ -41,7 +43,7 @@ def _median_seconds(function: Callable[[], object], repeats: int, inner: int = 1
         for _ in range(inner):
             function()
         times.append((time.perf_counter() - began) / inner)
-    return statistics.median(times)
+    return statistics.median(times), min(times)
 
 
 def _naive_update(learner: OnlineLearner) -> Callable[[np.ndarray, np.ndarray], None]:
@@ -92,10 +94,10 @@ def main(args: argparse.Namespace) -> int:
     repeats = int(getattr(args, "repeats", 5))
     config = build_config(getattr(args, "config", []) or [], getattr(args, "sets", []) or [])
     rng = np.random.default_rng(0)
-    rows: list[tuple[str, str, str]] = []
+    rows: list[tuple[str, str, str, str]] = []
 
-    def add(name: str, seconds: float, note: str = "") -> None:
-        rows.append((name, f"{seconds * 1e3:.2f} ms", note))
+    def add(name: str, seconds: tuple[float, float], note: str = "") -> None:
+        rows.append((name, f"{seconds[0] * 1e3:.2f} ms", f"{seconds[1] * 1e3:.2f} ms", note))
 
     # --- encoding
     frames = rng.integers(0, 256, (200, 64, 64), dtype=np.uint8)
@@ -161,7 +163,7 @@ def main(args: argparse.Namespace) -> int:
 
         with torch_threads(config.cae.train_threads or torch.get_num_threads()):
             seconds = _median_seconds(step, steps)
-        epochs_40 = seconds * 774 * 40 / 60
+        epochs_40 = seconds[0] * 774 * 40 / 60
         add(f"CAE train step, batch 32, {architecture}", seconds,
             f"≈ {epochs_40:.0f} min for 40 epochs of 24,764 frames; {config.cae.train_threads or 'default'} thread(s)")
 
@@ -169,6 +171,7 @@ def main(args: argparse.Namespace) -> int:
           f"{torch.get_num_threads()} torch threads by default (encode: {ENCODE_THREADS}, update: {UPDATE_THREADS}, "
           f"CAE training: {config.cae.train_threads or 'default'}), medians of {repeats}")
     width = max(len(r[0]) for r in rows)
-    for name, value, note in rows:
-        print(f"{name:<{width}}  {value:>11}  {note}")
+    print(f"{'':<{width}}  {'median':>11}  {'min':>11}")
+    for name, median, best, note in rows:
+        print(f"{name:<{width}}  {median:>11}  {best:>11}  {note}")
     return 0
