@@ -9,7 +9,7 @@ from pemj.grid import plan_grid, run_grid, run_state
 from pemj.errors import PemjError
 from pemj.report import build_report
 
-pytestmark = pytest.mark.gl
+pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")

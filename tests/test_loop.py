@@ -14,7 +14,7 @@ import pytest
 from pemj.config import build_config
 from pemj.runlog import METRIC_COLUMNS, RunLog
 
-pytestmark = pytest.mark.gl
+pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
