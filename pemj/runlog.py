@@ -29,7 +29,7 @@ import platform
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Any, Iterable, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 import yaml
@@ -244,8 +244,3 @@ class RunLog:
         with np.load(path) as data:
             return {key: data[key] for key in data.files}
 
-
-def stack_rows(rows: Iterable[np.ndarray]) -> np.ndarray:
-    """Stack a list of equally shaped arrays (an empty list gives an empty float array)."""
-    rows = list(rows)
-    return np.stack(rows) if rows else np.zeros((0,))

@@ -133,3 +133,20 @@ def test_cli_missing_run_folder_for_plot_and_resume(tmp_path):
     for args in (["plot", str(tmp_path / "none")], ["run", "--resume", str(tmp_path / "none")]):
         result = _pemj(*args, cwd=tmp_path)
         assert result.returncode == 2 and "not a pemj run folder" in result.stderr
+
+
+def test_random_command_at_an_mse_update_skips_it_only_with_the_authors_flag(tmp_path, tiny_cache):
+    always_random = ["run.iterations=2", "run.greedy_probability=1.0"]
+    _run(tmp_path / "pemj", always_random)
+    _run(tmp_path / "authors", always_random + ["monitor.authors_skip_updates_on_random=true"])
+    assert RunLog(tmp_path / "pemj").read_metrics()["mse_updated"][0] == 1
+    assert RunLog(tmp_path / "authors").read_metrics()["mse_updated"][0] == 0
+
+
+def test_authors_crash_flag_stops_a_run_whose_first_command_is_random(tmp_path, tiny_cache):
+    from pemj.errors import PemjError
+
+    with pytest.raises(PemjError, match="authors' code exits here"):
+        _run(tmp_path / "crash", ["run.iterations=2", "run.greedy_probability=1.0",
+                                  "monitor.authors_crash_on_first_random=true"])
+    _run(tmp_path / "fine", ["run.iterations=2", "run.greedy_probability=1.0"])
