@@ -1,6 +1,7 @@
 """The fast online learner: same parameters as autograd + torch.optim.Adadelta, fits, resumes, evaluates."""
 
 import copy
+import shutil
 
 import numpy as np
 import pytest
@@ -72,8 +73,9 @@ def test_fast_update_matches_autograd_adadelta(activation, dtype, compiled, tol)
     assert diff < tol, f"max |fast - reference| = {diff:.3g}"
 
 
-def test_compiled_kernel_is_available_here():
-    """This machine has a C compiler; without one the learner falls back to torch ops (tested above)."""
+@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
+def test_compiled_kernel_builds_where_a_compiler_exists():
+    """Without a compiler the learner falls back to torch ops (tested above with compiled=False)."""
     assert adadelta_kernel() is not None
 
 
