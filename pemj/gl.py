@@ -25,6 +25,10 @@ VALID = ("egl", "osmesa", "glfw")
 """Values of ``MUJOCO_GL`` pemj accepts (glfw needs a display)."""
 PACKAGES = "apt-get install libegl1 libgl1-mesa-dri (EGL) or libosmesa6 (OSMesa)"
 """What to install on Debian/Ubuntu when no backend works."""
+LLVMPIPE_THREADS = "1"
+"""Mesa's software rasteriser renders a 64×64 frame faster on one thread than on two (1,327 vs
+863 frames/s on the 2-core machine, results/world/README.md), and the frames are the same bytes;
+``LP_NUM_THREADS`` is set to this unless the user set it."""
 PROBE_TIMEOUT_S = 60.0
 """Seconds a probe subprocess may take (llvmpipe start-up is well under one)."""
 
@@ -108,6 +112,7 @@ def ensure_backend(required: bool = True) -> str:
     :class:`PemjError` naming the packages to install.
     """
     if _state["backend"] is None and _state["error"] is None:
+        os.environ.setdefault("LP_NUM_THREADS", LLVMPIPE_THREADS)
         _choose()
     if _state["backend"] is not None:
         return _state["backend"]

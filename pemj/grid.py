@@ -35,8 +35,6 @@ GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
 """Iterations between progress messages from a local worker."""
 POLL_SECONDS = 0.2
-LLVMPIPE_THREADS_PER_RUN = 1
-"""Software-GL render threads per local run (Mesa's ``LP_NUM_THREADS``)."""
 
 
 @dataclass(frozen=True)
@@ -144,12 +142,7 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
 
 
 def _local_worker(spec: RunSpec, folder: str, messages: Any) -> None:
-    """Body of one local worker process: runs the spec and reports through ``messages``.
-
-    llvmpipe renders on one thread (``LP_NUM_THREADS``) unless told otherwise: with one run
-    per core, extra render threads only compete with the other runs.
-    """
-    os.environ.setdefault("LP_NUM_THREADS", str(LLVMPIPE_THREADS_PER_RUN))
+    """Body of one local worker process: runs the spec and reports through ``messages``."""
 
     def progress(iteration: int, row: dict) -> None:
         if iteration % PROGRESS_EVERY == 0:
