@@ -329,6 +329,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
             "seed": config.run.seed,
             "gl_backend": backend(),
             "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
+            "compiled_adadelta": experiment.learner.uses_compiled_kernels,
         })
         return run_experiment(experiment, log, progress)
     finally:

@@ -502,6 +502,11 @@ class OnlineLearner:
         with torch.no_grad(), torch_threads(UPDATE_THREADS):
             return self.inverse(self._tensor(np.atleast_2d(codes))).to(torch.float32).numpy()
 
+    @property
+    def uses_compiled_kernels(self) -> bool:
+        """True when the C Adadelta kernel runs; runs with and without it differ in the last bits."""
+        return self._kernel is not None
+
     def evaluate(self, motor_test: np.ndarray, codes_test: np.ndarray) -> tuple[float, float]:
         """(forward MSE, inverse MSE) on a test set, as the authors define them (OC §9).
 
