@@ -99,7 +99,7 @@ def _run_folder(args: argparse.Namespace, seed: int) -> Path:
 
 
 def _progress_bar(total: int, initial: int):
-    """A tqdm bar that appears at the first iteration (after the preparation messages)."""
+    """A tqdm bar that appears at the first iteration (after any preparation bars)."""
     from tqdm import tqdm
 
     holder: dict = {}
@@ -120,65 +120,24 @@ def _progress_bar(total: int, initial: int):
     return close, update
 
 
-def _say(message: str) -> None:
-    print(f"pemj: preparing {message}", file=sys.stderr)
-
-
-@_command("train-cae")
-def _cmd_train_cae(args: argparse.Namespace) -> int:
-    import json
-    import platform
-    import shlex
-    import time
-
+def _preparation(stage: str):
+    """A progress callback for building the dataset or CAE; its bar appears only if work is done."""
     from tqdm import tqdm
 
-    from pemj.cae import FrozenEncoder, cae_cache_path, load_cae, train_and_save
-    from pemj.cae_plots import plot_loss_curve, plot_reconstructions
-    from pemj.config import build_config
-    from pemj.dataset import ensure_dataset
-    from pemj.gl import ensure_backend
+    labels = {"dataset": "scanning the dataset", "cae": "pretraining the CAE"}
+    holder: dict = {}
 
-    ensure_backend(required=False)
-    sets = list(args.sets) + ([f"cae.epochs={args.epochs}"] if args.epochs is not None else [])
-    config = build_config(args.config, sets)
-    began = time.perf_counter()
-    dataset = ensure_dataset(config)
-    path = Path(args.weights) if args.weights else cae_cache_path(config, dataset)
-    if path.is_file() and not args.force:
-        model, metadata = load_cae(path, {"architecture": config.cae.architecture})
-        _say(f"nothing to train: {path} exists (use --force to retrain)")
-    else:
-        if args.force:
-            path.unlink(missing_ok=True)
-        bar = tqdm(total=1, unit="step", dynamic_ncols=True, file=sys.stderr, desc=f"CAE {config.cae.architecture}")
+    def progress(done: int, total: int) -> None:
+        if "bar" not in holder:
+            holder["bar"] = tqdm(total=total, desc=f"pemj: {labels.get(stage, stage)}", dynamic_ncols=True,
+                                 file=sys.stderr, leave=True)
+        bar = holder["bar"]
+        bar.total = total
+        bar.update(done - bar.n)
+        if done >= total:
+            bar.close()
 
-        def progress(done: int, total: int) -> None:
-            bar.total = total
-            bar.update(done - bar.n)
-
-        with bar:
-            model, _, metadata = train_and_save(config, dataset, path, progress)
-    history = {"epoch": list(range(1, len(metadata["train_loss"]) + 1)), "train_loss": metadata["train_loss"],
-               "val_loss": metadata["val_loss"], "seconds": metadata["seconds"]}
-    out = Path(args.out)
-    title = f"CAE {config.cae.architecture}, {len(history['epoch'])} epochs, {metadata['n_train']} frames"
-    plot_loss_curve(history, out / "loss_curve.png", title)
-    test = dataset.test_indices[:10]
-    encoder = FrozenEncoder(model)
-    decoded = encoder.decode(encoder.encode(dataset.frames[test]))
-    plot_reconstructions(dataset.frames[test], decoded, out / "reconstructions.png",
-                         f"{title}: test frames (top) and decodings (bottom)")
-    summary = {"command": "pemj " + shlex.join(sys.argv[1:]), "weights": str(path),
-               "architecture": config.cae.architecture, "epochs": len(history["epoch"]),
-               "train_seconds": sum(history["seconds"]), "wall_seconds_this_call": time.perf_counter() - began,
-               "final_train_loss": history["train_loss"][-1], "final_test_loss": history["val_loss"][-1],
-               "machine": f"{platform.processor() or platform.machine()}, torch {metadata.get('torch')}, "
-                          f"{metadata.get('torch_threads')} threads",
-               "history": history}
-    (out / "history.json").write_text(json.dumps(summary, indent=2) + "\n")
-    print(f"CAE weights: {path}\nfigures: {out / 'loss_curve.png'}, {out / 'reconstructions.png'}")
-    return 0
+    return progress
 
 
 @_command("run")
@@ -199,7 +158,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         total = int(RunLog(folder).read_config()["run"]["iterations"])
         close, update = _progress_bar(total, int(info.get("iterations_done", 0)))
         try:
-            info = resume_run(folder, update, _say)
+            info = resume_run(folder, update, _preparation)
         finally:
             close()
     else:
@@ -215,7 +174,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             f"or pass another --out")
         close, update = _progress_bar(config.run.iterations, 0)
         try:
-            info = start_run(config, folder, update, _say)
+            info = start_run(config, folder, update, _preparation)
         finally:
             close()
     if not args.no_plots:

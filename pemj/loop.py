@@ -40,6 +40,10 @@ TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "eval
 """Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
 
 Progress = Callable[[int, dict[str, Any]], None]
+"""``progress(iteration, metrics_row)`` after each iteration."""
+Preparation = Callable[[str], Callable[[int, int], None] | None]
+"""``preparation(stage)`` → a ``progress(done, total)`` callback for building the dataset or the
+CAE when they are not cached yet (stages ``dataset``, ``cae``), or None."""
 
 
 @dataclass
@@ -76,7 +80,7 @@ class RecentWindow:
 class Experiment:
     """One run: builds every part from the config, runs, checkpoints and logs."""
 
-    def __init__(self, config: Config, progress_messages: Callable[[str], None] | None = None) -> None:
+    def __init__(self, config: Config, preparation: Preparation | None = None) -> None:
         from pemj.cae import ensure_cae
         from pemj.dataset import ensure_dataset
         from pemj.goals import GoalSOM
@@ -84,13 +88,11 @@ class Experiment:
         from pemj.sim import Gantry
         from pemj.training import OnlineLearner
 
-        say = progress_messages or (lambda message: None)
+        prepare = preparation or (lambda stage: None)
         self.config = config
         seeds = Seeds(config.run.seed)
-        say("dataset")
-        self.dataset = ensure_dataset(config)
-        say("cae")
-        self.encoder = ensure_cae(config, self.dataset)
+        self.dataset = ensure_dataset(config, prepare("dataset"))
+        self.encoder = ensure_cae(config, self.dataset, prepare("cae"))
         test = self.dataset.test_indices
         self.test_motor = self.dataset.positions(config.sim.motor_range_mm)[test]
         self.test_codes = self.encoder.encode(self.dataset.frames[test])
@@ -99,7 +101,6 @@ class Experiment:
         self.learner = OnlineLearner(config.models, seeds.torch_seed("models"))
         self.goal_som = GoalSOM(config.goals, config.cae.code_size, seeds.torch_seed("som"))
         if config.goals.fixed:
-            say("goal SOM")
             train = self.dataset.train_indices()
             self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
         self.n_goals = config.goals.grid ** 2
@@ -318,11 +319,11 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
 
 
 def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
-              messages: Callable[[str], None] | None = None) -> dict[str, Any]:
+              preparation: Preparation | None = None) -> dict[str, Any]:
     """Build an experiment, create its run folder, and run it from iteration 0."""
     from pemj.gl import backend
 
-    experiment = Experiment(config, messages)
+    experiment = Experiment(config, preparation)
     try:
         log = RunLog(folder)
         log.create(config_to_dict(config), {
@@ -337,7 +338,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
 
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
-               messages: Callable[[str], None] | None = None) -> dict[str, Any]:
+               preparation: Preparation | None = None) -> dict[str, Any]:
     """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none)."""
     from pemj.config import config_from_dict
 
@@ -346,7 +347,7 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
     config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
     if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
         return info
-    experiment = Experiment(config, messages)
+    experiment = Experiment(config, preparation)
     try:
         log.update_info(resumed=info.get("resumed", 0) + 1)
         return run_experiment(experiment, log, progress)
