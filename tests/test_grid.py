@@ -103,3 +103,22 @@ def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
         local = (tmp_path / "local" / spec.folder / "metrics.csv").read_bytes()
         assert (tmp_path / "ray" / spec.folder / "metrics.csv").read_bytes() == local
         assert (tmp_path / "ray" / spec.folder / "checkpoint.pkl").is_file()
+
+
+def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
+    import subprocess
+    import sys
+
+    out = tmp_path / "grid"
+    command = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "2", "--iterations", "4",
+               "--workers", "2", "--out", str(out)]
+    result = subprocess.run(command, capture_output=True, text=True, timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert "2 of 2 runs finished" in result.stdout
+    report = subprocess.run([sys.executable, "-m", "pemj", "report", str(out)], capture_output=True, text=True,
+                            timeout=300)
+    assert report.returncode == 0, report.stderr[-3000:]
+    assert (out / "report" / "report.md").is_file()
+    missing = subprocess.run([sys.executable, "-m", "pemj", "report", str(tmp_path / "none")], capture_output=True,
+                             text=True, timeout=300)
+    assert missing.returncode == 2 and "is not a folder" in missing.stderr
