@@ -77,8 +77,6 @@ def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = 
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
     specs = []
-    for path in config_files:
-        build_config([path], extra)
     for seed in range(seeds):
         for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])

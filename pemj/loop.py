@@ -291,7 +291,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     checkpoint = log.load_checkpoint()
     if checkpoint is not None:
         experiment.restore(checkpoint)
-    elif experiment.iteration == 0:
+    else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
     started = time.perf_counter()
