@@ -197,37 +197,80 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 @_command("grid")
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from tqdm import tqdm
-
     from pemj.grid import plan_grid, run_grid
 
     specs = plan_grid(args.configs, args.seeds, args.iterations, args.sets)
-    total = len(specs) * _iterations_of(specs[0])
-    bar = tqdm(total=total, unit="it", dynamic_ncols=True, file=sys.stderr)
-    reached: dict[str, int] = {}
-    outcome = {"finished": 0, "failed": 0, "skipped": 0}
-
-    def on_event(kind: str, name: str, payload) -> None:
-        if kind == "progress":
-            reached[name] = payload
-        elif kind in ("finished", "skipped"):
-            reached[name] = _iterations_of(next(s for s in specs if s.name == name))
-            outcome[kind] += 1
-        elif kind == "failed":
-            outcome["failed"] += 1
-            tqdm.write(f"pemj: run {name} failed: {payload['error']}", file=sys.stderr)
-        bar.n = sum(reached.values())
-        bar.set_postfix(done=outcome["finished"] + outcome["skipped"], failed=outcome["failed"], refresh=False)
-        bar.refresh()
-
-    with bar:
-        data = run_grid(specs, args.out, args.workers, args.backend, args.address, on_event)
+    with _GridProgress(specs) as progress:
+        data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event)
     failed = {name: run for name, run in data["runs"].items() if run.get("status") != "finished"}
     print(f"pemj: grid {args.out}: {len(specs) - len(failed)} of {len(specs)} runs finished "
           f"(wall {data['wall_s']:.0f} s, sum of this session's run times {data['run_wall_s_sum']:.0f} s)")
     for name, run in failed.items():
         print(f"  failed: {name}: {run.get('error')}")
     return 1 if failed else 0
+
+
+class _GridProgress:
+    """One tqdm bar over every iteration of the grid.
+
+    Work done before this session (skipped runs, the checkpointed part of resumed runs) counts as
+    the bar's ``initial``, so the rate and the time left describe this session's work only. On a
+    terminal the bar redraws up to 10 times a second; into a log file it writes a line every 30 s.
+    """
+
+    TERMINAL_INTERVAL_S = 0.1
+    LOG_INTERVAL_S = 30.0
+
+    def __init__(self, specs: list) -> None:
+        from tqdm import tqdm
+
+        from pemj.grid import PROGRESS_EVERY
+
+        self._tqdm = tqdm
+        self._every = PROGRESS_EVERY
+        self._iterations = {spec.name: _iterations_of(spec) for spec in specs}
+        interval = self.TERMINAL_INTERVAL_S if sys.stderr.isatty() else self.LOG_INTERVAL_S
+        self.bar = tqdm(total=sum(self._iterations.values()), unit="it", dynamic_ncols=True, file=sys.stderr,
+                        mininterval=interval, maxinterval=max(interval, 10.0))
+        self._reached: dict[str, int] = {}
+        self._outcome = {"finished": 0, "failed": 0, "skipped": 0}
+
+    def __enter__(self) -> "_GridProgress":
+        return self
+
+    def __exit__(self, *exc_info) -> None:
+        self.bar.close()
+
+    def _count_as_initial(self, amount: int) -> None:
+        self.bar.initial += amount
+        self.bar.n += amount
+        self.bar.last_print_n += amount
+
+    def on_event(self, kind: str, name: str, payload) -> None:
+        """The grid's event callback: ``kind`` is start, progress, finished, skipped or failed."""
+        if kind == "skipped":
+            self._count_as_initial(self._iterations[name])
+            self._reached[name] = self._iterations[name]
+            self._outcome["skipped"] += 1
+        elif kind == "progress":
+            if name not in self._reached:
+                self._count_as_initial(max(payload - self._every, 0))
+                self._reached[name] = max(payload - self._every, 0)
+            self._advance(name, payload)
+        elif kind == "finished":
+            self._advance(name, self._iterations[name])
+            self._outcome["finished"] += 1
+        elif kind == "failed":
+            self._outcome["failed"] += 1
+            self._tqdm.write(f"pemj: run {name} failed: {payload['error']}", file=sys.stderr)
+        self.bar.set_postfix(done=self._outcome["finished"] + self._outcome["skipped"],
+                             failed=self._outcome["failed"], refresh=False)
+
+    def _advance(self, name: str, reached: int) -> None:
+        step = reached - self._reached.get(name, 0)
+        self._reached[name] = reached
+        if step > 0:
+            self.bar.update(step)
 
 
 def _iterations_of(spec) -> int:
