@@ -290,7 +290,10 @@ def build_report(grid_dir: str | Path) -> Path:
              f"Runs: {sum(len(e.seeds) for e in experiments.values())} finished in {len(experiments)} experiments"
              + (f"; left out: {', '.join(left_out)}" if left_out else "") + ".",
              f"Final MSE = mean over the last {FINAL_WINDOW} iterations of a run; initial = first {INITIAL_WINDOW}.",
-             "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals.", ""]
+             "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
+             "Welch, because it does not assume equal variances, and the experiments' spreads differ widely (the CI columns); "
+             "not a rank test, because with 5 seeds a side the smallest two-sided Mann–Whitney p (0.008) "
+             "cannot survive the correction over 28 pairs.", ""]
     lines += ["## The paper's claims", ""]
     for claim in claims:
         lines.append(f"- **{claim['claim']}**: {claim['verdict']}.")
