@@ -293,7 +293,7 @@ def build_report(grid_dir: str | Path) -> Path:
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
              "Welch, because it does not assume equal variances, and the experiments' spreads differ widely (the CI columns); "
              "not a rank test, because with 5 seeds a side the smallest two-sided Mann–Whitney p (0.008) "
-             "cannot survive the correction over 28 pairs.", ""]
+             f"cannot survive the correction over {len(experiments) * (len(experiments) - 1) // 2} pairs.", ""]
     lines += ["## The paper's claims", ""]
     for claim in claims:
         lines.append(f"- **{claim['claim']}**: {claim['verdict']}.")
