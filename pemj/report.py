@@ -18,6 +18,7 @@ Statistics, and why:
 from __future__ import annotations
 
 import itertools
+import math
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -262,6 +263,19 @@ def plot_experiment(experiment: Experiment, path: Path) -> Path:
 
 # --- the report -------------------------------------------------------------------------------------
 
+def _rank_test_note(experiments: dict[str, Any]) -> str:
+    """Why not a rank test, when the grid is too small for one to reach significance after Holm."""
+    sizes = sorted(len(experiment.seeds) for experiment in experiments.values())
+    pairs = len(sizes) * (len(sizes) - 1) // 2
+    if pairs < 1:
+        return ""
+    smallest_p = 2 / math.comb(sizes[0] + sizes[1], sizes[0])
+    if smallest_p * pairs <= ALPHA:
+        return ""
+    return (f" Not a rank test: with {sizes[0]} and {sizes[1]} seeds the smallest two-sided Mann–Whitney p is "
+            f"{smallest_p:.3g}, which no pair can keep below {ALPHA} after correcting over {pairs} pairs.")
+
+
 def _fmt(value: float, digits: int = 4) -> str:
     return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}g}"
 
@@ -291,9 +305,8 @@ def build_report(grid_dir: str | Path) -> Path:
              + (f"; left out: {', '.join(left_out)}" if left_out else "") + ".",
              f"Final MSE = mean over the last {FINAL_WINDOW} iterations of a run; initial = first {INITIAL_WINDOW}.",
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
-             "Welch, because it does not assume equal variances, and the experiments' spreads differ widely (the CI columns); "
-             "not a rank test, because with 5 seeds a side the smallest two-sided Mann–Whitney p (0.008) "
-             f"cannot survive the correction over {len(experiments) * (len(experiments) - 1) // 2} pairs.", ""]
+             "Welch, because it does not assume equal variances, and the experiments' spreads differ widely "
+             "(the CI columns)." + _rank_test_note(experiments), ""]
     lines += ["## The paper's claims", ""]
     for claim in claims:
         lines.append(f"- **{claim['claim']}**: {claim['verdict']}.")
