@@ -8,7 +8,8 @@
   number of cores). A run that crashes, even its whole process, is reported and the others go on.
 * on Ray (``--backend ray [--address ADDR]``): the same runs as Ray tasks; each task gets the
   run folder as it stands (so killed runs resume), the dataset and CAE from the driver through
-  the object store, and returns the finished folder, which the driver writes into the same layout.
+  the object store, sends its progress and, after each checkpoint, its folder back through a Ray
+  queue, and returns the finished folder; the driver writes them into the same layout.
 
 The grid is resumable: finished runs are skipped, killed or failed ones restart from their
 last checkpoint. ``GRID_DIR/grid.json`` records every run's status, error and wall time.
@@ -21,6 +22,7 @@ import json
 import multiprocessing
 import os
 import queue
+import shutil
 import tarfile
 import time
 from dataclasses import asdict, dataclass, field
@@ -33,7 +35,7 @@ from pemj.runlog import RUN_FILE, atomic_write_text
 
 GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
-"""Iterations between progress messages from a local worker."""
+"""Iterations between progress messages from a local worker or a Ray task."""
 POLL_SECONDS = 0.2
 
 
@@ -189,16 +191,26 @@ def _describe(spec: RunSpec) -> dict[str, Any]:
 
 
 class GridRecord:
-    """grid.json: the plan and every run's outcome, rewritten atomically after each change."""
+    """grid.json: the plan and every run's outcome, rewritten atomically after each change.
+
+    ``sessions`` counts the times the grid was started; ``session_history`` keeps each finished
+    session's wall time and the sum of its runs' wall times (its parallel efficiency), and the
+    top-level ``wall_s`` and ``run_wall_s_sum`` repeat the latest session's.
+    """
 
     def __init__(self, out: Path, specs: list[RunSpec], backend: str, workers: int) -> None:
         self.path = out / GRID_FILE
         previous = json.loads(self.path.read_text()) if self.path.is_file() else {}
+        history = list(previous.get("session_history", []))
+        if not history and "wall_s" in previous:
+            history.append({key: previous.get(key) for key in ("started", "backend", "workers", "wall_s",
+                                                             "run_wall_s_sum")})
         self.data = {
             "backend": backend,
             "workers": workers,
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "sessions": previous.get("sessions", 0) + 1,
+            "session_history": history,
             "runs": {spec.name: {**previous.get("runs", {}).get(spec.name, {}), "spec": _describe(spec)}
                      for spec in specs},
         }
@@ -209,9 +221,12 @@ class GridRecord:
         self.write()
 
     def finish(self, wall_s: float) -> None:
+        ran = [run for run in self.data["runs"].values() if run.get("ran_this_session")]
         self.data["wall_s"] = round(wall_s, 3)
-        self.data["run_wall_s_sum"] = round(sum(run.get("wall_s", 0.0) or 0.0 for run in self.data["runs"].values()
-                                                if run.get("ran_this_session")), 3)
+        self.data["run_wall_s_sum"] = round(sum(run.get("wall_s", 0.0) or 0.0 for run in ran), 3)
+        self.data["session_history"].append({
+            "started": self.data["started"], "backend": self.data["backend"], "workers": self.data["workers"],
+            "wall_s": self.data["wall_s"], "run_wall_s_sum": self.data["run_wall_s_sum"], "runs": len(ran)})
         self.write()
 
     def write(self) -> None:
@@ -286,10 +301,41 @@ def _untar_folder(data: bytes, folder: Path) -> None:
         archive.extractall(folder, filter="data")
 
 
-def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any]) -> tuple[dict[str, Any], bytes]:
+def _swap_names(folder: Path) -> tuple[Path, Path]:
+    return folder.with_name(f".{folder.name}.incoming"), folder.with_name(f".{folder.name}.previous")
+
+
+def recover_swap(folder: Path) -> None:
+    """Undo a :func:`_replace_folder` that was killed between its two renames."""
+    staging, previous = _swap_names(folder)
+    if not folder.exists() and previous.is_dir():
+        previous.rename(folder)
+    for stale in (staging, previous):
+        if stale.exists():
+            shutil.rmtree(stale)
+
+
+def _replace_folder(data: bytes, folder: Path) -> None:
+    """Unpack a run-folder archive beside ``folder``, then swap it in, so a kill never leaves a mix."""
+    recover_swap(folder)
+    staging, previous = _swap_names(folder)
+    _untar_folder(data, staging)
+    if folder.exists():
+        folder.rename(previous)
+    staging.rename(folder)
+    if previous.exists():
+        shutil.rmtree(previous)
+
+
+def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
+              messages: Any) -> tuple[dict[str, Any], bytes]:
     """Body of one Ray task: rebuild the folder and the cache locally, run, return the folder.
 
     ``inputs`` maps cache-relative paths to object-store references of the files' bytes.
+    ``messages`` is a ``ray.util.queue.Queue``: the task puts ("progress", name, iteration) every
+    :data:`PROGRESS_EVERY` iterations and ("checkpoint", name, (iteration, folder archive)) after
+    every checkpoint, so the driver's copy of the folder is never more than one checkpoint behind
+    and a grid whose driver is killed resumes there.
     """
     import tempfile
 
@@ -306,47 +352,83 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any]) -> t
             tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
             tmp.write_bytes(data)
             os.replace(tmp, target)
+    checkpoint_every = spec.config().run.checkpoint_every
+    total = spec.config().run.iterations
     with tempfile.TemporaryDirectory(prefix="pemj-ray-") as scratch:
         folder = Path(scratch) / "run"
         _untar_folder(folder_archive, folder)
         if not any(folder.iterdir()):
             folder.rmdir()
-        result = execute_run(spec, folder)
+
+        def progress(iteration: int, row: dict) -> None:
+            if iteration % PROGRESS_EVERY == 0:
+                messages.put(("progress", spec.name, iteration))
+            if iteration % checkpoint_every == 0 and iteration < total:
+                messages.put(("checkpoint", spec.name, (iteration, _tar_folder(folder))))
+
+        result = execute_run(spec, folder, progress)
         return result, _tar_folder(folder)
 
 
 def run_ray(specs: list[RunSpec], out: Path, address: str | None, inputs: dict[str, Path], record: GridRecord,
             on_event: Callable[[str, str, Any], None]) -> None:
-    """Run the specs as Ray tasks on the cluster at ``address`` (None: start or join a local Ray)."""
+    """Run the specs as Ray tasks on the cluster at ``address`` (None: start or join a local Ray).
+
+    Emits the same events as :func:`run_local`, plus ("checkpoint", name, iteration) each time a
+    task's folder, as of its latest checkpoint, has been written into ``out``.
+    """
     try:
         import ray
+        from ray.util.queue import Empty as QueueEmpty, Queue
     except ImportError:
         raise PemjError("the ray backend needs Ray: pip install 'pemj[ray]'") from None
     started_here = not ray.is_initialized()
     if started_here:
         ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
     try:
+        messages = Queue()
         shared = {name: ray.put(path.read_bytes()) for name, path in inputs.items()}
         task = ray.remote(num_cpus=1)(_ray_task)
         futures = {}
         for spec in specs:
             archive = _tar_folder(out / spec.folder)
-            futures[task.remote(spec, archive, shared)] = spec
+            futures[task.remote(spec, archive, shared, messages)] = spec
             record.update(spec.name, status="running", ran_this_session=True)
             on_event("start", spec.name, None)
+        finished: set[str] = set()
+
+        def drain() -> None:
+            while True:
+                try:
+                    kind, name, payload = messages.get_nowait()
+                except QueueEmpty:
+                    return
+                if name in finished:
+                    continue
+                if kind == "progress":
+                    on_event("progress", name, payload)
+                else:
+                    iteration, archive = payload
+                    _replace_folder(archive, out / name)
+                    on_event("checkpoint", name, iteration)
+
         remaining = list(futures)
         while remaining:
-            done, remaining = ray.wait(remaining, num_returns=1)
-            spec = futures[done[0]]
-            try:
-                result, archive = ray.get(done[0])
-                _untar_folder(archive, out / spec.folder)
-            except Exception as error:  # a task lost with its node is one failed run
-                cause = getattr(error, "cause", None) or error
-                result = {"status": "failed", "error": f"{type(cause).__name__}: {cause}".splitlines()[0],
-                          "wall_s": None, "iterations": None}
-            record.update(spec.name, **result)
-            on_event(result["status"], spec.name, result)
+            done, remaining = ray.wait(remaining, num_returns=1, timeout=POLL_SECONDS)
+            drain()
+            for future in done:
+                spec = futures[future]
+                try:
+                    result, archive = ray.get(future)
+                    _replace_folder(archive, out / spec.folder)
+                except Exception as error:  # a task lost with its node is one failed run
+                    cause = getattr(error, "cause", None) or error
+                    result = {"status": "failed", "error": f"{type(cause).__name__}: {cause}".splitlines()[0],
+                              "wall_s": None, "iterations": None}
+                finished.add(spec.name)
+                record.update(spec.name, **result)
+                on_event(result["status"], spec.name, result)
+        messages.shutdown(force=True)
     finally:
         if started_here:
             ray.shutdown()
@@ -366,6 +448,7 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
     record = GridRecord(out, specs, backend, workers)
     todo = []
     for spec in specs:
+        recover_swap(out / spec.folder)
         state = run_state(out / spec.folder)
         if state == "finished":
             record.update(spec.name, status="finished", ran_this_session=False)

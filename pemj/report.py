@@ -19,8 +19,9 @@ from __future__ import annotations
 
 import itertools
 import math
+import shutil
 import json
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -33,6 +34,11 @@ FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
 INITIAL_WINDOW = 40
 """Iterations averaged for a run's initial MSE (up to the first MSE-buffer update after 0)."""
+EXPLORATION_CELLS = 10
+"""Cells per axis of the grid over the commanded range [0, 1]² (normalised motor units) for the
+exploration measure: 75 mm squares with the default ``sim.motor_range_mm`` of 750."""
+LATE_WINDOW = 1000
+"""Iterations at the end of a run over which late exploration is measured."""
 ALPHA = 0.05
 CONFIDENCE = 0.95
 MODELS = (("forward_mse", "forward"), ("inverse_mse", "inverse"))
@@ -45,6 +51,8 @@ class Experiment:
     name: str
     seeds: list[int]
     curves: dict[str, np.ndarray]
+    coverage: dict[str, list[float]] = field(default_factory=dict)
+    """Fraction of the workspace's cells visited, per seed: "whole_run" and "late"."""
 
     def final(self, key: str) -> np.ndarray:
         window = min(FINAL_WINDOW, self.curves[key].shape[1])
@@ -85,6 +93,9 @@ def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
         experiment.seeds.append(int(info.get("seed", -1)))
         for key, _ in MODELS:
             experiment.curves.setdefault(key, []).append(metrics[key])
+        for window, part in (("whole_run", slice(None)), ("late", slice(-LATE_WINDOW, None))):
+            experiment.coverage.setdefault(window, []).append(
+                visited_fraction(metrics["position_x"][part], metrics["position_y"][part]))
     for experiment in experiments.values():
         lengths = {len(curve) for curves in experiment.curves.values() for curve in curves}
         if len(lengths) != 1:
@@ -229,9 +240,10 @@ def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: st
             axis.fill_between(t, mean - half, mean + half, color=colours(i % 10), alpha=0.15, lw=0)
     axis.set_xlabel("iteration")
     axis.set_ylabel(f"{label} MSE on the test set")
-    axis.set_title(f"{label} model: mean over seeds, 95 % confidence band")
+    axis.set_ylim(bottom=0.0)
+    axis.set_title(f"{label} model: mean over seeds, 95 % confidence band (clipped at 0)")
     axis.grid(alpha=0.3)
-    axis.legend(fontsize=8, ncol=2)
+    axis.legend(fontsize=8, ncol=2, loc="upper left")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
     plt.close(figure)
@@ -252,7 +264,7 @@ def plot_experiment(experiment: Experiment, path: Path) -> Path:
             axis.fill_between(t, mean - half, mean + half, color="k", alpha=0.12, lw=0)
         axis.set_ylabel(f"{label} MSE")
         axis.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=3)
+    axes[0].legend(fontsize=7, ncol=3, loc="upper left")
     axes[0].set_title(f"{experiment.name}: every seed, mean and 95 % band")
     axes[1].set_xlabel("iteration")
     figure.tight_layout()
@@ -262,6 +274,42 @@ def plot_experiment(experiment: Experiment, path: Path) -> Path:
 
 
 # --- the report -------------------------------------------------------------------------------------
+
+def visited_fraction(x: np.ndarray, y: np.ndarray, cells: int = EXPLORATION_CELLS) -> float:
+    """Fraction of a ``cells`` × ``cells`` grid over [0, 1]² holding at least one (x, y) position.
+
+    ``x``, ``y``: normalised carriage positions in [0, 1], shape (n,); positions past 1 (the travel
+    beyond the commanded range) count in the last cell, and missing (NaN) ones not at all.
+    Returns a value in [0, 1].
+    """
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    known = np.isfinite(x) & np.isfinite(y)
+    column = np.clip((x[known] * cells).astype(np.int64), 0, cells - 1)
+    row = np.clip((y[known] * cells).astype(np.int64), 0, cells - 1)
+    return float(np.unique(row * cells + column).size / cells**2)
+
+
+def exploration_summary(experiments: dict[str, Experiment]) -> dict[str, Any]:
+    """Cells visited per experiment (mean and 95 % CI), and how exploration and final forward MSE
+    go together over all runs (Spearman's rank correlation, which assumes no linear relation)."""
+    from scipy import stats
+
+    rows = []
+    for name, experiment in experiments.items():
+        row = {"experiment": name, "n": len(experiment.seeds)}
+        for window in ("whole_run", "late"):
+            mean, half = mean_and_halfwidth(np.asarray(experiment.coverage[window]))
+            row[window] = float(mean)
+            row[f"{window}_ci95"] = float(half)
+        rows.append(row)
+    coverage = np.concatenate([experiment.coverage["whole_run"] for experiment in experiments.values()])
+    final = np.concatenate([experiment.final("forward_mse") for experiment in experiments.values()])
+    summary: dict[str, Any] = {"cells": EXPLORATION_CELLS, "late_window": LATE_WINDOW, "rows": rows}
+    if coverage.size >= 3 and np.ptp(coverage) > 0 and np.ptp(final) > 0:
+        rho, p = stats.spearmanr(coverage, final)
+        summary.update(spearman_rho=float(rho), spearman_p=float(p), runs=int(coverage.size))
+    return summary
+
 
 def _rank_test_note(experiments: dict[str, Any]) -> str:
     """Why not a rank test, when the grid is too small for one to reach significance after Holm."""
@@ -284,12 +332,16 @@ def build_report(grid_dir: str | Path) -> Path:
     """Write GRID_DIR/report/{report.md, report.json, *.png}; returns the markdown path."""
     grid_dir = Path(grid_dir)
     experiments, left_out = load_grid(grid_dir)
-    out = grid_dir / "report"
-    out.mkdir(exist_ok=True)
+    final_out = grid_dir / "report"
+    out = grid_dir / ".report.incoming"
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir()
     figures = [plot_all_experiments(experiments, key, label, out / f"mse_{label}.png") for key, label in MODELS]
     figures += [plot_experiment(e, out / f"{name}.png") for name, e in experiments.items()]
     tests = {key: pairwise_tests(experiments, key) for key, _ in MODELS}
     claims = judge_claims(experiments, tests)
+    exploration = exploration_summary(experiments)
     tables = {}
     for key, _ in MODELS:
         rows = []
@@ -335,10 +387,35 @@ def build_report(grid_dir: str | Path) -> Path:
         for row in tests[key]:
             lines.append(f"| {row['a']} | {row['b']} | {_fmt(row['difference'])} | {_fmt(row['t'], 3)} | "
                          f"{_fmt(row['p'], 3)} | {_fmt(row['p_holm'], 3)} |")
+    lines += _exploration_lines(exploration)
     lines += ["", "## Per experiment", ""] + [f"![{name}]({name}.png)" for name in experiments]
-    markdown = out / "report.md"
-    markdown.write_text("\n".join(lines) + "\n")
+    (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps({"tables": tables, "tests": tests, "claims": claims,
-                                                 "left_out": left_out, "final_window": FINAL_WINDOW,
+                                                 "exploration": exploration, "left_out": left_out,
+                                                 "final_window": FINAL_WINDOW,
                                                  "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
-    return markdown
+    previous = grid_dir / ".report.previous"
+    if previous.exists():
+        shutil.rmtree(previous)
+    if final_out.exists():
+        final_out.rename(previous)
+    out.rename(final_out)
+    if previous.exists():
+        shutil.rmtree(previous)
+    return final_out / "report.md"
+
+
+def _exploration_lines(exploration: dict[str, Any]) -> list[str]:
+    cells = exploration["cells"]
+    lines = ["", "## Exploration", "",
+             f"Share of the {cells} × {cells} cells of the commanded range [0, 1]² (normalised motor units) that the "
+             f"carriage ended a move in, over the whole run and over its last {exploration['late_window']} iterations.",
+             "",
+             "| experiment | n | whole run | 95 % CI | last iterations | 95 % CI |", "|---|---|---|---|---|---|"]
+    for row in sorted(exploration["rows"], key=lambda row: -row["whole_run"]):
+        lines.append(f"| {row['experiment']} | {row['n']} | {row['whole_run']:.0%} | ± {row['whole_run_ci95']:.0%} | "
+                     f"{row['late']:.0%} | ± {row['late_ci95']:.0%} |")
+    if "spearman_rho" in exploration:
+        lines += ["", f"Over all {exploration['runs']} runs, whole-run exploration and final forward MSE have "
+                      f"Spearman's ρ = {exploration['spearman_rho']:.2f} (p = {_fmt(exploration['spearman_p'], 3)})."]
+    return lines

@@ -90,12 +90,20 @@ def test_a_failing_run_is_reported_and_the_others_complete(tmp_path, tiny_cache)
 
 def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
     ray = pytest.importorskip("ray")
-    specs = plan_grid([TINY], 2, iterations=ITERATIONS)
+    sets = ["run.checkpoint_every=4"]
+    specs = plan_grid([TINY], 2, iterations=ITERATIONS, sets=sets)
     run_grid(specs, tmp_path / "local", workers=2)
+    seen, synced = [], []
+
+    def on_event(kind, name, payload):
+        seen.append((kind, name))
+        if kind == "checkpoint":
+            synced.append((name, payload, run_state(tmp_path / "ray" / name)))
+
     ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
              runtime_env={"env_vars": {"PEMJ_CACHE": str(tmp_path / "ray-cache")}})
     try:
-        data = run_grid(specs, tmp_path / "ray", backend="ray")
+        data = run_grid(specs, tmp_path / "ray", backend="ray", on_event=on_event)
     finally:
         ray.shutdown()
     assert all(run["status"] == "finished" for run in data["runs"].values())
@@ -103,6 +111,8 @@ def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
         local = (tmp_path / "local" / spec.folder / "metrics.csv").read_bytes()
         assert (tmp_path / "ray" / spec.folder / "metrics.csv").read_bytes() == local
         assert (tmp_path / "ray" / spec.folder / "checkpoint.pkl").is_file()
+        assert ("progress", spec.name) in seen
+        assert [(i, state) for name, i, state in synced if name == spec.name] == [(4, "partial"), (8, "partial")]
 
 
 def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):

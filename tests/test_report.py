@@ -5,14 +5,15 @@ import pytest
 
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
-from pemj.report import build_report, holm, load_grid, mean_and_halfwidth
+from pemj.report import build_report, holm, load_grid, mean_and_halfwidth, visited_fraction
 from pemj.runlog import RunLog
 
 ITERATIONS = 300
 
 
-def _fake_run(folder, seed, start, end, noise_rng):
-    """A finished run folder whose forward MSE goes linearly from start to end."""
+def _fake_run(folder, seed, start, end, noise_rng, reach=1.0):
+    """A finished run folder whose forward MSE goes linearly from start to end, and whose carriage
+    ends its moves uniformly in [0, reach]²."""
     config = config_to_dict(Config())
     config["run"]["iterations"] = ITERATIONS
     config["run"]["seed"] = seed
@@ -20,8 +21,10 @@ def _fake_run(folder, seed, start, end, noise_rng):
     log.create(config, {"seed": seed})
     log.open_metrics(0)
     forward = np.linspace(start, end, ITERATIONS) + noise_rng.normal(0, 0.01, ITERATIONS)
+    positions = noise_rng.uniform(0.0, reach, (ITERATIONS, 2))
     for t in range(ITERATIONS):
-        log.append_metrics({"iteration": t, "forward_mse": forward[t], "inverse_mse": forward[t] / 10, "goal": 0})
+        log.append_metrics({"iteration": t, "forward_mse": forward[t], "inverse_mse": forward[t] / 10, "goal": 0,
+                            "position_x": positions[t, 0], "position_y": positions[t, 1]})
     log.close()
     log.update_info(status="finished", iterations_done=ITERATIONS)
 
@@ -32,7 +35,7 @@ def grid(tmp_path):
     finals = {"exp0": 1.0, "exp3": 2.2, "exp4": 0.5, "exp7": 1.5}
     for name, final in finals.items():
         for seed in range(4):
-            _fake_run(tmp_path / name / f"seed{seed}", seed, 2.0, final + 0.02 * seed, rng)
+            _fake_run(tmp_path / name / f"seed{seed}", seed, 2.0, final + 0.02 * seed, rng, reach=0.5 / final)
     return tmp_path
 
 
@@ -78,3 +81,25 @@ def test_unfinished_runs_are_left_out_and_named(grid):
 def test_empty_folder_is_a_one_line_error(tmp_path):
     with pytest.raises(PemjError, match="no finished run"):
         build_report(tmp_path)
+
+
+def test_visited_fraction_counts_cells():
+    assert visited_fraction(np.array([0.05, 0.06, 0.95]), np.array([0.05, 0.07, 0.95])) == pytest.approx(0.02)
+    assert visited_fraction(np.array([1.04, np.nan]), np.array([1.0, 0.5])) == pytest.approx(0.01)
+    grid = (np.arange(10) + 0.5) / 10
+    x, y = np.meshgrid(grid, grid)
+    assert visited_fraction(x.ravel(), y.ravel()) == pytest.approx(1.0)
+
+
+def test_report_measures_exploration(grid):
+    import json
+
+    build_report(grid)
+    exploration = json.loads((grid / "report" / "report.json").read_text())["exploration"]
+    rows = {row["experiment"]: row for row in exploration["rows"]}
+    assert rows["exp4"]["whole_run"] > 0.85
+    assert rows["exp3"]["whole_run"] < 0.3
+    assert exploration["spearman_rho"] < -0.8 and exploration["runs"] == 16
+    text = (grid / "report" / "report.md").read_text()
+    assert "## Exploration" in text and "Spearman" in text
+    assert sorted(p.name for p in grid.iterdir()) == ["exp0", "exp3", "exp4", "exp7", "report"]

@@ -1,0 +1,56 @@
+"""Parts of the grid that need no GL: the progress bar and the folder swap."""
+
+from pathlib import Path
+
+from pemj.cli import _GridProgress
+from pemj.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid, recover_swap
+
+TINY = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
+
+
+def test_skipped_and_resumed_work_is_initial_not_rate():
+    specs = plan_grid([TINY], 3, iterations=100)
+    with _GridProgress(specs) as progress:
+        progress.on_event("skipped", "tiny/seed0", None)
+        progress.on_event("start", "tiny/seed1", None)
+        progress.on_event("progress", "tiny/seed1", 60 + PROGRESS_EVERY)
+        progress.on_event("start", "tiny/seed2", None)
+        progress.on_event("progress", "tiny/seed2", PROGRESS_EVERY)
+        progress.on_event("progress", "tiny/seed2", 3 * PROGRESS_EVERY)
+        assert progress.bar.initial == 100 + 60
+        assert progress.bar.n == 100 + 60 + PROGRESS_EVERY + 3 * PROGRESS_EVERY
+        progress.on_event("finished", "tiny/seed1", {"status": "finished"})
+        progress.on_event("failed", "tiny/seed2", {"status": "failed", "error": "RuntimeError: boom"})
+        assert progress.bar.n == 100 + 100 + 3 * PROGRESS_EVERY
+        assert progress.bar.total == 300
+
+
+def test_a_folder_swap_killed_between_its_renames_is_undone(tmp_path):
+    folder = tmp_path / "exp0" / "seed0"
+    folder.mkdir(parents=True)
+    (folder / "metrics.csv").write_text("old\n")
+    archive = _tar_folder(folder)
+    (folder / "metrics.csv").write_text("newer\n")
+    _replace_folder(archive, folder)
+    assert (folder / "metrics.csv").read_text() == "old\n"
+    assert sorted(p.name for p in folder.parent.iterdir()) == ["seed0"]
+
+    folder.rename(folder.with_name(".seed0.previous"))
+    (tmp_path / "exp0" / ".seed0.incoming").mkdir()
+    recover_swap(folder)
+    assert (folder / "metrics.csv").read_text() == "old\n"
+    assert sorted(p.name for p in folder.parent.iterdir()) == ["seed0"]
+
+
+def test_grid_record_keeps_every_session(tmp_path):
+    specs = plan_grid([TINY], 2, iterations=10)
+    record = GridRecord(tmp_path, specs, "local", 2)
+    record.update("tiny/seed0", status="finished", ran_this_session=True, wall_s=3.0)
+    record.finish(4.0)
+    record = GridRecord(tmp_path, specs, "local", 2)
+    record.update("tiny/seed0", ran_this_session=False)
+    record.update("tiny/seed1", status="finished", ran_this_session=True, wall_s=5.0)
+    record.finish(6.0)
+    history = record.data["session_history"]
+    assert [(s["wall_s"], s["run_wall_s_sum"], s["runs"]) for s in history] == [(4.0, 3.0, 1), (6.0, 5.0, 1)]
+    assert record.data["sessions"] == 2 and record.data["wall_s"] == 6.0
