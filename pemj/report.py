@@ -147,13 +147,37 @@ def pairwise_tests(experiments: dict[str, Experiment], key: str) -> list[dict[st
             t, p = float(result.statistic), float(result.pvalue)
         rows.append({"a": a, "b": b, "mean_a": float(x.mean()), "mean_b": float(y.mean()),
                      "difference": float(x.mean() - y.mean()), "t": t, "p": p})
+    return _with_holm(rows)
+
+
+def _with_holm(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Add "p_holm" to rows that carry "p", correcting over the rows with a finite p."""
     valid = [i for i, row in enumerate(rows) if np.isfinite(row["p"])]
     adjusted = holm([rows[i]["p"] for i in valid]) if valid else []
-    for i, row in enumerate(rows):
+    for row in rows:
         row["p_holm"] = float("nan")
     for i, p_holm in zip(valid, adjusted):
         rows[i]["p_holm"] = p_holm
     return rows
+
+
+def change_tests(experiments: dict[str, Experiment], key: str) -> list[dict[str, Any]]:
+    """Does an experiment's MSE fall or rise over a run? Final − initial MSE per run, one-sample
+    t-test against 0 (a paired test of final vs initial), Holm-corrected over the experiments."""
+    from scipy import stats
+
+    rows = []
+    for name, experiment in experiments.items():
+        change = experiment.final(key) - experiment.initial(key)
+        mean, half = mean_and_halfwidth(change)
+        if len(change) < 2:
+            t, p = float("nan"), float("nan")
+        else:
+            result = stats.ttest_1samp(change, 0.0)
+            t, p = float(result.statistic), float(result.pvalue)
+        rows.append({"experiment": name, "n": len(change), "change": float(mean), "ci95": float(half),
+                     "rising_runs": int(np.sum(change > 0)), "t": t, "p": p})
+    return _with_holm(rows)
 
 
 def _pair(tests: list[dict[str, Any]], a: str, b: str) -> dict[str, Any] | None:
@@ -173,7 +197,8 @@ def _verdict(right_direction: bool, significant: bool) -> str:
     return "direction only (not significant)" if right_direction else "does not hold"
 
 
-def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]],
+                 changes: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
     """The paper's three claims about forward (and inverse) MSE, each with its numbers and verdict."""
     claims = []
     names = set(experiments)
@@ -195,6 +220,8 @@ def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[
             "highest_final_forward": slowest,
             "exp3_forward_final_minus_initial_mean": float(rise.mean()),
             "exp3_runs_with_rising_forward_mse": int(np.sum(rise > 0)),
+            "exp3_rise_p_holm": next((row["p_holm"] for row in changes or [] if row["experiment"] == "exp3"),
+                                     float("nan")),
             "verdict": _verdict(slowest == "exp3", all(p["verdict"] == "holds" for p in parts)),
         })
     if {"exp4"} <= names and len(names) > 1:
@@ -229,19 +256,28 @@ def _pyplot():
 
 
 def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: str, path: Path) -> Path:
+    """Every experiment's mean curve with its 95 % band. The y axis starts at 0 and ends above the
+    highest band after the first :data:`INITIAL_WINDOW` iterations, so the first updates' spike
+    (the inverse model starts far off) does not flatten the rest; the title says when it is cut."""
     plt = _pyplot()
     figure, axis = plt.subplots(figsize=(9, 5))
     colours = plt.get_cmap("tab10")
+    top, peak = 0.0, 0.0
     for i, (name, experiment) in enumerate(experiments.items()):
         mean, half = mean_and_halfwidth(experiment.curves[key])
+        upper = mean + np.nan_to_num(half)
         t = np.arange(mean.size)
+        skip = INITIAL_WINDOW if mean.size > 2 * INITIAL_WINDOW else 0
+        top = max(top, float(np.max(upper[skip:])))
+        peak = max(peak, float(np.max(mean)))
         axis.plot(t, mean, lw=1.0, color=colours(i % 10), label=f"{name} (n={len(experiment.seeds)})")
         if np.all(np.isfinite(half)):
             axis.fill_between(t, mean - half, mean + half, color=colours(i % 10), alpha=0.15, lw=0)
     axis.set_xlabel("iteration")
     axis.set_ylabel(f"{label} MSE on the test set")
-    axis.set_ylim(bottom=0.0)
-    axis.set_title(f"{label} model: mean over seeds, 95 % confidence band (clipped at 0)")
+    axis.set_ylim(0.0, 1.1 * top if top > 0 else None)
+    cut = f"; first iterations reach {peak:.3g}, above the axis" if peak > 1.1 * top > 0 else ""
+    axis.set_title(f"{label} model: mean over seeds, 95 % confidence band (axis from 0{cut})", fontsize=10)
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8, ncol=2, loc="upper left")
     figure.tight_layout()
@@ -340,7 +376,8 @@ def build_report(grid_dir: str | Path) -> Path:
     figures = [plot_all_experiments(experiments, key, label, out / f"mse_{label}.png") for key, label in MODELS]
     figures += [plot_experiment(e, out / f"{name}.png") for name, e in experiments.items()]
     tests = {key: pairwise_tests(experiments, key) for key, _ in MODELS}
-    claims = judge_claims(experiments, tests)
+    changes = {key: change_tests(experiments, key) for key, _ in MODELS}
+    claims = judge_claims(experiments, tests, changes["forward_mse"])
     exploration = exploration_summary(experiments)
     tables = {}
     for key, _ in MODELS:
@@ -365,7 +402,8 @@ def build_report(grid_dir: str | Path) -> Path:
         if "highest_final_forward" in claim:
             lines.append(f"  Highest final forward MSE: {claim['highest_final_forward']}; exp3 final − initial "
                          f"forward MSE {_fmt(claim['exp3_forward_final_minus_initial_mean'])} "
-                         f"({claim['exp3_runs_with_rising_forward_mse']} of {len(experiments['exp3'].seeds)} runs rise).")
+                         f"({claim['exp3_runs_with_rising_forward_mse']} of {len(experiments['exp3'].seeds)} runs rise; "
+                         f"p(Holm) of the rise {_fmt(claim['exp3_rise_p_holm'], 3)}, see 'Change over a run').")
         if "lowest_final" in claim:
             lines.append(f"  Lowest final MSE: forward {claim['lowest_final']['forward_mse']}, "
                          f"inverse {claim['lowest_final']['inverse_mse']}.")
@@ -382,6 +420,15 @@ def build_report(grid_dir: str | Path) -> Path:
                          f"{_fmt(row['final'])} | ± {_fmt(row['ci95'], 2)} |")
         lines += ["", f"![{label} MSE](mse_{label}.png)"]
     for key, label in MODELS:
+        lines += ["", f"## Change over a run, {label} MSE", "",
+                  "Final − initial MSE per run; one-sample t-test against 0, Holm-corrected over the experiments.",
+                  "", "| experiment | n | final − initial | 95 % CI | runs rising | t | p | p (Holm) |",
+                  "|---|---|---|---|---|---|---|---|"]
+        for row in changes[key]:
+            lines.append(f"| {row['experiment']} | {row['n']} | {_fmt(row['change'])} | ± {_fmt(row['ci95'], 2)} | "
+                         f"{row['rising_runs']} | {_fmt(row['t'], 3)} | {_fmt(row['p'], 3)} | "
+                         f"{_fmt(row['p_holm'], 3)} |")
+    for key, label in MODELS:
         lines += ["", f"## Pairwise tests, final {label} MSE", "", "| a | b | mean a − mean b | t | p | p (Holm) |",
                   "|---|---|---|---|---|---|"]
         for row in tests[key]:
@@ -391,7 +438,7 @@ def build_report(grid_dir: str | Path) -> Path:
     lines += ["", "## Per experiment", ""] + [f"![{name}]({name}.png)" for name in experiments]
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps({"tables": tables, "tests": tests, "claims": claims,
-                                                 "exploration": exploration, "left_out": left_out,
+                                                 "changes": changes, "exploration": exploration, "left_out": left_out,
                                                  "final_window": FINAL_WINDOW,
                                                  "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
     previous = grid_dir / ".report.previous"

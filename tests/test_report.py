@@ -103,3 +103,20 @@ def test_report_measures_exploration(grid):
     text = (grid / "report" / "report.md").read_text()
     assert "## Exploration" in text and "Spearman" in text
     assert sorted(p.name for p in grid.iterdir()) == ["exp0", "exp3", "exp4", "exp7", "report"]
+
+
+def test_report_tests_whether_mse_falls_or_rises(grid):
+    import json
+
+    build_report(grid)
+    changes = json.loads((grid / "report" / "report.json").read_text())["changes"]["forward_mse"]
+    rows = {row["experiment"]: row for row in changes}
+    assert rows["exp3"]["change"] > 0 and rows["exp3"]["rising_runs"] == 4
+    from pemj.report import FINAL_WINDOW, INITIAL_WINDOW
+
+    mean_end = 0.5 + 0.02 * 1.5
+    final_t, initial_t = ITERATIONS - (FINAL_WINDOW + 1) / 2, (INITIAL_WINDOW - 1) / 2
+    expected = (mean_end - 2.0) * (final_t - initial_t) / (ITERATIONS - 1)
+    assert rows["exp4"]["change"] == pytest.approx(expected, abs=0.01) and rows["exp4"]["p_holm"] < 0.05
+    assert all(row["p_holm"] >= row["p"] for row in changes)
+    assert "## Change over a run, forward MSE" in (grid / "report" / "report.md").read_text()
