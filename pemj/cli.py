@@ -229,17 +229,25 @@ class _GridProgress:
         self._tqdm = tqdm
         self._every = PROGRESS_EVERY
         self._iterations = {spec.name: _iterations_of(spec) for spec in specs}
-        interval = self.TERMINAL_INTERVAL_S if sys.stderr.isatty() else self.LOG_INTERVAL_S
-        self.bar = tqdm(total=sum(self._iterations.values()), unit="it", dynamic_ncols=True, file=sys.stderr,
-                        mininterval=interval, maxinterval=max(interval, 10.0))
+        self._bar = None
         self._reached: dict[str, int] = {}
         self._outcome = {"finished": 0, "failed": 0, "skipped": 0}
+
+    @property
+    def bar(self):
+        """The bar, drawn at the grid's first event (so an error before it prints one line only)."""
+        if self._bar is None:
+            interval = self.TERMINAL_INTERVAL_S if sys.stderr.isatty() else self.LOG_INTERVAL_S
+            self._bar = self._tqdm(total=sum(self._iterations.values()), unit="it", dynamic_ncols=True,
+                                   file=sys.stderr, mininterval=interval, maxinterval=max(interval, 10.0))
+        return self._bar
 
     def __enter__(self) -> "_GridProgress":
         return self
 
     def __exit__(self, *exc_info) -> None:
-        self.bar.close()
+        if self._bar is not None:
+            self._bar.close()
 
     def _count_as_initial(self, amount: int) -> None:
         self.bar.initial += amount

@@ -17,17 +17,19 @@ last checkpoint. ``GRID_DIR/grid.json`` records every run's status, error and wa
 
 from __future__ import annotations
 
+import contextlib
 import io
 import json
 import multiprocessing
 import os
 import queue
 import shutil
+import socket
 import tarfile
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Iterator
 
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
@@ -37,6 +39,8 @@ GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
 """Iterations between progress messages from a local worker or a Ray task."""
 POLL_SECONDS = 0.2
+RAY_CONNECT_TIMEOUT_S = 5.0
+"""How long ``--address`` may take to accept a TCP connection before the grid gives up."""
 
 
 @dataclass(frozen=True)
@@ -370,97 +374,134 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
         return result, _tar_folder(folder)
 
 
-def run_ray(specs: list[RunSpec], out: Path, address: str | None, inputs: dict[str, Path], record: GridRecord,
+def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: GridRecord,
             on_event: Callable[[str, str, Any], None]) -> None:
-    """Run the specs as Ray tasks on the cluster at ``address`` (None: start or join a local Ray).
+    """Run the specs as Ray tasks on the cluster joined by :func:`ray_connection`.
 
     Emits the same events as :func:`run_local`, plus ("checkpoint", name, iteration) each time a
     task's folder, as of its latest checkpoint, has been written into ``out``.
     """
+    import ray
+    from ray.util.queue import Empty as QueueEmpty, Queue
+
+    messages = Queue()
+    shared = {name: ray.put(path.read_bytes()) for name, path in inputs.items()}
+    task = ray.remote(num_cpus=1)(_ray_task)
+    futures = {}
+    for spec in specs:
+        archive = _tar_folder(out / spec.folder)
+        futures[task.remote(spec, archive, shared, messages)] = spec
+        record.update(spec.name, status="running", ran_this_session=True)
+        on_event("start", spec.name, None)
+    finished: set[str] = set()
+
+    def drain() -> None:
+        while True:
+            try:
+                kind, name, payload = messages.get_nowait()
+            except QueueEmpty:
+                return
+            if name in finished:
+                continue
+            if kind == "progress":
+                on_event("progress", name, payload)
+            else:
+                iteration, archive = payload
+                _replace_folder(archive, out / name)
+                on_event("checkpoint", name, iteration)
+
+    remaining = list(futures)
+    while remaining:
+        done, remaining = ray.wait(remaining, num_returns=1, timeout=POLL_SECONDS)
+        drain()
+        for future in done:
+            spec = futures[future]
+            try:
+                result, archive = ray.get(future)
+                _replace_folder(archive, out / spec.folder)
+            except Exception as error:  # a task lost with its node is one failed run
+                cause = getattr(error, "cause", None) or error
+                result = {"status": "failed", "error": f"{type(cause).__name__}: {cause}".splitlines()[0],
+                          "wall_s": None, "iterations": None}
+            finished.add(spec.name)
+            record.update(spec.name, **result)
+            on_event(result["status"], spec.name, result)
+    messages.shutdown(force=True)
+
+
+@contextlib.contextmanager
+def ray_connection(address: str | None) -> Iterator[None]:
+    """Join the Ray cluster at ``address`` for the duration (None: start a Ray on this machine).
+
+    An address that is neither ``auto`` nor reachable within :data:`RAY_CONNECT_TIMEOUT_S` is a
+    one-line error at once, instead of Ray's minutes of retries. Leaves an already initialised Ray
+    (a test's, a notebook's) as it is.
+    """
     try:
         import ray
-        from ray.util.queue import Empty as QueueEmpty, Queue
     except ImportError:
         raise PemjError("the ray backend needs Ray: pip install 'pemj[ray]'") from None
-    started_here = not ray.is_initialized()
-    if started_here:
-        ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    if ray.is_initialized():
+        yield
+        return
+    if address not in (None, "auto"):
+        _probe_ray_address(address)
     try:
-        messages = Queue()
-        shared = {name: ray.put(path.read_bytes()) for name, path in inputs.items()}
-        task = ray.remote(num_cpus=1)(_ray_task)
-        futures = {}
-        for spec in specs:
-            archive = _tar_folder(out / spec.folder)
-            futures[task.remote(spec, archive, shared, messages)] = spec
-            record.update(spec.name, status="running", ran_this_session=True)
-            on_event("start", spec.name, None)
-        finished: set[str] = set()
-
-        def drain() -> None:
-            while True:
-                try:
-                    kind, name, payload = messages.get_nowait()
-                except QueueEmpty:
-                    return
-                if name in finished:
-                    continue
-                if kind == "progress":
-                    on_event("progress", name, payload)
-                else:
-                    iteration, archive = payload
-                    _replace_folder(archive, out / name)
-                    on_event("checkpoint", name, iteration)
-
-        remaining = list(futures)
-        while remaining:
-            done, remaining = ray.wait(remaining, num_returns=1, timeout=POLL_SECONDS)
-            drain()
-            for future in done:
-                spec = futures[future]
-                try:
-                    result, archive = ray.get(future)
-                    _replace_folder(archive, out / spec.folder)
-                except Exception as error:  # a task lost with its node is one failed run
-                    cause = getattr(error, "cause", None) or error
-                    result = {"status": "failed", "error": f"{type(cause).__name__}: {cause}".splitlines()[0],
-                              "wall_s": None, "iterations": None}
-                finished.add(spec.name)
-                record.update(spec.name, **result)
-                on_event(result["status"], spec.name, result)
-        messages.shutdown(force=True)
+        ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+    except Exception as error:
+        message = f"{type(error).__name__}: {error}".splitlines()[0]
+        raise PemjError(f"cannot join the Ray cluster at {address or 'a new local Ray'} ({message}); "
+                        f"start it with 'ray start --head' or fix --address") from None
+    try:
+        yield
     finally:
-        if started_here:
-            ray.shutdown()
+        ray.shutdown()
+
+
+def _probe_ray_address(address: str) -> None:
+    """Fail fast when nothing listens at ``HOST:PORT`` or ``ray://HOST:PORT``."""
+    host_port = address.removeprefix("ray://")
+    host, _, port = host_port.rpartition(":")
+    if not host or not port.isdigit():
+        raise PemjError(f"--address must be HOST:PORT, ray://HOST:PORT or auto, not {address!r}")
+    try:
+        socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
+    except OSError as error:
+        raise PemjError(f"nothing answers at {address} ({error.strerror or error}); start the cluster with "
+                        f"'ray start --head' on its head node, or fix --address") from None
 
 
 def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, backend: str = "local",
              address: str | None = None, on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
-    """Run every spec not yet finished; returns grid.json's content."""
+    """Run every spec not yet finished; returns grid.json's content.
+
+    Bad arguments and an unreachable Ray cluster fail before anything is written.
+    """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     on_event = on_event or (lambda kind, name, payload: None)
-    workers = workers or os.cpu_count() or 1
+    if workers is None:
+        workers = os.cpu_count() or 1
     if workers < 1:
         raise PemjError(f"--workers must be at least 1, not {workers}")
     if backend not in ("local", "ray"):
         raise PemjError(f"--backend must be local or ray, not {backend}")
-    record = GridRecord(out, specs, backend, workers)
-    todo = []
     for spec in specs:
         recover_swap(out / spec.folder)
-        state = run_state(out / spec.folder)
-        if state == "finished":
-            record.update(spec.name, status="finished", ran_this_session=False)
-            on_event("skipped", spec.name, None)
-        else:
-            todo.append(spec)
-    started = time.perf_counter()
-    if todo:
-        inputs = prepare_inputs(todo)
-        if backend == "local":
-            run_local(todo, out, workers, record, on_event)
-        else:
-            run_ray(todo, out, address, inputs, record, on_event)
-    record.finish(time.perf_counter() - started)
+    todo = [spec for spec in specs if run_state(out / spec.folder) != "finished"]
+    connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
+    with connection:
+        out.mkdir(parents=True, exist_ok=True)
+        record = GridRecord(out, specs, backend, workers)
+        for spec in specs:
+            if spec not in todo:
+                record.update(spec.name, status="finished", ran_this_session=False)
+                on_event("skipped", spec.name, None)
+        started = time.perf_counter()
+        if todo:
+            inputs = prepare_inputs(todo)
+            if backend == "local":
+                run_local(todo, out, workers, record, on_event)
+            else:
+                run_ray(todo, out, inputs, record, on_event)
+        record.finish(time.perf_counter() - started)
     return record.data

@@ -54,3 +54,42 @@ def test_grid_record_keeps_every_session(tmp_path):
     history = record.data["session_history"]
     assert [(s["wall_s"], s["run_wall_s_sum"], s["runs"]) for s in history] == [(4.0, 3.0, 1), (6.0, 5.0, 1)]
     assert record.data["sessions"] == 2 and record.data["wall_s"] == 6.0
+
+
+def test_bad_arguments_fail_before_anything_is_written(tmp_path):
+    import pytest
+
+    from pemj.errors import PemjError
+    from pemj.grid import run_grid
+
+    specs = plan_grid([TINY], 1, iterations=10)
+    out = tmp_path / "grid"
+    with pytest.raises(PemjError, match="--workers must be at least 1, not 0"):
+        run_grid(specs, out, workers=0)
+    with pytest.raises(PemjError, match="--backend must be local or ray"):
+        run_grid(specs, out, backend="slurm")
+    with pytest.raises(PemjError, match="--address must be HOST:PORT"):
+        run_grid(specs, out, backend="ray", address="head-node")
+    assert not out.exists()
+
+
+def test_an_unreachable_ray_cluster_is_a_quick_one_line_error(tmp_path):
+    import socket
+    import time
+
+    import pytest
+
+    pytest.importorskip("ray")
+    from pemj.errors import PemjError
+    from pemj.grid import run_grid
+
+    with socket.socket() as probe:
+        probe.bind(("127.0.0.1", 0))
+        free_port = probe.getsockname()[1]
+    specs = plan_grid([TINY], 1, iterations=10)
+    out = tmp_path / "grid"
+    began = time.perf_counter()
+    with pytest.raises(PemjError, match=f"nothing answers at ray://127.0.0.1:{free_port}"):
+        run_grid(specs, out, backend="ray", address=f"ray://127.0.0.1:{free_port}")
+    assert time.perf_counter() - began < 10
+    assert not out.exists()
