@@ -132,3 +132,39 @@ def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
     missing = subprocess.run([sys.executable, "-m", "pemj", "report", str(tmp_path / "none")], capture_output=True,
                              text=True, timeout=300)
     assert missing.returncode == 2 and "is not a folder" in missing.stderr
+
+
+def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cache):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pemj.config import build_config
+    from pemj.loop import start_run
+
+    iterations = 120
+    out = tmp_path / "grid"
+    folder = out / "tiny" / "seed0"
+    command = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "1", "--iterations",
+               str(iterations), "--workers", "1", "--out", str(out)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline and process.poll() is None:
+        info = folder / "run.json"
+        if info.is_file() and json.loads(info.read_text()).get("iterations_done", 0) >= 20:
+            break
+        time.sleep(0.02)
+    os.killpg(process.pid, signal.SIGKILL)
+    process.wait()
+    assert run_state(folder) == "partial"
+
+    spec = plan_grid([TINY], 1, iterations=iterations)[0]
+    data = run_grid([spec], out, workers=1)
+    assert data["runs"]["tiny/seed0"]["status"] == "finished"
+    info = json.loads((folder / "run.json").read_text())
+    assert info["resumed"] == 1 and info["iterations_done"] == iterations
+    fresh = tmp_path / "fresh"
+    start_run(build_config(list(spec.config_files), list(spec.sets)), fresh)
+    assert (folder / "metrics.csv").read_bytes() == (fresh / "metrics.csv").read_bytes()
