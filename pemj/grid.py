@@ -23,7 +23,6 @@ import json
 import multiprocessing
 import os
 import queue
-import shutil
 import socket
 import tarfile
 import time
@@ -33,7 +32,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
-from pemj.runlog import RUN_FILE, atomic_write_text
+from pemj.runlog import RUN_FILE, atomic_write_text, recover_folder_swap, staging_folder, swap_in_folder
 
 GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
@@ -305,30 +304,11 @@ def _untar_folder(data: bytes, folder: Path) -> None:
         archive.extractall(folder, filter="data")
 
 
-def _swap_names(folder: Path) -> tuple[Path, Path]:
-    return folder.with_name(f".{folder.name}.incoming"), folder.with_name(f".{folder.name}.previous")
-
-
-def recover_swap(folder: Path) -> None:
-    """Undo a :func:`_replace_folder` that was killed between its two renames."""
-    staging, previous = _swap_names(folder)
-    if not folder.exists() and previous.is_dir():
-        previous.rename(folder)
-    for stale in (staging, previous):
-        if stale.exists():
-            shutil.rmtree(stale)
-
-
 def _replace_folder(data: bytes, folder: Path) -> None:
-    """Unpack a run-folder archive beside ``folder``, then swap it in, so a kill never leaves a mix."""
-    recover_swap(folder)
-    staging, previous = _swap_names(folder)
-    _untar_folder(data, staging)
-    if folder.exists():
-        folder.rename(previous)
-    staging.rename(folder)
-    if previous.exists():
-        shutil.rmtree(previous)
+    """Unpack a run-folder archive into ``folder``, replacing what was there in one swap."""
+    recover_folder_swap(folder)
+    _untar_folder(data, staging_folder(folder))
+    swap_in_folder(folder)
 
 
 def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
@@ -356,8 +336,8 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
             tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
             tmp.write_bytes(data)
             os.replace(tmp, target)
-    checkpoint_every = spec.config().run.checkpoint_every
-    total = spec.config().run.iterations
+    run_config = spec.config().run
+    checkpoint_every, total = run_config.checkpoint_every, run_config.iterations
     with tempfile.TemporaryDirectory(prefix="pemj-ray-") as scratch:
         folder = Path(scratch) / "run"
         _untar_folder(folder_archive, folder)
@@ -486,14 +466,15 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
     if backend not in ("local", "ray"):
         raise PemjError(f"--backend must be local or ray, not {backend}")
     for spec in specs:
-        recover_swap(out / spec.folder)
-    todo = [spec for spec in specs if run_state(out / spec.folder) != "finished"]
+        recover_folder_swap(out / spec.folder)
+    finished = {spec.name for spec in specs if run_state(out / spec.folder) == "finished"}
+    todo = [spec for spec in specs if spec.name not in finished]
     connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
     with connection:
         out.mkdir(parents=True, exist_ok=True)
         record = GridRecord(out, specs, backend, workers)
         for spec in specs:
-            if spec not in todo:
+            if spec.name in finished:
                 record.update(spec.name, status="finished", ran_this_session=False)
                 on_event("skipped", spec.name, None)
         started = time.perf_counter()

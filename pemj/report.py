@@ -18,9 +18,8 @@ Statistics, and why:
 from __future__ import annotations
 
 import itertools
-import math
-import shutil
 import json
+import math
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,7 @@ from typing import Any
 import numpy as np
 
 from pemj.errors import PemjError
-from pemj.runlog import RUN_FILE, RunLog
+from pemj.runlog import RUN_FILE, RunLog, recover_folder_swap, staging_folder, swap_in_folder
 
 FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
@@ -198,8 +197,12 @@ def _verdict(right_direction: bool, significant: bool) -> str:
 
 
 def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]],
-                 changes: list[dict[str, Any]] | None = None) -> list[dict[str, Any]]:
-    """The paper's three claims about forward (and inverse) MSE, each with its numbers and verdict."""
+                 forward_changes: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """The paper's three claims about forward (and inverse) MSE, each with its numbers and verdict.
+
+    ``tests``: :func:`pairwise_tests` per MSE key; ``forward_changes``: :func:`change_tests` of the
+    forward MSE.
+    """
     claims = []
     names = set(experiments)
 
@@ -213,15 +216,14 @@ def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[
         parts = [lower(other, "exp3", key) for key, _ in MODELS for other in experiments if other != "exp3"]
         finals = {name: float(e.final("forward_mse").mean()) for name, e in experiments.items()}
         slowest = max(finals, key=finals.get)
-        rise = experiments["exp3"].final("forward_mse") - experiments["exp3"].initial("forward_mse")
+        rise = next(row for row in forward_changes if row["experiment"] == "exp3")
         claims.append({
             "claim": "experiment 3 (fixed goals, fixed noise, no greedy) learns slowest; its forward MSE may even rise",
             "details": parts,
             "highest_final_forward": slowest,
-            "exp3_forward_final_minus_initial_mean": float(rise.mean()),
-            "exp3_runs_with_rising_forward_mse": int(np.sum(rise > 0)),
-            "exp3_rise_p_holm": next((row["p_holm"] for row in changes or [] if row["experiment"] == "exp3"),
-                                     float("nan")),
+            "exp3_forward_final_minus_initial_mean": rise["change"],
+            "exp3_runs_with_rising_forward_mse": rise["rising_runs"],
+            "exp3_rise_p_holm": rise["p_holm"],
             "verdict": _verdict(slowest == "exp3", all(p["verdict"] == "holds" for p in parts)),
         })
     if {"exp4"} <= names and len(names) > 1:
@@ -369,9 +371,8 @@ def build_report(grid_dir: str | Path) -> Path:
     grid_dir = Path(grid_dir)
     experiments, left_out = load_grid(grid_dir)
     final_out = grid_dir / "report"
-    out = grid_dir / ".report.incoming"
-    if out.exists():
-        shutil.rmtree(out)
+    recover_folder_swap(final_out)
+    out = staging_folder(final_out)
     out.mkdir()
     figures = [plot_all_experiments(experiments, key, label, out / f"mse_{label}.png") for key, label in MODELS]
     figures += [plot_experiment(e, out / f"{name}.png") for name, e in experiments.items()]
@@ -441,14 +442,7 @@ def build_report(grid_dir: str | Path) -> Path:
                                                  "changes": changes, "exploration": exploration, "left_out": left_out,
                                                  "final_window": FINAL_WINDOW,
                                                  "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
-    previous = grid_dir / ".report.previous"
-    if previous.exists():
-        shutil.rmtree(previous)
-    if final_out.exists():
-        final_out.rename(previous)
-    out.rename(final_out)
-    if previous.exists():
-        shutil.rmtree(previous)
+    swap_in_folder(final_out)
     return final_out / "report.md"
 
 

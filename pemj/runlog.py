@@ -25,6 +25,7 @@ import json
 import os
 import pickle
 import shlex
+import shutil
 import platform
 import sys
 from datetime import datetime, timezone
@@ -95,6 +96,41 @@ def atomic_write_bytes(path: Path, data: bytes) -> None:
 
 def atomic_write_text(path: Path, text: str) -> None:
     atomic_write_bytes(path, text.encode())
+
+
+def staging_folder(folder: Path) -> Path:
+    """Where :func:`swap_in_folder` expects the new content of ``folder`` to be built."""
+    return folder.with_name(f".{folder.name}.incoming")
+
+
+def _previous_folder(folder: Path) -> Path:
+    return folder.with_name(f".{folder.name}.previous")
+
+
+def recover_folder_swap(folder: Path) -> None:
+    """Undo a :func:`swap_in_folder` killed between its two renames, and drop leftover staging."""
+    staging, previous = staging_folder(folder), _previous_folder(folder)
+    if not folder.exists() and previous.is_dir():
+        previous.rename(folder)
+    for stale in (staging, previous):
+        if stale.exists():
+            shutil.rmtree(stale)
+
+
+def swap_in_folder(folder: Path) -> None:
+    """Replace ``folder`` by its finished :func:`staging_folder`, so a reader or a kill never sees a mix.
+
+    Two renames: the old folder aside, the staging folder in. A kill between them leaves the old
+    folder aside, which :func:`recover_folder_swap` puts back.
+    """
+    previous = _previous_folder(folder)
+    if previous.exists():
+        shutil.rmtree(previous)
+    if folder.exists():
+        folder.rename(previous)
+    staging_folder(folder).rename(folder)
+    if previous.exists():
+        shutil.rmtree(previous)
 
 
 def command_line() -> str:

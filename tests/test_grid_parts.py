@@ -3,7 +3,8 @@
 from pathlib import Path
 
 from pemj.cli import _GridProgress
-from pemj.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid, recover_swap
+from pemj.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid
+from pemj.runlog import recover_folder_swap
 
 TINY = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
 
@@ -37,7 +38,7 @@ def test_a_folder_swap_killed_between_its_renames_is_undone(tmp_path):
 
     folder.rename(folder.with_name(".seed0.previous"))
     (tmp_path / "exp0" / ".seed0.incoming").mkdir()
-    recover_swap(folder)
+    recover_folder_swap(folder)
     assert (folder / "metrics.csv").read_text() == "old\n"
     assert sorted(p.name for p in folder.parent.iterdir()) == ["seed0"]
 
