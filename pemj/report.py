@@ -257,28 +257,36 @@ def _pyplot():
     return plt
 
 
+def _limit_y_after_start(axis: Any, series: list[np.ndarray]) -> str:
+    """Set the y axis from 0 to just above every series after its first :data:`INITIAL_WINDOW`
+    iterations, so the first updates' spike (the inverse model starts far off) does not flatten
+    the rest. Returns a note for the title when that spike is cut off, else ""."""
+    skip = INITIAL_WINDOW if min(values.size for values in series) > 2 * INITIAL_WINDOW else 0
+    top = max(float(np.nanmax(values[skip:])) for values in series)
+    peak = max(float(np.nanmax(values)) for values in series)
+    if top <= 0:
+        return ""
+    axis.set_ylim(0.0, 1.1 * top)
+    return f"; the first iterations reach {peak:.3g}, above the axis" if peak > 1.1 * top else ""
+
+
 def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: str, path: Path) -> Path:
-    """Every experiment's mean curve with its 95 % band. The y axis starts at 0 and ends above the
-    highest band after the first :data:`INITIAL_WINDOW` iterations, so the first updates' spike
-    (the inverse model starts far off) does not flatten the rest; the title says when it is cut."""
+    """Every experiment's mean curve with its 95 % band, the axis limited by :func:`_limit_y_after_start`."""
     plt = _pyplot()
     figure, axis = plt.subplots(figsize=(9, 5))
     colours = plt.get_cmap("tab10")
-    top, peak = 0.0, 0.0
+    shown = []
     for i, (name, experiment) in enumerate(experiments.items()):
         mean, half = mean_and_halfwidth(experiment.curves[key])
-        upper = mean + np.nan_to_num(half)
         t = np.arange(mean.size)
-        skip = INITIAL_WINDOW if mean.size > 2 * INITIAL_WINDOW else 0
-        top = max(top, float(np.max(upper[skip:])))
-        peak = max(peak, float(np.max(mean)))
         axis.plot(t, mean, lw=1.0, color=colours(i % 10), label=f"{name} (n={len(experiment.seeds)})")
+        shown.append(mean)
         if np.all(np.isfinite(half)):
             axis.fill_between(t, mean - half, mean + half, color=colours(i % 10), alpha=0.15, lw=0)
+            shown.append(mean + half)
     axis.set_xlabel("iteration")
     axis.set_ylabel(f"{label} MSE on the test set")
-    axis.set_ylim(0.0, 1.1 * top if top > 0 else None)
-    cut = f"; first iterations reach {peak:.3g}, above the axis" if peak > 1.1 * top > 0 else ""
+    cut = _limit_y_after_start(axis, shown)
     axis.set_title(f"{label} model: mean over seeds, 95 % confidence band (axis from 0{cut})", fontsize=10)
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8, ncol=2, loc="upper left")
@@ -289,8 +297,9 @@ def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: st
 
 
 def plot_experiment(experiment: Experiment, path: Path) -> Path:
+    """Every seed's curves, their mean and 95 % band; the legend sits right of the plots."""
     plt = _pyplot()
-    figure, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    figure, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
     for axis, (key, label) in zip(axes, MODELS):
         curves = experiment.curves[key]
         t = np.arange(curves.shape[1])
@@ -300,10 +309,12 @@ def plot_experiment(experiment: Experiment, path: Path) -> Path:
         axis.plot(t, mean, color="k", lw=1.2, label="mean")
         if np.all(np.isfinite(half)):
             axis.fill_between(t, mean - half, mean + half, color="k", alpha=0.12, lw=0)
+        cut = _limit_y_after_start(axis, list(curves))
         axis.set_ylabel(f"{label} MSE")
+        axis.set_title(f"{label} model" + (f" (axis from 0{cut})" if cut else ""), fontsize=9)
         axis.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, ncol=3, loc="upper left")
-    axes[0].set_title(f"{experiment.name}: every seed, mean and 95 % band")
+    axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    figure.suptitle(f"{experiment.name}: every seed, mean and 95 % band")
     axes[1].set_xlabel("iteration")
     figure.tight_layout()
     figure.savefig(path, dpi=110)
