@@ -232,9 +232,19 @@ def _atomic_torch_save(obj: Any, path: Path) -> None:
 
 
 def _training_signature(config: CAEConfig, n_train: int, n_val: int, seed: int) -> dict[str, Any]:
-    """What a checkpoint must match to be resumed (the epoch count may grow)."""
+    """What a checkpoint must match to be resumed (the epoch count may grow).
+
+    The torch thread count is part of it: it changes the rounding of the convolutions' sums, so
+    epochs trained with different counts would give weights that no single setting reproduces.
+    """
     return {"architecture": config.architecture, "code_size": config.code_size, "batch_size": config.batch_size,
-            "learning_rate": config.learning_rate, "n_train": int(n_train), "n_val": int(n_val), "seed": int(seed)}
+            "learning_rate": config.learning_rate, "n_train": int(n_train), "n_val": int(n_val), "seed": int(seed),
+            "threads": training_threads(config)}
+
+
+def training_threads(config: CAEConfig) -> int:
+    """The torch thread count pretraining runs with: ``train_threads``, or torch's default for 0."""
+    return config.train_threads or torch.get_num_threads()
 
 
 def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarray, seed: int,
@@ -267,7 +277,7 @@ def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarra
     done = steps_per_epoch * min(start_epoch, config.epochs)
     if progress is not None:
         progress(done, total)
-    with torch_threads(config.train_threads or torch.get_num_threads()):
+    with torch_threads(training_threads(config)):
         _run_epochs(model, optimizer, history, config, frames_train, frames_val, seed, signature, start_epoch,
                     done, total, progress, checkpoint)
     return model.eval(), history
@@ -408,7 +418,7 @@ def train_and_save(config: Config, dataset: Any, path: Path, progress: Progress 
                 "learning_rate": config.cae.learning_rate, "n_train": int(len(train)),
                 "train_loss": history["train_loss"], "val_loss": history["val_loss"],
                 "seconds": history["seconds"], "wall_seconds_last_call": time.perf_counter() - began,
-                "torch": str(torch.__version__), "torch_threads": config.cae.train_threads or torch.get_num_threads()}
+                "torch": str(torch.__version__), "torch_threads": training_threads(config.cae)}
     save_cae(model, path, metadata)
     checkpoint.unlink(missing_ok=True)
     return model, history, metadata

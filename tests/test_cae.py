@@ -123,6 +123,9 @@ def test_checkpoint_of_other_settings_is_refused(tmp_path):
     with pytest.raises(PemjError, match="other settings"):
         train_cae(dataclasses.replace(SMALL, epochs=2, batch_size=16), FRAMES[:32], FRAMES[32:40], seed=1,
                   checkpoint_path=checkpoint)
+    with pytest.raises(PemjError, match="other settings"):
+        train_cae(dataclasses.replace(SMALL, epochs=2, train_threads=SMALL.train_threads + 1), FRAMES[:32],
+                  FRAMES[32:40], seed=1, checkpoint_path=checkpoint)
 
 
 def _one_line(error):
