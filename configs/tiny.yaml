@@ -10,3 +10,4 @@ run:
   iterations: 40          # a few MSE-buffer updates (every 40) and goal switches are not needed here
   checkpoint_every: 10    # several checkpoints to resume from
   video_frames: 5
+  reference_updates: 50   # the offline reference F: a few updates, not the default 1500

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import hashlib
 from importlib import resources
+from xml.etree import ElementTree
 from pathlib import Path
 
 
@@ -30,3 +31,52 @@ def tree_hash(folder: Path, suffixes: tuple[str, ...] = (".xml", ".png")) -> str
         digest.update(path.relative_to(folder).as_posix().encode())
         digest.update(path.read_bytes())
     return digest.hexdigest()[:16]
+
+
+def scene_files(scene: Path) -> list[Path]:
+    """The scene file, every MJCF file it includes (recursively) and every asset file they name.
+
+    MuJoCo resolves ``file`` attributes against the main model file's folder, and so does this.
+    A named file that does not exist is left out (MuJoCo's compiler reports it when loading).
+    """
+    folder = scene.parent
+    found: list[Path] = []
+    pending = [scene]
+    while pending:
+        path = pending.pop()
+        if path in found or not path.is_file():
+            continue
+        found.append(path)
+        if path.suffix != ".xml":
+            continue
+        try:
+            root = ElementTree.parse(path).getroot()
+        except ElementTree.ParseError:
+            continue
+        for element in root.iter():
+            name = element.get("file")
+            if name:
+                pending.append((folder / name).resolve())
+    return found
+
+
+def scene_hash(scene: Path) -> str:
+    """SHA-256 (hex, 16 chars) over the relative names and bytes of :func:`scene_files`, in name order.
+
+    For a scene that uses every ``.xml``/``.png`` of its folder this equals :func:`tree_hash` of the
+    folder (the first version's definition), so adding another scene beside it changes no hash.
+    """
+    folder = scene.parent.resolve()
+    files = scene_files(scene.resolve())
+    digest = hashlib.sha256()
+    for path in sorted(files, key=lambda p: _relative(p, folder)):
+        digest.update(_relative(path, folder).encode())
+        digest.update(path.read_bytes())
+    return digest.hexdigest()[:16]
+
+
+def _relative(path: Path, folder: Path) -> str:
+    try:
+        return path.relative_to(folder).as_posix()
+    except ValueError:
+        return path.as_posix()

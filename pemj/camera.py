@@ -27,6 +27,10 @@ LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114])
 """ITU-R BT.601 R, G, B weights (OpenCV's BGR2GRAY, used by the authors, OC §1.1)."""
 CAMERA_NAME = "down"
 """The carriage camera of ``mjcf/gantry.xml``."""
+GANTRY_GEOM_GROUP = 1
+"""Geom group of the robot's own parts (``mjcf/gantry.xml``): hidden from the carriage camera, which
+looks down past them (a camera set higher than the carriage, as a scene may place it, would see
+the carriage's top instead of the desk)."""
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
@@ -54,6 +58,8 @@ class Camera:
         self.model = model
         self._renderer = mujoco.Renderer(model, size, size)
         self._rgb = np.empty((size, size, 3), np.uint8)
+        self._option = mujoco.MjvOption()
+        self._option.geomgroup[GANTRY_GEOM_GROUP] = 0
         self.fovy_deg = float(model.cam_fovy[model.camera(name).id])
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
@@ -61,13 +67,13 @@ class Camera:
 
         ``data`` must have had at least :func:`mujoco.mj_kinematics` run on its ``qpos``.
         """
-        self._renderer.update_scene(data, self.name)
+        self._renderer.update_scene(data, self.name, scene_option=self._option)
         self._renderer.render(out=self._rgb)
         return to_gray(self._rgb)
 
     def render_rgb(self, data: mujoco.MjData) -> np.ndarray:
         """The same view in colour, (size, size, 3) uint8 (a fresh copy)."""
-        self._renderer.update_scene(data, self.name)
+        self._renderer.update_scene(data, self.name, scene_option=self._option)
         return self._renderer.render().copy()
 
     def close(self) -> None:

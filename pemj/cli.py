@@ -86,6 +86,19 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--backend", choices=("local", "ray"), default="local")
     grid.add_argument("--address", help="Ray cluster address, e.g. ray://head:10001 (default: local Ray)")
 
+    diagnose = sub.add_parser("diagnose", help="learnability of a world: code distance, affine inverse R², offline F")
+    _add_config_arguments(diagnose)
+    diagnose.add_argument("--dataset", metavar="FILE", help="a pemj dataset .npz (dataset.path; default: the scene's scan)")
+    diagnose.add_argument("--jpeg-folder", metavar="DIR",
+                          help="a folder of x{XXX}_y{YYY}.jpeg frames (dataset.authors_folder)")
+    diagnose.add_argument("--updates", type=int, default=1500, help="offline updates of F (default 1500)")
+    diagnose.add_argument("--memory", type=int, default=1000, help="uniform memory size (default 1000)")
+    diagnose.add_argument("--seed", type=int, default=0, help="seed of the pairs, memory and models (default 0)")
+    diagnose.add_argument("--out", metavar="DIR",
+                          help="folder for diagnostics.json, diagnostics.md and learnability.png "
+                               "(default runs/diagnose/<config>)")
+    diagnose.add_argument("--title", help="figure and table title (default: the scene or folder)")
+
     report = sub.add_parser("report", help="figures, tables, tests and a markdown report of a grid")
     report.add_argument("grid_dir", metavar="GRID_DIR")
     return parser
@@ -290,6 +303,65 @@ def _cmd_report(args: argparse.Namespace) -> int:
     from pemj.report import build_report
 
     print(build_report(args.grid_dir))
+    return 0
+
+
+@_command("diagnose")
+def _cmd_diagnose(args: argparse.Namespace) -> int:
+    import json
+
+    import numpy as np
+    from tqdm import tqdm
+
+    from pemj.cae import ensure_cae
+    from pemj.config import build_config
+    from pemj.dataset import ensure_dataset
+    from pemj.diagnose import World, diagnose, markdown_table
+    from pemj.diagnose_plots import plot_learnability
+    from pemj.runlog import atomic_write_text
+
+    if args.updates < 1 or args.memory < 1:
+        raise PemjError("--updates and --memory must be positive")
+    if args.seed < 0:
+        raise PemjError("--seed must not be negative")
+    if args.dataset and args.jpeg_folder:
+        raise PemjError("give --dataset or --jpeg-folder, not both")
+    sets = list(args.sets)
+    if args.dataset:
+        sets.append(f"dataset.path={json.dumps(args.dataset)}")
+    if args.jpeg_folder:
+        sets.append(f"dataset.authors_folder={json.dumps(args.jpeg_folder)}")
+    config = build_config(args.config, sets)
+    stem = "-".join(Path(path).stem for path in args.config) or Path(config.sim.scene).stem
+    out = Path(args.out) if args.out else Path("runs") / "diagnose" / stem
+    if out.exists() and not out.is_dir():
+        raise PemjError(f"--out {out} is a file; pass a folder")
+    dataset = ensure_dataset(config, _preparation("dataset"))
+    encoder = ensure_cae(config, dataset, _preparation("cae"))
+    world = World(codes=encoder.encode(dataset.frames).astype(np.float64),
+                  positions=dataset.positions(config.sim.motor_range_mm),
+                  train=dataset.train_indices(), test=np.unique(dataset.test_indices),
+                  motor_range_mm=config.sim.motor_range_mm)
+    with tqdm(total=args.updates, desc="pemj: offline F", unit="update", dynamic_ncols=True,
+              file=sys.stderr) as bar:
+        result = diagnose(world, config.models, args.seed, args.memory, args.updates,
+                          progress=lambda done, _: bar.update(done - bar.n))
+    title = args.title or (config.dataset.authors_folder or config.dataset.path or config.sim.scene)
+    result["source"] = {"scene": config.sim.scene, "scene_hash": dataset.manifest.get("scene_hash"),
+                        "dataset": config.dataset.path, "jpeg_folder": config.dataset.authors_folder,
+                        "camera": dataset.manifest.get("camera"),
+                        "cae": {k: encoder.metadata.get(k) for k in ("dataset_fingerprint", "epochs", "seed")}
+                        if getattr(encoder, "metadata", None) else None,
+                        "cae_weights": config.cae.weights, "cae_architecture": config.cae.architecture,
+                        "cae_epochs": config.cae.epochs, "title": title}
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_text(out / "diagnostics.json", json.dumps(result, indent=1, default=float) + "\n")
+    atomic_write_text(out / "diagnostics.md", markdown_table(result, title))
+    figure = plot_learnability(result, out / "learnability.png", title)
+    c = result["criteria"]
+    print(f"pemj: {title}: {'learnable' if result['learnable'] else 'not learnable'} "
+          f"(offline F {c['forward_ratio']['value']:.2f} x predict-the-mean, limit {c['forward_ratio']['limit']}; "
+          f"affine R2 {c['affine_r2']['value']:.2f}, limit {c['affine_r2']['limit']}); wrote {figure}")
     return 0
 
 

@@ -28,8 +28,10 @@ from pemj.errors import PemjError
 class SimConfig:
     """The gantry world and how a move is sampled."""
 
-    scene: str = "scene.xml"
-    """MJCF scene: a file name in the shipped ``mjcf/`` folder, or a path."""
+    scene: str = "scene_wide.xml"
+    """MJCF scene: a file name in the shipped ``mjcf/`` folder, or a path. ``scene_wide.xml`` (598 mm view)
+    is the world calibrated for learnability; ``scene.xml`` (218 mm view) is the first version's, hard, world
+    (docs/world.md)."""
     motor_range_mm: float = 750.0
     """Commands in [0, 1] map linearly to [0, motor_range_mm] mm on both axes (OC §1.2)."""
     sample_spacing_mm: float = 1.0
@@ -139,7 +141,11 @@ class GoalsConfig:
     pretrain_iterations: int = 100
     """Single-sample updates that pretrain the fixed SOM from 9 random data codes (OC §4.2)."""
     authors_two_sample_update: bool = False
-    """Authors' quirk: the online update learns from only the 2 oldest of the 16 window codes (OC §10.9)."""
+    """Authors' quirk: the online update learns from only the 2 oldest of the 16 window codes (OC §10.9).
+    Takes precedence over ``pace_to_authors``, which is then ignored."""
+    pace_to_authors: bool = True
+    """Online update from all 16 window codes at 2/16 of the rate on the authors' t = 0, 1 steps, so each
+    goal is pulled per iteration as by the authors' update; false: all at the full rate, ~8× (pemj.goals)."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +186,31 @@ class MonitorConfig:
     """MSE slope mapped to ``sigma_max``; between the two the map is affine (OC §5.5)."""
     valence_scale: float = 0.001
     """Slope magnitude at which valence = tanh(−slope / scale) reaches ±0.76."""
+    threshold_units: str = "absolute"
+    """Units in which the σ map, the goal switch and valence read slopes (docs/fidelity.md row 26):
+    ``absolute`` – raw OLS slopes per buffer entry against the authors' constants above
+    (``slope_at_sigma_*``, ``switch_threshold``, ``valence_scale``; OC §5.5–5.6);
+    ``slope_noise`` – each slope over its own OLS standard error (a t statistic), against
+    ``t_at_sigma_*``, ``switch_t``, ``valence_t_scale``;
+    ``initial_mse`` – MSE slopes over the run's first MSE-buffer entry, goal slopes over the run's
+    first goal error, against ``fraction_at_sigma_*``, ``switch_fraction``, ``valence_fraction_scale``.
+    B follows the slope's sign, the same in every unit."""
+    t_at_sigma_min: float = -2.0
+    """slope_noise: t of the MSE trend mapped to ``sigma_min``: a fall of two standard errors."""
+    t_at_sigma_max: float = 0.2
+    """slope_noise: t mapped to ``sigma_max``; −2 : 0.2 is the authors' −1e-3 : 1e-4, so t = 0 gives their σ ≈ 0.137."""
+    switch_t: float = 2.0
+    """slope_noise: a goal is kept while its buffer's t < −switch_t; = |t_at_sigma_min|, as for the authors' 1e-3."""
+    valence_t_scale: float = 2.0
+    """slope_noise: valence = tanh(−t / scale); = switch_t, as valence_scale = switch_threshold."""
+    fraction_at_sigma_min: float = -6.8e-4
+    """initial_mse: MSE slope per entry / first MSE mapped to ``sigma_min``: −1e-3 / 1.47, pemj's first forward MSE."""
+    fraction_at_sigma_max: float = 6.8e-5
+    """initial_mse: likewise for ``sigma_max``: 1e-4 / 1.47, so a flat MSE gives σ ≈ 0.137 as the authors' map."""
+    switch_fraction: float = 6.0e-4
+    """initial_mse: a goal is kept while slope / the first goal error < −switch_fraction: 1e-3 / 1.7 (moving goals)."""
+    valence_fraction_scale: float = 6.0e-4
+    """initial_mse: valence = tanh(−fraction / scale); = switch_fraction."""
     authors_switch_bug: bool = False
     """Authors' argsort bug: test the slope at the loop position, not the candidate's (OC §10.6)."""
     authors_skip_updates_on_random: bool = False
@@ -202,6 +233,9 @@ class RunConfig:
     """Iterations between checkpoints (a killed run resumes from the last one)."""
     video_frames: int = 200
     """Camera frames kept for the run's GIF, spread evenly over the run (0: none)."""
+    reference_updates: int = 1500
+    """Offline updates of the reference F and I on a uniform memory (pemj diagnose), whose test MSE
+    run.json records beside predict-the-mean; computed once per world and cached (0: skip)."""
 
 
 @dataclass(frozen=True)
@@ -222,6 +256,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "cae.architecture": ("light", "paper"),
     "cae.precision": ("float32", "channels_last", "bfloat16"),
     "models.inverse_activation": ("linear", "relu", "tanh"),
+    "monitor.threshold_units": ("absolute", "slope_noise", "initial_mse"),
 }
 
 
@@ -237,7 +272,7 @@ def _check_value(key: str, value: Any) -> None:
     if isinstance(value, (int, float)) and not isinstance(value, bool):
         if any(part in name for part in positive) and value <= 0:
             raise PemjError(f"{key} must be positive, not {value}")
-        if value < 0 and name not in ("seed",) and not name.startswith("slope_at"):
+        if value < 0 and name not in ("seed",) and not name.startswith(("slope_at", "t_at", "fraction_at")):
             raise PemjError(f"{key} must not be negative, not {value}")
 
 
@@ -296,8 +331,9 @@ def _check_consistency(config: Config, source: str) -> None:
         raise PemjError(f"monitor.pe_buffer_min <= pe_buffer_initial <= pe_buffer_max must hold in {source}")
     if not m.sigma_min <= m.sigma_max:
         raise PemjError(f"monitor.sigma_min must not exceed monitor.sigma_max in {source}")
-    if not m.slope_at_sigma_min < m.slope_at_sigma_max:
-        raise PemjError(f"monitor.slope_at_sigma_min must be below monitor.slope_at_sigma_max in {source}")
+    for kind in ("slope", "t", "fraction"):
+        if not getattr(m, f"{kind}_at_sigma_min") < getattr(m, f"{kind}_at_sigma_max"):
+            raise PemjError(f"monitor.{kind}_at_sigma_min must be below monitor.{kind}_at_sigma_max in {source}")
     if m.min_errors_for_slope < 2:
         raise PemjError(f"monitor.min_errors_for_slope must be at least 2 (a slope needs two points) in {source}")
     if config.sim.motor_range_mm > config.dataset.grid_max_mm:
@@ -349,8 +385,21 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
     return config
 
 
+LEGACY_DEFAULTS: dict[tuple[str, str], Any] = {("goals", "pace_to_authors"): False,
+                                               ("monitor", "threshold_units"): "absolute"}
+"""Keys added after run folders were first written, with the value that reproduces those runs.
+A resolved config (config.yaml) holds every key, so a section without one predates it:
+:func:`config_from_dict` fills in this value, and a resumed old run goes on as it started."""
+
+
 def config_from_dict(data: Mapping[str, Any], source: str = "a resolved config") -> Config:
-    """Rebuild a :class:`Config` from :func:`config_to_dict` output (e.g. a run folder's config.yaml)."""
+    """Rebuild a :class:`Config` from :func:`config_to_dict` output (e.g. a run folder's config.yaml).
+
+    Keys of :data:`LEGACY_DEFAULTS` missing from a section that is present get their legacy value."""
+    data = {name: dict(section) if isinstance(section, Mapping) else section for name, section in data.items()}
+    for (name, key), value in LEGACY_DEFAULTS.items():
+        if isinstance(data.get(name), dict):
+            data[name].setdefault(key, value)
     config = _apply(Config(), data, "", source)
     _check_consistency(config, source)
     return config

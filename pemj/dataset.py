@@ -122,10 +122,11 @@ def _versions() -> dict[str, str]:
 
 
 def scene_hash(sim_config: SimConfig) -> str:
-    """The hash of the scene folder (XML and textures) that ``sim_config.scene`` lives in."""
-    from pemj.assets import scene_path, tree_hash
+    """The hash of the scene file, the MJCF it includes and the textures it names (:func:`pemj.assets.scene_hash`)."""
+    from pemj.assets import scene_hash as files_hash
+    from pemj.assets import scene_path
 
-    return tree_hash(scene_path(sim_config.scene).parent)
+    return files_hash(scene_path(sim_config.scene))
 
 
 def scan(sim_config: SimConfig, dataset_config: DatasetConfig, progress: Progress | None = None,

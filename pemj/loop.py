@@ -3,7 +3,7 @@
 Each iteration t (pemj's order, which follows the authors' code except where noted):
 
 1. log the test-set MSE of F and I, measured before this iteration's training (OC §9);
-2. select a goal from the goal slopes (:class:`~pemj.monitor.GoalSelector`);
+2. select a goal from the goal slopes, in ``monitor.threshold_units`` (:class:`~pemj.monitor.GoalSelector`);
 3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability, a uniform random
    command; both clamped to [0, 1]² (OC §5.7);
 4. move the gantry to the command with real dynamics; the samples along the move are the
@@ -32,7 +32,7 @@ import numpy as np
 
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
-from pemj.monitor import GoalErrorBuffers, GoalSelector, MseMonitor, valence
+from pemj.monitor import GoalErrorBuffers, GoalSelector, MseMonitor, valence, valence_scale
 from pemj.runlog import GOALS_FILE, VIDEO_FILE, RunLog
 from pemj.seeding import Seeds
 
@@ -96,6 +96,7 @@ class Experiment:
         test = self.dataset.test_indices
         self.test_motor = self.dataset.positions(config.sim.motor_range_mm)[test]
         self.test_codes = self.encoder.encode(self.dataset.frames[test])
+        self.reference = self._references()
         self.gantry = Gantry(config.sim, render=True)
         self.gantry.reset((0.0, 0.0))
         self.learner = OnlineLearner(config.models, seeds.torch_seed("models"))
@@ -119,6 +120,35 @@ class Experiment:
         every = config.run.iterations // config.run.video_frames if config.run.video_frames else 0
         self.video_every = max(every, 1) if config.run.video_frames else 0
 
+    def _references(self) -> dict[str, Any]:
+        """The run's reference levels (:func:`pemj.diagnose.run_references`), cached per world."""
+        import hashlib
+
+        import torch
+
+        from pemj.cae import dataset_fingerprint
+        from pemj.diagnose import World, cached_run_references
+
+        digest = hashlib.sha256(dataset_fingerprint(self.dataset).encode())
+        for tensor in self.encoder.model.state_dict().values():
+            digest.update(tensor.detach().to(torch.float32).contiguous().numpy().tobytes())
+        config = self.config
+
+        def world() -> World:
+            return World(codes=self.encoder.encode(self.dataset.frames).astype(np.float64),
+                         positions=self.dataset.positions(config.sim.motor_range_mm),
+                         train=self.dataset.train_indices(), test=np.unique(self.dataset.test_indices),
+                         motor_range_mm=config.sim.motor_range_mm)
+
+        return cached_run_references(world, config.models, config.memory.capacity, config.run.reference_updates,
+                                     digest.hexdigest()[:16])
+
+    def memory_far_share(self) -> float:
+        """Share of test points farther than :data:`pemj.diagnose.MEMORY_FAR_MM` from every memory sample."""
+        from pemj.diagnose import memory_far_share
+
+        return memory_far_share(self.test_motor, self.memory.motor, self.config.sim.motor_range_mm)
+
     # --- one iteration -------------------------------------------------------------------------
 
     def step(self) -> dict[str, Any]:
@@ -129,7 +159,7 @@ class Experiment:
         forward_mse, inverse_mse = self.learner.evaluate(self.test_motor, self.test_codes)
         clock = self.timings.add("evaluation", clock)
 
-        goal = self.selector.select(self.goal_buffers.slopes())
+        goal = self.selector.select(self.goal_buffers.scaled_slopes())
         goal_code = self.goal_som.goals[goal]
         intended = np.clip(self.learner.predict_inverse(goal_code[None])[0], 0.0, 1.0)
         draw_greedy = self.command_rng.random()
@@ -168,6 +198,7 @@ class Experiment:
             goal_error = float(np.linalg.norm(goal_code - predicted))
             self.goal_buffers.append(goal, goal_error)
         slopes = self.goal_buffers.slopes()
+        scaled_slopes = self.goal_buffers.scaled_slopes()
         clock = self.timings.add("monitoring", clock)
 
         train_motor = np.concatenate([self.window.motor, self.memory.motor])
@@ -199,8 +230,10 @@ class Experiment:
             "settled": move.settled,
             "samples": n_samples,
             "memory_size": len(self.memory),
-            "valence_system": valence(self.mse_monitor.slope, monitor_config.valence_scale),
-            "valence_goal": valence(slopes[goal], monitor_config.valence_scale),
+            "valence_system": valence(self.mse_monitor.scaled_slope, valence_scale(monitor_config)),
+            "valence_goal": valence(scaled_slopes[goal], valence_scale(monitor_config)),
+            "mse_slope_scaled": self.mse_monitor.scaled_slope,
+            "goal_slope_scaled": scaled_slopes[goal],
         }
         lengths = self.goal_buffers.lengths()
         for g in range(self.n_goals):
@@ -278,7 +311,8 @@ def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
     experiment.save_arrays(log)
     log.save_checkpoint(experiment.state())
     log.update_info(status=status, iterations_done=experiment.iteration,
-                    timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()})
+                    timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
+                    memory_far_share=experiment.memory_far_share())
 
 
 def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | None = None) -> dict[str, Any]:
@@ -313,6 +347,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     wall = time.perf_counter() - started
     spent = {k: experiment.timings.seconds[k] - already[k] for k in TIMED_PARTS}
     return log.update_info(status="finished", iterations_done=experiment.iteration,
+                           memory_far_share=experiment.memory_far_share(),
                            wall_s_last_session=round(wall, 3),
                            timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
                            timings_last_session_s={k: round(v, 3) for k, v in spent.items()})
@@ -331,6 +366,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
             "gl_backend": backend(),
             "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
             "compiled_adadelta": experiment.learner.uses_compiled_kernels,
+            "reference": experiment.reference,
         })
         return run_experiment(experiment, log, progress)
     finally:

@@ -10,10 +10,25 @@ Two levels are tracked:
   otherwise, :func:`next_buffer_size`) and the exploration noise σ (:func:`adaptive_sigma`).
 
 The emotional read-out (paper §1, "tracking emotions") is a valence in (−1, 1):
-``tanh(−slope / valence_scale)``, positive while an error falls and negative while it rises,
-for the system (the MSE slope) and for each goal (its buffer slope) – :func:`valence`.
+``tanh(−slope / scale)``, positive while an error falls and negative while it rises, for the
+system (the MSE slope) and for each goal (its buffer slope) – :func:`valence`; slope and scale
+are in the active threshold units (:func:`valence_scale`).
 
 Slopes are per buffer entry: the x values are 0, 1, …, n−1 (OC §5.1).
+
+**Threshold units** (``monitor.threshold_units``). The σ map, the goal switch and valence read a
+*scaled* slope, compared with thresholds in the same units (:func:`sigma_window`,
+:func:`switch_threshold`, :func:`valence_scale`):
+
+* ``absolute`` – the raw slope, error per buffer entry, against the authors' constants, set on
+  their own error scale (OC §5.5–5.6). The scaled slope *is* the raw slope, bit for bit.
+* ``slope_noise`` – the slope over its own OLS standard error: the t statistic of the buffer's
+  trend (:func:`ols_t_statistic`), unitless; invariant to the error's scale and offset.
+* ``initial_mse`` – the slope over a reference fixed once per run (:func:`relative_slope`): the
+  first MSE-buffer entry for the MSE, the run's first goal error for every goal buffer; a
+  fraction of the initial error per entry, invariant to the error's scale only.
+
+The goal-buffer size B follows the sign of the raw slope in every unit (a sign has no scale).
 """
 
 from __future__ import annotations
@@ -24,6 +39,7 @@ from typing import Any
 import numpy as np
 
 from pemj.config import MonitorConfig
+from pemj.errors import PemjError
 
 
 def ols_slope(values: np.ndarray | list[float]) -> float:
@@ -37,6 +53,101 @@ def ols_slope(values: np.ndarray | list[float]) -> float:
     return float(np.dot(x_centered, y - y.mean()) / np.dot(x_centered, x_centered))
 
 
+THRESHOLD_UNITS = ("absolute", "slope_noise", "initial_mse")
+"""The values of ``monitor.threshold_units`` (see the module docstring)."""
+
+EXACT_FIT_RESIDUAL = 1e-20
+"""A fit whose residual sum of squares is at most this fraction of Σ(y − ȳ)² counts as exact
+(R² = 1 up to float64 rounding): its t statistic is ±inf."""
+
+
+def ols_t_statistic(values: np.ndarray | list[float]) -> float:
+    """t statistic of the least-squares slope of ``values`` against their index 0..n−1.
+
+    t = b / SE(b), SE(b) = sqrt(RSS / (n − 2) / Σ(x − x̄)²): unitless, in (−inf, inf), the same for
+    ``a + c·values`` whatever a and c > 0. Defined cases without noise estimate:
+
+    * n < 3 (no residual degree of freedom): 0.0, the trend counts as flat;
+    * a constant sequence: 0.0;
+    * points on a line (RSS ≤ :data:`EXACT_FIT_RESIDUAL` · Σ(y − ȳ)²): ±inf, the slope's sign.
+    """
+    y = np.asarray(values, dtype=np.float64)
+    n = y.size
+    if n < 3:
+        return 0.0
+    x_centered = np.arange(n, dtype=np.float64) - (n - 1) / 2.0
+    sxx = float(np.dot(x_centered, x_centered))
+    y_centered = y - y.mean()
+    slope = float(np.dot(x_centered, y_centered)) / sxx
+    syy = float(np.dot(y_centered, y_centered))
+    if slope == 0.0 or syy == 0.0:
+        return 0.0
+    residual = y_centered - slope * x_centered
+    rss = float(np.dot(residual, residual))
+    if rss <= EXACT_FIT_RESIDUAL * syy:
+        return float(np.copysign(np.inf, slope))
+    return slope / float(np.sqrt(rss / (n - 2) / sxx))
+
+
+def relative_slope(slope: float, reference: float | None) -> float:
+    """``slope / reference``: a slope per entry as a fraction of a reference error (e.g. the first MSE).
+
+    Unitless; 0.0 when there is no usable reference yet (None, ≤ 0 or not finite), so the trend
+    counts as flat.
+    """
+    if reference is None or not np.isfinite(reference) or reference <= 0.0:
+        return 0.0
+    return slope / reference
+
+
+def scaled_slope(values: np.ndarray | list[float], units: str, reference: float | None = None,
+                 slope: float | None = None) -> float:
+    """The slope of ``values`` in ``units`` (:data:`THRESHOLD_UNITS`), as the thresholds read it.
+
+    ``absolute``: :func:`ols_slope`; ``slope_noise``: :func:`ols_t_statistic`; ``initial_mse``:
+    :func:`relative_slope` of the OLS slope over ``reference``. ``slope``, if given, is the
+    already computed OLS slope of ``values`` (saves recomputing it).
+    """
+    if units == "slope_noise":
+        return ols_t_statistic(values)
+    raw = ols_slope(values) if slope is None else slope
+    if units == "absolute":
+        return raw
+    if units == "initial_mse":
+        return relative_slope(raw, reference)
+    raise ValueError(f"unknown threshold units {units!r}; expected one of {', '.join(THRESHOLD_UNITS)}")
+
+
+def sigma_window(config: MonitorConfig) -> tuple[float, float]:
+    """The scaled MSE slopes mapped to ``sigma_min`` and ``sigma_max``, in the active units."""
+    units = config.threshold_units
+    if units == "slope_noise":
+        return config.t_at_sigma_min, config.t_at_sigma_max
+    if units == "initial_mse":
+        return config.fraction_at_sigma_min, config.fraction_at_sigma_max
+    return config.slope_at_sigma_min, config.slope_at_sigma_max
+
+
+def switch_threshold(config: MonitorConfig) -> float:
+    """A goal is kept while its scaled slope is below −this (active units; ≥ 0)."""
+    units = config.threshold_units
+    if units == "slope_noise":
+        return config.switch_t
+    if units == "initial_mse":
+        return config.switch_fraction
+    return config.switch_threshold
+
+
+def valence_scale(config: MonitorConfig) -> float:
+    """Scaled slope at which valence reaches ±tanh(1) ≈ ±0.76, in the active units (> 0)."""
+    units = config.threshold_units
+    if units == "slope_noise":
+        return config.valence_t_scale
+    if units == "initial_mse":
+        return config.valence_fraction_scale
+    return config.valence_scale
+
+
 def next_buffer_size(size: int, mse_slope: float, config: MonitorConfig) -> int:
     """Goal-buffer size after an MSE update: +1 if the MSE rises (s > 0), else −1, within bounds (OC §5.4)."""
     if mse_slope > 0:
@@ -45,33 +156,46 @@ def next_buffer_size(size: int, mse_slope: float, config: MonitorConfig) -> int:
 
 
 def adaptive_sigma(mse_slope: float, config: MonitorConfig) -> float:
-    """Exploration σ (normalised motor units) from the MSE slope: affine, clipped (OC §5.5).
+    """Exploration σ (normalised motor units) from the scaled MSE slope: affine, clipped (OC §5.5).
 
-    ``slope_at_sigma_min`` ↦ ``sigma_min`` and ``slope_at_sigma_max`` ↦ ``sigma_max``; slopes
-    outside that interval are clipped to its ends. With the defaults a flat MSE (s = 0) gives
-    σ ≈ 0.137, near the maximum, and only a descent steeper than 1e-3 per entry gives 0.01.
+    The ends of :func:`sigma_window` map to ``sigma_min`` and ``sigma_max``; slopes outside are
+    clipped to them (±inf included). ``mse_slope`` is in the active units. In absolute units with
+    the defaults a flat MSE (s = 0) gives σ ≈ 0.137, near the maximum, and only a descent steeper
+    than 1e-3 per entry gives 0.01; the scale-free defaults keep σ(0) ≈ 0.137.
     """
-    low, high = config.slope_at_sigma_min, config.slope_at_sigma_max
+    low, high = sigma_window(config)
     fraction = (min(max(mse_slope, low), high) - low) / (high - low)
     return config.sigma_min + fraction * (config.sigma_max - config.sigma_min)
 
 
 def valence(slope: float | np.ndarray, scale: float) -> float | np.ndarray:
-    """Valence in (−1, 1) of an error trend: positive when the error falls (slope < 0)."""
+    """Valence in (−1, 1) of an error trend: positive when the error falls (slope < 0).
+
+    ``slope`` and ``scale`` share units (e.g. the scaled slope and :func:`valence_scale`); ±inf gives ∓1.
+    """
     return np.tanh(-np.asarray(slope, dtype=np.float64) / scale)
 
 
 class GoalErrorBuffers:
-    """One FIFO of prediction errors per goal, all trimmed to a common maximum size B."""
+    """One FIFO of prediction errors per goal, all trimmed to a common maximum size B.
+
+    ``reference`` is the run's first goal error (any goal), the unit of ``initial_mse`` goal
+    slopes: one reference per run, like the initial MSE. Each goal's own first error would not
+    do: goals are first visited at different stages of learning (first errors 0.23–1.95 in the
+    committed grid), so a late goal's trend would read up to 8× steeper.
+    """
 
     def __init__(self, n_goals: int, config: MonitorConfig) -> None:
         self.config = config
         self.buffers: list[deque[float]] = [deque() for _ in range(n_goals)]
         self.max_size = config.pe_buffer_initial
+        self.reference: float | None = None
 
     def append(self, goal: int, error: float) -> None:
         """Add the error of ``goal`` and trim every buffer to the current size (OC §5.2)."""
         self.buffers[goal].append(float(error))
+        if self.reference is None:
+            self.reference = float(error)
         self.trim()
 
     def resize(self, max_size: int) -> None:
@@ -89,25 +213,49 @@ class GoalErrorBuffers:
         return np.array([ols_slope(buffer) if len(buffer) >= self.config.min_errors_for_slope else 0.0
                          for buffer in self.buffers])
 
+    def scaled_slopes(self) -> np.ndarray:
+        """Each goal's slope in the active threshold units, (n_goals,) float64; 0 where too few errors.
+
+        In absolute units this equals :meth:`slopes` exactly. These are what :class:`GoalSelector` reads.
+        """
+        units = self.config.threshold_units
+        if units == "absolute":
+            return self.slopes()
+        return np.array([scaled_slope(buffer, units, self.reference)
+                         if len(buffer) >= self.config.min_errors_for_slope else 0.0
+                         for buffer in self.buffers])
+
     def lengths(self) -> np.ndarray:
         """Entries in each buffer, (n_goals,) int."""
         return np.array([len(buffer) for buffer in self.buffers])
 
     def state(self) -> dict[str, Any]:
-        return {"buffers": [list(buffer) for buffer in self.buffers], "max_size": self.max_size}
+        return {"buffers": [list(buffer) for buffer in self.buffers], "max_size": self.max_size,
+                "reference": self.reference}
 
     def restore(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state`; a state from before threshold units (no reference) only where unneeded."""
         self.buffers = [deque(values) for values in state["buffers"]]
         self.max_size = int(state["max_size"])
+        if "reference" not in state and self.config.threshold_units == "initial_mse" and any(self.buffers):
+            raise PemjError("this checkpoint predates monitor.threshold_units and has no first goal error; "
+                            "resume it with monitor.threshold_units=absolute")
+        self.reference = state.get("reference")
 
 
 class MseMonitor:
-    """The general level: a FIFO of forward-model MSEs, its slope, B and σ (OC §5.3–5.5)."""
+    """The general level: a FIFO of forward-model MSEs, its slope, B and σ (OC §5.3–5.5).
+
+    ``slope`` is the raw OLS slope (MSE per entry), ``scaled_slope`` the same trend in the active
+    threshold units, which σ follows; ``reference`` is the first MSE appended (``initial_mse``).
+    """
 
     def __init__(self, config: MonitorConfig) -> None:
         self.config = config
         self.buffer: deque[float] = deque(maxlen=config.mse_buffer_size)
         self.slope = 0.0
+        self.scaled_slope = 0.0
+        self.reference: float | None = None
         self.sigma = config.fixed_sigma if config.fixed_noise else config.sigma_initial
         self.updates = 0
 
@@ -115,26 +263,37 @@ class MseMonitor:
         """Append an MSE, recompute slope and σ, and return the next goal-buffer size B.
 
         The first update only fills the buffer: B keeps its initial value and σ its initial
-        value, as in the authors' code (a slope needs two entries).
+        value, as in the authors' code (a slope needs two entries). B follows the raw slope's sign.
         """
         self.buffer.append(float(forward_mse))
+        if self.reference is None:
+            self.reference = float(forward_mse)
         self.updates += 1
         if len(self.buffer) < 2:
             self.slope = 0.0
+            self.scaled_slope = 0.0
             return buffer_size
         self.slope = ols_slope(self.buffer)
+        self.scaled_slope = scaled_slope(self.buffer, self.config.threshold_units, self.reference, self.slope)
         if not self.config.fixed_noise:
-            self.sigma = adaptive_sigma(self.slope, self.config)
+            self.sigma = adaptive_sigma(self.scaled_slope, self.config)
         return next_buffer_size(buffer_size, self.slope, self.config)
 
     def state(self) -> dict[str, Any]:
-        return {"buffer": list(self.buffer), "slope": self.slope, "sigma": self.sigma, "updates": self.updates}
+        return {"buffer": list(self.buffer), "slope": self.slope, "sigma": self.sigma, "updates": self.updates,
+                "scaled_slope": self.scaled_slope, "reference": self.reference}
 
     def restore(self, state: dict[str, Any]) -> None:
+        """Restore :meth:`state`; a state from before threshold units restores in absolute units only."""
         self.buffer = deque(state["buffer"], maxlen=self.config.mse_buffer_size)
         self.slope = float(state["slope"])
         self.sigma = float(state["sigma"])
         self.updates = int(state["updates"])
+        if "scaled_slope" not in state and self.config.threshold_units != "absolute":
+            raise PemjError("this checkpoint predates monitor.threshold_units; "
+                            "resume it with monitor.threshold_units=absolute")
+        self.scaled_slope = float(state.get("scaled_slope", self.slope))
+        self.reference = state.get("reference")
 
 
 class GoalSelector:
@@ -142,7 +301,8 @@ class GoalSelector:
 
     * With probability ``random_goal_probability`` (and at the very first call) a uniformly
       random goal is chosen and the dwell counter is reset.
-    * The current goal is kept while it improves: slope < −``switch_threshold``.
+    * The current goal is kept while it improves: scaled slope < −:func:`switch_threshold`
+      (``switch_threshold`` in absolute units, ``switch_t`` or ``switch_fraction`` otherwise).
     * Otherwise it is kept for ``min_dwell`` non-improving iterations (counted since it was
       chosen); on the next one the selector switches to the other goal with the steepest
       negative slope, or, if no other goal has a negative slope, to a random other goal.
@@ -161,11 +321,12 @@ class GoalSelector:
         self.dwell = 0
 
     def select(self, slopes: np.ndarray) -> int:
-        """Return the goal for this iteration, given every goal's current slope (n_goals,)."""
+        """Return the goal for this iteration, given every goal's current slope (n_goals,), in the
+        active threshold units (:meth:`GoalErrorBuffers.scaled_slopes`); the ranking uses them too."""
         draw = self.rng.random()
         if self.current is None or draw < self.config.random_goal_probability:
             return self._choose(int(self.rng.integers(self.n_goals)))
-        if slopes[self.current] < -self.config.switch_threshold:
+        if slopes[self.current] < -switch_threshold(self.config):
             return self.current
         if self.dwell < self.config.min_dwell:
             self.dwell += 1

@@ -6,7 +6,11 @@
 * ``dynamics.png`` – movement amplitude, σ, MSE slope and goal-buffer size B (paper Fig. slopes);
 * ``goals.png`` – selected goal over time and each goal's error slope (paper Fig. goal_buffer);
 * ``valence.png`` – the emotional read-out: system valence and the selected goal's valence;
+* ``thresholds.png`` – MSE and goal slopes against the σ window and the switch threshold, σ
+  against the MSE slope, in the run's ``monitor.threshold_units``, with how goal visits end;
 * ``exploration.png`` – where the camera went, with the goals as I(goal) at each checkpoint;
+* ``goal_spread.png`` – how far apart the goals are at each checkpoint: mean pairwise distance of the
+  goal codes and of I(goal), in mm (from goals.npz; a collapse of the moving goals shows here);
 * ``camera.gif`` – the camera view during the run (imageio).
 """
 
@@ -114,6 +118,139 @@ def plot_valence(metrics: dict[str, np.ndarray], path: Path, title: str) -> Path
     return _save(figure, path)
 
 
+SLOPE_UNITS = {
+    "absolute": ("MSE per buffer entry", "goal error per buffer entry"),
+    "slope_noise": ("t = slope / its standard error", "t = slope / its standard error"),
+    "initial_mse": ("fraction of the first MSE per entry", "fraction of the first goal error per entry"),
+}
+"""Axis labels of the MSE slope and the goal slope in each ``monitor.threshold_units``."""
+
+
+def goal_visits(goal: np.ndarray, goal_slope: np.ndarray, threshold: float, min_dwell: int) -> dict[str, float]:
+    """How goal visits end, from the metrics' ``goal`` and ``goal_slope_scaled`` columns.
+
+    A visit is a run of iterations on one goal; the last, still open, is left out. A visit
+    that the slope rule never held lasts exactly ``min_dwell + 1`` iterations ("at minimum
+    dwell"), one it held lasts longer, and one cut by a random goal (1 %) is shorter (a random
+    draw of the same goal, 1 in 9 of them, looks like a longer visit). ``held_by_slope`` is the
+    share of iterations staying on the goal whose previous slope (what the selector read) was
+    below −``threshold``. Shares are NaN without complete visits.
+    """
+    goal = np.asarray(goal)
+    starts = np.r_[0, np.flatnonzero(np.diff(goal) != 0) + 1]
+    lengths = np.diff(np.r_[starts, goal.size])[:-1]
+    stays = goal[1:] == goal[:-1]
+    shares = {"visits": float(lengths.size),
+              "held_by_slope": float(np.mean(goal_slope[:-1][stays] < -threshold)) if stays.any() else np.nan}
+    for name, mask in (("at_min_dwell", lengths == min_dwell + 1), ("extended", lengths > min_dwell + 1),
+                       ("cut_short", lengths < min_dwell + 1)):
+        shares[name] = float(mask.mean()) if lengths.size else np.nan
+    return shares
+
+
+def _symlog_bins(values: np.ndarray, linear_width: float, count: int) -> np.ndarray:
+    """Histogram edges even on a symlog axis (linear within ±``linear_width``): even in arcsinh(x / w)."""
+    u = np.arcsinh(np.asarray(values, dtype=np.float64) / linear_width)
+    return linear_width * np.sinh(np.linspace(min(u.min(), -1.0), max(u.max(), 1.0), count + 1))
+
+
+def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: str) -> Path:
+    """The monitor's slopes against its thresholds, in the run's ``monitor.threshold_units``.
+
+    1. histogram of the scaled MSE-buffer slope at each MSE update (the first, a one-entry
+       buffer, left out) with the σ window's ends and 0; 2. histogram of the selected goal's
+       scaled slope on goal-directed iterations whose buffer holds a slope, with ±the switch
+       threshold; 3. σ against the MSE slope at each update, with the σ map. ±inf slopes (a
+       ``slope_noise`` buffer exactly on a line) are counted but not drawn. The x axes are symlog,
+    linear within the σ window's width (panels 1, 3) or ±the switch threshold (panel 2), so both
+    the thresholds and the tails of the slopes show.
+    """
+    from pemj.monitor import adaptive_sigma, sigma_window, switch_threshold
+
+    plt = _pyplot()
+    units = monitor.threshold_units
+    mse_unit, goal_unit = SLOPE_UNITS[units]
+    low, high = sigma_window(monitor)
+    threshold = switch_threshold(monitor)
+    figure, axes = plt.subplots(3, 1, figsize=(8, 10))
+
+    updates = np.flatnonzero(metrics["mse_updated"] == 1)[1:]
+    slope, sigma = metrics["mse_slope_scaled"][updates], metrics["sigma"][updates]
+    finite = np.isfinite(slope)
+    inside = float(np.mean((slope > low) & (slope < high))) if slope.size else np.nan
+    axis = axes[0]
+    if finite.any():
+        axis.hist(slope[finite], bins=_symlog_bins(slope[finite], high - low, 40), color="tab:blue", alpha=0.8)
+    axis.set_xscale("symlog", linthresh=high - low)
+    for value, style, label in ((low, "--", f"σ window ends ({low:.3g}, {high:.3g})"), (high, "--", None),
+                                (0.0, "-", "0")):
+        axis.axvline(value, color="tab:red" if style == "--" else "k", ls=style, lw=1, label=label)
+    axis.axvspan(low, high, color="tab:red", alpha=0.12)
+    note = f"strictly inside the σ window: {100 * inside:.1f} % of {slope.size} MSE updates"
+    if (~finite).any():
+        note += f"\n{int((~finite).sum())} at ±inf (exact line), not drawn"
+    axis.text(0.02, 0.95, note, transform=axis.transAxes, va="top", fontsize=8,
+              bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+    axis.set_xlabel(f"MSE-buffer slope at MSE updates, {mse_unit} (symlog)")
+    axis.set_ylabel("MSE updates")
+    axis.legend(loc="upper right", fontsize=7)
+    axis.set_title(f"{title}: slopes against thresholds ({units} units)")
+
+    goal = np.nan_to_num(metrics["goal"]).astype(int)
+    goal_slope = metrics["goal_slope_scaled"]
+    n_logged = sum(1 for key in metrics if key.startswith("buffer_goal_"))
+    lengths = np.stack([metrics[f"buffer_goal_{g}"] for g in range(n_logged)], axis=1)
+    own_length = lengths[np.arange(goal.size), np.clip(goal, 0, n_logged - 1)]
+    with_slope = (metrics["random_command"] == 0) & (own_length >= monitor.min_errors_for_slope)
+    values = goal_slope[with_slope]
+    goal_width = threshold if threshold > 0 else high - low
+    axis = axes[1]
+    if np.isfinite(values).any():
+        axis.hist(values[np.isfinite(values)], bins=_symlog_bins(values[np.isfinite(values)], goal_width, 60),
+                  color="tab:green", alpha=0.8)
+    axis.set_xscale("symlog", linthresh=goal_width)
+    axis.axvline(-threshold, color="tab:red", ls="--", lw=1, label=f"± switch threshold ({threshold:.3g})")
+    axis.axvline(threshold, color="tab:red", ls="--", lw=1)
+    axis.axvline(0.0, color="k", lw=1)
+    visits = goal_visits(goal, goal_slope, threshold, monitor.min_dwell)
+    below = float(np.mean(values < -threshold)) if values.size else np.nan
+    axis.text(0.02, 0.95,
+              f"below −threshold (goal kept): {100 * below:.1f} % of {values.size} iterations\n"
+              f"{int(visits['visits'])} complete goal visits: {100 * visits['at_min_dwell']:.0f} % end at the minimum "
+              f"dwell ({monitor.min_dwell + 1} it.),\n{100 * visits['extended']:.0f} % held longer by the slope rule, "
+              f"{100 * visits['cut_short']:.0f} % cut short by a random goal\n"
+              f"staying iterations held by the slope rule: {100 * visits['held_by_slope']:.1f} %",
+              transform=axis.transAxes, va="top", fontsize=8, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+    axis.set_xlabel(f"selected goal's slope, {goal_unit} (symlog)")
+    axis.set_ylabel("goal-directed iterations")
+    axis.legend(loc="upper right", fontsize=7)
+
+    axis = axes[2]
+    drawn = slope[finite]
+    span = high - low
+    left = min(low - span, drawn.min() if drawn.size else low)
+    right = max(high + span, drawn.max() if drawn.size else high)
+    grid = np.unique(np.r_[_symlog_bins(np.array([left, right]), span, 400), low, high, 0.0])
+    in_force = "the σ map" if not monitor.fixed_noise else "the σ map (not in force: fixed noise)"
+    axis.plot(grid, [adaptive_sigma(x, monitor) for x in grid], color="tab:red", lw=1, label=in_force)
+    axis.scatter(drawn, sigma[finite], s=10, color="tab:blue", label="σ after each MSE update", zorder=3)
+    axis.axvspan(low, high, color="tab:red", alpha=0.12)
+    axis.set_xscale("symlog", linthresh=span)
+    axis.set_xlabel(f"MSE-buffer slope, {mse_unit} (symlog)")
+    axis.set_ylabel("exploration σ, normalised motor units")
+    axis.legend(loc="lower right", fontsize=7)
+    for axis in axes:
+        axis.grid(alpha=0.3)
+    return _save(figure, path)
+
+
+def monitor_config_of(resolved: dict):
+    """The run's :class:`~pemj.config.MonitorConfig` from its config.yaml (old folders: absolute units)."""
+    from pemj.config import config_from_dict
+
+    return config_from_dict(resolved).monitor
+
+
 def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray] | None, path: Path,
                      title: str) -> Path:
     plt = _pyplot()
@@ -139,6 +276,59 @@ def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray
     return _save(figure, path)
 
 
+UNIT_SQUARE_MEAN_DISTANCE = (2 + np.sqrt(2) + 5 * np.arcsinh(1)) / 15
+"""Mean distance between two independent uniform points of the unit square, ≈ 0.5214 (the classical
+square line picking constant, (2 + √2 + 5 ln(1 + √2)) / 15): I(goal) spread over the whole motor range."""
+
+
+def mean_pairwise_distance(points: np.ndarray) -> np.ndarray:
+    """(n_checkpoints,) mean Euclidean distance over the unordered pairs of (n_checkpoints, n, d) points."""
+    points = np.asarray(points, dtype=np.float64)
+    upper = np.triu_indices(points.shape[1], k=1)
+    distances = np.linalg.norm(points[:, :, None, :] - points[:, None, :, :], axis=-1)
+    return distances[:, upper[0], upper[1]].mean(axis=1)
+
+
+def plot_goal_spread(goals: dict[str, np.ndarray], path: Path, title: str, motor_range_mm: float | None = None,
+                     code_reference: float | None = None) -> Path:
+    """Mean pairwise distance of the goal codes and of I(goal) at each checkpoint of goals.npz.
+
+    ``motor_range_mm``: I(goal) in mm (normalised units if None). ``code_reference``: a code
+    distance drawn dashed, e.g. run.json's ``reference.code_pair_distance`` (random test-code pairs).
+    """
+    plt = _pyplot()
+    figure, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    t = goals["iterations"]
+    axes[0].plot(t, mean_pairwise_distance(goals["goals"]), "o-", ms=3, lw=1, label="goal codes")
+    if code_reference is not None:
+        axes[0].axhline(code_reference, color="k", ls="--", lw=0.8,
+                        label=f"random pairs of test codes ({code_reference:.3g})")
+    axes[0].set_ylabel("mean pairwise distance,\ncode units (Euclidean, 32-D)")
+    scale, unit = (motor_range_mm, "mm") if motor_range_mm else (1.0, "normalised motor units")
+    axes[1].plot(t, scale * mean_pairwise_distance(goals["commands"]), "o-", ms=3, lw=1, color="tab:red",
+                 label="I(goal), clipped to the motor range")
+    axes[1].axhline(scale * UNIT_SQUARE_MEAN_DISTANCE, color="k", ls="--", lw=0.8,
+                    label=f"uniform random pairs over the motor square ({scale * UNIT_SQUARE_MEAN_DISTANCE:.3g} {unit})")
+    axes[1].set_ylabel(f"mean pairwise distance,\n{unit}")
+    axes[1].set_xlabel("iteration (goals.npz checkpoints)")
+    for axis in axes:
+        axis.set_ylim(bottom=0)
+        axis.grid(alpha=0.3)
+        axis.legend(loc="best", fontsize=7)
+    n_goals = goals["goals"].shape[1]
+    axes[0].set_title(f"{title}: spread of the {n_goals} goals")
+    return _save(figure, path)
+
+
+def _code_pair_reference(info: dict) -> float | None:
+    """run.json's ``reference.code_pair_distance`` (nested or as a dotted key), if present."""
+    reference = info.get("reference")
+    value = reference.get("code_pair_distance") if isinstance(reference, dict) else None
+    if value is None:
+        value = info.get("reference.code_pair_distance")
+    return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
+
+
 def write_gif(video: dict[str, np.ndarray], path: Path) -> Path:
     import imageio.v2 as imageio
 
@@ -161,8 +351,14 @@ def plot_run(folder: str | Path) -> list[Path]:
         plot_dynamics(metrics, out / "dynamics.png", title),
         plot_goals(metrics, out / "goals.png", title, n_goals),
         plot_valence(metrics, out / "valence.png", title),
+        plot_thresholds(metrics, monitor_config_of(log.read_config()), out / "thresholds.png", title),
         plot_exploration(metrics, log.load_arrays(GOALS_FILE), out / "exploration.png", title),
     ]
+    goal_history = log.load_arrays(GOALS_FILE)
+    if goal_history is not None:
+        motor_range_mm = float((log.read_config().get("sim") or {}).get("motor_range_mm", 0.0)) or None
+        written.append(plot_goal_spread(goal_history, out / "goal_spread.png", title, motor_range_mm,
+                                        _code_pair_reference(info)))
     video = log.load_arrays(VIDEO_FILE)
     if video is not None:
         written.append(write_gif(video, out / "camera.gif"))

@@ -51,7 +51,13 @@ class Experiment:
     seeds: list[int]
     curves: dict[str, np.ndarray]
     coverage: dict[str, list[float]] = field(default_factory=dict)
-    """Fraction of the workspace's cells visited, per seed: "whole_run" and "late"."""
+    """Fraction of the workspace's cells visited, per seed: "whole_run" and "late" (moves that I
+    aimed, random commands left out) and "whole_run_with_random" (every move's endpoint)."""
+    references: list[dict[str, float]] = field(default_factory=list)
+    """Per seed: run.json's ``reference`` levels, plus ``untrained_forward``/``untrained_inverse``
+    (the MSEs at iteration 0); runs from before references were recorded have only the latter."""
+    summaries: list[dict[str, float]] = field(default_factory=list)
+    """Per seed: :func:`run_summary` (memory coverage, σ, B and goal switching)."""
 
     def final(self, key: str) -> np.ndarray:
         window = min(FINAL_WINDOW, self.curves[key].shape[1])
@@ -92,9 +98,19 @@ def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
         experiment.seeds.append(int(info.get("seed", -1)))
         for key, _ in MODELS:
             experiment.curves.setdefault(key, []).append(metrics[key])
+        aimed = metrics["random_command"] != 1  # a run that did not record it counts every move as aimed
         for window, part in (("whole_run", slice(None)), ("late", slice(-LATE_WINDOW, None))):
+            keep = aimed[part]
             experiment.coverage.setdefault(window, []).append(
-                visited_fraction(metrics["position_x"][part], metrics["position_y"][part]))
+                visited_fraction(metrics["position_x"][part][keep], metrics["position_y"][part][keep]))
+        experiment.coverage.setdefault("whole_run_with_random", []).append(
+            visited_fraction(metrics["position_x"], metrics["position_y"]))
+        reference = {key: float(value) for key, value in (info.get("reference") or {}).items()
+                     if isinstance(value, (int, float))}
+        reference.update(untrained_forward=float(metrics["forward_mse"][0]),
+                         untrained_inverse=float(metrics["inverse_mse"][0]))
+        experiment.references.append(reference)
+        experiment.summaries.append(run_summary(metrics, log.read_config(), info))
     for experiment in experiments.values():
         lengths = {len(curve) for curves in experiment.curves.values() for curve in curves}
         if len(lengths) != 1:
@@ -105,6 +121,58 @@ def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
         raise PemjError(f"{grid_dir} holds no finished run (expected <experiment>/seed<N>/run.json); "
                         f"run 'pemj grid' first")
     return dict(sorted(experiments.items(), key=lambda item: _sort_key(item[0]))), left_out
+
+
+def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: dict[str, Any]) -> dict[str, float]:
+    """What a run's monitor did, from its metrics rows (all shares in [0, 1]).
+
+    ``memory_far_share``: test points farther than 50 mm from every memory sample at the end (run.json;
+    NaN for runs that did not record it). At MSE updates: σ's share at its minimum, at its maximum and
+    strictly between (NaN with fixed noise). ``mean_b``/``final_b``: the goal-buffer size.
+    ``switches_per_1000``: goal changes per 1000 iterations. Of the finished goal visits:
+    ``min_dwell_share`` lasted exactly min_dwell + 1 iterations (the slope rule never kept the goal, and
+    the dwell rule ended the visit); ``slope_kept_share`` lasted longer (the slope rule kept the goal); the
+    rest were cut short by a random goal.
+    """
+    monitor = config.get("monitor", {})
+    updated = metrics["mse_updated"] == 1
+    sigma = metrics["sigma"][updated] if updated.any() else metrics["sigma"]
+    low, high = float(monitor.get("sigma_min", 0.01)), float(monitor.get("sigma_max", 0.15))
+    goals = metrics["goal"]
+    changes = np.flatnonzero(np.diff(goals) != 0) + 1
+    bounds = np.concatenate([[0], changes])
+    visits = np.diff(bounds)
+    dwell = int(monitor.get("min_dwell", 50))
+    fixed = bool(monitor.get("fixed_noise", False))
+    nan = float("nan")
+    return {
+        "memory_far_share": float(info.get("memory_far_share", nan)),
+        "sigma_at_min": nan if fixed else float(np.mean(np.isclose(sigma, low))),
+        "sigma_at_max": nan if fixed else float(np.mean(np.isclose(sigma, high))),
+        "sigma_inside": nan if fixed else float(np.mean((sigma > low + 1e-12) & (sigma < high - 1e-12))),
+        "mean_b": float(metrics["buffer_size"].mean()),
+        "final_b": float(metrics["buffer_size"][-1]),
+        "switches_per_1000": float(changes.size * 1000.0 / max(goals.size, 1)),
+        "min_dwell_share": float(np.mean(visits == dwell + 1)) if visits.size else nan,
+        "slope_kept_share": float(np.mean(visits > dwell + 1)) if visits.size else nan,
+    }
+
+
+def references_of(experiments: dict[str, "Experiment"]) -> dict[str, float]:
+    """Each reference level averaged over every run that has it (one world: the same in every run,
+    except the untrained models, which differ by seed)."""
+    keys = sorted({key for e in experiments.values() for r in e.references for key in r})
+    return {key: float(np.mean([r[key] for e in experiments.values() for r in e.references if key in r]))
+            for key in keys}
+
+
+REFERENCE_LINES = {
+    "forward_mse": (("forward_mean", "predict the mean code", "--"), ("untrained_forward", "untrained F (iteration 0)", ":"),
+                    ("offline_forward", "offline F, uniform memory", "-.")),
+    "inverse_mse": (("inverse_mean", "predict the mean position", "--"), ("untrained_inverse", "untrained I (iteration 0)", ":"),
+                    ("offline_inverse", "offline I, uniform memory", "-.")),
+}
+"""Reference levels drawn on each MSE figure and listed under each table: (key, label, line style)."""
 
 
 def mean_and_halfwidth(samples: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
@@ -257,12 +325,12 @@ def _pyplot():
     return plt
 
 
-def _limit_y_after_start(axis: Any, series: list[np.ndarray]) -> str:
+def _limit_y_after_start(axis: Any, series: list[np.ndarray], levels: list[float] = ()) -> str:
     """Set the y axis from 0 to just above every series after its first :data:`INITIAL_WINDOW`
     iterations, so the first updates' spike (the inverse model starts far off) does not flatten
-    the rest. Returns a note for the title when that spike is cut off, else ""."""
+    the rest; ``levels`` (reference lines) are kept in view too. Returns a note for the title when that spike is cut off, else ""."""
     skip = INITIAL_WINDOW if min(values.size for values in series) > 2 * INITIAL_WINDOW else 0
-    top = max(float(np.nanmax(values[skip:])) for values in series)
+    top = max([float(np.nanmax(values[skip:])) for values in series] + list(levels))
     peak = max(float(np.nanmax(values)) for values in series)
     if top <= 0:
         return ""
@@ -270,8 +338,21 @@ def _limit_y_after_start(axis: Any, series: list[np.ndarray]) -> str:
     return f"; the first iterations reach {peak:.3g}, above the axis" if peak > 1.1 * top else ""
 
 
+def _draw_references(axis: Any, references: dict[str, float], key: str) -> list[float]:
+    """Horizontal lines at the reference levels of ``key``; returns the levels to keep in view (all but
+    the untrained model's, which is the first iterations' spike that the y-limit cuts off)."""
+    levels = []
+    for name, label, style in REFERENCE_LINES.get(key, ()):
+        if name in references and np.isfinite(references[name]):
+            axis.axhline(references[name], color="0.25", ls=style, lw=1.0, label=f"{label}: {references[name]:.3g}")
+            if not name.startswith("untrained"):
+                levels.append(references[name])
+    return levels
+
+
 def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: str, path: Path) -> Path:
-    """Every experiment's mean curve with its 95 % band, the axis limited by :func:`_limit_y_after_start`."""
+    """Every experiment's mean curve with its 95 % band and the reference levels, the axis limited by
+    :func:`_limit_y_after_start`."""
     plt = _pyplot()
     figure, axis = plt.subplots(figsize=(9, 5))
     colours = plt.get_cmap("tab10")
@@ -284,9 +365,10 @@ def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: st
         if np.all(np.isfinite(half)):
             axis.fill_between(t, mean - half, mean + half, color=colours(i % 10), alpha=0.15, lw=0)
             shown.append(mean + half)
+    levels = _draw_references(axis, references_of(experiments), key)
     axis.set_xlabel("iteration")
     axis.set_ylabel(f"{label} MSE on the test set")
-    cut = _limit_y_after_start(axis, shown)
+    cut = _limit_y_after_start(axis, shown, levels)
     axis.set_title(f"{label} model: mean over seeds, 95 % confidence band (axis from 0{cut})", fontsize=10)
     axis.grid(alpha=0.3)
     axis.legend(fontsize=8, ncol=2, loc="upper left")
@@ -307,9 +389,10 @@ def plot_experiment(experiment: Experiment, path: Path) -> Path:
             axis.plot(t, curve, lw=0.5, alpha=0.6, label=f"seed {seed}")
         mean, half = mean_and_halfwidth(curves)
         axis.plot(t, mean, color="k", lw=1.2, label="mean")
+        levels = _draw_references(axis, references_of({experiment.name: experiment}), key)
         if np.all(np.isfinite(half)):
             axis.fill_between(t, mean - half, mean + half, color="k", alpha=0.12, lw=0)
-        cut = _limit_y_after_start(axis, list(curves))
+        cut = _limit_y_after_start(axis, list(curves), levels)
         axis.set_ylabel(f"{label} MSE")
         axis.set_title(f"{label} model" + (f" (axis from 0{cut})" if cut else ""), fontsize=9)
         axis.grid(alpha=0.3)
@@ -346,7 +429,7 @@ def exploration_summary(experiments: dict[str, Experiment]) -> dict[str, Any]:
     rows = []
     for name, experiment in experiments.items():
         row = {"experiment": name, "n": len(experiment.seeds)}
-        for window in ("whole_run", "late"):
+        for window in ("whole_run", "late", "whole_run_with_random"):
             mean, half = mean_and_halfwidth(np.asarray(experiment.coverage[window]))
             row[window] = float(mean)
             row[f"{window}_ci95"] = float(half)
@@ -424,13 +507,23 @@ def build_report(grid_dir: str | Path) -> Path:
                          f"p(Holm) {_fmt(part['p_holm'], 3)}: {part['verdict']}")
     if not claims:
         lines.append("No claim can be judged: the grid lacks exp0/exp3/exp4/exp7.")
+    references = references_of(experiments)
     for key, label in MODELS:
-        lines += ["", f"## Final {label} MSE, ranked", "", "| rank | experiment | n | initial | final | 95 % CI |",
-                  "|---|---|---|---|---|---|"]
+        mean_key = REFERENCE_LINES[key][0][0]
+        baseline = references.get(mean_key)
+        lines += ["", f"## Final {label} MSE, ranked", "",
+                  "| rank | experiment | n | initial | final | 95 % CI | final / predict-the-mean |",
+                  "|---|---|---|---|---|---|---|"]
         for rank, row in enumerate(tables[key], 1):
+            ratio = row["final"] / baseline if baseline else float("nan")
             lines.append(f"| {rank} | {row['experiment']} | {row['n']} | {_fmt(row['initial'])} | "
-                         f"{_fmt(row['final'])} | ± {_fmt(row['ci95'], 2)} |")
+                         f"{_fmt(row['final'])} | ± {_fmt(row['ci95'], 2)} | {_fmt(ratio, 3)} |")
+        for name, reference_label, _ in REFERENCE_LINES[key]:
+            if name in references:
+                lines.append(f"| ref. | {reference_label} | | | {_fmt(references[name])} | | "
+                             f"{_fmt(references[name] / baseline if baseline else float('nan'), 3)} |")
         lines += ["", f"![{label} MSE](mse_{label}.png)"]
+    lines += _summary_lines(experiments)
     for key, label in MODELS:
         lines += ["", f"## Change over a run, {label} MSE", "",
                   "Final − initial MSE per run; one-sample t-test against 0, Holm-corrected over the experiments.",
@@ -451,22 +544,56 @@ def build_report(grid_dir: str | Path) -> Path:
     (out / "report.md").write_text("\n".join(lines) + "\n")
     (out / "report.json").write_text(json.dumps({"tables": tables, "tests": tests, "claims": claims,
                                                  "changes": changes, "exploration": exploration, "left_out": left_out,
+                                                 "references": references,
+                                                 "summaries": {name: e.summaries for name, e in experiments.items()},
                                                  "final_window": FINAL_WINDOW,
                                                  "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
     swap_in_folder(final_out)
     return final_out / "report.md"
 
 
+SUMMARY_COLUMNS = (
+    ("memory_far_share", "test points > 50 mm from memory"), ("sigma_at_min", "σ at min"),
+    ("sigma_inside", "σ between"), ("sigma_at_max", "σ at max"), ("mean_b", "mean B"), ("final_b", "final B"),
+    ("switches_per_1000", "goal switches / 1000 it"), ("min_dwell_share", "visits of exactly min dwell"),
+    ("slope_kept_share", "visits kept longer by the slope rule"),
+)
+"""The per-run summary columns of the report (:func:`run_summary`): key and heading."""
+
+
+def _summary_lines(experiments: dict[str, Experiment]) -> list[str]:
+    """Mean over seeds of each :func:`run_summary` column, one row per experiment."""
+    lines = ["", "## Memory, noise, buffer size and goal switching", "",
+             "Means over seeds. Memory coverage at the end of the run (NaN: the run did not record it); "
+             "σ shares at MSE-buffer updates (n/a: fixed noise); B over all iterations; a goal visit of exactly "
+             "min_dwell + 1 iterations was ended by the dwell rule without the slope rule ever keeping it, a longer "
+             "one was kept by the slope rule, the rest were cut short by a random goal.", "",
+             "| experiment | n | " + " | ".join(heading for _, heading in SUMMARY_COLUMNS) + " |",
+             "|---|---|" + "---|" * len(SUMMARY_COLUMNS)]
+    for name, experiment in experiments.items():
+        cells = []
+        for key, _ in SUMMARY_COLUMNS:
+            values = np.array([summary[key] for summary in experiment.summaries], dtype=np.float64)
+            value = float(np.nanmean(values)) if np.isfinite(values).any() else float("nan")
+            share = key not in ("mean_b", "final_b", "switches_per_1000")
+            cells.append(f"{value:.0%}" if share and np.isfinite(value) else _fmt(value, 3))
+        lines.append(f"| {name} | {len(experiment.seeds)} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _exploration_lines(exploration: dict[str, Any]) -> list[str]:
     cells = exploration["cells"]
     lines = ["", "## Exploration", "",
              f"Share of the {cells} × {cells} cells of the commanded range [0, 1]² (normalised motor units) that the "
-             f"carriage ended a move in, over the whole run and over its last {exploration['late_window']} iterations.",
+             f"carriage ended a move in, over the whole run and over its last {exploration['late_window']} iterations, "
+             "counting only the moves that I aimed at a goal (random commands left out); the last column counts every "
+             "move's endpoint, random commands included.",
              "",
-             "| experiment | n | whole run | 95 % CI | last iterations | 95 % CI |", "|---|---|---|---|---|---|"]
+             "| experiment | n | whole run | 95 % CI | last iterations | 95 % CI | whole run, with random commands |",
+             "|---|---|---|---|---|---|---|"]
     for row in sorted(exploration["rows"], key=lambda row: -row["whole_run"]):
         lines.append(f"| {row['experiment']} | {row['n']} | {row['whole_run']:.0%} | ± {row['whole_run_ci95']:.0%} | "
-                     f"{row['late']:.0%} | ± {row['late_ci95']:.0%} |")
+                     f"{row['late']:.0%} | ± {row['late_ci95']:.0%} | {row['whole_run_with_random']:.0%} |")
     if "spearman_rho" in exploration:
         lines += ["", f"Over all {exploration['runs']} runs, whole-run exploration and final forward MSE have "
                       f"Spearman's ρ = {exploration['spearman_rho']:.2f} (p = {_fmt(exploration['spearman_p'], 3)})."]

@@ -63,7 +63,15 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "valence_goal",           # valence of the selected goal's error trend
     *(f"slope_goal_{g}" for g in range(N_GOALS_LOGGED)),
     *(f"buffer_goal_{g}" for g in range(N_GOALS_LOGGED)),
+    # Added with monitor.threshold_units, last so that older files are a prefix:
+    "mse_slope_scaled",       # mse_slope in the threshold units in force (absolute: = mse_slope)
+    "goal_slope_scaled",      # the selected goal's slope in those units (absolute: = its slope_goal_g)
 )
+
+LEGACY_METRIC_COLUMNS: tuple[str, ...] = METRIC_COLUMNS[:-2]
+"""The columns of metrics.csv before threshold units. Such runs ran in absolute units, so their
+scaled slopes are the raw ones: :meth:`RunLog.read_metrics` derives them, and a resumed run
+keeps writing the columns its file has."""
 
 CONFIG_FILE = "config.yaml"
 RUN_FILE = "run.json"
@@ -160,6 +168,7 @@ class RunLog:
         self.folder = Path(folder)
         self._metrics_handle: io.TextIOWrapper | None = None
         self._writer: Any = None
+        self._columns: tuple[str, ...] = METRIC_COLUMNS
 
     # --- creation and description ---------------------------------------------------------
 
@@ -214,8 +223,10 @@ class RunLog:
         path = self.folder / METRICS_FILE
         lines = path.read_text().splitlines(keepends=True) if path.exists() else []
         lines = [line for line in lines if line.endswith("\n")]
-        if not lines or lines[0].rstrip("\n").split(",") != list(METRIC_COLUMNS):
+        header = tuple(lines[0].rstrip("\n").split(",")) if lines else ()
+        if header not in (METRIC_COLUMNS, LEGACY_METRIC_COLUMNS):
             raise PemjError(f"{path} is missing or has other columns; the run folder is damaged")
+        self._columns = header
         if len(lines) - 1 < keep_rows:
             raise PemjError(f"{path} holds {len(lines) - 1} rows but the checkpoint needs {keep_rows}; "
                             f"the run folder is damaged")
@@ -224,7 +235,7 @@ class RunLog:
         self._writer = csv.writer(self._metrics_handle, lineterminator="\n")
 
     def append_metrics(self, row: Mapping[str, Any]) -> None:
-        self._writer.writerow([_format(row.get(column)) for column in METRIC_COLUMNS])
+        self._writer.writerow([_format(row.get(column)) for column in self._columns])
 
     def flush_metrics(self) -> None:
         if self._metrics_handle is not None:
@@ -237,17 +248,28 @@ class RunLog:
             self._metrics_handle = None
 
     def read_metrics(self) -> dict[str, np.ndarray]:
-        """metrics.csv as columns of float64 (empty cells are NaN)."""
+        """metrics.csv as columns of float64 (empty cells are NaN), every column of :data:`METRIC_COLUMNS`.
+
+        A file with :data:`LEGACY_METRIC_COLUMNS` (absolute units) gets its scaled slopes from the
+        raw ones: ``mse_slope_scaled`` = ``mse_slope``, ``goal_slope_scaled`` = the row's goal's slope.
+        """
         path = self.folder / METRICS_FILE
         if not path.is_file():
             raise PemjError(f"{path} does not exist; run 'pemj run' first")
         with open(path, newline="") as handle:
             rows = list(csv.reader(handle))
-        if not rows or rows[0] != list(METRIC_COLUMNS):
+        header = tuple(rows[0]) if rows else ()
+        if header not in (METRIC_COLUMNS, LEGACY_METRIC_COLUMNS):
             raise PemjError(f"{path} has unexpected columns; it was not written by this pemj version")
         body = [[float(cell) if cell else np.nan for cell in row] for row in rows[1:]]
-        table = np.array(body, dtype=np.float64).reshape(len(body), len(METRIC_COLUMNS))
-        return {column: table[:, i] for i, column in enumerate(METRIC_COLUMNS)}
+        table = np.array(body, dtype=np.float64).reshape(len(body), len(header))
+        metrics = {column: table[:, i] for i, column in enumerate(header)}
+        if header == LEGACY_METRIC_COLUMNS:
+            metrics["mse_slope_scaled"] = metrics["mse_slope"].copy()
+            per_goal = np.stack([metrics[f"slope_goal_{g}"] for g in range(N_GOALS_LOGGED)], axis=1)
+            goal = np.clip(np.nan_to_num(metrics["goal"]).astype(int), 0, N_GOALS_LOGGED - 1)
+            metrics["goal_slope_scaled"] = per_goal[np.arange(len(goal)), goal]
+        return metrics
 
     # --- checkpoints and arrays ----------------------------------------------------------------
 

@@ -42,8 +42,37 @@ CAMERA_NAME = "down"
 """The carriage camera (``mjcf/gantry.xml``)."""
 DRIVE_CHECK_STEPS = 5
 """Physics steps between settle checks in :meth:`Gantry.drive_mm` (the scan's fast path)."""
+CAMERA_HEIGHT_NUMERIC = "camera_height_mm"
+"""Optional ``<custom><numeric>`` of a scene: the carriage camera's height above the desk plane, mm."""
+CAMERA_FOVY_NUMERIC = "camera_fovy_deg"
+"""Optional ``<custom><numeric>`` of a scene: the carriage camera's vertical field of view, degrees."""
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 """What :meth:`Gantry.state` saves: everything integration reads (time, qpos, qvel, act, ctrl, warm start…)."""
+
+
+def apply_camera_geometry(model: mujoco.MjModel, path: object = "the scene") -> None:
+    """Set the carriage camera's height and field of view from the scene's custom numerics.
+
+    A scene includes ``gantry.xml``, whose camera flies 300 mm above the desk with a 40° field of
+    view; a scene can give its own geometry with ``<custom><numeric name="camera_height_mm"
+    data="…"/><numeric name="camera_fovy_deg" data="…"/></custom>`` (either or both). The height
+    is measured from the desk plane z = 0 with the carriage at the origin.
+    """
+    names = {model.numeric(i).name for i in range(model.nnumeric)}
+    camera = model.camera(CAMERA_NAME).id
+    if CAMERA_FOVY_NUMERIC in names:
+        fovy = float(model.numeric(CAMERA_FOVY_NUMERIC).data[0])
+        if not 1.0 <= fovy <= 170.0:
+            raise PemjError(f"scene {path}: {CAMERA_FOVY_NUMERIC} must lie in [1, 170] degrees, not {fovy}")
+        model.cam_fovy[camera] = fovy
+    if CAMERA_HEIGHT_NUMERIC in names:
+        height_m = float(model.numeric(CAMERA_HEIGHT_NUMERIC).data[0]) / MM_PER_M
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        body_height = float(data.xpos[model.cam_bodyid[camera]][2])
+        if height_m <= 0.0:
+            raise PemjError(f"scene {path}: {CAMERA_HEIGHT_NUMERIC} must be positive, not {height_m * MM_PER_M}")
+        model.cam_pos[camera][2] = height_m - body_height
 
 
 @dataclass(frozen=True, eq=False)
@@ -92,8 +121,9 @@ class Gantry:
             message = str(error).strip().splitlines()
             raise PemjError(f"scene {path} does not compile: {message[0] if message else error}") from None
         self.scene_file = path
-        self.data = mujoco.MjData(self.model)
         self._check_names()
+        apply_camera_geometry(self.model, path)
+        self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
         self._qadr = [int(self.model.jnt_qposadr[self.model.joint(a).id]) for a in AXES]
         self._vadr = [int(self.model.jnt_dofadr[self.model.joint(a).id]) for a in AXES]

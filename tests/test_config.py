@@ -45,6 +45,11 @@ def test_unknown_key_names_key_and_file(tmp_path):
     ("run.iterations=0", "must be positive"),
     ("cae.architecture=huge", "must be one of light, paper"),
     ("monitor.pe_buffer_min=60", "pe_buffer_min <= pe_buffer_initial"),
+    ("monitor.threshold_units=furlongs", "must be one of absolute, slope_noise, initial_mse"),
+    ("monitor.t_at_sigma_min=0.5", "t_at_sigma_min must be below monitor.t_at_sigma_max"),
+    ("monitor.fraction_at_sigma_max=-0.001", "fraction_at_sigma_min must be below"),
+    ("monitor.switch_t=-1", "must not be negative"),
+    ("monitor.valence_t_scale=0", "must be positive"),
     ("nosection.key=1", "unknown key 'nosection'"),
     ("run=3", "must be a mapping"),
 ])
@@ -66,3 +71,16 @@ def test_missing_and_malformed_files(tmp_path):
 def test_resolved_config_round_trips():
     config = build_config(["configs/exp7.yaml"], ["run.seed=4"])
     assert config_from_dict(config_to_dict(config)) == config
+
+
+def test_threshold_units_default_absolute_and_scale_free_keys_accept_negative_ends():
+    config = build_config([], ["monitor.threshold_units=slope_noise", "monitor.t_at_sigma_min=-3",
+                               "monitor.fraction_at_sigma_min=-0.002"])
+    assert config.monitor.threshold_units == "slope_noise" and config.monitor.t_at_sigma_min == -3.0
+    assert Config().monitor.threshold_units == "absolute"
+
+
+def test_a_run_config_from_before_threshold_units_reads_as_absolute():
+    data = config_to_dict(Config())
+    del data["monitor"]["threshold_units"]
+    assert config_from_dict(data).monitor.threshold_units == "absolute"

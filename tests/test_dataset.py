@@ -34,7 +34,7 @@ def test_real_scan_frames_distinct_and_manifest(small_dataset):
     frames = small_dataset.frames.reshape(len(small_dataset), -1)
     assert len(np.unique(frames, axis=0)) == len(small_dataset), "distinct positions, distinct frames"
     manifest = small_dataset.manifest
-    assert manifest["camera"] == {"name": "down", "size": 64, "fovy_deg": 40.0, "height_mm": 300.0}
+    assert manifest["camera"] == {"name": "down", "size": 64, "fovy_deg": 53.0, "height_mm": 600.0}
     assert manifest["gl_backend"] in ("egl", "osmesa", "glfw")
     assert manifest["scene_hash"] == ds.scene_hash(SimConfig())
     assert set(manifest["versions"]) == {"mujoco", "numpy", "pemj"}

@@ -24,14 +24,15 @@ def test_large_seeds_are_accepted():
     GoalSOM(GoalsConfig(), 32, 2**63 - 1)
 
 
-def test_online_update_moves_the_winner_toward_the_code_by_the_learning_rate():
-    som = GoalSOM(GoalsConfig(), 32, 0)
+@pytest.mark.parametrize("pace, lr", [(False, 0.5 / 2000), (True, 0.5 / 2000 * 2 / 16)])
+def test_online_update_moves_the_winner_toward_the_code_by_the_learning_rate(pace, lr):
+    # one code: step t = 0, so the full rate (pace off) or 2/16 of it (paced), σ 0.5
+    som = GoalSOM(GoalsConfig(pace_to_authors=pace), 32, 0)
     code = _codes(1, 5)
     g = int(som.winners(code)[0])
     before = som.goals
     som.update(code)
     after = som.goals
-    lr = 0.5 / 2000
     np.testing.assert_allclose(after[g] - before[g], lr * (code[0] - before[g]), rtol=1e-9)
     # authors' neighbourhood exp(-d^2 / (2 pi sigma^2)) at grid distance 1, sigma 0.5
     gx, gy = divmod(g, 3)
@@ -94,3 +95,92 @@ def test_goal_index_is_gx_times_grid_plus_gy():
     som = GoalSOM(GoalsConfig(), 32, 0)
     weights = som.som.get_weights()
     assert np.array_equal(som.goals[1 * 3 + 2], weights[1, 2])
+
+
+def _clustered_window(som, n=16, spread=1e-3, seed=7):
+    """n codes close together, far (≈ 0.5 per dim) from the goals, all nearest the same goal."""
+    rng = np.random.default_rng(seed)
+    centre = np.clip(som.goals[4] + 0.5 * np.sign(0.5 - som.goals[4]), 0.0, 1.0)
+    codes = centre + spread * rng.standard_normal((n, 32))
+    winners = som.winners(codes)
+    assert np.all(winners == winners[0])
+    return codes, int(winners[0])
+
+
+def _pulls(config, codes, seed=5):
+    """Displacement of every goal after one update from ``codes``, projected on (centre − goal)."""
+    som = GoalSOM(config, 32, seed)
+    before = som.goals
+    som.update(codes)
+    towards = codes.mean(axis=0) - before
+    return np.sum((som.goals - before) * towards, axis=1) / np.sum(towards * towards, axis=1)
+
+
+def test_default_pull_per_iteration_equals_the_authors_two_sample_update():
+    from pemj.goals import AUTHORS_WINNER_PULL
+
+    codes, g = _clustered_window(GoalSOM(GoalsConfig(), 32, 5))
+    paced = _pulls(GoalsConfig(), codes)
+    authors = _pulls(GoalsConfig(authors_two_sample_update=True), codes)
+    full = _pulls(GoalsConfig(pace_to_authors=False), codes)
+    lr = 0.5 / 2000
+    # the winner: 8 pairs × 2/16 of the rate × (1 + 16/17) = the authors' (33/17)·lr
+    assert paced[g] / authors[g] == pytest.approx(1.0, rel=0.05)
+    assert authors[g] == pytest.approx(AUTHORS_WINNER_PULL * lr, rel=0.01)
+    assert AUTHORS_WINNER_PULL == pytest.approx(33 / 17)
+    # pemj's previous default: 16 codes at the full rate, 16 / (33/17) ≈ 8.24 × the authors' pull
+    assert full[g] / authors[g] == pytest.approx(16 / (33 / 17), rel=0.05)
+    # every other goal is pulled as by the authors' update too (σ narrows on the second step)
+    np.testing.assert_allclose(paced / authors, 1.0, rtol=0.05)
+
+
+def test_pace_flags_select_the_update():
+    codes = _codes(16, 3)
+    results = {}
+    for name, config in {"paced": GoalsConfig(), "full": GoalsConfig(pace_to_authors=False),
+                         "authors": GoalsConfig(authors_two_sample_update=True),
+                         "authors_unpaced": GoalsConfig(authors_two_sample_update=True, pace_to_authors=False)}.items():
+        som = GoalSOM(config, 32, 8)
+        som.update(codes)
+        results[name] = som.goals
+    assert not np.array_equal(results["paced"], results["full"])
+    assert not np.array_equal(results["paced"], results["authors"])
+    # the authors' quirk takes precedence: pace_to_authors is ignored with it
+    assert np.array_equal(results["authors"], results["authors_unpaced"])
+    # the full-rate update is one MiniSom update per code at t = 0 and the full rate
+    reference = GoalSOM(GoalsConfig(pace_to_authors=False), 32, 8)
+    for x in codes:
+        reference.som.update(x, reference.som.winner(x), 0, 1)
+    assert np.array_equal(results["full"], reference.goals)
+    # paced: code i at the authors' step t = i mod 2 of max_iteration 32 (its rate: the test above)
+    reference = GoalSOM(GoalsConfig(), 32, 8)
+    for i, x in enumerate(codes):
+        reference.som.update(x, reference.som.winner(x), i % 2, 32)
+    assert np.array_equal(results["paced"], reference.goals)
+
+
+def test_paced_update_is_deterministic_and_resumable():
+    runs = []
+    for _ in range(2):
+        som = GoalSOM(GoalsConfig(), 32, 6)
+        for it in range(30):
+            som.update(_codes(16, it))
+        runs.append(som.goals)
+    assert np.array_equal(runs[0], runs[1])
+    first = GoalSOM(GoalsConfig(), 32, 6)
+    for it in range(15):
+        first.update(_codes(16, it))
+    resumed = GoalSOM(GoalsConfig(), 32, 99)
+    resumed.restore(first.state())
+    for it in range(15, 30):
+        resumed.update(_codes(16, it))
+    assert np.array_equal(resumed.goals, runs[0])
+
+
+def test_old_run_configs_without_the_pace_key_keep_the_full_rate_update():
+    from pemj.config import Config, config_from_dict, config_to_dict
+
+    old = config_to_dict(Config())
+    del old["goals"]["pace_to_authors"]
+    assert config_from_dict(old).goals.pace_to_authors is False
+    assert config_from_dict(config_to_dict(Config())).goals.pace_to_authors is True

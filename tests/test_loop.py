@@ -101,7 +101,8 @@ def test_cli_run_writes_a_self_describing_folder_and_figures(tmp_path, tiny_cach
     assert info["gl_backend"] in ("egl", "osmesa")
     assert set(info["timings_s"]) >= {"physics", "rendering", "encoding", "training", "monitoring"}
     assert "mujoco" in info["versions"] and "--seed 3" in info["command"]
-    for name in ("mse.png", "dynamics.png", "goals.png", "valence.png", "exploration.png", "camera.gif"):
+    for name in ("mse.png", "dynamics.png", "goals.png", "valence.png", "exploration.png", "goal_spread.png",
+                 "thresholds.png", "camera.gif"):
         assert (out / "figures" / name).stat().st_size > 1000, name
     resumed = _pemj("run", "--resume", str(out), cwd=tmp_path)
     assert resumed.returncode == 0, "resuming a finished run is a no-op"

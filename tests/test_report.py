@@ -1,5 +1,7 @@
 """The report is built from run folders alone: statistics, claims and files."""
 
+import json
+
 import numpy as np
 import pytest
 
@@ -120,3 +122,36 @@ def test_report_tests_whether_mse_falls_or_rises(grid):
     assert rows["exp4"]["change"] == pytest.approx(expected, abs=0.01) and rows["exp4"]["p_holm"] < 0.05
     assert all(row["p_holm"] >= row["p"] for row in changes)
     assert "## Change over a run, forward MSE" in (grid / "report" / "report.md").read_text()
+
+
+def test_exploration_leaves_random_command_endpoints_out(tmp_path):
+    """Aimed moves stay in one corner cell; random commands go everywhere: only the latter column sees them."""
+    config = config_to_dict(Config())
+    config["run"]["iterations"] = ITERATIONS
+    rng = np.random.default_rng(1)
+    for name in ("exp4", "exp7"):
+        log = RunLog(tmp_path / name / "seed0")
+        log.create(config, {"seed": 0, "reference": {"forward_mean": 2.0, "offline_forward": 0.5,
+                                                      "inverse_mean": 0.2, "code_pair_distance": 1.5}})
+        log.open_metrics(0)
+        for t in range(ITERATIONS):
+            random_command = t % 2 == 1
+            x, y = rng.uniform(0, 1, 2) if random_command else rng.uniform(0, 0.09, 2)
+            log.append_metrics({"iteration": t, "forward_mse": 1.0, "inverse_mse": 0.1, "goal": t // 60,
+                                "random_command": random_command, "position_x": x, "position_y": y,
+                                "sigma": 0.01, "mse_updated": t % 40 == 0, "buffer_size": 10})
+        log.close()
+        log.update_info(status="finished", iterations_done=ITERATIONS, memory_far_share=0.25)
+    build_report(tmp_path)
+    report = json.loads((tmp_path / "report" / "report.json").read_text())
+    row = {r["experiment"]: r for r in report["exploration"]["rows"]}["exp4"]
+    assert row["whole_run"] == pytest.approx(0.01)
+    assert row["whole_run_with_random"] > 0.5
+    assert report["references"]["forward_mean"] == pytest.approx(2.0)
+    assert report["summaries"]["exp4"][0]["memory_far_share"] == pytest.approx(0.25)
+    assert report["summaries"]["exp4"][0]["sigma_at_min"] == pytest.approx(1.0)
+    text = (tmp_path / "report" / "report.md").read_text()
+    assert "| ref. | predict the mean code | | | 2 | | 1 |" in text
+    assert "| ref. | offline F, uniform memory | | | 0.5 | | 0.25 |" in text
+    assert "| 1 | exp4 | 1 | 1 | 1 | ± n/a | 0.5 |" in text
+    assert "## Memory, noise, buffer size and goal switching" in text
