@@ -306,6 +306,59 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+@_command("train-cae")
+def _cmd_train_cae(args: argparse.Namespace) -> int:
+    """Pretrain (or find) the CAE of the configured dataset; write its loss curve, decodings and history."""
+    import json
+    import platform
+
+    import torch
+
+    from pemj.cae import FrozenEncoder, cae_cache_path, load_cae, train_and_save, training_threads
+    from pemj.cae_plots import plot_loss_curve, plot_reconstructions
+    from pemj.config import build_config
+    from pemj.dataset import ensure_dataset
+    from pemj.runlog import atomic_write_text, command_line
+
+    sets = list(args.sets)
+    if args.epochs is not None:
+        sets.append(f"cae.epochs={args.epochs}")
+    config = build_config(args.config, sets)
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise PemjError(f"--out {out} is a file; pass a folder")
+    dataset = ensure_dataset(config, _preparation("dataset"))
+    path = Path(args.weights) if args.weights else cae_cache_path(config, dataset)
+    if path.exists() and not path.is_file():
+        raise PemjError(f"--weights {path} is a folder; pass a file")
+    if path.is_file() and not args.force:
+        model, metadata = load_cae(path, {"architecture": config.cae.architecture, "code_size": config.cae.code_size})
+        print(f"pemj: {path} exists; kept it (--force retrains)")
+    else:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        model, _, metadata = train_and_save(config, dataset, path, _preparation("cae"))
+    epochs = list(range(1, len(metadata.get("train_loss", [])) + 1))
+    history = {"epoch": epochs, "train_loss": metadata.get("train_loss", []), "val_loss": metadata.get("val_loss", [])}
+    test = dataset.test_indices[:10]
+    encoder = FrozenEncoder(model, "float32", metadata)
+    out.mkdir(parents=True, exist_ok=True)
+    plot_loss_curve(history, out / "loss_curve.png", f"CAE pretraining ({config.cae.architecture}, {config.sim.scene})")
+    plot_reconstructions(dataset.frames[test], encoder.decode(encoder.encode(dataset.frames[test])),
+                         out / "reconstructions.png")
+    record = {"command": command_line(), "weights": str(path), "architecture": config.cae.architecture,
+              "epochs": config.cae.epochs, "scene": config.sim.scene, "scene_hash": metadata.get("scene_hash"),
+              "dataset_fingerprint": metadata.get("dataset_fingerprint"),
+              "train_seconds": float(sum(metadata.get("seconds", []) or [0.0])),
+              "final_train_loss": (metadata.get("train_loss") or [None])[-1],
+              "final_test_loss": (metadata.get("val_loss") or [None])[-1],
+              "machine": f"{platform.machine()}, torch {torch.__version__}, {training_threads(config.cae)} threads",
+              "history": history}
+    atomic_write_text(out / "history.json", json.dumps(record, indent=2) + "\n")
+    print(f"pemj: CAE {path}: final test loss {record['final_test_loss']}; wrote {out}/loss_curve.png, "
+          f"reconstructions.png, history.json")
+    return 0
+
+
 @_command("diagnose")
 def _cmd_diagnose(args: argparse.Namespace) -> int:
     import json

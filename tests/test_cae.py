@@ -200,3 +200,29 @@ def test_same_seed_same_cae_other_seed_differs():
     c = build_cae("light", seed=1).state_dict()
     assert all(torch.equal(a[k], b[k]) for k in a)
     assert not all(torch.equal(a[k], c[k]) for k in a)
+
+
+@pytest.mark.gl
+def test_cli_train_cae_finds_or_trains_and_writes_figures(tiny_cache, tmp_path):
+    """`pemj train-cae` keeps a cached CAE, retrains with --force into --weights, and writes its figures."""
+    import json
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    tiny = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
+    command = [sys.executable, "-m", "pemj", "train-cae", "--config", tiny]
+    kept = subprocess.run([*command, "--out", str(tmp_path / "kept")], capture_output=True, text=True, timeout=300)
+    assert kept.returncode == 0, kept.stderr
+    assert "exists; kept it" in kept.stdout
+    weights = tmp_path / "w" / "cae.pt"
+    trained = subprocess.run([*command, "--epochs", "1", "--weights", str(weights), "--out", str(tmp_path / "new")],
+                             capture_output=True, text=True, timeout=300)
+    assert trained.returncode == 0, trained.stderr
+    assert weights.is_file()
+    history = json.loads((tmp_path / "new" / "history.json").read_text())
+    assert history["epochs"] == 1 and len(history["history"]["val_loss"]) == 1
+    for name in ("loss_curve.png", "reconstructions.png"):
+        assert (tmp_path / "new" / name).stat().st_size > 5_000
+    bad = subprocess.run([*command, "--out", str(weights)], capture_output=True, text=True, timeout=300)
+    assert bad.returncode == 2 and "is a file" in bad.stderr and "Traceback" not in bad.stderr

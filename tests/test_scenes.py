@@ -12,7 +12,7 @@ from pemj.config import SimConfig
 from pemj.dataset import scene_hash
 
 NARROW_SCENE_HASH = "d1630c0a726ed0e7"
-"""scene.xml's hash since the first version: results/cae/weights.pt and every run under results/grid
+"""scene.xml's hash since the first version: results/cae/weights.pt and every run under results/grid-v1
 were made from it, so adding another scene beside it must not change it."""
 
 

@@ -11,7 +11,7 @@ from pemj.config import Config, MonitorConfig, config_to_dict
 from pemj.plots import goal_visits, monitor_config_of, plot_run, plot_thresholds
 from pemj.runlog import LEGACY_METRIC_COLUMNS, METRIC_COLUMNS, METRICS_FILE, RunLog
 
-COMMITTED_RUN = Path(__file__).resolve().parents[1] / "results" / "grid" / "exp0" / "seed0"
+COMMITTED_RUN = Path(__file__).resolve().parents[1] / "results" / "grid-v1" / "exp0" / "seed0"
 
 
 def test_goal_visits_classify_how_visits_end():
