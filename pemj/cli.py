@@ -85,6 +85,8 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--out", default="runs/grid", metavar="DIR", help="grid folder (default runs/grid)")
     grid.add_argument("--backend", choices=("local", "ray"), default="local")
     grid.add_argument("--address", help="Ray cluster address, e.g. ray://head:10001 (default: local Ray)")
+    grid.add_argument("--compress", action="store_true",
+                      help="gzip each finished run's metrics (metrics.csv.gz; report and plot read it)")
 
     diagnose = sub.add_parser("diagnose", help="learnability of a world: code distance, affine inverse R², offline F")
     _add_config_arguments(diagnose)
@@ -212,7 +214,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_grid(args: argparse.Namespace) -> int:
     from pemj.grid import plan_grid, run_grid
 
-    specs = plan_grid(args.configs, args.seeds, args.iterations, args.sets)
+    specs = plan_grid(args.configs, args.seeds, args.iterations, args.sets, args.compress)
     with _GridProgress(specs) as progress:
         data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event)
     failed = {name: run for name, run in data["runs"].items() if run.get("status") != "finished"}

@@ -186,8 +186,9 @@ class MonitorConfig:
     """MSE slope mapped to ``sigma_max``; between the two the map is affine (OC §5.5)."""
     valence_scale: float = 0.001
     """Slope magnitude at which valence = tanh(−slope / scale) reaches ±0.76."""
-    threshold_units: str = "absolute"
-    """Units in which the σ map, the goal switch and valence read slopes (docs/fidelity.md row 26):
+    threshold_units: str = "slope_noise"
+    """Units in which the σ map, the goal switch and valence read slopes (docs/fidelity.md row 26; the
+    default ``slope_noise`` because σ then follows the MSE slope: results/thresholds/):
     ``absolute`` – raw OLS slopes per buffer entry against the authors' constants above
     (``slope_at_sigma_*``, ``switch_threshold``, ``valence_scale``; OC §5.5–5.6);
     ``slope_noise`` – each slope over its own OLS standard error (a t statistic), against

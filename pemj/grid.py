@@ -32,7 +32,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
-from pemj.runlog import RUN_FILE, atomic_write_text, recover_folder_swap, staging_folder, swap_in_folder
+from pemj.runlog import RUN_FILE, RunLog, atomic_write_text, recover_folder_swap, staging_folder, swap_in_folder
 
 GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
@@ -56,6 +56,8 @@ class RunSpec:
     seed: int
     folder: str
     resolved: dict = field(default_factory=dict, compare=False)
+    compress: bool = False
+    """Gzip the finished run's metrics (metrics.csv → metrics.csv.gz), e.g. for a grid that is committed."""
 
     def config(self) -> Config:
         return config_from_dict(self.resolved, f"the grid's config for {self.folder}")
@@ -66,7 +68,7 @@ class RunSpec:
 
 
 def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = None,
-              sets: Iterable[str] = ()) -> list[RunSpec]:
+              sets: Iterable[str] = (), compress: bool = False) -> list[RunSpec]:
     """The runs of a grid, validated up front so that a bad config fails before anything runs.
 
     Seed-major order (every experiment's seed 0, then every seed 1, ...), so that a grid cut
@@ -86,7 +88,7 @@ def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = 
         for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])
             resolved = config_to_dict(build_config([path], list(sets_of_run)))
-            specs.append(RunSpec(stem, (path,), sets_of_run, seed, f"{stem}/seed{seed}", resolved))
+            specs.append(RunSpec(stem, (path,), sets_of_run, seed, f"{stem}/seed{seed}", resolved, compress))
     return specs
 
 
@@ -136,6 +138,8 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
             info = start_run(config, folder, progress)
         else:
             info = resume_run(folder, progress)
+        if spec.compress:
+            RunLog(folder).compress_metrics()
         return {"status": "finished", "error": None, "wall_s": time.perf_counter() - started,
                 "iterations": info.get("iterations_done")}
     except Exception as error:  # one failing run must never stop the grid

@@ -44,14 +44,36 @@ def _save(figure, path: Path) -> Path:
     return path
 
 
-def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str) -> Path:
+MSE_REFERENCES = {
+    "forward_mse": (("forward_mean", "predict the mean code", "--"), ("offline_forward", "offline F, uniform memory", "-.")),
+    "inverse_mse": (("inverse_mean", "predict the mean position", "--"), ("offline_inverse", "offline I, uniform memory", "-.")),
+}
+"""Reference levels of run.json's ``reference`` drawn on ``mse.png``: (key, label, line style)."""
+
+
+def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str, reference: dict | None = None) -> Path:
+    """Forward and inverse test-set MSE per iteration, with the run's reference levels (run.json) when it
+    has them; the y-axis starts at 0 and leaves out the first iterations' spike."""
     plt = _pyplot()
     figure, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
     t = metrics["iteration"]
+    reference = reference or {}
+    units = {"forward_mse": "summed over 32 code dims", "inverse_mse": "2-D, normalised motor units²"}
     for axis, key, label in ((axes[0], "forward_mse", "forward model"), (axes[1], "inverse_mse", "inverse model")):
-        axis.plot(t, metrics[key], lw=0.8)
-        axis.set_ylabel(f"MSE, {label}")
+        values = metrics[key]
+        axis.plot(t, values, lw=0.8, label=label)
+        levels = []
+        for name, text, style in MSE_REFERENCES[key]:
+            if isinstance(reference.get(name), (int, float)):
+                axis.axhline(reference[name], color="0.3", ls=style, lw=1.0, label=f"{text}: {reference[name]:.3g}")
+                levels.append(float(reference[name]))
+        after_start = values[40:] if values.size > 80 else values
+        finite = after_start[np.isfinite(after_start)]
+        axis.set_ylim(0.0, 1.1 * max([float(finite.max()) if finite.size else 1.0] + levels))
+        axis.set_ylabel(f"test-set MSE\n({units[key]})")
         axis.grid(alpha=0.3)
+        if levels:
+            axis.legend(fontsize=8, loc="upper right")
     axes[0].set_title(title)
     axes[1].set_xlabel("iteration")
     return _save(figure, path)
@@ -347,7 +369,7 @@ def plot_run(folder: str | Path) -> list[Path]:
     title = f"{Path(folder).name} (seed {info.get('seed')})"
     n_goals = sum(1 for key in metrics if key.startswith("slope_goal_"))
     written = [
-        plot_mse(metrics, out / "mse.png", title),
+        plot_mse(metrics, out / "mse.png", title, info.get("reference")),
         plot_dynamics(metrics, out / "dynamics.png", title),
         plot_goals(metrics, out / "goals.png", title, n_goals),
         plot_valence(metrics, out / "valence.png", title),

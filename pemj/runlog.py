@@ -20,6 +20,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import csv
+import gzip
 import io
 import json
 import os
@@ -76,6 +77,8 @@ keeps writing the columns its file has."""
 CONFIG_FILE = "config.yaml"
 RUN_FILE = "run.json"
 METRICS_FILE = "metrics.csv"
+METRICS_GZ_FILE = "metrics.csv.gz"
+"""A finished run's metrics, gzip-compressed (``pemj grid --compress``); read like metrics.csv."""
 CHECKPOINT_FILE = "checkpoint.pkl"
 GOALS_FILE = "goals.npz"
 VIDEO_FILE = "video.npz"
@@ -254,10 +257,16 @@ class RunLog:
         raw ones: ``mse_slope_scaled`` = ``mse_slope``, ``goal_slope_scaled`` = the row's goal's slope.
         """
         path = self.folder / METRICS_FILE
+        if not path.is_file() and (self.folder / METRICS_GZ_FILE).is_file():
+            path = self.folder / METRICS_GZ_FILE
         if not path.is_file():
             raise PemjError(f"{path} does not exist; run 'pemj run' first")
-        with open(path, newline="") as handle:
-            rows = list(csv.reader(handle))
+        opener = gzip.open if path.suffix == ".gz" else open
+        try:
+            with opener(path, "rt", newline="") as handle:
+                rows = list(csv.reader(handle))
+        except (OSError, EOFError) as error:
+            raise PemjError(f"{path} cannot be read ({type(error).__name__}); it is damaged") from None
         header = tuple(rows[0]) if rows else ()
         if header not in (METRIC_COLUMNS, LEGACY_METRIC_COLUMNS):
             raise PemjError(f"{path} has unexpected columns; it was not written by this pemj version")
@@ -270,6 +279,19 @@ class RunLog:
             goal = np.clip(np.nan_to_num(metrics["goal"]).astype(int), 0, N_GOALS_LOGGED - 1)
             metrics["goal_slope_scaled"] = per_goal[np.arange(len(goal)), goal]
         return metrics
+
+    def compress_metrics(self) -> Path:
+        """Replace metrics.csv by metrics.csv.gz (gzip level 9, no timestamp: the same rows give the
+        same bytes); a no-op when only the .gz exists. For finished runs: a run goes on appending to
+        metrics.csv, so resuming needs it uncompressed."""
+        source, target = self.folder / METRICS_FILE, self.folder / METRICS_GZ_FILE
+        if not source.is_file():
+            if target.is_file():
+                return target
+            raise PemjError(f"{source} does not exist; nothing to compress")
+        atomic_write_bytes(target, gzip.compress(source.read_bytes(), compresslevel=9, mtime=0))
+        source.unlink()
+        return target
 
     # --- checkpoints and arrays ----------------------------------------------------------------
 

@@ -73,11 +73,11 @@ def test_resolved_config_round_trips():
     assert config_from_dict(config_to_dict(config)) == config
 
 
-def test_threshold_units_default_absolute_and_scale_free_keys_accept_negative_ends():
-    config = build_config([], ["monitor.threshold_units=slope_noise", "monitor.t_at_sigma_min=-3",
+def test_threshold_units_default_slope_noise_and_scale_free_keys_accept_negative_ends():
+    config = build_config([], ["monitor.threshold_units=absolute", "monitor.t_at_sigma_min=-3",
                                "monitor.fraction_at_sigma_min=-0.002"])
-    assert config.monitor.threshold_units == "slope_noise" and config.monitor.t_at_sigma_min == -3.0
-    assert Config().monitor.threshold_units == "absolute"
+    assert config.monitor.threshold_units == "absolute" and config.monitor.t_at_sigma_min == -3.0
+    assert Config().monitor.threshold_units == "slope_noise"
 
 
 def test_a_run_config_from_before_threshold_units_reads_as_absolute():

@@ -116,6 +116,7 @@ def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
 
 
 def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
+    import gzip
     import subprocess
     import sys
 
@@ -132,6 +133,19 @@ def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
     missing = subprocess.run([sys.executable, "-m", "pemj", "report", str(tmp_path / "none")], capture_output=True,
                              text=True, timeout=300)
     assert missing.returncode == 2 and "is not a folder" in missing.stderr
+    packed = tmp_path / "packed"
+    compressed = subprocess.run([*command[:-1], str(packed), "--compress"], capture_output=True, text=True, timeout=600)
+    assert compressed.returncode == 0, compressed.stderr[-3000:]
+    for seed in (0, 1):
+        run = packed / "tiny" / f"seed{seed}"
+        assert not (run / "metrics.csv").exists()
+        assert gzip.decompress((run / "metrics.csv.gz").read_bytes()) == (out / "tiny" / f"seed{seed}" / "metrics.csv").read_bytes()
+    again = subprocess.run([*command[:-1], str(packed), "--compress"], capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "2 of 2 runs finished" in again.stdout
+    assert subprocess.run([sys.executable, "-m", "pemj", "report", str(packed)], capture_output=True,
+                          timeout=300).returncode == 0
+    assert (packed / "report" / "report.json").read_text().replace(str(packed), "") == \
+        (out / "report" / "report.json").read_text().replace(str(out), "")
 
 
 def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cache):

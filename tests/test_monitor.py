@@ -11,8 +11,9 @@ from pemj.monitor import (GoalErrorBuffers, GoalSelector, MseMonitor, adaptive_s
                           ols_slope, ols_t_statistic, relative_slope, scaled_slope, sigma_window,
                           switch_threshold, valence, valence_scale)
 
-CONFIG = MonitorConfig()
-ABSOLUTE = dataclasses.replace(CONFIG, threshold_units="absolute")
+CONFIG = dataclasses.replace(MonitorConfig(), threshold_units="absolute")
+"""The authors' absolute constants: most tests below check the authors' numbers (OC §5)."""
+ABSOLUTE = CONFIG
 SLOPE_NOISE = dataclasses.replace(CONFIG, threshold_units="slope_noise")
 INITIAL_MSE = dataclasses.replace(CONFIG, threshold_units="initial_mse")
 
@@ -353,8 +354,10 @@ def test_thresholds_in_each_unit_and_a_flat_mse_gives_the_authors_sigma():
     assert adaptive_sigma(np.inf, SLOPE_NOISE) == pytest.approx(0.15)
 
 
-def test_the_default_units_are_the_authors_absolute_constants():
-    assert CONFIG.threshold_units == "absolute"
+def test_the_default_units_are_the_slope_noise_and_the_authors_constants_one_flag_away():
+    """The default is chosen by results/thresholds/ (σ follows the slope there); absolute keeps the authors' numbers."""
+    assert MonitorConfig().threshold_units == "slope_noise"
+    assert (ABSOLUTE.slope_at_sigma_min, ABSOLUTE.slope_at_sigma_max, ABSOLUTE.switch_threshold) == (-0.001, 0.0001, 0.001)
 
 
 @pytest.mark.parametrize("slope, sigma", [(-0.0005, 0.07363636), (0.0, 0.13727273), (5e-5, 0.14363636)])
