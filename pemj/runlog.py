@@ -226,6 +226,8 @@ class RunLog:
         path = self.folder / METRICS_FILE
         lines = path.read_text().splitlines(keepends=True) if path.exists() else []
         lines = [line for line in lines if line.endswith("\n")]
+        if not lines and keep_rows == 0:  # nothing to keep: a run restarting from scratch (e.g. a copied folder)
+            lines = [",".join(METRIC_COLUMNS) + "\n"]
         header = tuple(lines[0].rstrip("\n").split(",")) if lines else ()
         if header not in (METRIC_COLUMNS, LEGACY_METRIC_COLUMNS):
             raise PemjError(f"{path} is missing or has other columns; the run folder is damaged")
