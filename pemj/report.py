@@ -213,8 +213,20 @@ def pairwise_tests(experiments: dict[str, Experiment], key: str) -> list[dict[st
             result = stats.ttest_ind(x, y, equal_var=False)
             t, p = float(result.statistic), float(result.pvalue)
         rows.append({"a": a, "b": b, "mean_a": float(x.mean()), "mean_b": float(y.mean()),
-                     "difference": float(x.mean() - y.mean()), "t": t, "p": p})
+                     "difference": float(x.mean() - y.mean()), "hedges_g": hedges_g(x, y), "t": t, "p": p})
     return _with_holm(rows)
+
+
+def hedges_g(x: np.ndarray, y: np.ndarray) -> float:
+    """Standardised mean difference (mean x − mean y) / pooled sd, with Hedges' small-sample factor
+    1 − 3 / (4(n_x + n_y) − 9); NaN when either group has fewer than 2 values or no spread."""
+    nx, ny = len(x), len(y)
+    if nx < 2 or ny < 2:
+        return float("nan")
+    pooled = np.sqrt(((nx - 1) * np.var(x, ddof=1) + (ny - 1) * np.var(y, ddof=1)) / (nx + ny - 2))
+    if pooled == 0:
+        return float("nan")
+    return float((np.mean(x) - np.mean(y)) / pooled * (1.0 - 3.0 / (4.0 * (nx + ny) - 9.0)))
 
 
 def _with_holm(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
@@ -278,6 +290,7 @@ def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[
         row = _pair(tests[key], a, b)
         better = row["difference"] < 0
         return {"comparison": f"{a} < {b} ({key})", "mean_a": row["mean_a"], "mean_b": row["mean_b"],
+                "difference": row["difference"], "hedges_g": row["hedges_g"],
                 "p_holm": row["p_holm"], "verdict": _verdict(better, row["p_holm"] < ALPHA)}
 
     if {"exp3"} <= names and len(names) > 1:
@@ -503,7 +516,8 @@ def build_report(grid_dir: str | Path) -> Path:
             lines.append(f"  Lowest final MSE: forward {claim['lowest_final']['forward_mse']}, "
                          f"inverse {claim['lowest_final']['inverse_mse']}.")
         for part in claim["details"]:
-            lines.append(f"  - {part['comparison']}: {_fmt(part['mean_a'])} vs {_fmt(part['mean_b'])}, "
+            lines.append(f"  - {part['comparison']}: {_fmt(part['mean_a'])} vs {_fmt(part['mean_b'])} "
+                         f"(difference {_fmt(part['difference'], 3)}, Hedges' g {_fmt(part['hedges_g'], 2)}), "
                          f"p(Holm) {_fmt(part['p_holm'], 3)}: {part['verdict']}")
     if not claims:
         lines.append("No claim can be judged: the grid lacks exp0/exp3/exp4/exp7.")
@@ -534,10 +548,11 @@ def build_report(grid_dir: str | Path) -> Path:
                          f"{row['rising_runs']} | {_fmt(row['t'], 3)} | {_fmt(row['p'], 3)} | "
                          f"{_fmt(row['p_holm'], 3)} |")
     for key, label in MODELS:
-        lines += ["", f"## Pairwise tests, final {label} MSE", "", "| a | b | mean a − mean b | t | p | p (Holm) |",
-                  "|---|---|---|---|---|---|"]
+        lines += ["", f"## Pairwise tests, final {label} MSE", "",
+                  "| a | b | mean a − mean b | Hedges' g | t | p | p (Holm) |", "|---|---|---|---|---|---|---|"]
         for row in tests[key]:
-            lines.append(f"| {row['a']} | {row['b']} | {_fmt(row['difference'])} | {_fmt(row['t'], 3)} | "
+            lines.append(f"| {row['a']} | {row['b']} | {_fmt(row['difference'])} | {_fmt(row['hedges_g'], 2)} | "
+                         f"{_fmt(row['t'], 3)} | "
                          f"{_fmt(row['p'], 3)} | {_fmt(row['p_holm'], 3)} |")
     lines += _exploration_lines(exploration)
     lines += ["", "## Per experiment", ""] + [f"![{name}]({name}.png)" for name in experiments]

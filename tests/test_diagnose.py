@@ -111,3 +111,17 @@ def test_cli_diagnose_refuses_bad_input_in_one_line(tmp_path, args, message):
     assert message in result.stderr and len(result.stderr.strip().splitlines()) == 1
     assert "Traceback" not in result.stderr
     assert not out.exists()
+
+
+@pytest.mark.gl
+def test_cli_diagnose_reads_a_jpeg_folder(tiny_cache, tmp_path):
+    """A folder in the authors' x{XXX}_y{YYY}.jpeg layout, written by `pemj dataset`, can be diagnosed."""
+    folder = tmp_path / "jpegs"
+    written = _pemj("dataset", "--config", TINY, "--jpeg-folder", str(folder), cwd=tmp_path)
+    assert written.returncode == 0, written.stderr
+    out = tmp_path / "diag"
+    result = _pemj("diagnose", "--config", TINY, "--jpeg-folder", str(folder), "--updates", "10", "--memory", "50",
+                   "--out", str(out), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    data = json.loads((out / "diagnostics.json").read_text())
+    assert data["samples"] == 256 and data["source"]["jpeg_folder"] == str(folder)

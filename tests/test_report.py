@@ -155,3 +155,11 @@ def test_exploration_leaves_random_command_endpoints_out(tmp_path):
     assert "| ref. | offline F, uniform memory | | | 0.5 | | 0.25 |" in text
     assert "| 1 | exp4 | 1 | 1 | 1 | ± n/a | 0.5 |" in text
     assert "## Memory, noise, buffer size and goal switching" in text
+
+
+def test_hedges_g_of_known_groups():
+    from pemj.report import hedges_g
+
+    x, y = np.array([1.0, 2.0, 3.0]), np.array([3.0, 4.0, 5.0])
+    assert hedges_g(x, y) == pytest.approx(-2.0 * (1 - 3 / (4 * 6 - 9)))
+    assert np.isnan(hedges_g(np.array([1.0]), y)) and np.isnan(hedges_g(np.ones(3), np.ones(3)))
