@@ -17,6 +17,8 @@ DEFAULT_CACHE = Path("~/.cache/pemj")
 
 def cache_dir() -> Path:
     """The cache folder, created if missing."""
+    from pemj.runlog import prepare_folder
+
     folder = Path(os.environ.get(CACHE_ENV, str(DEFAULT_CACHE))).expanduser()
-    folder.mkdir(parents=True, exist_ok=True)
+    prepare_folder(folder, f"the cache folder (${CACHE_ENV})" if CACHE_ENV in os.environ else "the cache folder")
     return folder

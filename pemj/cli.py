@@ -35,8 +35,16 @@ def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one override, e.g. --set goals.fixed=true (value parsed as YAML)")
 
 
+class _OneLineParser(argparse.ArgumentParser):
+    """argparse, but a usage error is one line on stderr (exit 2) that names the --help to read."""
+
+    def error(self, message: str) -> None:  # argparse's hook; it must not return
+        print(f"pemj: error: {message} (see '{self.prog} --help')", file=sys.stderr)
+        raise SystemExit(EXIT_USAGE)
+
+
 def _parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(prog="pemj", description=__doc__.splitlines()[0])
+    parser = _OneLineParser(prog="pemj", description=__doc__.splitlines()[0])
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
@@ -204,9 +212,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
 @_command("plot")
 def _cmd_plot(args: argparse.Namespace) -> int:
     from pemj.plots import plot_run
+    from pemj.runlog import RunLog
 
+    state = RunLog(args.run_dir).state()
     for path in plot_run(args.run_dir):
         print(path)
+    print(f"pemj: {args.run_dir}: {state}", file=sys.stderr)
     return 0
 
 
@@ -320,15 +331,16 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
     from pemj.cae_plots import plot_loss_curve, plot_reconstructions
     from pemj.config import build_config
     from pemj.dataset import ensure_dataset
-    from pemj.runlog import atomic_write_text, command_line
+    from pemj.runlog import atomic_write_text, check_can_create, command_line
 
     sets = list(args.sets)
     if args.epochs is not None:
         sets.append(f"cae.epochs={args.epochs}")
     config = build_config(args.config, sets)
     out = Path(args.out)
-    if out.exists() and not out.is_dir():
-        raise PemjError(f"--out {out} is a file; pass a folder")
+    check_can_create(out, "--out")
+    if args.weights:
+        check_can_create(args.weights, "--weights", "file")
     dataset = ensure_dataset(config, _preparation("dataset"))
     path = Path(args.weights) if args.weights else cae_cache_path(config, dataset)
     if path.exists() and not path.is_file():
@@ -373,7 +385,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     from pemj.dataset import ensure_dataset
     from pemj.diagnose import World, diagnose, markdown_table
     from pemj.diagnose_plots import plot_learnability
-    from pemj.runlog import atomic_write_text
+    from pemj.runlog import atomic_write_text, check_can_create
 
     if args.updates < 1 or args.memory < 1:
         raise PemjError("--updates and --memory must be positive")
@@ -389,8 +401,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     config = build_config(args.config, sets)
     stem = "-".join(Path(path).stem for path in args.config) or Path(config.sim.scene).stem
     out = Path(args.out) if args.out else Path("runs") / "diagnose" / stem
-    if out.exists() and not out.is_dir():
-        raise PemjError(f"--out {out} is a file; pass a folder")
+    check_can_create(out, "--out")
     dataset = ensure_dataset(config, _preparation("dataset"))
     encoder = ensure_cae(config, dataset, _preparation("cae"))
     world = World(codes=encoder.encode(dataset.frames).astype(np.float64),
@@ -431,8 +442,16 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     from pemj import dataset as ds
     from pemj.config import build_config
 
+    from pemj.runlog import check_can_create
+
     config = build_config(args.config, args.sets)
     out = Path(args.out or config.dataset.path or ds.cache_path(config)).expanduser()
+    check_can_create(out, "--out", "file")
+    if args.jpeg_folder:
+        check_can_create(args.jpeg_folder, "--jpeg-folder")
+    for option, value in (("--contact-sheet", args.contact_sheet), ("--frame", args.frame)):
+        if value:
+            check_can_create(value, option, "file")
     if out.exists() and not args.force:
         data = ds.load_dataset(out, expected_scene_hash=ds.scene_hash(config.sim))
         print(f"pemj: {out} exists and matches the scene; kept it (--force rescans)")

@@ -14,6 +14,7 @@ the key and the file. ``--set section.key=value`` overrides parse their value as
 from __future__ import annotations
 
 import dataclasses
+import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -261,20 +262,58 @@ _CHOICES: dict[str, tuple[str, ...]] = {
 }
 
 
+POSITIVE = "positive"
+NON_NEGATIVE = "non-negative"
+PROBABILITY = "probability"
+OPEN_UNIT = "open unit"
+HALF_OPEN_UNIT = "half-open unit"
+ANY_FINITE = "any finite"
+RANGES: dict[str, str] = {
+    **{key: POSITIVE for key in (
+        "sim.motor_range_mm", "sim.sample_spacing_mm", "sim.settle_position_mm", "sim.settle_velocity_mm_s",
+        "sim.move_timeout_s", "dataset.grid_step_mm", "dataset.grid_max_mm", "dataset.test_size", "cae.epochs",
+        "cae.batch_size", "cae.learning_rate", "cae.code_size", "models.learning_rate", "models.epsilon",
+        "models.batch_size", "models.recent_samples", "models.forward_hidden", "models.inverse_hidden",
+        "memory.capacity", "goals.grid", "goals.sigma", "goals.learning_rate", "goals.learning_rate_divisor",
+        "monitor.mse_buffer_size", "monitor.mse_update_period", "monitor.pe_buffer_initial", "monitor.pe_buffer_min",
+        "monitor.pe_buffer_max", "monitor.min_errors_for_slope", "monitor.valence_scale", "monitor.valence_t_scale",
+        "monitor.valence_fraction_scale", "run.iterations", "run.checkpoint_every")},
+    **{key: NON_NEGATIVE for key in (
+        "dataset.test_seed", "cae.seed", "cae.train_threads", "goals.pretrain_iterations", "monitor.switch_threshold",
+        "monitor.switch_t", "monitor.switch_fraction", "monitor.min_dwell", "monitor.fixed_sigma",
+        "monitor.sigma_initial", "monitor.sigma_min", "monitor.sigma_max", "run.seed", "run.video_frames",
+        "run.reference_updates")},
+    **{key: PROBABILITY for key in ("memory.offer_probability", "monitor.random_goal_probability",
+                                    "run.greedy_probability")},
+    "models.rho": OPEN_UNIT,
+    "models.inverse_dropout": HALF_OPEN_UNIT,
+    **{key: ANY_FINITE for key in ("monitor.slope_at_sigma_min", "monitor.slope_at_sigma_max", "monitor.t_at_sigma_min",
+                                   "monitor.t_at_sigma_max", "monitor.fraction_at_sigma_min",
+                                   "monitor.fraction_at_sigma_max")},
+}
+"""The allowed range of every numeric key, named explicitly (a test checks that every numeric field
+of :class:`Config` has one, so a new field cannot slip through unchecked). Floats must also be finite."""
+
+_RANGE_TEXT = {POSITIVE: "must be positive", NON_NEGATIVE: "must not be negative",
+               PROBABILITY: "is a probability and must lie in [0, 1]", OPEN_UNIT: "must lie strictly between 0 and 1",
+               HALF_OPEN_UNIT: "must lie in [0, 1)", ANY_FINITE: "must be a finite number"}
+_RANGE_TEST = {POSITIVE: lambda v: v > 0, NON_NEGATIVE: lambda v: v >= 0, PROBABILITY: lambda v: 0 <= v <= 1,
+               OPEN_UNIT: lambda v: 0 < v < 1, HALF_OPEN_UNIT: lambda v: 0 <= v < 1, ANY_FINITE: lambda v: True}
+
+
 def _check_value(key: str, value: Any) -> None:
-    """Range and choice checks that types alone cannot express."""
+    """Choice and range checks that types alone cannot express (:data:`_CHOICES`, :data:`RANGES`)."""
     if key in _CHOICES and value not in _CHOICES[key]:
         raise PemjError(f"{key} must be one of {', '.join(_CHOICES[key])}, not {value!r}")
-    name = key.rsplit(".", 1)[-1]
-    if "probability" in name and not 0.0 <= value <= 1.0:
-        raise PemjError(f"{key} is a probability and must lie in [0, 1], not {value}")
-    positive = ("iterations", "capacity", "batch_size", "grid", "size", "period", "epochs", "spacing",
-                "range_mm", "step_mm", "timeout", "code_size", "learning_rate", "divisor", "scale")
-    if isinstance(value, (int, float)) and not isinstance(value, bool):
-        if any(part in name for part in positive) and value <= 0:
-            raise PemjError(f"{key} must be positive, not {value}")
-        if value < 0 and name not in ("seed",) and not name.startswith(("slope_at", "t_at", "fraction_at")):
-            raise PemjError(f"{key} must not be negative, not {value}")
+    if key not in RANGES:
+        return
+    rule = RANGES[key]
+    for item in value if isinstance(value, tuple) else (value,):
+        if isinstance(item, float) and not math.isfinite(item):
+            raise PemjError(f"{key} must be a finite number, not {item}")
+        if not _RANGE_TEST[rule](item):
+            shown = list(value) if isinstance(value, tuple) else value
+            raise PemjError(f"{key} {_RANGE_TEXT[rule]}, not {shown}")
 
 
 def _coerce(key: str, annotation: Any, value: Any, source: str) -> Any:
@@ -353,17 +392,36 @@ def parse_set(assignment: str) -> tuple[list[str], Any]:
     return key.strip().split("."), value
 
 
+class _UniqueKeyLoader(yaml.SafeLoader):
+    """YAML's safe loader, but a key given twice in one mapping is an error instead of the later
+    silently replacing the earlier (a section written twice would otherwise lose its first half)."""
+
+    def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
+        seen = set()
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            if key in seen:
+                raise yaml.constructor.ConstructorError(None, None, f"key '{key}' appears twice",
+                                                        key_node.start_mark)
+            seen.add(key)
+        return super().construct_mapping(node, deep=deep)
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML override file into a mapping (empty file → {})."""
     path = Path(path)
     if not path.is_file():
         raise PemjError(f"config file {path} does not exist; pass an existing file, e.g. configs/exp4.yaml")
     try:
-        data = yaml.safe_load(path.read_text())
+        data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)
+    except UnicodeDecodeError:
+        raise PemjError(f"config file {path} is not a text file; pass a YAML file such as configs/exp4.yaml") from None
     except yaml.YAMLError as exc:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
-        raise PemjError(f"config file {path} is not valid YAML{where}; fix its syntax") from None
+        problem = getattr(exc, "problem", "") or ""
+        detail = f" ({problem})" if "twice" in problem else ""
+        raise PemjError(f"config file {path} is not valid YAML{where}{detail}; fix it") from None
     if data is None:
         return {}
     if not isinstance(data, dict):

@@ -332,6 +332,9 @@ def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Datas
         match = JPEG_NAME.match(path.name)
         if match:
             entries.append((float(match.group(1)), float(match.group(2)), path))
+        elif path.suffix.lower() in (".jpg", ".jpeg"):
+            raise PemjError(f"JPEG file {path} is not named x{{XXX}}_y{{YYY}}.jpeg (positions in mm), so its "
+                            "position is unknown; rename or remove it")
     if not entries:
         raise PemjError(f"JPEG folder {folder} holds no x{{XXX}}_y{{YYY}}.jpeg files")
     entries.sort(key=lambda entry: (entry[0], entry[1]))

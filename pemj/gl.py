@@ -4,7 +4,7 @@ MuJoCo's Python bindings read ``MUJOCO_GL`` when ``mujoco`` is first imported an
 ``PYOPENGL_PLATFORM`` when ``OpenGL`` is first imported; neither can change afterwards. So
 :func:`ensure_backend` runs before either import (``pemj.camera`` and ``pemj.sim`` call it at the
 top): it takes ``MUJOCO_GL`` if set, else tries EGL and then OSMesa, each in a short subprocess
-that creates a real MuJoCo GL context, sets both variables for this process (and its children),
+that renders a frame through a real MuJoCo GL context, sets both variables for this process (and its children),
 and records the backend that works. Only :mod:`pemj.camera` ever creates a context.
 
 Where no backend works, the physics still runs (``MUJOCO_GL=disable``), and anything that needs
@@ -23,7 +23,7 @@ CANDIDATES = ("egl", "osmesa")
 """Backends tried, in order, when ``MUJOCO_GL`` is not set: EGL (Mesa or a GPU driver), then OSMesa."""
 VALID = ("egl", "osmesa", "glfw")
 """Values of ``MUJOCO_GL`` pemj accepts (glfw needs a display)."""
-PACKAGES = "apt-get install libegl1 libgl1-mesa-dri (EGL) or libosmesa6 (OSMesa)"
+PACKAGES = "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri (EGL) or libosmesa6 (OSMesa)"
 """What to install on Debian/Ubuntu when no backend works."""
 LLVMPIPE_THREADS = "1"
 """Mesa's software rasteriser renders a 64×64 frame faster on one thread than on two (1,327 vs
@@ -34,10 +34,16 @@ PROBE_TIMEOUT_S = 60.0
 
 _PROBE = (
     "import mujoco\n"
-    "context = mujoco.GLContext(16, 16)\n"
-    "context.make_current()\n"
-    "context.free()\n"
+    "model = mujoco.MjModel.from_xml_string('<mujoco><worldbody><geom size=\"0.1\"/></worldbody></mujoco>')\n"
+    "data = mujoco.MjData(model)\n"
+    "mujoco.mj_forward(model, data)\n"
+    "renderer = mujoco.Renderer(model, 16, 16)\n"
+    "renderer.update_scene(data)\n"
+    "renderer.render()\n"
+    "renderer.close()\n"
 )
+"""What a probe does: render one frame offscreen, as pemj's camera will (a bare context can be made
+where rendering then fails)."""
 
 _state: dict[str, str | None] = {"backend": None, "error": None}
 
@@ -58,6 +64,8 @@ def probe(name: str) -> str | None:
     env = {**os.environ, **_environment(name)}
     if name == "glfw":
         env.pop("PYOPENGL_PLATFORM", None)
+        if not env.get("DISPLAY") and not env.get("WAYLAND_DISPLAY"):
+            return "glfw needs a display and DISPLAY is not set"
     try:
         result = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
                                 text=True, timeout=PROBE_TIMEOUT_S)

@@ -32,7 +32,8 @@ from typing import Any, Callable, Iterable, Iterator
 
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
-from pemj.runlog import RUN_FILE, RunLog, atomic_write_text, recover_folder_swap, staging_folder, swap_in_folder
+from pemj.runlog import (RUN_FILE, RunLog, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
+                         swap_in_folder)
 
 GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
@@ -469,13 +470,15 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
         raise PemjError(f"--workers must be at least 1, not {workers}")
     if backend not in ("local", "ray"):
         raise PemjError(f"--backend must be local or ray, not {backend}")
+    if out.exists() and not out.is_dir():
+        raise PemjError(f"--out {out} is a file, not a folder; pass a folder")
     for spec in specs:
         recover_folder_swap(out / spec.folder)
     finished = {spec.name for spec in specs if run_state(out / spec.folder) == "finished"}
     todo = [spec for spec in specs if spec.name not in finished]
     connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
     with connection:
-        out.mkdir(parents=True, exist_ok=True)
+        prepare_folder(out, "--out")
         record = GridRecord(out, specs, backend, workers)
         for spec in specs:
             if spec.name in finished:

@@ -23,6 +23,7 @@ The simulator, the learning stack and the monitor meet only here.
 
 from __future__ import annotations
 
+import shutil
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -33,7 +34,7 @@ import numpy as np
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
 from pemj.monitor import GoalErrorBuffers, GoalSelector, MseMonitor, valence, valence_scale
-from pemj.runlog import GOALS_FILE, VIDEO_FILE, RunLog
+from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog, prepare_folder
 from pemj.seeding import Seeds
 
 TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging")
@@ -315,7 +316,8 @@ def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
                     memory_far_share=experiment.memory_far_share())
 
 
-def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | None = None) -> dict[str, Any]:
+def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | None = None,
+                   resuming: bool = False) -> dict[str, Any]:
     """Run ``experiment`` to ``run.iterations``, writing into ``log``; returns run.json's content.
 
     Resumes from the log's checkpoint when there is one. Metrics rows after the checkpoint
@@ -324,68 +326,110 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     config = experiment.config
     checkpoint = log.load_checkpoint()
     if checkpoint is not None:
-        experiment.restore(checkpoint)
+        try:
+            experiment.restore(checkpoint)
+        except (KeyError, ValueError, TypeError, IndexError) as error:
+            raise PemjError(f"{log.folder}'s checkpoint does not fit this run ({type(error).__name__}: "
+                            f"{str(error).splitlines()[0] if str(error) else 'damaged'}); delete checkpoint.pkl "
+                            "to restart the run from iteration 0") from None
     else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
+    if resuming:
+        log.update_info(resumed=log.read_info().get("resumed", 0) + 1)
     started = time.perf_counter()
     already = experiment.timings.seconds.copy()
     try:
-        while experiment.iteration < config.run.iterations:
-            row = experiment.step()
-            clock = time.perf_counter()
-            log.append_metrics(row)
-            if experiment.iteration % config.run.checkpoint_every == 0 or \
-                    experiment.iteration == config.run.iterations:
-                experiment.record_goals()
-                _checkpoint(experiment, log, "running")
-            experiment.timings.add("logging", clock)
-            if progress is not None:
-                progress(experiment.iteration, row)
+        _loop(experiment, log, progress)
+    except KeyboardInterrupt:
+        log.close()
+        log.update_info(status="interrupted", error="interrupted (SIGINT); continue it with pemj run --resume")
+        raise
+    except Exception as error:
+        log.close()
+        log.update_info(status="failed", error=f"{type(error).__name__}: {error}".splitlines()[0])
+        raise
     finally:
         log.close()
     wall = time.perf_counter() - started
     spent = {k: experiment.timings.seconds[k] - already[k] for k in TIMED_PARTS}
-    return log.update_info(status="finished", iterations_done=experiment.iteration,
+    return log.update_info(status="finished", error=None, iterations_done=experiment.iteration,
                            memory_far_share=experiment.memory_far_share(),
                            wall_s_last_session=round(wall, 3),
                            timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
                            timings_last_session_s={k: round(v, 3) for k, v in spent.items()})
 
 
+def _loop(experiment: Experiment, log: RunLog, progress: Progress | None) -> None:
+    """Iterate to ``run.iterations``, logging every row and checkpointing every ``run.checkpoint_every``."""
+    config = experiment.config
+    while experiment.iteration < config.run.iterations:
+        row = experiment.step()
+        clock = time.perf_counter()
+        log.append_metrics(row)
+        if experiment.iteration % config.run.checkpoint_every == 0 or experiment.iteration == config.run.iterations:
+            experiment.record_goals()
+            _checkpoint(experiment, log, "running")
+        experiment.timings.add("logging", clock)
+        if progress is not None:
+            progress(experiment.iteration, row)
+
+
 def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
               preparation: Preparation | None = None) -> dict[str, Any]:
-    """Build an experiment, create its run folder, and run it from iteration 0."""
+    """Build an experiment, create its run folder, and run it from iteration 0.
+
+    The folder is locked (:class:`~pemj.runlog.RunLock`) before anything else, so two runs started on
+    one folder at once give one run and one refusal. If the run cannot start, a folder this call
+    created is removed again: bad input leaves nothing behind.
+    """
     from pemj.gl import backend
 
-    experiment = Experiment(config, preparation)
+    folder = Path(folder)
+    created = prepare_folder(folder)
+    lock = RunLock(folder)
+    lock.acquire()
+    started = False
     try:
-        log = RunLog(folder)
-        log.create(config_to_dict(config), {
-            "seed": config.run.seed,
-            "gl_backend": backend(),
-            "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
-            "compiled_adadelta": experiment.learner.uses_compiled_kernels,
-            "reference": experiment.reference,
-        })
-        return run_experiment(experiment, log, progress)
+        if (folder / RUN_FILE).exists():
+            raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
+                            f"or pass another --out")
+        experiment = Experiment(config, preparation)
+        try:
+            log = RunLog(folder)
+            log.create(config_to_dict(config), {
+                "seed": config.run.seed,
+                "gl_backend": backend(),
+                "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
+                "compiled_adadelta": experiment.learner.uses_compiled_kernels,
+                "reference": experiment.reference,
+            })
+            started = True
+            return run_experiment(experiment, log, progress)
+        finally:
+            experiment.close()
+    except BaseException:
+        if created and not started:
+            shutil.rmtree(folder, ignore_errors=True)
+        raise
     finally:
-        experiment.close()
+        lock.release()
 
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
                preparation: Preparation | None = None) -> dict[str, Any]:
-    """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none)."""
+    """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none),
+    holding its lock; ``resumed`` in run.json counts the resumes that got going."""
     from pemj.config import config_from_dict
 
     log = RunLog(folder)
     info = log.read_info()
-    config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
-    if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
-        return info
-    experiment = Experiment(config, preparation)
-    try:
-        log.update_info(resumed=info.get("resumed", 0) + 1)
-        return run_experiment(experiment, log, progress)
-    finally:
-        experiment.close()
+    with RunLock(Path(folder)):
+        config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
+        if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
+            return info
+        experiment = Experiment(config, preparation)
+        try:
+            return run_experiment(experiment, log, progress, resuming=True)
+        finally:
+            experiment.close()

@@ -25,9 +25,9 @@ import io
 import json
 import os
 import pickle
+import platform
 import shlex
 import shutil
-import platform
 import sys
 from datetime import datetime, timezone
 from pathlib import Path
@@ -164,6 +164,123 @@ def versions() -> dict[str, str]:
     return found
 
 
+def prepare_folder(folder: str | Path, what: str = "--out") -> bool:
+    """Make sure ``folder`` can be written into: create it (and its parents) if missing; True if created here.
+
+    A one-line :class:`PemjError` naming ``what`` (the option or variable that gave the folder) when it,
+    or a folder above it, is a file, or when it cannot be created or written.
+    """
+    folder = Path(folder).expanduser()
+    if folder.exists() and not folder.is_dir():
+        raise PemjError(f"{what} {folder} is a file, not a folder; pass a folder")
+    created = not folder.exists()
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError):
+        raise PemjError(f"cannot create {what} {folder}: a folder above it is a file; pass another folder") from None
+    except OSError as error:
+        raise PemjError(f"cannot create {what} {folder} ({error.strerror or type(error).__name__}); "
+                        "pass a folder you can write to") from None
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise PemjError(f"{what} {folder} is not writable; pass a folder you can write to")
+    return created
+
+
+def check_can_create(path: str | Path, what: str, kind: str = "folder") -> None:
+    """Fail early, creating nothing, if ``path`` (a ``kind``: "folder" or "file") could not be written later:
+    it exists as the other kind, a folder above it is a file, or the nearest existing folder is read-only."""
+    path = Path(path).expanduser()
+    if path.exists():
+        if kind == "folder" and not path.is_dir():
+            raise PemjError(f"{what} {path} is a file, not a folder; pass a folder")
+        if kind == "file" and path.is_dir():
+            raise PemjError(f"{what} {path} is a folder, not a file; pass a file name")
+    parent = path if kind == "folder" and path.exists() else path.parent
+    while not parent.exists():
+        parent = parent.parent
+    if not parent.is_dir():
+        raise PemjError(f"{what} {path} lies under {parent}, which is a file; pass another path")
+    if not os.access(parent, os.W_OK | os.X_OK):
+        raise PemjError(f"{what} {path}: {parent} is not writable; pass a path you can write to")
+
+
+LOCK_FILE = ".lock"
+"""Present while a process writes the run folder: JSON with its pid, host and start time."""
+
+
+def _process_alive(pid: int) -> bool:
+    """Whether a process with this pid exists on this machine."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+class RunLock:
+    """One writer per run folder: an exclusively created :data:`LOCK_FILE`.
+
+    A lock left by a process that no longer exists (killed with SIGKILL, or its machine restarted)
+    is *stale*: it does not block, and :meth:`holder` reports it so that a dead run is not taken for
+    a live one. A lock from another host cannot be checked and blocks, with a message that says how
+    to clear it.
+    """
+
+    def __init__(self, folder: Path) -> None:
+        self.path = Path(folder) / LOCK_FILE
+        self.held = False
+
+    def holder(self) -> dict[str, Any] | None:
+        """The lock's content plus ``alive`` (True, False or None for another host); None if unlocked."""
+        try:
+            data = json.loads(self.path.read_text())
+        except FileNotFoundError:
+            return None
+        except (OSError, ValueError):
+            return {"pid": None, "host": None, "alive": False}
+        if data.get("host") != platform.node():
+            return {**data, "alive": None}
+        return {**data, "alive": _process_alive(int(data.get("pid") or 0))}
+
+    def acquire(self) -> None:
+        """Take the lock, replacing a stale one; a one-line :class:`PemjError` if a live writer holds it."""
+        content = json.dumps({"pid": os.getpid(), "host": platform.node(),
+                              "since": datetime.now(timezone.utc).isoformat(timespec="seconds")})
+        for _ in range(2):
+            try:
+                handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+            except FileExistsError:
+                holder = self.holder()
+                if holder is None:
+                    continue
+                if holder["alive"] is False:
+                    self.path.unlink(missing_ok=True)
+                    continue
+                where = "on this machine" if holder["alive"] else f"on host {holder.get('host')}"
+                raise PemjError(f"{self.path.parent} is being written by another pemj process (pid {holder.get('pid')} "
+                                f"{where}, since {holder.get('since')}); wait for it to end, or delete "
+                                f"{self.path} if that process is gone") from None
+            with os.fdopen(handle, "w") as stream:
+                stream.write(content)
+            self.held = True
+            return
+        raise PemjError(f"cannot take the lock {self.path}; another process keeps replacing it")
+
+    def release(self) -> None:
+        if self.held:
+            self.path.unlink(missing_ok=True)
+            self.held = False
+
+    def __enter__(self) -> "RunLock":
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc_info: object) -> None:
+        self.release()
+
+
 class RunLog:
     """Writes and reads one run folder."""
 
@@ -217,7 +334,30 @@ class RunLog:
         path = self.folder / CONFIG_FILE
         if not path.is_file():
             raise PemjError(f"{self.folder} has no {CONFIG_FILE}; it is not a complete pemj run folder")
-        return yaml.safe_load(path.read_text())
+        try:
+            data = yaml.safe_load(path.read_text())
+        except (yaml.YAMLError, UnicodeDecodeError):
+            raise PemjError(f"{path} is damaged (not YAML); the run cannot be resumed, start it again") from None
+        if not isinstance(data, dict) or not data:
+            raise PemjError(f"{path} is damaged (empty or not a mapping); the run cannot be resumed, start it again")
+        return data
+
+    def state(self) -> str:
+        """What the folder's run is doing now, as one phrase: run.json's status, checked against the
+        lock, so that a run killed without a chance to say so (SIGKILL, a lost machine) reads as dead."""
+        info = self.read_info()
+        status = info.get("status", "unknown")
+        done = info.get("iterations_done", 0)
+        if status != "running":
+            error = f": {info['error']}" if info.get("error") else ""
+            return f"{status} ({done} iterations{error})"
+        holder = RunLock(self.folder).holder()
+        if holder is not None and holder["alive"]:
+            return f"running (pid {holder.get('pid')}, last checkpoint at iteration {done})"
+        if holder is not None and holder["alive"] is None:
+            return f"running on host {holder.get('host')} (pid {holder.get('pid')}; cannot be checked from here)"
+        return (f"dead: its process ended without finishing (last checkpoint at iteration {done}); "
+                f"continue it with 'pemj run --resume {self.folder}'")
 
     # --- metrics ------------------------------------------------------------------------
 
@@ -272,7 +412,15 @@ class RunLog:
         header = tuple(rows[0]) if rows else ()
         if header not in (METRIC_COLUMNS, LEGACY_METRIC_COLUMNS):
             raise PemjError(f"{path} has unexpected columns; it was not written by this pemj version")
-        body = [[float(cell) if cell else np.nan for cell in row] for row in rows[1:]]
+        body_rows = rows[1:]
+        if body_rows and len(body_rows[-1]) != len(header):  # a row being written (a live or killed run)
+            body_rows = body_rows[:-1]
+        try:
+            body = [[float(cell) if cell else np.nan for cell in row] for row in body_rows]
+        except ValueError:
+            raise PemjError(f"{path} holds a value that is not a number; the file is damaged") from None
+        if any(len(row) != len(header) for row in body):
+            raise PemjError(f"{path} has rows of the wrong length; the file is damaged")
         table = np.array(body, dtype=np.float64).reshape(len(body), len(header))
         metrics = {column: table[:, i] for i, column in enumerate(header)}
         if header == LEGACY_METRIC_COLUMNS:

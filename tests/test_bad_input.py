@@ -1,0 +1,226 @@
+"""Bad input of every kind gives one line on stderr, exit status 2, no traceback, and leaves nothing behind.
+
+Each case is typed through the CLI (in this process, through :func:`pemj.cli.main`, except where the
+GL backend must be chosen afresh, which needs a new process). The working folder is compared before
+and after: a refused command must not leave a file or a folder there.
+"""
+
+from __future__ import annotations
+
+import os
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pemj.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "tiny.yaml")
+RUN = ["run", "--config", TINY, "--out", "out"]
+
+CONFIG_VALUES = [
+    ("run.seed=-1", "run.seed must not be negative"),
+    ("run.checkpoint_every=0", "run.checkpoint_every must be positive"),
+    ("models.learning_rate=.nan", "models.learning_rate must be a finite number"),
+    ("models.learning_rate=.inf", "models.learning_rate must be a finite number"),
+    ("run.iterations=0", "run.iterations must be positive"),
+    ("models.rho=1.5", "models.rho must lie strictly between 0 and 1"),
+    ("models.inverse_dropout=1.0", "models.inverse_dropout must lie in [0, 1)"),
+    ("memory.offer_probability=2", "is a probability"),
+    ("models.forward_hidden=[0]", "models.forward_hidden must be positive"),
+    ("models.forward_hidden=foo", "must be a list of integers"),
+    ("goals.grid=0", "goals.grid must be positive"),
+    ("cae.architecture=huge", "cae.architecture must be one of"),
+    ("monitor.threshold_units=weird", "monitor.threshold_units must be one of"),
+    ("sim.motor_range_mm=-5", "sim.motor_range_mm must be positive"),
+    ("monitor.sigma_min=0.2", "sigma_min must not exceed"),
+    ("monitor.t_at_sigma_min=1", "t_at_sigma_min must be below"),
+    ("unknown.key=1", "unknown key 'unknown'"),
+    ("run.bogus=1", "unknown key 'run.bogus'"),
+    ("run.iterations=abc", "must be an integer"),
+    ("goals.fixed=maybe", "must be true or false"),
+    ("run.seed=1.5", "must be an integer"),
+    ("noequals", "--set expects section.key=value"),
+    ("sim.motor_range_mm=800", "may not exceed dataset.grid_max_mm"),
+]
+
+
+def _run_cli(argv, capsys) -> tuple[int, str]:
+    try:
+        status = main(argv)
+    except SystemExit as exit_:  # argparse's usage errors
+        status = exit_.code
+    return status, capsys.readouterr().err
+
+
+def _tree(folder: Path) -> set[str]:
+    return {str(path.relative_to(folder)) for path in folder.rglob("*")}
+
+
+@pytest.fixture
+def workdir(tmp_path, monkeypatch):
+    """An empty working folder, with the cache outside it."""
+    work = tmp_path / "work"
+    work.mkdir()
+    monkeypatch.chdir(work)
+    monkeypatch.setenv("PEMJ_CACHE", str(tmp_path / "cache"))
+    return work
+
+
+def _assert_refused(status, err, message, work, before):
+    assert status == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1, err
+    assert lines[0].startswith("pemj: error: ") and message in lines[0], lines[0]
+    assert "Traceback" not in err
+    assert _tree(work) == before, f"left behind: {_tree(work) - before}"
+
+
+@pytest.mark.parametrize("assignment, message", CONFIG_VALUES)
+def test_a_bad_config_value_is_refused(workdir, capsys, assignment, message):
+    before = _tree(workdir)
+    status, err = _run_cli([*RUN, "--set", assignment], capsys)
+    _assert_refused(status, err, message, workdir, before)
+
+
+def _files(work: Path) -> None:
+    (work / "a_file").write_text("not a folder\n")
+    (work / "binary.yaml").write_bytes(bytes(range(256)) * 4)
+    (work / "twice.yaml").write_text("run:\n  seed: 1\nrun:\n  iterations: 5\n")
+    (work / "broken.yaml").write_text("run: [1, 2\n")
+    (work / "list.yaml").write_text("- 1\n- 2\n")
+    (work / "a_folder").mkdir()
+    jpegs = work / "jpegs"
+    jpegs.mkdir()
+    (jpegs / "x000_y000.jpeg").write_bytes(b"")
+    (jpegs / "photo.jpeg").write_bytes(b"")
+    for name, text in (("empty_config", ""), ("bad_config", "run: [1, 2\n")):
+        folder = work / name
+        folder.mkdir()
+        (folder / "run.json").write_text('{"status": "running", "iterations_done": 0}\n')
+        (folder / "config.yaml").write_text(text)
+
+
+ARGUMENTS_AND_FILES = [
+    (["run", "--seed", "-1", "--config", TINY, "--out", "out"], "run.seed must not be negative"),
+    (["run", "--iterations", "0", "--config", TINY, "--out", "out"], "run.iterations must be positive"),
+    (["run", "--seed", "abc"], "invalid int value"),
+    (["bogus"], "invalid choice"),
+    (["grid"], "the following arguments are required: --configs"),
+    (["grid", "--configs", TINY, "--workers", "0", "--out", "g"], "--workers must be at least 1"),
+    (["grid", "--configs", TINY, "--seeds", "0", "--out", "g"], "--seeds must be at least 1"),
+    (["diagnose", "--updates", "0", "--out", "d"], "--updates and --memory must be positive"),
+    (["run", "--resume", "empty_config", "--seed", "1"], "drop the other options"),
+    (["run", "--resume", "nowhere"], "is not a pemj run folder"),
+    (["run", "--config", "missing.yaml"], "does not exist"),
+    (["run", "--config", "binary.yaml"], "is not a text file"),
+    (["run", "--config", "twice.yaml"], "key 'run' appears twice"),
+    (["run", "--config", "broken.yaml"], "is not valid YAML"),
+    (["run", "--config", "list.yaml"], "must hold a mapping"),
+    (["run", "--config", TINY, "--out", "a_file"], "is a file, not a folder"),
+    (["run", "--config", TINY, "--out", "a_file/run"], "a folder above it is a file"),
+    (["dataset", "--config", TINY, "--out", "a_file/data.npz"], "which is a file"),
+    (["dataset", "--config", TINY, "--out", "a_folder"], "is a folder, not a file"),
+    (["grid", "--configs", TINY, "--out", "a_file"], "is a file, not a folder"),
+    (["diagnose", "--config", TINY, "--out", "a_file"], "is a file, not a folder"),
+    (["train-cae", "--config", TINY, "--weights", "a_folder"], "is a folder, not a file"),
+    (["train-cae", "--config", TINY, "--out", "a_file"], "is a file, not a folder"),
+    (["run", "--resume", "empty_config"], "is damaged (empty or not a mapping)"),
+    (["run", "--resume", "bad_config"], "is damaged (not YAML)"),
+    (["plot", "a_folder"], "is not a pemj run folder"),
+    (["report", "a_folder"], "holds no finished run"),
+    (["diagnose", "--config", TINY, "--dataset", "missing.npz", "--out", "d"], "does not exist"),
+    (["diagnose", "--config", TINY, "--jpeg-folder", "jpegs", "--out", "d"], "is not named x{XXX}_y{YYY}.jpeg"),
+]
+
+
+@pytest.mark.parametrize("argv, message", ARGUMENTS_AND_FILES)
+def test_a_bad_argument_or_file_is_refused(workdir, capsys, argv, message):
+    _files(workdir)
+    before = _tree(workdir)
+    status, err = _run_cli(argv, capsys)
+    _assert_refused(status, err, message, workdir, before)
+
+
+@pytest.mark.parametrize("cache, message", [("a_file", "is a file, not a folder"),
+                                            ("a_file/cache", "a folder above it is a file")])
+def test_a_bad_cache_folder_is_refused(workdir, capsys, monkeypatch, cache, message):
+    _files(workdir)
+    monkeypatch.setenv("PEMJ_CACHE", str(workdir / cache))
+    before = _tree(workdir)
+    status, err = _run_cli(["diagnose", "--config", TINY, "--out", "d"], capsys)
+    _assert_refused(status, err, message, workdir, before)
+
+
+@pytest.mark.parametrize("backend, message", [("foo", "MUJOCO_GL=foo is not supported"),
+                                              ("glfw", "glfw needs a display")])
+def test_a_bad_gl_backend_is_refused_before_anything_is_written(tmp_path, backend, message):
+    env = {**os.environ, "MUJOCO_GL": backend, "PEMJ_CACHE": str(tmp_path / "cache")}
+    env.pop("DISPLAY", None)
+    env.pop("WAYLAND_DISPLAY", None)
+    result = subprocess.run([sys.executable, "-m", "pemj", "run", "--config", TINY, "--out", "out"], cwd=tmp_path,
+                            env=env, capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2, result.stderr
+    assert len(result.stderr.strip().splitlines()) == 1 and message in result.stderr
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.gl
+def test_two_runs_on_one_folder_give_one_run_and_one_refusal(tiny_cache, tmp_path):
+    """Started together on one --out, exactly one run exits 0; the other is refused in one line and the
+    folder holds one run, whole (its config and metrics are those of the run that won)."""
+    import json
+
+    command = [sys.executable, "-m", "pemj", "run", "--config", TINY, "--out", str(tmp_path / "shared"), "--no-plots"]
+    first = subprocess.Popen([*command, "--seed", "0"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    second = subprocess.Popen([*command, "--seed", "1"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    results = [(process.wait(timeout=300), process.stderr.read()) for process in (first, second)]
+    statuses = sorted(status for status, _ in results)
+    assert statuses == [0, 2], results
+    refusal = next(err for status, err in results if status == 2).strip().splitlines()
+    assert len(refusal) == 1 and ("being written by another pemj process" in refusal[0]
+                                  or "already holds a run" in refusal[0]), refusal
+    winner = 0 if results[0][0] == 0 else 1
+    folder = tmp_path / "shared"
+    info = json.loads((folder / "run.json").read_text())
+    assert info["status"] == "finished" and info["seed"] == winner
+    assert f"seed: {winner}" in (folder / "config.yaml").read_text()
+    assert not (folder / ".lock").exists()
+
+
+@pytest.mark.gl
+def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, tmp_path):
+    import json
+    import signal
+    import time
+
+    from pemj.runlog import RunLog
+
+    folder = tmp_path / "killed"
+    command = [sys.executable, "-m", "pemj", "run", "--config", TINY, "--out", str(folder), "--no-plots",
+               "--iterations", "4000"]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 120
+    while time.time() < deadline and not (folder / "checkpoint.pkl").exists():
+        time.sleep(0.2)
+    assert "running (pid" in RunLog(folder).state()
+    process.send_signal(signal.SIGKILL)
+    process.wait(timeout=60)
+    assert json.loads((folder / "run.json").read_text())["status"] == "running"
+    assert RunLog(folder).state().startswith("dead:")
+    plot = subprocess.run([sys.executable, "-m", "pemj", "plot", str(folder)], capture_output=True, text=True,
+                          timeout=300)
+    assert plot.returncode == 0 and "dead: its process ended without finishing" in plot.stderr
+
+    resumed = subprocess.Popen([sys.executable, "-m", "pemj", "run", "--resume", str(folder), "--no-plots"],
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+    deadline = time.time() + 120
+    while time.time() < deadline and json.loads((folder / "run.json").read_text()).get("resumed", 0) < 1:
+        time.sleep(0.2)
+    resumed.send_signal(signal.SIGINT)
+    assert resumed.wait(timeout=60) == 130
+    info = json.loads((folder / "run.json").read_text())
+    assert info["status"] == "interrupted" and "pemj run --resume" in info["error"]
+    assert RunLog(folder).state().startswith("interrupted")
