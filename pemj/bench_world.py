@@ -109,12 +109,15 @@ def report(results: dict[str, Any]) -> list[str]:
     scan_note = (f"extrapolated from {r['scan_measured_points']:,} points" if r["scan_extrapolated"]
                  else "measured, full grid")
     return [
-        f"pemj bench world: GL {r['gl_backend']}, mujoco {mujoco.__version__}, {platform.processor() or platform.machine()}, "
+        f"pemj bench world: GL {r['gl_backend']}, mujoco {mujoco.__version__}, "
+        f"{platform.processor() or platform.machine()}, "
         f"{cores} core(s) usable, LP_NUM_THREADS {threads}",
         f"render 64x64      {r['render_frames_per_s']:9,.0f} frames/s  (median of {r['repeats']} x {RENDER_FRAMES})",
-        f"physics           {r['physics_steps_per_s']:9,.0f} steps/s   (median of {r['repeats']} x {PHYSICS_STEPS:,} mj_step)",
+        f"physics           {r['physics_steps_per_s']:9,.0f} steps/s   "
+        f"(median of {r['repeats']} x {PHYSICS_STEPS:,} mj_step)",
         f"typical move      {r['move_wall_ms']:9.1f} ms wall   ({r['move_simulated_s']:.2f} s simulated, "
-        f"{r['move_samples']} samples; +{r['move_render_20_frames_ms']:.1f} ms for {FRAMES_PER_MOVE} frames after the fact)",
+        f"{r['move_samples']} samples; +{r['move_render_20_frames_ms']:.1f} ms for {FRAMES_PER_MOVE} frames "
+        "after the fact)",
         f"full scan         {r['scan_s']:9.1f} s         ({r['scan_points']:,} points, {scan_note})",
     ]
 

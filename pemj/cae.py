@@ -353,7 +353,8 @@ def load_cae(path: str | Path, expected: Mapping[str, Any] | None = None) -> tup
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
     except Exception as error:  # torch.load raises many types for a damaged file
-        raise PemjError(f"CAE weights file {path} is corrupt or truncated ({type(error).__name__}); {retrain}") from None
+        raise PemjError(f"CAE weights file {path} is corrupt or truncated ({type(error).__name__}); "
+                        f"{retrain}") from None
     if not isinstance(payload, dict) or payload.get("format") != WEIGHTS_FORMAT:
         raise PemjError(f"{path} is not a pemj CAE weights file; {retrain}")
     if payload.get("version") != WEIGHTS_VERSION:

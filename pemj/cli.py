@@ -98,7 +98,8 @@ def _parser() -> argparse.ArgumentParser:
 
     diagnose = sub.add_parser("diagnose", help="learnability of a world: code distance, affine inverse R², offline F")
     _add_config_arguments(diagnose)
-    diagnose.add_argument("--dataset", metavar="FILE", help="a pemj dataset .npz (dataset.path; default: the scene's scan)")
+    diagnose.add_argument("--dataset", metavar="FILE",
+                          help="a pemj dataset .npz (dataset.path; default: the scene's scan)")
     diagnose.add_argument("--jpeg-folder", metavar="DIR",
                           help="a folder of x{XXX}_y{YYY}.jpeg frames (dataset.authors_folder)")
     diagnose.add_argument("--updates", type=int, default=1500, help="offline updates of F (default 1500)")
@@ -200,6 +201,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
             info = start_run(config, folder, update, _preparation)
         finally:
             close()
+    path = info.get("update_path", {})
+    if path.get("kind") == "torch" and path.get("reason") != "models.compiled_adadelta is false":
+        print(f"pemj: note: the updates ran on torch ops, not the compiled kernel ({path.get('reason')}); "
+              "slower, and equal to kernel runs only up to the last bits", file=sys.stderr)
+    for change in info.get("update_path_changes", []):
+        print(f"pemj: note: resumed at iteration {change['at_iteration']} on another update path "
+              f"({change['from'].get('kind')} on {change['from'].get('cpu')} -> {change['to'].get('kind')} on "
+              f"{change['to'].get('cpu')}); the metrics are no longer bit-exact with an uninterrupted run",
+              file=sys.stderr)
     if not args.no_plots:
         plot_run(folder)
     timings = info.get("timings_s", {})

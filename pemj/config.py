@@ -86,7 +86,8 @@ class CAEConfig:
     seed: int = 0
     """Seed of the CAE's initial weights and epoch shuffles (one CAE serves every run, so not the run seed)."""
     train_threads: int = 1
-    """Torch threads while pretraining (0: torch's default); 1 because OpenMP's spinning threads are ~15x slower on a shared CPU."""
+    """Torch threads while pretraining (0: torch's default); 1 because OpenMP's spinning threads are ~15x
+    slower on a shared CPU."""
 
 
 @dataclass(frozen=True)

@@ -230,7 +230,8 @@ def markdown_table(result: dict[str, Any], title: str) -> str:
     lines.append(f"| forward MSE, untrained F | {offline['untrained_forward']:.4f} | |")
     lines.append(f"| forward MSE, offline F after {offline['updates'][-1]} updates "
                  f"(memory {offline['memory_size']}) | {offline['final_forward']:.4f} "
-                 f"| {result['criteria']['forward_ratio']['value']:.2f} × predict-the-mean; at most {MAX_FORWARD_RATIO} |")
+                 f"| {result['criteria']['forward_ratio']['value']:.2f} × predict-the-mean; "
+                 f"at most {MAX_FORWARD_RATIO} |")
     lines.append(f"| inverse MSE, offline I | {offline['final_inverse']:.4f} | constant {refs['inverse_mean']:.4f} |")
     verdict = "**learnable**" if result["learnable"] else "**not learnable**"
     failed = [name for name, c in result["criteria"].items() if not c["holds"]]

@@ -277,6 +277,7 @@ class Experiment:
             "video": (list(self.video_iterations), [f.copy() for f in self.video_frames]),
             "goal_history": list(self.goal_history),
             "timings": dict(self.timings.seconds),
+            "update_path": self.learner.update_path,
         }
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -323,15 +324,15 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     Resumes from the log's checkpoint when there is one. Metrics rows after the checkpoint
     are discarded and recomputed, so the final metrics equal those of an uninterrupted run.
     """
-    config = experiment.config
     checkpoint = log.load_checkpoint()
     if checkpoint is not None:
         try:
             experiment.restore(checkpoint)
         except (KeyError, ValueError, TypeError, IndexError) as error:
             raise PemjError(f"{log.folder}'s checkpoint does not fit this run ({type(error).__name__}: "
-                            f"{str(error).splitlines()[0] if str(error) else 'damaged'}); delete checkpoint.pkl "
+                            f"{str(error).splitlines()[0] if str(error) else 'damaged'}); delete checkpoint.npz "
                             "to restart the run from iteration 0") from None
+        _note_update_path_change(log, checkpoint.get("update_path"), experiment)
     else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
@@ -358,6 +359,17 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                            wall_s_last_session=round(wall, 3),
                            timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
                            timings_last_session_s={k: round(v, 3) for k, v in spent.items()})
+
+
+def _note_update_path_change(log: RunLog, before: dict | None, experiment: Experiment) -> None:
+    """Record in run.json's ``update_path_changes`` a resume whose update arithmetic (C kernel or torch
+    ops, build, CPU) differs from the checkpoint's: the run goes on, but is no longer bit-exact with an
+    uninterrupted one. Checkpoints from before this record carry none and are not compared."""
+    now = experiment.learner.update_path
+    if before is None or before == now:
+        return
+    changes = log.read_info().get("update_path_changes", [])
+    log.update_info(update_path_changes=[*changes, {"at_iteration": experiment.iteration, "from": before, "to": now}])
 
 
 def _loop(experiment: Experiment, log: RunLog, progress: Progress | None) -> None:
@@ -402,6 +414,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "gl_backend": backend(),
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
+                "update_path": experiment.learner.update_path,
                 "reference": experiment.reference,
             })
             started = True

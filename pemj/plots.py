@@ -45,8 +45,10 @@ def _save(figure, path: Path) -> Path:
 
 
 MSE_REFERENCES = {
-    "forward_mse": (("forward_mean", "predict the mean code", "--"), ("offline_forward", "offline F, uniform memory", "-.")),
-    "inverse_mse": (("inverse_mean", "predict the mean position", "--"), ("offline_inverse", "offline I, uniform memory", "-.")),
+    "forward_mse": (("forward_mean", "predict the mean code", "--"),
+                    ("offline_forward", "offline F, uniform memory", "-.")),
+    "inverse_mse": (("inverse_mean", "predict the mean position", "--"),
+                    ("offline_inverse", "offline I, uniform memory", "-.")),
 }
 """Reference levels of run.json's ``reference`` drawn on ``mse.png``: (key, label, line style)."""
 
@@ -330,7 +332,8 @@ def plot_goal_spread(goals: dict[str, np.ndarray], path: Path, title: str, motor
     axes[1].plot(t, scale * mean_pairwise_distance(goals["commands"]), "o-", ms=3, lw=1, color="tab:red",
                  label="I(goal), clipped to the motor range")
     axes[1].axhline(scale * UNIT_SQUARE_MEAN_DISTANCE, color="k", ls="--", lw=0.8,
-                    label=f"uniform random pairs over the motor square ({scale * UNIT_SQUARE_MEAN_DISTANCE:.3g} {unit})")
+                    label=f"uniform random pairs over the motor square "
+                          f"({scale * UNIT_SQUARE_MEAN_DISTANCE:.3g} {unit})")
     axes[1].set_ylabel(f"mean pairwise distance,\n{unit}")
     axes[1].set_xlabel("iteration (goals.npz checkpoints)")
     for axis in axes:

@@ -167,9 +167,11 @@ def references_of(experiments: dict[str, "Experiment"]) -> dict[str, float]:
 
 
 REFERENCE_LINES = {
-    "forward_mse": (("forward_mean", "predict the mean code", "--"), ("untrained_forward", "untrained F (iteration 0)", ":"),
+    "forward_mse": (("forward_mean", "predict the mean code", "--"),
+                    ("untrained_forward", "untrained F (iteration 0)", ":"),
                     ("offline_forward", "offline F, uniform memory", "-.")),
-    "inverse_mse": (("inverse_mean", "predict the mean position", "--"), ("untrained_inverse", "untrained I (iteration 0)", ":"),
+    "inverse_mse": (("inverse_mean", "predict the mean position", "--"),
+                    ("untrained_inverse", "untrained I (iteration 0)", ":"),
                     ("offline_inverse", "offline I, uniform memory", "-.")),
 }
 """Reference levels drawn on each MSE figure and listed under each table: (key, label, line style)."""
@@ -341,7 +343,8 @@ def _pyplot():
 def _limit_y_after_start(axis: Any, series: list[np.ndarray], levels: list[float] = ()) -> str:
     """Set the y axis from 0 to just above every series after its first :data:`INITIAL_WINDOW`
     iterations, so the first updates' spike (the inverse model starts far off) does not flatten
-    the rest; ``levels`` (reference lines) are kept in view too. Returns a note for the title when that spike is cut off, else ""."""
+    the rest; ``levels`` (reference lines) are kept in view too. Returns a note for the title when that
+    spike is cut off, else ""."""
     skip = INITIAL_WINDOW if min(values.size for values in series) > 2 * INITIAL_WINDOW else 0
     top = max([float(np.nanmax(values[skip:])) for values in series] + list(levels))
     peak = max(float(np.nanmax(values)) for values in series)
@@ -510,7 +513,8 @@ def build_report(grid_dir: str | Path) -> Path:
         if "highest_final_forward" in claim:
             lines.append(f"  Highest final forward MSE: {claim['highest_final_forward']}; exp3 final − initial "
                          f"forward MSE {_fmt(claim['exp3_forward_final_minus_initial_mean'])} "
-                         f"({claim['exp3_runs_with_rising_forward_mse']} of {len(experiments['exp3'].seeds)} runs rise; "
+                         f"({claim['exp3_runs_with_rising_forward_mse']} of {len(experiments['exp3'].seeds)} "
+                         "runs rise; "
                          f"p(Holm) of the rise {_fmt(claim['exp3_rise_p_holm'], 3)}, see 'Change over a run').")
         if "lowest_final" in claim:
             lines.append(f"  Lowest final MSE: forward {claim['lowest_final']['forward_mse']}, "

@@ -4,8 +4,9 @@ Layout of ``RUN_DIR``::
 
     config.yaml      the fully resolved configuration (every key, defaults included)
     run.json         command, seed, versions, GL backend, status, iterations done, timings
-    metrics.csv      one row per iteration (columns: :data:`METRIC_COLUMNS`)
-    checkpoint.pkl   the state of every component at the last checkpoint (pickled dict)
+    metrics.csv      one row per iteration (columns: :func:`metric_columns` of the run's goals)
+    checkpoint.npz   the state of every component at the last checkpoint: arrays, and the tree that holds
+                     them as JSON (never a pickle: loading a checkpoint cannot run code)
     goals.npz        goal codes and I(goal) at each checkpoint, for the exploration map
     video.npz        camera frames kept for the GIF, with their iterations
     figures/         made by ``pemj plot RUN_DIR`` from the files above
@@ -24,11 +25,12 @@ import gzip
 import io
 import json
 import os
-import pickle
 import platform
 import shlex
 import shutil
 import sys
+import zipfile
+import zlib
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping
@@ -38,14 +40,11 @@ import yaml
 
 from pemj.errors import PemjError
 
-N_GOALS_LOGGED = 9
-"""Per-goal columns in metrics.csv (the paper's 3 × 3 SOM)."""
-
-METRIC_COLUMNS: tuple[str, ...] = (
+BASE_COLUMNS: tuple[str, ...] = (
     "iteration",
     "forward_mse",            # test-set MSE of F before this iteration's training (OC §9)
     "inverse_mse",            # test-set MSE of I, likewise
-    "goal",                   # selected goal index 0..8
+    "goal",                   # selected goal index 0..grid²−1
     "goal_error",             # ‖goal − F(I(goal))‖, empty on random-command iterations
     "random_command",         # 1 if the greedy random command replaced I(goal) + noise
     "sigma",                  # exploration σ in force, normalised motor units
@@ -62,16 +61,40 @@ METRIC_COLUMNS: tuple[str, ...] = (
     "memory_size",            # episodic memory fill
     "valence_system",         # tanh(−mse_slope / scale): > 0 while the MSE falls
     "valence_goal",           # valence of the selected goal's error trend
-    *(f"slope_goal_{g}" for g in range(N_GOALS_LOGGED)),
-    *(f"buffer_goal_{g}" for g in range(N_GOALS_LOGGED)),
-    # Added with monitor.threshold_units, last so that older files are a prefix:
+)
+"""The columns every metrics.csv starts with; then ``slope_goal_g`` and ``buffer_goal_g`` for each of the
+run's goals (:func:`metric_columns`), then :data:`SCALED_COLUMNS`."""
+SCALED_COLUMNS: tuple[str, ...] = (
     "mse_slope_scaled",       # mse_slope in the threshold units in force (absolute: = mse_slope)
     "goal_slope_scaled",      # the selected goal's slope in those units (absolute: = its slope_goal_g)
 )
+"""Added with monitor.threshold_units, last so that older files are a prefix."""
+DEFAULT_GOALS = 9
+"""Goals of the paper's 3 × 3 SOM (``goals.grid`` = 3)."""
 
-LEGACY_METRIC_COLUMNS: tuple[str, ...] = METRIC_COLUMNS[:-2]
-"""The columns of metrics.csv before threshold units. Such runs ran in absolute units, so their
-scaled slopes are the raw ones: :meth:`RunLog.read_metrics` derives them, and a resumed run
+
+def metric_columns(n_goals: int = DEFAULT_GOALS, legacy: bool = False) -> tuple[str, ...]:
+    """metrics.csv's columns for a run with ``n_goals`` goals (``goals.grid``²); ``legacy``: without
+    :data:`SCALED_COLUMNS`, as files from before threshold units."""
+    per_goal = (*(f"slope_goal_{g}" for g in range(n_goals)), *(f"buffer_goal_{g}" for g in range(n_goals)))
+    return (*BASE_COLUMNS, *per_goal, *(() if legacy else SCALED_COLUMNS))
+
+
+def parse_header(header: tuple[str, ...]) -> tuple[int, bool] | None:
+    """(number of goals, legacy) of a metrics.csv header that :func:`metric_columns` makes; None otherwise."""
+    per_goal = len(header) - len(BASE_COLUMNS)
+    for legacy in (False, True):
+        n = (per_goal - (0 if legacy else len(SCALED_COLUMNS))) // 2
+        if n >= 1 and header == metric_columns(n, legacy):
+            return n, legacy
+    return None
+
+
+METRIC_COLUMNS: tuple[str, ...] = metric_columns()
+"""The columns of a run with the default 3 × 3 goals."""
+LEGACY_METRIC_COLUMNS: tuple[str, ...] = metric_columns(legacy=True)
+"""The columns of metrics.csv before threshold units (default goals). Such runs ran in absolute units,
+so their scaled slopes are the raw ones: :meth:`RunLog.read_metrics` derives them, and a resumed run
 keeps writing the columns its file has."""
 
 CONFIG_FILE = "config.yaml"
@@ -79,10 +102,12 @@ RUN_FILE = "run.json"
 METRICS_FILE = "metrics.csv"
 METRICS_GZ_FILE = "metrics.csv.gz"
 """A finished run's metrics, gzip-compressed (``pemj grid --compress``); read like metrics.csv."""
-CHECKPOINT_FILE = "checkpoint.pkl"
+CHECKPOINT_FILE = "checkpoint.npz"
+LEGACY_CHECKPOINT_FILE = "checkpoint.pkl"
+"""Checkpoints before format 2 were pickles; pemj refuses to load them (unpickling can run code)."""
 GOALS_FILE = "goals.npz"
 VIDEO_FILE = "video.npz"
-CHECKPOINT_FORMAT = 1
+CHECKPOINT_FORMAT = 2
 
 
 def _format(value: Any) -> str:
@@ -162,6 +187,56 @@ def versions() -> dict[str, str]:
         except metadata.PackageNotFoundError:
             found[package] = "not installed"
     return found
+
+
+_TREE_KEY = "__tree__"
+"""The npz member that holds a checkpoint's tree (JSON); every other member is one of its arrays."""
+
+
+def _encode(value: Any, arrays: dict[str, np.ndarray]) -> Any:
+    """A JSON-able tree for ``value``; arrays go into ``arrays`` under keys the tree names."""
+    if isinstance(value, np.ndarray):
+        key = f"a{len(arrays)}"
+        arrays[key] = value
+        return {"__array__": key}
+    if type(value).__module__.startswith("torch") and hasattr(value, "numpy"):
+        key = f"a{len(arrays)}"
+        arrays[key] = value.detach().cpu().numpy()
+        return {"__tensor__": key}
+    if isinstance(value, np.generic):
+        return {"__scalar__": value.dtype.str, "value": value.item()}
+    if isinstance(value, dict):
+        if all(isinstance(key, str) and not key.startswith("__") for key in value):
+            return {key: _encode(item, arrays) for key, item in value.items()}
+        return {"__pairs__": [[_encode(key, arrays), _encode(item, arrays)] for key, item in value.items()]}
+    if isinstance(value, tuple):
+        return {"__tuple__": [_encode(item, arrays) for item in value]}
+    if isinstance(value, list):
+        return [_encode(item, arrays) for item in value]
+    if value is None or isinstance(value, (bool, int, float, str)):
+        return value
+    raise TypeError(f"cannot checkpoint a {type(value).__name__}")
+
+
+def _decode(tree: Any, arrays: Mapping[str, np.ndarray]) -> Any:
+    """The inverse of :func:`_encode`."""
+    if isinstance(tree, list):
+        return [_decode(item, arrays) for item in tree]
+    if not isinstance(tree, dict):
+        return tree
+    if "__array__" in tree:
+        return arrays[tree["__array__"]]
+    if "__tensor__" in tree:
+        import torch
+
+        return torch.from_numpy(np.array(arrays[tree["__tensor__"]]))
+    if "__scalar__" in tree:
+        return np.dtype(tree["__scalar__"]).type(tree["value"])
+    if "__pairs__" in tree:
+        return {_decode(key, arrays): _decode(item, arrays) for key, item in tree["__pairs__"]}
+    if "__tuple__" in tree:
+        return tuple(_decode(item, arrays) for item in tree["__tuple__"])
+    return {key: _decode(item, arrays) for key, item in tree.items()}
 
 
 def prepare_folder(folder: str | Path, what: str = "--out") -> bool:
@@ -309,7 +384,13 @@ class RunLog:
         }
         self.write_info(description)
         with open(self.folder / METRICS_FILE, "w", newline="") as handle:
-            csv.writer(handle, lineterminator="\n").writerow(METRIC_COLUMNS)
+            csv.writer(handle, lineterminator="\n").writerow(self._columns_of(resolved_config))
+
+    @staticmethod
+    def _columns_of(resolved_config: Mapping[str, Any]) -> tuple[str, ...]:
+        """metrics.csv's columns for a resolved config: one slope and one buffer column per goal."""
+        grid = int((resolved_config.get("goals") or {}).get("grid", 3))
+        return metric_columns(grid * grid)
 
     def read_info(self) -> dict[str, Any]:
         path = self.folder / RUN_FILE
@@ -367,9 +448,9 @@ class RunLog:
         lines = path.read_text().splitlines(keepends=True) if path.exists() else []
         lines = [line for line in lines if line.endswith("\n")]
         if not lines and keep_rows == 0:  # nothing to keep: a run restarting from scratch (e.g. a copied folder)
-            lines = [",".join(METRIC_COLUMNS) + "\n"]
+            lines = [",".join(self._columns_of(self.read_config())) + "\n"]
         header = tuple(lines[0].rstrip("\n").split(",")) if lines else ()
-        if header not in (METRIC_COLUMNS, LEGACY_METRIC_COLUMNS):
+        if parse_header(header) is None:
             raise PemjError(f"{path} is missing or has other columns; the run folder is damaged")
         self._columns = header
         if len(lines) - 1 < keep_rows:
@@ -393,7 +474,7 @@ class RunLog:
             self._metrics_handle = None
 
     def read_metrics(self) -> dict[str, np.ndarray]:
-        """metrics.csv as columns of float64 (empty cells are NaN), every column of :data:`METRIC_COLUMNS`.
+        """metrics.csv as columns of float64 (empty cells are NaN), one column per :func:`metric_columns` name.
 
         A file with :data:`LEGACY_METRIC_COLUMNS` (absolute units) gets its scaled slopes from the
         raw ones: ``mse_slope_scaled`` = ``mse_slope``, ``goal_slope_scaled`` = the row's goal's slope.
@@ -410,8 +491,10 @@ class RunLog:
         except (OSError, EOFError) as error:
             raise PemjError(f"{path} cannot be read ({type(error).__name__}); it is damaged") from None
         header = tuple(rows[0]) if rows else ()
-        if header not in (METRIC_COLUMNS, LEGACY_METRIC_COLUMNS):
+        shape = parse_header(header)
+        if shape is None:
             raise PemjError(f"{path} has unexpected columns; it was not written by this pemj version")
+        n_goals, legacy = shape
         body_rows = rows[1:]
         if body_rows and len(body_rows[-1]) != len(header):  # a row being written (a live or killed run)
             body_rows = body_rows[:-1]
@@ -423,10 +506,10 @@ class RunLog:
             raise PemjError(f"{path} has rows of the wrong length; the file is damaged")
         table = np.array(body, dtype=np.float64).reshape(len(body), len(header))
         metrics = {column: table[:, i] for i, column in enumerate(header)}
-        if header == LEGACY_METRIC_COLUMNS:
+        if legacy:
             metrics["mse_slope_scaled"] = metrics["mse_slope"].copy()
-            per_goal = np.stack([metrics[f"slope_goal_{g}"] for g in range(N_GOALS_LOGGED)], axis=1)
-            goal = np.clip(np.nan_to_num(metrics["goal"]).astype(int), 0, N_GOALS_LOGGED - 1)
+            per_goal = np.stack([metrics[f"slope_goal_{g}"] for g in range(n_goals)], axis=1)
+            goal = np.clip(np.nan_to_num(metrics["goal"]).astype(int), 0, n_goals - 1)
             metrics["goal_slope_scaled"] = per_goal[np.arange(len(goal)), goal]
         return metrics
 
@@ -446,20 +529,36 @@ class RunLog:
     # --- checkpoints and arrays ----------------------------------------------------------------
 
     def save_checkpoint(self, state: Mapping[str, Any]) -> None:
-        payload = {"format": CHECKPOINT_FORMAT, **state}
-        atomic_write_bytes(self.folder / CHECKPOINT_FILE, pickle.dumps(payload, protocol=pickle.HIGHEST_PROTOCOL))
+        """Write ``state`` (nested dicts, lists, tuples, numpy arrays and scalars, torch tensors, Python
+        scalars, strings, None) atomically as :data:`CHECKPOINT_FILE`; :meth:`load_checkpoint` returns it
+        with the same types and bits."""
+        arrays: dict[str, np.ndarray] = {}
+        tree = _encode({"format": CHECKPOINT_FORMAT, **state}, arrays)
+        buffer = io.BytesIO()
+        np.savez(buffer, **arrays, **{_TREE_KEY: np.array(json.dumps(tree))})
+        atomic_write_bytes(self.folder / CHECKPOINT_FILE, buffer.getvalue())
 
     def load_checkpoint(self) -> dict[str, Any] | None:
+        """The last checkpoint, or None; loads arrays and JSON only (``allow_pickle=False``)."""
         path = self.folder / CHECKPOINT_FILE
         if not path.is_file():
+            if (self.folder / LEGACY_CHECKPOINT_FILE).is_file():
+                raise PemjError(f"{self.folder / LEGACY_CHECKPOINT_FILE} is a pickle from an older pemj, which this "
+                                "pemj does not load (unpickling can run code); delete it to restart the run from "
+                                "iteration 0")
             return None
         try:
-            payload = pickle.loads(path.read_bytes())
-        except Exception:
-            raise PemjError(f"{path} is corrupt; delete it to restart the run from iteration 0") from None
-        if payload.get("format") != CHECKPOINT_FORMAT:
-            raise PemjError(f"{path} has checkpoint format {payload.get('format')}, this pemj reads "
-                            f"{CHECKPOINT_FORMAT}; rerun the experiment")
+            with np.load(path, allow_pickle=False) as archive:
+                arrays = {name: archive[name] for name in archive.files}
+            tree = json.loads(str(arrays.pop(_TREE_KEY)))
+            payload = _decode(tree, arrays)
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, zlib.error):
+            raise PemjError(f"{path} is damaged or not a pemj checkpoint; delete it to restart the run "
+                            "from iteration 0") from None
+        if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
+            found = payload.get("format") if isinstance(payload, dict) else None
+            raise PemjError(f"{path} has checkpoint format {found}, this pemj reads {CHECKPOINT_FORMAT}; "
+                            "delete it to restart the run from iteration 0")
         return payload
 
     def save_arrays(self, name: str, arrays: Mapping[str, np.ndarray]) -> None:

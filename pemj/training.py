@@ -35,7 +35,7 @@ import subprocess
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Callable, Iterator
+from typing import Any, Callable, Iterator
 
 import numpy as np
 import torch
@@ -90,8 +90,12 @@ for a block whose gradient is a rank-2 outer product (the linear inverse model's
 The step is bound by its square root and division, not by memory: fused it costs ~60 µs for
 F+I's 135,906 parameters on one core, the same ten torch element-wise ops ~200-330 µs."""
 
-_CC_FLAGS = ("-O3", "-march=native", "-mprefer-vector-width=512", "-fno-math-errno", "-ffp-contract=off", "-shared", "-fPIC")
+_X86_FLAGS = ("-mprefer-vector-width=512",) if platform.machine().lower() in ("x86_64", "amd64") else ()
+"""GCC's x86-only hint to use full-width AVX-512 registers; other CPUs get no such flag."""
+_CC_FLAGS = ("-O3", "-march=native", *_X86_FLAGS, "-fno-math-errno", "-ffp-contract=off", "-shared", "-fPIC")
 """No fast-math and no FMA contraction: IEEE arithmetic, so the kernel is deterministic."""
+_KERNEL_STATUS: dict[str, str | None] = {"key": None, "error": None}
+"""The build key of the loaded kernel library, or why none could be built or loaded (:func:`kernel_status`)."""
 
 
 def _cpu_signature() -> str:
@@ -121,6 +125,7 @@ def _kernel_library() -> ctypes.CDLL | None:
     """The kernels' shared library, built once into ``$PEMJ_CACHE/kernels``; None without a C compiler."""
     compiler = shutil.which(os.environ.get("CC", "cc")) or shutil.which("gcc")
     if compiler is None:
+        _KERNEL_STATUS["error"] = "no C compiler (cc or gcc) on PATH"
         return None
     key = hashlib.sha256((ADADELTA_C + " ".join(_CC_FLAGS) + _cpu_signature()).encode()).hexdigest()[:16]
     from pemj.cache import cache_dir
@@ -137,14 +142,34 @@ def _kernel_library() -> ctypes.CDLL | None:
                                capture_output=True, timeout=120)
                 os.replace(built, target)
         library = ctypes.CDLL(str(target))
-    except (OSError, subprocess.SubprocessError):
+    except (OSError, subprocess.SubprocessError) as error:
+        detail = getattr(error, "stderr", b"") or b""
+        reason = detail.decode(errors="replace").strip().splitlines()[-1:] if detail else [str(error)]
+        _KERNEL_STATUS["error"] = f"the C kernel did not build or load ({type(error).__name__}: {reason[0][:200]})"
         return None
+    _KERNEL_STATUS.update(key=key, error=None)
     floats = [ctypes.c_float] * 3
     library.adadelta.argtypes = [ctypes.c_void_p] * 4 + [ctypes.c_long] + floats
     library.adadelta.restype = None
     library.adadelta_rank2.argtypes = [ctypes.c_void_p] * 7 + [ctypes.c_long] * 2 + floats
     library.adadelta_rank2.restype = None
     return library
+
+
+def kernel_status() -> dict[str, str | None]:
+    """``{"key", "error"}`` of the kernel library after :func:`adadelta_kernel` was asked for it."""
+    return dict(_KERNEL_STATUS)
+
+
+def _cpu_model() -> str:
+    """The CPU model name (first 'model name' of /proc/cpuinfo, else platform's), for run records."""
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
 
 
 @contextlib.contextmanager
@@ -204,6 +229,7 @@ class OnlineLearner:
         bounds = ((0, self.n_forward_params), (self.n_forward_params, self.flat.numel()))
         self._segments = [tuple(b[lo:hi] for b in buffers) for lo, hi in bounds]
         self._kernel_args = [[(*(t.data_ptr() for t in seg[:4]), seg[0].numel())] for seg in self._segments]
+        self._flat_address = self.flat.data_ptr()
         self._rank2 = adadelta_rank2_kernel() if self._kernel is not None and self._fuse_tail else None
         if self._rank2 is not None:
             self._setup_rank2(buffers)
@@ -463,6 +489,9 @@ class OnlineLearner:
         """
         rho, eps, lr = self.config.rho, self.config.epsilon, self.config.learning_rate
         if self._kernel is not None:
+            if self.flat.data_ptr() != self._flat_address:
+                raise RuntimeError("the flat parameter buffer was reallocated; the compiled kernel's pointers "
+                                   "would write freed memory (OnlineLearner must keep self.flat in place)")
             if segment == 1 and self._rank2 is not None:
                 self._rank2(*self._rank2_args, rho, eps, lr)
             for p_ptr, g_ptr, a_ptr, d_ptr, n in self._kernel_args[segment]:
@@ -501,6 +530,17 @@ class OnlineLearner:
         """I: (n, code_size) codes → (n, 2) float32 normalised motor commands (dropout off)."""
         with torch.no_grad(), torch_threads(UPDATE_THREADS):
             return self.inverse(self._tensor(np.atleast_2d(codes))).to(torch.float32).numpy()
+
+    @property
+    def update_path(self) -> dict[str, Any]:
+        """Which arithmetic the updates run: ``{"kind": "c-kernel", "build_key", "cpu"}`` or
+        ``{"kind": "torch", "reason", "cpu"}``. Runs on different paths (or CPUs, for the kernel built
+        with -march=native) agree only up to the last bits, so run.json and the checkpoint record it."""
+        if self._kernel is not None:
+            return {"kind": "c-kernel", "build_key": kernel_status()["key"], "cpu": _cpu_model()}
+        reason = ("models.compiled_adadelta is false" if not self.config.compiled_adadelta
+                  else "float64 learner" if self.dtype != torch.float32 else kernel_status()["error"])
+        return {"kind": "torch", "reason": reason, "cpu": _cpu_model()}
 
     @property
     def uses_compiled_kernels(self) -> bool:

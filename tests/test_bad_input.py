@@ -203,7 +203,7 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
                "--iterations", "4000"]
     process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     deadline = time.time() + 120
-    while time.time() < deadline and not (folder / "checkpoint.pkl").exists():
+    while time.time() < deadline and not (folder / "checkpoint.npz").exists():
         time.sleep(0.2)
     assert "running (pid" in RunLog(folder).state()
     process.send_signal(signal.SIGKILL)
@@ -224,3 +224,86 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
     info = json.loads((folder / "run.json").read_text())
     assert info["status"] == "interrupted" and "pemj run --resume" in info["error"]
     assert RunLog(folder).state().startswith("interrupted")
+
+
+def test_a_checkpoint_round_trips_every_type_bit_for_bit(tmp_path):
+    import numpy as np
+    import torch
+
+    from pemj.runlog import RunLog
+
+    rng = np.random.default_rng(5)
+    state = {"iteration": 7, "x": np.float64(0.1) + 1e-17, "i": np.int64(3), "big": 2**100 + 1, "none": None,
+             "flag": True, "nan": float("nan"), "array": rng.random((3, 4)),
+             "tensor": torch.arange(5, dtype=torch.float32) / 3,
+             "tuple": (1, np.zeros(2), [np.ones(1, np.float32)]), "rng": rng.bit_generator.state,
+             "int_keys": {0: "a", 3: "b"}, "nested": [{"deep": (None, "s")}]}
+    log = RunLog(tmp_path)
+    log.save_checkpoint(state)
+    back = log.load_checkpoint()
+    assert back["format"] == 2 and back["iteration"] == 7 and back["big"] == 2**100 + 1 and back["none"] is None
+    assert type(back["x"]) is np.float64 and back["x"] == state["x"] and type(back["i"]) is np.int64
+    assert np.isnan(back["nan"]) and back["flag"] is True
+    assert back["array"].tobytes() == state["array"].tobytes()
+    assert isinstance(back["tensor"], torch.Tensor) and torch.equal(back["tensor"], state["tensor"])
+    assert isinstance(back["tuple"], tuple) and back["tuple"][2][0].dtype == np.float32
+    assert back["rng"] == state["rng"] and back["int_keys"] == {0: "a", 3: "b"}
+    assert back["nested"] == [{"deep": (None, "s")}]
+
+
+def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
+    """A pickle that would run code when loaded, under the old name or dressed as the new format, is refused
+    with one line and nothing runs."""
+    import pickle
+
+    import numpy as np
+
+    from pemj.errors import PemjError
+    from pemj.runlog import RunLog
+
+    marker = tmp_path / "ran"
+
+    class Exploit:
+        def __reduce__(self):
+            return (open, (str(marker), "w"))
+
+    legacy = tmp_path / "legacy"
+    legacy.mkdir()
+    (legacy / "checkpoint.pkl").write_bytes(pickle.dumps({"format": 1, "x": Exploit()}))
+    with pytest.raises(PemjError, match="pickle from an older pemj"):
+        RunLog(legacy).load_checkpoint()
+    disguised = tmp_path / "disguised"
+    disguised.mkdir()
+    np.save(disguised / "payload.npy", np.array([Exploit()], dtype=object), allow_pickle=True)
+    (disguised / "checkpoint.npz").write_bytes((disguised / "payload.npy").read_bytes())
+    with pytest.raises(PemjError, match="damaged or not a pemj checkpoint"):
+        RunLog(disguised).load_checkpoint()
+    import zipfile
+
+    with zipfile.ZipFile(disguised / "checkpoint.npz", "w") as archive:
+        archive.write(disguised / "payload.npy", "__tree__.npy")
+    with pytest.raises(PemjError, match="damaged or not a pemj checkpoint"):
+        RunLog(disguised).load_checkpoint()
+    assert not marker.exists()
+
+
+def test_a_resume_on_another_update_path_is_recorded(tmp_path):
+    """A checkpoint written on the torch-ops path and resumed with the compiled kernel (or the reverse) is
+    noted in run.json: the run goes on, no longer bit-exact."""
+    from pemj.loop import _note_update_path_change
+    from pemj.runlog import RunLog
+
+    class Learner:
+        update_path = {"kind": "c-kernel", "build_key": "k", "cpu": "cpu A"}
+
+    class Experiment:
+        learner = Learner()
+        iteration = 250
+
+    log = RunLog(tmp_path)
+    (tmp_path / "run.json").write_text("{}")
+    _note_update_path_change(log, {"kind": "c-kernel", "build_key": "k", "cpu": "cpu A"}, Experiment())
+    assert "update_path_changes" not in log.read_info()
+    _note_update_path_change(log, {"kind": "torch", "reason": "no C compiler", "cpu": "cpu B"}, Experiment())
+    change = log.read_info()["update_path_changes"][0]
+    assert change["at_iteration"] == 250 and change["from"]["kind"] == "torch" and change["to"]["cpu"] == "cpu A"

@@ -110,7 +110,7 @@ def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
     for spec in specs:
         local = (tmp_path / "local" / spec.folder / "metrics.csv").read_bytes()
         assert (tmp_path / "ray" / spec.folder / "metrics.csv").read_bytes() == local
-        assert (tmp_path / "ray" / spec.folder / "checkpoint.pkl").is_file()
+        assert (tmp_path / "ray" / spec.folder / "checkpoint.npz").is_file()
         assert ("progress", spec.name) in seen
         assert [(i, state) for name, i, state in synced if name == spec.name] == [(4, "partial"), (8, "partial")]
 
@@ -139,7 +139,8 @@ def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
     for seed in (0, 1):
         run = packed / "tiny" / f"seed{seed}"
         assert not (run / "metrics.csv").exists()
-        assert gzip.decompress((run / "metrics.csv.gz").read_bytes()) == (out / "tiny" / f"seed{seed}" / "metrics.csv").read_bytes()
+        plain = (out / "tiny" / f"seed{seed}" / "metrics.csv").read_bytes()
+        assert gzip.decompress((run / "metrics.csv.gz").read_bytes()) == plain
     again = subprocess.run([*command[:-1], str(packed), "--compress"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "2 of 2 runs finished" in again.stdout
     assert subprocess.run([sys.executable, "-m", "pemj", "report", str(packed)], capture_output=True,

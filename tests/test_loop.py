@@ -151,3 +151,14 @@ def test_authors_crash_flag_stops_a_run_whose_first_command_is_random(tmp_path, 
         _run(tmp_path / "crash", ["run.iterations=2", "run.greedy_probability=1.0",
                                   "monitor.authors_crash_on_first_random=true"])
     _run(tmp_path / "fine", ["run.iterations=2", "run.greedy_probability=1.0"])
+
+
+@pytest.mark.gl
+def test_every_goal_of_a_larger_som_gets_its_columns(tiny_cache, tmp_path):
+    """goals.grid = 4 gives 16 goals, and metrics.csv has a slope and a buffer column for each of them."""
+    result = _pemj("run", "--config", TINY, "--set", "goals.grid=4", "--iterations", "5", "--out", str(tmp_path / "g4"),
+                   "--no-plots", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    metrics = RunLog(tmp_path / "g4").read_metrics()
+    assert {f"slope_goal_{g}" for g in range(16)} <= set(metrics) and "slope_goal_16" not in metrics
+    assert np.all(metrics["goal"] < 16)

@@ -357,7 +357,8 @@ def test_thresholds_in_each_unit_and_a_flat_mse_gives_the_authors_sigma():
 def test_the_default_units_are_the_slope_noise_and_the_authors_constants_one_flag_away():
     """The default is chosen by results/thresholds/ (σ follows the slope there); absolute keeps the authors' numbers."""
     assert MonitorConfig().threshold_units == "slope_noise"
-    assert (ABSOLUTE.slope_at_sigma_min, ABSOLUTE.slope_at_sigma_max, ABSOLUTE.switch_threshold) == (-0.001, 0.0001, 0.001)
+    assert (ABSOLUTE.slope_at_sigma_min, ABSOLUTE.slope_at_sigma_max) == (-0.001, 0.0001)
+    assert ABSOLUTE.switch_threshold == 0.001
 
 
 @pytest.mark.parametrize("slope, sigma", [(-0.0005, 0.07363636), (0.0, 0.13727273), (5e-5, 0.14363636)])
