@@ -44,7 +44,10 @@ class _OneLineParser(argparse.ArgumentParser):
 
 
 def _parser() -> argparse.ArgumentParser:
+    from pemj import __version__
+
     parser = _OneLineParser(prog="pemj", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"pemj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 

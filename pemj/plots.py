@@ -358,7 +358,8 @@ def write_gif(video: dict[str, np.ndarray], path: Path) -> Path:
     import imageio.v2 as imageio
 
     frames = np.repeat(np.repeat(video["frames"], GIF_SCALE, axis=1), GIF_SCALE, axis=2)
-    imageio.mimsave(path, list(frames), duration=GIF_FRAME_SECONDS, loop=0)
+    # imageio's pillow writer reads ``duration`` in milliseconds: in seconds the delay rounded to 0
+    imageio.mimsave(path, list(frames), duration=GIF_FRAME_SECONDS * 1000.0, loop=0)
     return path
 
 

@@ -307,3 +307,23 @@ def test_a_resume_on_another_update_path_is_recorded(tmp_path):
     _note_update_path_change(log, {"kind": "torch", "reason": "no C compiler", "cpu": "cpu B"}, Experiment())
     change = log.read_info()["update_path_changes"][0]
     assert change["at_iteration"] == 250 and change["from"]["kind"] == "torch" and change["to"]["cpu"] == "cpu A"
+
+
+def test_version_through_the_cli():
+    from pemj import __version__
+
+    result = subprocess.run([sys.executable, "-m", "pemj", "--version"], capture_output=True, text=True, timeout=60)
+    assert result.returncode == 0 and result.stdout.strip() == f"pemj {__version__}"
+
+
+def test_the_camera_gif_has_a_frame_delay(tmp_path):
+    import numpy as np
+    from PIL import Image
+
+    from pemj.plots import GIF_FRAME_SECONDS, write_gif
+
+    frames = (np.arange(3 * 64 * 64) % 251).astype(np.uint8).reshape(3, 64, 64)
+    path = write_gif({"frames": frames, "iterations": np.arange(3)}, tmp_path / "camera.gif")
+    with Image.open(path) as gif:
+        gif.seek(1)
+        assert gif.info["duration"] == GIF_FRAME_SECONDS * 1000
