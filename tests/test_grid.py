@@ -177,7 +177,7 @@ def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cac
 
     spec = plan_grid([TINY], 1, iterations=iterations)[0]
     data = run_grid([spec], out, workers=1)
-    assert data["runs"]["tiny/seed0"]["status"] == "finished"
+    assert data["runs"]["tiny/seed0"]["status"] == "finished", data["runs"]["tiny/seed0"]
     info = json.loads((folder / "run.json").read_text())
     assert info["resumed"] == 1 and info["iterations_done"] == iterations
     fresh = tmp_path / "fresh"
