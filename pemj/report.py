@@ -268,7 +268,7 @@ def _pair(tests: list[dict[str, Any]], a: str, b: str) -> dict[str, Any] | None:
             return row
         if (row["a"], row["b"]) == (b, a):
             return {**row, "a": a, "b": b, "mean_a": row["mean_b"], "mean_b": row["mean_a"],
-                    "difference": -row["difference"], "t": -row["t"]}
+                    "difference": -row["difference"], "hedges_g": -row["hedges_g"], "t": -row["t"]}
     return None
 
 

@@ -163,3 +163,10 @@ def test_hedges_g_of_known_groups():
     x, y = np.array([1.0, 2.0, 3.0]), np.array([3.0, 4.0, 5.0])
     assert hedges_g(x, y) == pytest.approx(-2.0 * (1 - 3 / (4 * 6 - 9)))
     assert np.isnan(hedges_g(np.array([1.0]), y)) and np.isnan(hedges_g(np.ones(3), np.ones(3)))
+
+
+def test_a_claim_reads_the_effect_size_in_its_own_direction(grid):
+    report = json.loads((build_report(grid).parent / "report.json").read_text())
+    for claim in report["claims"]:
+        for part in claim["details"]:
+            assert np.sign(part["hedges_g"]) == np.sign(part["difference"]), part
