@@ -228,13 +228,16 @@ class GridRecord:
         self.data["runs"][name].update(fields)
         self.write()
 
-    def finish(self, wall_s: float) -> None:
+    def finish(self, wall_s: float, interrupted: bool = False) -> None:
+        """Close this session's record; ``interrupted``: it ended early (Ctrl-C, an error), and its runs'
+        times count only the runs that finished."""
         ran = [run for run in self.data["runs"].values() if run.get("ran_this_session")]
         self.data["wall_s"] = round(wall_s, 3)
         self.data["run_wall_s_sum"] = round(sum(run.get("wall_s", 0.0) or 0.0 for run in ran), 3)
         self.data["session_history"].append({
             "started": self.data["started"], "backend": self.data["backend"], "workers": self.data["workers"],
-            "wall_s": self.data["wall_s"], "run_wall_s_sum": self.data["run_wall_s_sum"], "runs": len(ran)})
+            "wall_s": self.data["wall_s"], "run_wall_s_sum": self.data["run_wall_s_sum"], "runs": len(ran),
+            "interrupted": interrupted})
         self.write()
 
     def write(self) -> None:
@@ -249,6 +252,18 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
     pending = list(specs)
     active: dict[str, tuple[Any, float]] = {}
     finished: set[str] = set()
+    try:
+        _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished)
+    except BaseException:
+        for process, _ in active.values():  # no run may go on writing once the driver is gone
+            process.terminate()
+        for process, _ in active.values():
+            process.join(timeout=30)
+        raise
+
+
+def _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished) -> None:
+    """The body of :func:`run_local`: start workers, relay their events, detect the ones that died."""
     while pending or active:
         while pending and len(active) < workers:
             spec = pending.pop(0)
@@ -485,11 +500,15 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
                 record.update(spec.name, status="finished", ran_this_session=False)
                 on_event("skipped", spec.name, None)
         started = time.perf_counter()
-        if todo:
-            inputs = prepare_inputs(todo)
-            if backend == "local":
-                run_local(todo, out, workers, record, on_event)
-            else:
-                run_ray(todo, out, inputs, record, on_event)
+        try:
+            if todo:
+                inputs = prepare_inputs(todo)
+                if backend == "local":
+                    run_local(todo, out, workers, record, on_event)
+                else:
+                    run_ray(todo, out, inputs, record, on_event)
+        except BaseException:
+            record.finish(time.perf_counter() - started, interrupted=True)
+            raise
         record.finish(time.perf_counter() - started)
     return record.data

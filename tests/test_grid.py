@@ -183,3 +183,35 @@ def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cac
     fresh = tmp_path / "fresh"
     start_run(build_config(list(spec.config_files), list(spec.sets)), fresh)
     assert (folder / "metrics.csv").read_bytes() == (fresh / "metrics.csv").read_bytes()
+
+
+def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path, tiny_cache):
+    """SIGINT to the driver alone (not its process group): no worker goes on writing a run folder,
+    and grid.json keeps the interrupted session."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pemj.runlog import RunLock
+
+    out = tmp_path / "grid"
+    folder = out / "tiny" / "seed0"
+    command = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "1", "--iterations", "2000",
+               "--workers", "1", "--out", str(out)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        info = folder / "run.json"
+        if info.is_file() and json.loads(info.read_text()).get("iterations_done", 0) >= 20:
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGINT)
+    assert process.wait(timeout=120) != 0
+    holder = RunLock(folder).holder()
+    assert holder is None or holder["alive"] is False, holder
+    size = (folder / "metrics.csv").stat().st_size
+    time.sleep(2)
+    assert (folder / "metrics.csv").stat().st_size == size, "a worker kept writing after the driver stopped"
+    history = json.loads((out / "grid.json").read_text())["session_history"]
+    assert history and history[-1]["interrupted"] is True
