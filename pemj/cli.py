@@ -113,6 +113,9 @@ def _parser() -> argparse.ArgumentParser:
                                "(default runs/diagnose/<config>)")
     diagnose.add_argument("--title", help="figure and table title (default: the scene or folder)")
 
+    config = sub.add_parser("config", help="print the resolved configuration as YAML, every key with its documentation")
+    _add_config_arguments(config)
+
     report = sub.add_parser("report", help="figures, tables, tests and a markdown report of a grid")
     report.add_argument("grid_dir", metavar="GRID_DIR")
     return parser
@@ -125,10 +128,39 @@ def _run_folder(args: argparse.Namespace, seed: int) -> Path:
     return Path("runs") / f"{stem}-seed{seed}"
 
 
+LOG_LINE_SECONDS = 30.0
+"""Seconds between progress lines when stderr is not a terminal (a log file, a pipe)."""
+
+
+def _log_lines(total: int, initial: int):
+    """Progress as plain lines on stderr, one every :data:`LOG_LINE_SECONDS` and one at the end: what a
+    log file can show instead of a bar's carriage returns."""
+    import time
+
+    state = {"last": time.monotonic(), "since": time.monotonic(), "from": initial}
+
+    def update(iteration: int, row: dict) -> None:
+        now = time.monotonic()
+        if now - state["last"] < LOG_LINE_SECONDS and iteration != total:
+            return
+        state["last"] = now
+        done = iteration - state["from"]
+        per_iteration = (now - state["since"]) / done if done > 0 else float("nan")
+        left = (total - iteration) * per_iteration / 60.0
+        print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}), forward MSE {row['forward_mse']:.4f}, "
+              f"goal {row['goal']}, sigma {row['sigma']:.3f}, {per_iteration * 1000:.0f} ms/iteration, "
+              f"about {left:.1f} min left", file=sys.stderr, flush=True)
+
+    return (lambda: None), update
+
+
 def _progress_bar(total: int, initial: int):
-    """A tqdm bar that appears at the first iteration (after any preparation bars)."""
+    """A tqdm bar that appears at the first iteration (after any preparation bars); plain lines every
+    30 s instead when stderr is not a terminal."""
     from tqdm import tqdm
 
+    if not sys.stderr.isatty():
+        return _log_lines(total, initial)
     holder: dict = {}
 
     def update(iteration: int, row: dict) -> None:
@@ -151,8 +183,20 @@ def _preparation(stage: str):
     """A progress callback for building the dataset or CAE; its bar appears only if work is done."""
     from tqdm import tqdm
 
-    labels = {"dataset": "scanning the dataset", "cae": "pretraining the CAE"}
+    labels = {"dataset": "scanning the dataset", "cae": "pretraining the CAE", "offline": "training F offline"}
     holder: dict = {}
+    if not sys.stderr.isatty():
+        import time
+
+        def lines(done: int, total: int) -> None:
+            now = time.monotonic()
+            if done < total and now - holder.get("last", float("-inf")) < LOG_LINE_SECONDS:
+                return
+            holder["last"] = now
+            print(f"pemj: {labels.get(stage, stage)}: {done}/{total} ({done / max(total, 1):.0%})", file=sys.stderr,
+                  flush=True)
+
+        return lines
 
     def progress(done: int, total: int) -> None:
         if "bar" not in holder:
@@ -332,6 +376,15 @@ def _cmd_report(args: argparse.Namespace) -> int:
     return 0
 
 
+@_command("config")
+def _cmd_config(args: argparse.Namespace) -> int:
+    from pemj.config import build_config, describe_config
+
+    config = build_config(args.config, args.sets)
+    print(describe_config(config, [*args.config, *(f"--set {item}" for item in args.sets)]), end="")
+    return 0
+
+
 @_command("train-cae")
 def _cmd_train_cae(args: argparse.Namespace) -> int:
     """Pretrain (or find) the CAE of the configured dataset; write its loss curve, decodings and history."""
@@ -391,7 +444,6 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     import json
 
     import numpy as np
-    from tqdm import tqdm
 
     from pemj.cae import ensure_cae
     from pemj.config import build_config
@@ -421,10 +473,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
                   positions=dataset.positions(config.sim.motor_range_mm),
                   train=dataset.train_indices(), test=np.unique(dataset.test_indices),
                   motor_range_mm=config.sim.motor_range_mm)
-    with tqdm(total=args.updates, desc="pemj: offline F", unit="update", dynamic_ncols=True,
-              file=sys.stderr) as bar:
-        result = diagnose(world, config.models, args.seed, args.memory, args.updates,
-                          progress=lambda done, _: bar.update(done - bar.n))
+    result = diagnose(world, config.models, args.seed, args.memory, args.updates, progress=_preparation("offline"))
     title = args.title or (config.dataset.authors_folder or config.dataset.path or config.sim.scene)
     result["source"] = {"scene": config.sim.scene, "scene_hash": dataset.manifest.get("scene_hash"),
                         "dataset": config.dataset.path, "jpeg_folder": config.dataset.authors_folder,

@@ -478,3 +478,50 @@ def config_to_dict(config: Config) -> dict[str, Any]:
                        for f in dataclasses.fields(getattr(config, section.name))}
         for section in dataclasses.fields(config)
     }
+
+
+def field_docs() -> dict[str, str]:
+    """Each key's documentation, ``"section.key" → text`` (the string under the field in this module's
+    source, whitespace folded); section names map to their class docstring."""
+    import ast
+    import inspect
+    import sys
+
+    tree = ast.parse(inspect.getsource(sys.modules[__name__]))
+    classes = {node.name: node for node in tree.body if isinstance(node, ast.ClassDef)}
+    docs: dict[str, str] = {}
+    for section in dataclasses.fields(Config):
+        node = classes[type(getattr(Config(), section.name)).__name__]
+        docs[section.name] = " ".join((ast.get_docstring(node) or "").split())
+        body = node.body
+        for statement, following in zip(body, body[1:] + [None]):
+            if isinstance(statement, ast.AnnAssign) and isinstance(statement.target, ast.Name):
+                text = ""
+                if isinstance(following, ast.Expr) and isinstance(following.value, ast.Constant) \
+                        and isinstance(following.value.value, str):
+                    text = " ".join(following.value.value.split())
+                docs[f"{section.name}.{statement.target.id}"] = text
+    return docs
+
+
+def describe_config(config: Config, sources: list[str]) -> str:
+    """The resolved ``config`` as YAML, every key under its documentation as a comment; it reads back
+    with :func:`load_yaml` as an override file that changes nothing."""
+    docs = field_docs()
+    data = config_to_dict(config)
+    lines = [f"# pemj configuration: the defaults{''.join(', then ' + source for source in sources)}.",
+             "# Every key with its documentation; a YAML file of overrides holds only the keys it changes."]
+    for section, values in data.items():
+        lines += ["", f"# {docs.get(section, '')}", f"{section}:"]
+        for key, value in values.items():
+            for chunk in _wrap(docs.get(f"{section}.{key}", ""), 100):
+                lines.append(f"  # {chunk}")
+            dumped = yaml.safe_dump({key: value}, default_flow_style=True, width=1000).strip()
+            lines.append(f"  {dumped[1:-1] if dumped.startswith('{') else dumped}")
+    return "\n".join(lines) + "\n"
+
+
+def _wrap(text: str, width: int) -> list[str]:
+    import textwrap
+
+    return textwrap.wrap(text, width) or []

@@ -1,5 +1,7 @@
 """Config: defaults, overrides, loud failures that name the key and the file."""
 
+from pathlib import Path
+
 import pytest
 
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
@@ -84,3 +86,32 @@ def test_a_run_config_from_before_threshold_units_reads_as_absolute():
     data = config_to_dict(Config())
     del data["monitor"]["threshold_units"]
     assert config_from_dict(data).monitor.threshold_units == "absolute"
+
+
+def test_cli_config_lists_every_key_with_its_documentation_and_reads_back(tmp_path):
+    """`pemj config` prints every key of the resolved config under a comment; the output is an override
+    file that gives the same config."""
+    import subprocess
+    import sys
+
+    import yaml
+
+    from pemj.config import field_docs
+
+    result = subprocess.run([sys.executable, "-m", "pemj", "config", "--config", "configs/exp4.yaml", "--set",
+                             "run.seed=3"], capture_output=True, text=True, timeout=60,
+                            cwd=Path(__file__).resolve().parents[1])
+    assert result.returncode == 0, result.stderr
+    listed = yaml.safe_load(result.stdout)
+    expected = config_to_dict(build_config(["configs/exp4.yaml"], ["run.seed=3"]))
+    assert {s: {k: v for k, v in keys.items()} for s, keys in listed.items()} == expected
+    lines = result.stdout.splitlines()
+    docs = field_docs()
+    for section, keys in expected.items():
+        for key in keys:
+            assert docs[f"{section}.{key}"], f"{section}.{key} has no documentation"
+            index = next(i for i, line in enumerate(lines) if line.startswith(f"  {key}:"))
+            assert lines[index - 1].startswith("  # "), f"{section}.{key} is listed without its comment"
+    path = tmp_path / "listed.yaml"
+    path.write_text(result.stdout)
+    assert config_to_dict(build_config([path])) == expected

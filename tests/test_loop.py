@@ -162,3 +162,13 @@ def test_every_goal_of_a_larger_som_gets_its_columns(tiny_cache, tmp_path):
     metrics = RunLog(tmp_path / "g4").read_metrics()
     assert {f"slope_goal_{g}" for g in range(16)} <= set(metrics) and "slope_goal_16" not in metrics
     assert np.all(metrics["goal"] < 16)
+
+
+@pytest.mark.gl
+def test_progress_into_a_log_file_is_plain_lines(tiny_cache, tmp_path):
+    """With stderr not a terminal, `pemj run` writes whole lines (no carriage returns), the last at the end."""
+    result = _pemj("run", "--config", TINY, "--out", str(tmp_path / "logged"), "--no-plots", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "\r" not in result.stderr
+    lines = [line for line in result.stderr.splitlines() if line.startswith("pemj: iteration ")]
+    assert lines and lines[-1].startswith("pemj: iteration 40/40 (100%)") and "ms/iteration" in lines[-1]
