@@ -425,12 +425,19 @@ def train_and_save(config: Config, dataset: Any, path: Path, progress: Progress 
     return model, history, metadata
 
 
+SHIPPED_DIR = Path(__file__).resolve().parent / "data"
+"""CAE weights that ship with pemj (package data), named as :func:`cae_cache_path` names them: the default
+scene's default CAE, so that a first run need not pretrain one (results/cae-wide/)."""
+
+
 def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None) -> FrozenEncoder:
     """The frozen encoder a run uses.
 
     ``cae.weights`` set: that file, checked against the architecture, code size and the dataset's
-    scene hash. Otherwise the cache file :func:`cae_cache_path`, trained first when missing
-    (resuming a killed training from its checkpoint).
+    scene hash. Otherwise the cache file :func:`cae_cache_path`; else the shipped file of the same name
+    (:data:`SHIPPED_DIR`: same architecture, epochs, seed, scene and dataset fingerprint); else one
+    trained now (resuming a killed training from its checkpoint). The encoder's ``metadata`` records
+    ``cae_file`` and ``cae_source`` (``given``, ``cached``, ``shipped`` or ``trained``).
     """
     c = config.cae
     scene = dataset.manifest.get("scene_hash")
@@ -439,11 +446,17 @@ def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None) -
         if scene:
             expected["scene_hash"] = scene
         model, metadata = load_cae(c.weights, expected)
-        return FrozenEncoder(model, c.precision, metadata)
+        return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(c.weights), "cae_source": "given"})
     fingerprint = dataset_fingerprint(dataset)
     path = cae_cache_path(config, dataset, fingerprint)
+    shipped = SHIPPED_DIR / path.name
     if path.is_file():
         model, metadata = load_cae(path, {**expected, "dataset_fingerprint": fingerprint})
+        source = "cached"
+    elif shipped.is_file():
+        model, metadata = load_cae(shipped, {**expected, "dataset_fingerprint": fingerprint})
+        path, source = shipped, "shipped"
     else:
         model, _, metadata = train_and_save(config, dataset, path, progress, fingerprint)
-    return FrozenEncoder(model, c.precision, metadata)
+        source = "trained"
+    return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(path), "cae_source": source})

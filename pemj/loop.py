@@ -415,6 +415,8 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
                 "update_path": experiment.learner.update_path,
+                "cae": {key: experiment.encoder.metadata.get(key)
+                        for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed")},
                 "reference": experiment.reference,
             })
             started = True

@@ -226,3 +226,33 @@ def test_cli_train_cae_finds_or_trains_and_writes_figures(tiny_cache, tmp_path):
         assert (tmp_path / "new" / name).stat().st_size > 5_000
     bad = subprocess.run([*command, "--out", str(weights)], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "is a file" in bad.stderr and "Traceback" not in bad.stderr
+
+
+def test_shipped_weights_are_used_when_the_dataset_matches_and_not_otherwise(fake_dataset, small_config, tmp_path,
+                                                                             monkeypatch):
+    """With an empty cache, a shipped CAE named for this dataset is used as it is (nothing trained); one
+    made for other data is not, and a CAE is trained instead."""
+    import pemj.cae as cae
+
+    monkeypatch.setenv("PEMJ_CACHE", str(tmp_path / "cache"))
+    config = dataclasses.replace(small_config, cae=dataclasses.replace(small_config.cae, epochs=1))
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    monkeypatch.setattr(cae, "SHIPPED_DIR", shipped)
+    model = build_cae("light", seed=3)
+    name = cae_cache_path(config, fake_dataset).name
+    save_cae(model, shipped / name, {"scene_hash": fake_dataset.manifest.get("scene_hash"),
+                                     "dataset_fingerprint": cae.dataset_fingerprint(fake_dataset)})
+    encoder = ensure_cae(config, fake_dataset)
+    assert encoder.metadata["cae_source"] == "shipped" and encoder.metadata["cae_file"] == str(shipped / name)
+    assert not (tmp_path / "cache" / "cae").exists() or not any((tmp_path / "cache" / "cae").iterdir())
+    frames = fake_dataset.frames[:4]
+    assert np.array_equal(encoder.encode(frames), FrozenEncoder(model).encode(frames))
+
+    other = dataclasses.replace(config, dataset=dataclasses.replace(config.dataset, test_seed=11))
+    from pemj.dataset import draw_test_indices
+
+    moved = dataclasses.replace(fake_dataset, test_indices=draw_test_indices(len(fake_dataset), other.dataset))
+    trained = ensure_cae(other, moved)
+    assert trained.metadata["cae_source"] == "trained"
+    assert ensure_cae(other, moved).metadata["cae_source"] == "cached"
