@@ -118,34 +118,34 @@ def scaled_slope(values: np.ndarray | list[float], units: str, reference: float 
     raise ValueError(f"unknown threshold units {units!r}; expected one of {', '.join(THRESHOLD_UNITS)}")
 
 
+THRESHOLD_KEYS: dict[str, dict[str, str]] = {
+    "absolute": {"sigma_min": "slope_at_sigma_min", "sigma_max": "slope_at_sigma_max",
+                 "switch": "switch_threshold", "valence": "valence_scale"},
+    "slope_noise": {"sigma_min": "t_at_sigma_min", "sigma_max": "t_at_sigma_max",
+                    "switch": "switch_t", "valence": "valence_t_scale"},
+    "initial_mse": {"sigma_min": "fraction_at_sigma_min", "sigma_max": "fraction_at_sigma_max",
+                    "switch": "switch_fraction", "valence": "valence_fraction_scale"},
+}
+"""For each threshold unit, the :class:`MonitorConfig` keys that hold its σ window, switch and valence scale."""
+
+
+def _threshold(config: MonitorConfig, role: str) -> float:
+    return getattr(config, THRESHOLD_KEYS[config.threshold_units][role])
+
+
 def sigma_window(config: MonitorConfig) -> tuple[float, float]:
     """The scaled MSE slopes mapped to ``sigma_min`` and ``sigma_max``, in the active units."""
-    units = config.threshold_units
-    if units == "slope_noise":
-        return config.t_at_sigma_min, config.t_at_sigma_max
-    if units == "initial_mse":
-        return config.fraction_at_sigma_min, config.fraction_at_sigma_max
-    return config.slope_at_sigma_min, config.slope_at_sigma_max
+    return _threshold(config, "sigma_min"), _threshold(config, "sigma_max")
 
 
 def switch_threshold(config: MonitorConfig) -> float:
     """A goal is kept while its scaled slope is below −this (active units; ≥ 0)."""
-    units = config.threshold_units
-    if units == "slope_noise":
-        return config.switch_t
-    if units == "initial_mse":
-        return config.switch_fraction
-    return config.switch_threshold
+    return _threshold(config, "switch")
 
 
 def valence_scale(config: MonitorConfig) -> float:
     """Scaled slope at which valence reaches ±tanh(1) ≈ ±0.76, in the active units (> 0)."""
-    units = config.threshold_units
-    if units == "slope_noise":
-        return config.valence_t_scale
-    if units == "initial_mse":
-        return config.valence_fraction_scale
-    return config.valence_scale
+    return _threshold(config, "valence")
 
 
 def next_buffer_size(size: int, mse_slope: float, config: MonitorConfig) -> int:

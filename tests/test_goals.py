@@ -159,14 +159,11 @@ def test_pace_flags_select_the_update():
     assert np.array_equal(results["paced"], reference.goals)
 
 
-def test_paced_update_is_deterministic_and_resumable():
-    runs = []
-    for _ in range(2):
-        som = GoalSOM(GoalsConfig(), 32, 6)
-        for it in range(30):
-            som.update(_codes(16, it))
-        runs.append(som.goals)
-    assert np.array_equal(runs[0], runs[1])
+def test_paced_update_resumes_bit_for_bit():
+    """Determinism is test_online_updates_are_reproducible_and_stay_in_the_data_hull (the default is paced)."""
+    whole = GoalSOM(GoalsConfig(), 32, 6)
+    for it in range(30):
+        whole.update(_codes(16, it))
     first = GoalSOM(GoalsConfig(), 32, 6)
     for it in range(15):
         first.update(_codes(16, it))
@@ -174,7 +171,7 @@ def test_paced_update_is_deterministic_and_resumable():
     resumed.restore(first.state())
     for it in range(15, 30):
         resumed.update(_codes(16, it))
-    assert np.array_equal(resumed.goals, runs[0])
+    assert np.array_equal(resumed.goals, whole.goals)
 
 
 def test_old_run_configs_without_the_pace_key_keep_the_full_rate_update():
