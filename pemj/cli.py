@@ -443,7 +443,6 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
 def _cmd_diagnose(args: argparse.Namespace) -> int:
     import json
 
-    import numpy as np
 
     from pemj.cae import ensure_cae
     from pemj.config import build_config
@@ -469,10 +468,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     check_can_create(out, "--out")
     dataset = ensure_dataset(config, _preparation("dataset"))
     encoder = ensure_cae(config, dataset, _preparation("cae"))
-    world = World(codes=encoder.encode(dataset.frames).astype(np.float64),
-                  positions=dataset.positions(config.sim.motor_range_mm),
-                  train=dataset.train_indices(), test=np.unique(dataset.test_indices),
-                  motor_range_mm=config.sim.motor_range_mm)
+    world = World.of(dataset, encoder.encode, config.sim.motor_range_mm)
     result = diagnose(world, config.models, args.seed, args.memory, args.updates, progress=_preparation("offline"))
     title = args.title or (config.dataset.authors_folder or config.dataset.path or config.sim.scene)
     result["source"] = {"scene": config.sim.scene, "scene_hash": dataset.manifest.get("scene_hash"),

@@ -68,6 +68,13 @@ class World:
     test: np.ndarray
     motor_range_mm: float
 
+    @classmethod
+    def of(cls, dataset: Any, encode: Callable[[np.ndarray], np.ndarray], motor_range_mm: float) -> "World":
+        """A :class:`pemj.dataset.Dataset` with every frame encoded by ``encode`` ((n, 64, 64) uint8 → codes)."""
+        return cls(codes=np.asarray(encode(dataset.frames), dtype=np.float64),
+                   positions=dataset.positions(motor_range_mm), train=dataset.train_indices(),
+                   test=np.unique(dataset.test_indices), motor_range_mm=motor_range_mm)
+
 
 def code_distance_profile(world: World, rng: np.random.Generator,
                           displacements_mm: tuple[float, ...] = DISPLACEMENTS_MM,

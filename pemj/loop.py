@@ -136,10 +136,7 @@ class Experiment:
         config = self.config
 
         def world() -> World:
-            return World(codes=self.encoder.encode(self.dataset.frames).astype(np.float64),
-                         positions=self.dataset.positions(config.sim.motor_range_mm),
-                         train=self.dataset.train_indices(), test=np.unique(self.dataset.test_indices),
-                         motor_range_mm=config.sim.motor_range_mm)
+            return World.of(self.dataset, self.encoder.encode, config.sim.motor_range_mm)
 
         return cached_run_references(world, config.models, config.memory.capacity, config.run.reference_updates,
                                      digest.hexdigest()[:16])
