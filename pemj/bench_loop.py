@@ -23,17 +23,20 @@ def main(args: argparse.Namespace) -> int:
     from pemj.gl import ensure_backend
 
     backend = ensure_backend()
-    from pemj.loop import TIMED_PARTS, Experiment, run_experiment
-    from pemj.runlog import RunLog
     from pemj.config import config_to_dict
+    from pemj.loop import TIMED_PARTS, Experiment, run_experiment
+    from pemj.preparation import prepare
+    from pemj.runlog import RunLog
+    from pemj.sim import Gantry
 
     iterations = args.iterations or 200
     config = build_config(args.config, list(args.sets) + [f"run.iterations={iterations}",
                                                           f"run.checkpoint_every={iterations}"])
     full = build_config(args.config, list(args.sets)).run.iterations
+    inputs = prepare(config)
     per_iteration, parts = [], []
     for repeat in range(args.repeats):
-        experiment = Experiment(config)
+        experiment = Experiment(config, inputs, Gantry(config.sim, render=True))
         with tempfile.TemporaryDirectory(prefix="pemj-bench-") as folder:
             log = RunLog(folder)
             log.create(config_to_dict(config), {"seed": config.run.seed})

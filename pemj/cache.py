@@ -17,7 +17,7 @@ DEFAULT_CACHE = Path("~/.cache/pemj")
 
 def cache_dir() -> Path:
     """The cache folder, created if missing."""
-    from pemj.runlog import prepare_folder
+    from pemj.files import prepare_folder
 
     folder = Path(os.environ.get(CACHE_ENV, str(DEFAULT_CACHE))).expanduser()
     prepare_folder(folder, f"the cache folder (${CACHE_ENV})" if CACHE_ENV in os.environ else "the cache folder")

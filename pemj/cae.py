@@ -21,8 +21,6 @@ Codes are float32 in (0, 1)^32. Pretraining (:func:`train_cae`) is Adam 1e-3 on 
 from __future__ import annotations
 
 import hashlib
-import os
-import tempfile
 import time
 from pathlib import Path
 from typing import Any, Callable, Mapping
@@ -31,6 +29,7 @@ import numpy as np
 import torch
 from torch import nn
 
+from pemj.files import atomic_writer
 from pemj.config import CAEConfig, Config
 from pemj.errors import PemjError
 from pemj.training import torch_threads
@@ -221,14 +220,8 @@ def _reconstruction_mse(model: CAE, frames: np.ndarray, batch: int = 256) -> flo
 def _atomic_torch_save(obj: Any, path: Path) -> None:
     """torch.save to a temporary file beside ``path``, then rename: a kill never leaves half a file."""
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            torch.save(obj, stream)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_writer(path) as stream:
+        torch.save(obj, stream)
 
 
 def _training_signature(config: CAEConfig, n_train: int, n_val: int, seed: int) -> dict[str, Any]:

@@ -397,7 +397,8 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
     from pemj.cae_plots import plot_loss_curve, plot_reconstructions
     from pemj.config import build_config
     from pemj.dataset import ensure_dataset
-    from pemj.runlog import atomic_write_text, check_can_create, command_line
+    from pemj.files import atomic_write_text, check_can_create
+    from pemj.runlog import command_line
 
     sets = list(args.sets)
     if args.epochs is not None:
@@ -449,7 +450,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     from pemj.dataset import ensure_dataset
     from pemj.diagnose import World, diagnose, markdown_table
     from pemj.diagnose_plots import plot_learnability
-    from pemj.runlog import atomic_write_text, check_can_create
+    from pemj.files import atomic_write_text, check_can_create
 
     if args.updates < 1 or args.memory < 1:
         raise PemjError("--updates and --memory must be positive")
@@ -500,7 +501,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     from pemj import dataset as ds
     from pemj.config import build_config
 
-    from pemj.runlog import check_can_create
+    from pemj.files import check_can_create
 
     config = build_config(args.config, args.sets)
     out = Path(args.out or config.dataset.path or ds.cache_path(config)).expanduser()

@@ -27,7 +27,6 @@ from __future__ import annotations
 import json
 import os
 import re
-import tempfile
 import time
 import zipfile
 import zlib
@@ -38,6 +37,7 @@ from typing import Any, Callable
 import imageio.v3 as iio
 import numpy as np
 
+from pemj.files import atomic_writer
 from pemj.cache import cache_dir
 from pemj.config import Config, DatasetConfig, SimConfig
 from pemj.errors import PemjError
@@ -200,16 +200,10 @@ def save_dataset(dataset: Dataset, path: str | Path) -> Path:
     """Write ``dataset`` to one compressed ``.npz`` at ``path`` atomically; return the path."""
     path = Path(path).expanduser()
     path.parent.mkdir(parents=True, exist_ok=True)
-    handle, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-    try:
-        with os.fdopen(handle, "wb") as stream:
-            np.savez_compressed(stream, frames=dataset.frames, positions_mm=dataset.positions_mm,
-                                grid_mm=dataset.grid_mm, test_indices=dataset.test_indices,
-                                manifest=np.array(json.dumps(dataset.manifest, sort_keys=True)))
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
+    with atomic_writer(path) as stream:
+        np.savez_compressed(stream, frames=dataset.frames, positions_mm=dataset.positions_mm,
+                            grid_mm=dataset.grid_mm, test_indices=dataset.test_indices,
+                            manifest=np.array(json.dumps(dataset.manifest, sort_keys=True)))
     return path
 
 

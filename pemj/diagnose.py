@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, Callable
 
 import numpy as np
@@ -283,24 +284,33 @@ def run_references(world: World, models_config: ModelsConfig, memory_size: int, 
     return references
 
 
+def references_path(models_config: ModelsConfig, memory_size: int, updates: int, key: str) -> Path:
+    """Where :func:`cached_run_references` keeps the references of world ``key`` with these settings:
+    ``$PEMJ_CACHE/references/<key>-<settings hash>.json``."""
+    import dataclasses
+    import hashlib
+    import json
+
+    from pemj.cache import cache_dir
+
+    settings = json.dumps([dataclasses.asdict(models_config), memory_size, updates], sort_keys=True, default=str)
+    return cache_dir() / "references" / f"{key}-{hashlib.sha256(settings.encode()).hexdigest()[:12]}.json"
+
+
 def cached_run_references(make_world: Callable[[], World], models_config: ModelsConfig, memory_size: int,
                           updates: int, key: str) -> dict[str, Any]:
-    """:func:`run_references`, kept in ``$PEMJ_CACHE/references/<key>-<settings>.json``.
+    """:func:`run_references`, kept in :func:`references_path`.
 
     ``make_world`` builds the :class:`World` (encoding every frame) only when the file is missing.
     ``key`` names the world (dataset and CAE fingerprints); the models config, memory size and
     update count are hashed into the name, so any change computes afresh. Two runs that compute
     the same file at once both write the same bytes, atomically.
     """
-    import dataclasses
-    import hashlib
     import json
 
-    from pemj.cache import cache_dir
-    from pemj.runlog import atomic_write_text
+    from pemj.files import atomic_write_text
 
-    settings = json.dumps([dataclasses.asdict(models_config), memory_size, updates], sort_keys=True, default=str)
-    path = cache_dir() / "references" / f"{key}-{hashlib.sha256(settings.encode()).hexdigest()[:12]}.json"
+    path = references_path(models_config, memory_size, updates, key)
     if path.is_file():
         try:
             return json.loads(path.read_text())

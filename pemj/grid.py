@@ -32,8 +32,9 @@ from typing import Any, Callable, Iterable, Iterator
 
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
-from pemj.runlog import (RUN_FILE, RunLog, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
-                         swap_in_folder)
+from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
+                        swap_in_folder)
+from pemj.runlog import RunLog
 
 GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
@@ -93,34 +94,12 @@ def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = 
     return specs
 
 
-def run_state(folder: Path) -> str:
-    """``new`` (no run yet), ``finished``, ``failed`` or ``partial`` (killed or still running)."""
-    path = folder / RUN_FILE
-    if not path.is_file():
-        return "new"
-    try:
-        info = json.loads(path.read_text())
-    except json.JSONDecodeError:
-        return "partial"
-    config_path = folder / "config.yaml"
-    if info.get("status") == "finished" and config_path.is_file():
-        return "finished"
-    return "failed" if info.get("status") == "failed" else "partial"
-
-
-def _mark_failed(folder: Path, error: str) -> None:
-    path = folder / RUN_FILE
-    if path.is_file():
-        try:
-            info = json.loads(path.read_text())
-        except json.JSONDecodeError:
-            return
-        info.update(status="failed", error=error)
-        atomic_write_text(path, json.dumps(info, indent=2) + "\n")
-
-
-def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], None] | None = None) -> dict[str, Any]:
+def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], None] | None = None,
+                on_checkpoint: Callable[[int], None] | None = None) -> dict[str, Any]:
     """Run (or resume) one spec in ``folder``; returns {"status", "error", "wall_s", "iterations"}.
+
+    ``progress(iteration, row)`` after each iteration; ``on_checkpoint(iteration)`` after each
+    checkpoint is on disk (:func:`pemj.loop.run_experiment`).
 
     Never raises for a failing run: the error is returned, and recorded in the run's run.json.
     """
@@ -132,20 +111,21 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
         from pemj.loop import resume_run, start_run
 
         config = spec.config()
-        state = run_state(folder)
-        if state == "finished":
-            info = json.loads((folder / RUN_FILE).read_text())
-        elif state == "new":
-            info = start_run(config, folder, progress)
+        log = RunLog(folder)
+        phase = log.phase()
+        if phase == "finished":
+            info = log.read_info()
+        elif phase == "new":
+            info = start_run(config, folder, progress, on_checkpoint=on_checkpoint)
         else:
-            info = resume_run(folder, progress)
+            info = resume_run(folder, progress, on_checkpoint=on_checkpoint)
         if spec.compress:
             RunLog(folder).compress_metrics()
         return {"status": "finished", "error": None, "wall_s": time.perf_counter() - started,
                 "iterations": info.get("iterations_done")}
     except Exception as error:  # one failing run must never stop the grid
         message = f"{type(error).__name__}: {error}".splitlines()[0]
-        _mark_failed(folder, message)
+        RunLog(folder).mark_failed(message)
         return {"status": "failed", "error": message, "wall_s": time.perf_counter() - started, "iterations": None}
 
 
@@ -161,32 +141,27 @@ def _local_worker(spec: RunSpec, folder: str, messages: Any) -> None:
 
 
 def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
-    """Build the datasets and CAEs the runs need, once, in this process.
+    """Prepare, once and in this process, what the runs read (:func:`pemj.preparation.prepare`: dataset,
+    CAE, reference levels), so that the workers find it in the cache instead of all building it at once.
 
     Returns the cache files the runs read, keyed by their path relative to the cache folder.
-
-    Without this every worker would find the cache empty and build the same thing at once.
     """
     from pemj.gl import ensure_backend
 
     ensure_backend()
     from pemj.cache import cache_dir
-    from pemj.cae import cae_cache_path, ensure_cae
-    from pemj.dataset import cache_path, ensure_dataset
+    from pemj.preparation import prepare
 
-    files: dict[str, Path] = {}
-    seen = set()
+    worlds = {}
     for spec in specs:
         config = spec.config()
-        key = (config.sim, config.dataset, config.cae)
-        if key in seen:
-            continue
-        seen.add(key)
-        dataset = ensure_dataset(config)
-        ensure_cae(config, dataset)
-        for path in (cache_path(config), cae_cache_path(config, dataset)):
-            path = Path(path)
-            if path.is_file() and path.is_relative_to(cache_dir()):
+        key = (config.sim, config.dataset, config.cae, config.models, config.memory.capacity,
+               config.run.reference_updates)
+        worlds.setdefault(key, config)
+    files: dict[str, Path] = {}
+    for config in worlds.values():
+        for path in prepare(config).files:
+            if path.is_relative_to(cache_dir()):
                 files[path.relative_to(cache_dir()).as_posix()] = path
     return files
 
@@ -301,7 +276,7 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
                     pass
             if name not in finished:
                 error = f"worker process exited with code {process.exitcode} before reporting"
-                _mark_failed(out / name, error)
+                RunLog(out / name).mark_failed(error)
                 payload = {"status": "failed", "error": error, "wall_s": time.perf_counter() - began,
                            "iterations": None}
                 finished.add(name)
@@ -353,11 +328,7 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
         if not target.is_file():
             data = ray.get(reference)
             target.parent.mkdir(parents=True, exist_ok=True)
-            tmp = target.with_name(f".{target.name}.{os.getpid()}.tmp")
-            tmp.write_bytes(data)
-            os.replace(tmp, target)
-    run_config = spec.config().run
-    checkpoint_every, total = run_config.checkpoint_every, run_config.iterations
+            atomic_write_bytes(target, data)
     with tempfile.TemporaryDirectory(prefix="pemj-ray-") as scratch:
         folder = Path(scratch) / "run"
         _untar_folder(folder_archive, folder)
@@ -367,10 +338,11 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
         def progress(iteration: int, row: dict) -> None:
             if iteration % PROGRESS_EVERY == 0:
                 messages.put(("progress", spec.name, iteration))
-            if iteration % checkpoint_every == 0 and iteration < total:
-                messages.put(("checkpoint", spec.name, (iteration, _tar_folder(folder))))
 
-        result = execute_run(spec, folder, progress)
+        def checkpointed(iteration: int) -> None:
+            messages.put(("checkpoint", spec.name, (iteration, _tar_folder(folder))))
+
+        result = execute_run(spec, folder, progress, checkpointed)
         return result, _tar_folder(folder)
 
 
@@ -489,7 +461,7 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
         raise PemjError(f"--out {out} is a file, not a folder; pass a folder")
     for spec in specs:
         recover_folder_swap(out / spec.folder)
-    finished = {spec.name for spec in specs if run_state(out / spec.folder) == "finished"}
+    finished = {spec.name for spec in specs if RunLog(out / spec.folder).phase() == "finished"}
     todo = [spec for spec in specs if spec.name not in finished]
     connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
     with connection:

@@ -34,7 +34,9 @@ import numpy as np
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
 from pemj.monitor import GoalErrorBuffers, GoalSelector, MseMonitor, valence, valence_scale
-from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog, prepare_folder
+from pemj.preparation import Preparation, RunInputs, prepare
+from pemj.files import prepare_folder
+from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
 from pemj.seeding import Seeds
 
 TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging")
@@ -42,9 +44,8 @@ TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "eval
 
 Progress = Callable[[int, dict[str, Any]], None]
 """``progress(iteration, metrics_row)`` after each iteration."""
-Preparation = Callable[[str], Callable[[int, int], None] | None]
-"""``preparation(stage)`` → a ``progress(done, total)`` callback for building the dataset or the
-CAE when they are not cached yet (stages ``dataset``, ``cae``), or None."""
+CheckpointListener = Callable[[int], None]
+"""``on_checkpoint(iteration)`` once the checkpoint after ``iteration`` iterations is on disk."""
 
 
 @dataclass
@@ -79,26 +80,27 @@ class RecentWindow:
 
 
 class Experiment:
-    """One run: builds every part from the config, runs, checkpoints and logs."""
+    """One run, assembled from parts it is given: runs, checkpoints and logs.
 
-    def __init__(self, config: Config, preparation: Preparation | None = None) -> None:
-        from pemj.cae import ensure_cae
-        from pemj.dataset import ensure_dataset
+    ``inputs``: the dataset, encoder and reference levels (:func:`pemj.preparation.prepare`);
+    ``gantry``: the world and its camera (:class:`pemj.sim.Gantry`; a fake camera for tests without GL).
+    The experiment takes over the gantry and closes it in :meth:`close`. Building one does no
+    scanning, pretraining or file access; it encodes the test set and, with fixed goals, the
+    training frames for the goal SOM.
+    """
+
+    def __init__(self, config: Config, inputs: RunInputs, gantry: Any) -> None:
         from pemj.goals import GoalSOM
         from pemj.memory import EpisodicMemory
-        from pemj.sim import Gantry
         from pemj.training import OnlineLearner
 
-        prepare = preparation or (lambda stage: None)
         self.config = config
         seeds = Seeds(config.run.seed)
-        self.dataset = ensure_dataset(config, prepare("dataset"))
-        self.encoder = ensure_cae(config, self.dataset, prepare("cae"))
+        self.dataset, self.encoder, self.reference = inputs.dataset, inputs.encoder, inputs.reference
         test = self.dataset.test_indices
         self.test_motor = self.dataset.positions(config.sim.motor_range_mm)[test]
         self.test_codes = self.encoder.encode(self.dataset.frames[test])
-        self.reference = self._references()
-        self.gantry = Gantry(config.sim, render=True)
+        self.gantry = gantry
         self.gantry.reset((0.0, 0.0))
         self.learner = OnlineLearner(config.models, seeds.torch_seed("models"))
         self.goal_som = GoalSOM(config.goals, config.cae.code_size, seeds.torch_seed("som"))
@@ -120,26 +122,6 @@ class Experiment:
         self.goal_history: list[tuple[int, np.ndarray, np.ndarray]] = []
         every = config.run.iterations // config.run.video_frames if config.run.video_frames else 0
         self.video_every = max(every, 1) if config.run.video_frames else 0
-
-    def _references(self) -> dict[str, Any]:
-        """The run's reference levels (:func:`pemj.diagnose.run_references`), cached per world."""
-        import hashlib
-
-        import torch
-
-        from pemj.cae import dataset_fingerprint
-        from pemj.diagnose import World, cached_run_references
-
-        digest = hashlib.sha256(dataset_fingerprint(self.dataset).encode())
-        for tensor in self.encoder.model.state_dict().values():
-            digest.update(tensor.detach().to(torch.float32).contiguous().numpy().tobytes())
-        config = self.config
-
-        def world() -> World:
-            return World.of(self.dataset, self.encoder.encode, config.sim.motor_range_mm)
-
-        return cached_run_references(world, config.models, config.memory.capacity, config.run.reference_updates,
-                                     digest.hexdigest()[:16])
 
     def memory_far_share(self) -> float:
         """Share of test points farther than :data:`pemj.diagnose.MEMORY_FAR_MM` from every memory sample."""
@@ -315,11 +297,12 @@ def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
 
 
 def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | None = None,
-                   resuming: bool = False) -> dict[str, Any]:
+                   resuming: bool = False, on_checkpoint: CheckpointListener | None = None) -> dict[str, Any]:
     """Run ``experiment`` to ``run.iterations``, writing into ``log``; returns run.json's content.
 
     Resumes from the log's checkpoint when there is one. Metrics rows after the checkpoint
     are discarded and recomputed, so the final metrics equal those of an uninterrupted run.
+    ``on_checkpoint(iteration)`` is called after every checkpoint written (the last one included).
     """
     checkpoint = log.load_checkpoint()
     if checkpoint is not None:
@@ -338,7 +321,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     started = time.perf_counter()
     already = experiment.timings.seconds.copy()
     try:
-        _loop(experiment, log, progress)
+        _loop(experiment, log, progress, on_checkpoint)
     except KeyboardInterrupt:
         log.close()
         log.update_info(status="interrupted", error="interrupted (SIGINT); continue it with pemj run --resume")
@@ -369,7 +352,8 @@ def _note_update_path_change(log: RunLog, before: dict | None, experiment: Exper
     log.update_info(update_path_changes=[*changes, {"at_iteration": experiment.iteration, "from": before, "to": now}])
 
 
-def _loop(experiment: Experiment, log: RunLog, progress: Progress | None) -> None:
+def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
+          on_checkpoint: CheckpointListener | None) -> None:
     """Iterate to ``run.iterations``, logging every row and checkpointing every ``run.checkpoint_every``."""
     config = experiment.config
     while experiment.iteration < config.run.iterations:
@@ -379,15 +363,30 @@ def _loop(experiment: Experiment, log: RunLog, progress: Progress | None) -> Non
         if experiment.iteration % config.run.checkpoint_every == 0 or experiment.iteration == config.run.iterations:
             experiment.record_goals()
             _checkpoint(experiment, log, "running")
+            if on_checkpoint is not None:
+                on_checkpoint(experiment.iteration)
         experiment.timings.add("logging", clock)
         if progress is not None:
             progress(experiment.iteration, row)
 
 
-def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
-              preparation: Preparation | None = None) -> dict[str, Any]:
-    """Build an experiment, create its run folder, and run it from iteration 0.
+def _assemble(config: Config, preparation: Preparation | None, inputs: RunInputs | None,
+              gantry: Any | None) -> Experiment:
+    """An :class:`Experiment` from the given parts; the missing ones are prepared (:func:`prepare`)
+    or built (a :class:`~pemj.sim.Gantry` with the GL camera)."""
+    from pemj.sim import Gantry
 
+    inputs = inputs if inputs is not None else prepare(config, preparation)
+    return Experiment(config, inputs, gantry if gantry is not None else Gantry(config.sim, render=True))
+
+
+def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
+              preparation: Preparation | None = None, *, inputs: RunInputs | None = None,
+              gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None) -> dict[str, Any]:
+    """Assemble an experiment, create its run folder, and run it from iteration 0.
+
+    ``inputs`` and ``gantry``: the parts to assemble it from (default: :func:`pemj.preparation.prepare`
+    and a gantry with the GL camera); ``on_checkpoint``: see :func:`run_experiment`.
     The folder is locked (:class:`~pemj.runlog.RunLock`) before anything else, so two runs started on
     one folder at once give one run and one refusal. If the run cannot start, a folder this call
     created is removed again: bad input leaves nothing behind.
@@ -403,7 +402,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         if (folder / RUN_FILE).exists():
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        experiment = Experiment(config, preparation)
+        experiment = _assemble(config, preparation, inputs, gantry)
         try:
             log = RunLog(folder)
             log.create(config_to_dict(config), {
@@ -417,7 +416,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "reference": experiment.reference,
             })
             started = True
-            return run_experiment(experiment, log, progress)
+            return run_experiment(experiment, log, progress, on_checkpoint=on_checkpoint)
         finally:
             experiment.close()
     except BaseException:
@@ -429,9 +428,11 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
 
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
-               preparation: Preparation | None = None) -> dict[str, Any]:
+               preparation: Preparation | None = None, *, inputs: RunInputs | None = None,
+               gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None) -> dict[str, Any]:
     """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none),
-    holding its lock; ``resumed`` in run.json counts the resumes that got going."""
+    holding its lock; ``resumed`` in run.json counts the resumes that got going. The other
+    arguments are those of :func:`start_run`."""
     from pemj.config import config_from_dict
 
     log = RunLog(folder)
@@ -440,8 +441,8 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
         config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return info
-        experiment = Experiment(config, preparation)
+        experiment = _assemble(config, preparation, inputs, gantry)
         try:
-            return run_experiment(experiment, log, progress, resuming=True)
+            return run_experiment(experiment, log, progress, resuming=True, on_checkpoint=on_checkpoint)
         finally:
             experiment.close()

@@ -27,7 +27,8 @@ from typing import Any
 import numpy as np
 
 from pemj.errors import PemjError
-from pemj.runlog import RUN_FILE, RunLog, recover_folder_swap, staging_folder, swap_in_folder
+from pemj.files import recover_folder_swap, staging_folder, swap_in_folder
+from pemj.runlog import RUN_FILE, RunLog
 
 FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""

@@ -27,7 +27,6 @@ import json
 import os
 import platform
 import shlex
-import shutil
 import sys
 import zipfile
 import zlib
@@ -38,6 +37,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
+from pemj.files import atomic_write_bytes, atomic_write_text
 from pemj.errors import PemjError
 
 BASE_COLUMNS: tuple[str, ...] = (
@@ -120,55 +120,6 @@ def _format(value: Any) -> str:
     return repr(float(value))
 
 
-def atomic_write_bytes(path: Path, data: bytes) -> None:
-    """Write ``data`` to ``path`` through a temporary file and a rename."""
-    tmp = path.with_name(f".{path.name}.tmp")
-    with open(tmp, "wb") as handle:
-        handle.write(data)
-        handle.flush()
-        os.fsync(handle.fileno())
-    os.replace(tmp, path)
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    atomic_write_bytes(path, text.encode())
-
-
-def staging_folder(folder: Path) -> Path:
-    """Where :func:`swap_in_folder` expects the new content of ``folder`` to be built."""
-    return folder.with_name(f".{folder.name}.incoming")
-
-
-def _previous_folder(folder: Path) -> Path:
-    return folder.with_name(f".{folder.name}.previous")
-
-
-def recover_folder_swap(folder: Path) -> None:
-    """Undo a :func:`swap_in_folder` killed between its two renames, and drop leftover staging."""
-    staging, previous = staging_folder(folder), _previous_folder(folder)
-    if not folder.exists() and previous.is_dir():
-        previous.rename(folder)
-    for stale in (staging, previous):
-        if stale.exists():
-            shutil.rmtree(stale)
-
-
-def swap_in_folder(folder: Path) -> None:
-    """Replace ``folder`` by its finished :func:`staging_folder`, so a reader or a kill never sees a mix.
-
-    Two renames: the old folder aside, the staging folder in. A kill between them leaves the old
-    folder aside, which :func:`recover_folder_swap` puts back.
-    """
-    previous = _previous_folder(folder)
-    if previous.exists():
-        shutil.rmtree(previous)
-    if folder.exists():
-        folder.rename(previous)
-    staging_folder(folder).rename(folder)
-    if previous.exists():
-        shutil.rmtree(previous)
-
-
 def command_line() -> str:
     """The command that started this process, as a user would type it (``pemj …`` for the CLI)."""
     if Path(sys.argv[0]).name in ("pemj", "__main__.py"):
@@ -237,46 +188,6 @@ def _decode(tree: Any, arrays: Mapping[str, np.ndarray]) -> Any:
     if "__tuple__" in tree:
         return tuple(_decode(item, arrays) for item in tree["__tuple__"])
     return {key: _decode(item, arrays) for key, item in tree.items()}
-
-
-def prepare_folder(folder: str | Path, what: str = "--out") -> bool:
-    """Make sure ``folder`` can be written into: create it (and its parents) if missing; True if created here.
-
-    A one-line :class:`PemjError` naming ``what`` (the option or variable that gave the folder) when it,
-    or a folder above it, is a file, or when it cannot be created or written.
-    """
-    folder = Path(folder).expanduser()
-    if folder.exists() and not folder.is_dir():
-        raise PemjError(f"{what} {folder} is a file, not a folder; pass a folder")
-    created = not folder.exists()
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except (FileExistsError, NotADirectoryError):
-        raise PemjError(f"cannot create {what} {folder}: a folder above it is a file; pass another folder") from None
-    except OSError as error:
-        raise PemjError(f"cannot create {what} {folder} ({error.strerror or type(error).__name__}); "
-                        "pass a folder you can write to") from None
-    if not os.access(folder, os.W_OK | os.X_OK):
-        raise PemjError(f"{what} {folder} is not writable; pass a folder you can write to")
-    return created
-
-
-def check_can_create(path: str | Path, what: str, kind: str = "folder") -> None:
-    """Fail early, creating nothing, if ``path`` (a ``kind``: "folder" or "file") could not be written later:
-    it exists as the other kind, a folder above it is a file, or the nearest existing folder is read-only."""
-    path = Path(path).expanduser()
-    if path.exists():
-        if kind == "folder" and not path.is_dir():
-            raise PemjError(f"{what} {path} is a file, not a folder; pass a folder")
-        if kind == "file" and path.is_dir():
-            raise PemjError(f"{what} {path} is a folder, not a file; pass a file name")
-    parent = path if kind == "folder" and path.exists() else path.parent
-    while not parent.exists():
-        parent = parent.parent
-    if not parent.is_dir():
-        raise PemjError(f"{what} {path} lies under {parent}, which is a file; pass another path")
-    if not os.access(parent, os.W_OK | os.X_OK):
-        raise PemjError(f"{what} {path}: {parent} is not writable; pass a path you can write to")
 
 
 LOCK_FILE = ".lock"
@@ -428,6 +339,27 @@ class RunLog:
         if not isinstance(data, dict) or not data:
             raise PemjError(f"{path} is damaged (empty or not a mapping); the run cannot be resumed, start it again")
         return data
+
+    def phase(self) -> str:
+        """Where the run stands, for a scheduler: ``new`` (no run.json yet), ``finished``, ``failed``, or
+        ``partial`` (killed, interrupted or still running, or run.json unreadable: resume it)."""
+        if not (self.folder / RUN_FILE).is_file():
+            return "new"
+        try:
+            status = self.read_info().get("status")
+        except PemjError:
+            return "partial"
+        if status == "finished" and (self.folder / CONFIG_FILE).is_file():
+            return "finished"
+        return "failed" if status == "failed" else "partial"
+
+    def mark_failed(self, error: str) -> None:
+        """Record in run.json that the run failed with ``error`` (one line); a folder whose run.json is
+        missing or unreadable is left as it is."""
+        try:
+            self.update_info(status="failed", error=error)
+        except PemjError:
+            pass
 
     def state(self) -> str:
         """What the folder's run is doing now, as one phrase: run.json's status, checked against the

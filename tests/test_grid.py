@@ -5,9 +5,10 @@ from pathlib import Path
 
 import pytest
 
-from pemj.grid import plan_grid, run_grid, run_state
 from pemj.errors import PemjError
+from pemj.grid import plan_grid, run_grid
 from pemj.report import build_report
+from pemj.runlog import RunLog
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
@@ -63,10 +64,10 @@ def test_a_killed_run_restarts_from_its_checkpoint(tmp_path, tiny_cache):
 
     with pytest.raises(KeyboardInterrupt):
         start_run(build_config(list(spec.config_files), list(spec.sets)), folder, die)
-    assert run_state(folder) == "partial"
+    assert RunLog(folder).phase() == "partial"
     seen, on_event = _events()
     run_grid([spec], tmp_path, workers=1, on_event=on_event)
-    assert run_state(folder) == "finished"
+    assert RunLog(folder).phase() == "finished"
     info = json.loads((folder / "run.json").read_text())
     assert info["resumed"] == 1 and info["iterations_done"] == ITERATIONS
     fresh = tmp_path / "fresh"
@@ -98,7 +99,7 @@ def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
     def on_event(kind, name, payload):
         seen.append((kind, name))
         if kind == "checkpoint":
-            synced.append((name, payload, run_state(tmp_path / "ray" / name)))
+            synced.append((name, payload, RunLog(tmp_path / "ray" / name).phase()))
 
     ray.init(num_cpus=2, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
              runtime_env={"env_vars": {"PEMJ_CACHE": str(tmp_path / "ray-cache")}})
@@ -173,7 +174,7 @@ def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cac
         time.sleep(0.02)
     os.killpg(process.pid, signal.SIGKILL)
     process.wait()
-    assert run_state(folder) == "partial"
+    assert RunLog(folder).phase() == "partial"
 
     spec = plan_grid([TINY], 1, iterations=iterations)[0]
     data = run_grid([spec], out, workers=1)

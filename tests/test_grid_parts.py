@@ -4,7 +4,7 @@ from pathlib import Path
 
 from pemj.cli import _GridProgress
 from pemj.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid
-from pemj.runlog import recover_folder_swap
+from pemj.files import recover_folder_swap
 
 TINY = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
 

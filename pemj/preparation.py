@@ -1,0 +1,76 @@
+"""What a run reads and never changes, built (or taken from the cache) before the run is assembled.
+
+:func:`prepare` is the slow, cached part of starting a run: the dataset (a scan of the scene), the
+frozen CAE encoder, and the reference levels that the run's MSE figures are read against. An
+:class:`~pemj.loop.Experiment` is then assembled from these inputs and a gantry, and does no hidden
+work of its own, so that tests can hand it a small dataset and a gantry with a fake camera.
+"""
+
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from pemj.config import Config
+
+Preparation = Callable[[str], Callable[[int, int], None] | None]
+"""``preparation(stage)`` → a ``progress(done, total)`` callback for building the dataset or the
+CAE when they are not cached yet (stages ``dataset``, ``cae``), or None."""
+
+
+@dataclass(frozen=True)
+class RunInputs:
+    """The inputs of a run: read-only for the run.
+
+    ``dataset``: :class:`pemj.dataset.Dataset` (frames (N, 64, 64) uint8, positions in mm, test indices);
+    ``encoder``: :class:`pemj.cae.FrozenEncoder` (frames → codes (N, code_size) float32);
+    ``reference``: :func:`pemj.diagnose.run_references` of this world (MSE units of the run);
+    ``files``: the cache files these came from (dataset, CAE, references), those that exist, for
+    shipping to workers on other machines.
+    """
+
+    dataset: Any
+    encoder: Any
+    reference: dict[str, Any]
+    files: tuple[Path, ...] = ()
+
+
+def world_key(dataset: Any, encoder: Any) -> str:
+    """16 hex digits naming a (dataset, encoder) pair: the dataset's fingerprint and the weights' bytes."""
+    import torch
+
+    from pemj.cae import dataset_fingerprint
+
+    digest = hashlib.sha256(dataset_fingerprint(dataset).encode())
+    for tensor in encoder.model.state_dict().values():
+        digest.update(tensor.detach().to(torch.float32).contiguous().numpy().tobytes())
+    return digest.hexdigest()[:16]
+
+
+def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs:
+    """The dataset, encoder and reference levels of ``config``'s world, from the cache where it has them.
+
+    Scans the scene when its dataset is not cached (needs GL), pretrains the CAE when no cached or
+    shipped weights match, and trains the offline reference F for ``run.reference_updates`` updates
+    when its levels are not cached; ``preparation(stage)`` gives each such stage a progress callback.
+    """
+    from pemj.cae import cae_cache_path, ensure_cae
+    from pemj.dataset import cache_path, ensure_dataset
+    from pemj.diagnose import World, cached_run_references, references_path
+
+    stage = preparation or (lambda name: None)
+    dataset = ensure_dataset(config, stage("dataset"))
+    encoder = ensure_cae(config, dataset, stage("cae"))
+    key = world_key(dataset, encoder)
+    settings = (config.models, config.memory.capacity, config.run.reference_updates)
+
+    def world() -> World:
+        return World.of(dataset, encoder.encode, config.sim.motor_range_mm)
+
+    reference = cached_run_references(world, *settings, key)
+    scanned = not (config.dataset.path or config.dataset.authors_folder)
+    candidates = ((cache_path(config),) if scanned else ()) + (
+        Path(encoder.metadata.get("cae_file") or cae_cache_path(config, dataset)), references_path(*settings, key))
+    return RunInputs(dataset, encoder, reference, tuple(path for path in candidates if path.is_file()))

@@ -1,0 +1,97 @@
+"""The architecture, checked: every module belongs to one layer, and a layer imports only what it may.
+
+The layers and why the package stays flat are in docs/architecture.md. Imports are read from the
+source (inside functions too), so a lazy import cannot slip past.
+"""
+
+import ast
+from pathlib import Path
+
+import pytest
+
+PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
+
+LAYERS: dict[str, set[str]] = {
+    "common": {"__init__", "config", "errors", "seeding", "cache", "files"},
+    "world": {"assets", "gl", "camera", "textures", "sim", "dataset"},
+    "learning": {"models", "training", "cae", "memory", "goals"},
+    "motivation": {"monitor"},
+    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid"},
+    "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "cli", "__main__"},
+    "benchmarks": {"bench_world", "bench_learning", "bench_loop"},
+}
+"""Each module of pemj/ in exactly one layer."""
+
+MAY_IMPORT: dict[str, set[str]] = {
+    "common": {"common"},
+    "world": {"common", "world"},
+    "learning": {"common", "learning"},
+    "motivation": {"common", "motivation"},
+    "experiment": {"common", "world", "learning", "motivation", "experiment"},
+    "presentation": set(LAYERS),
+    "benchmarks": set(LAYERS),
+}
+"""The layers whose modules a layer's modules may import."""
+
+FORBIDDEN_LIBRARIES: dict[str, set[str]] = {
+    "common": {"torch", "mujoco", "minisom", "matplotlib"},
+    "world": {"torch", "minisom", "matplotlib"},
+    "learning": {"mujoco", "matplotlib"},
+    "motivation": {"torch", "mujoco", "minisom", "matplotlib"},
+    "experiment": {"matplotlib"},
+}
+"""Third-party packages a layer never imports: the simulator knows nothing of torch, the models
+nothing of mujoco, the monitor neither; drawing belongs to the presentation layer."""
+
+
+def _imports(path: Path) -> tuple[set[str], set[str]]:
+    """(pemj modules, top-level third-party packages) imported anywhere in ``path``."""
+    modules, libraries = set(), set()
+    for node in ast.walk(ast.parse(path.read_text())):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom) and node.module and node.level == 0:
+            if node.module == "pemj":
+                names = [f"pemj.{alias.name}" for alias in node.names]
+            else:
+                names = [node.module]
+        else:
+            continue
+        for name in names:
+            if name == "pemj" or name.startswith("pemj."):
+                part = name.split(".")[1] if "." in name else "__init__"
+                if (PACKAGE / f"{part}.py").is_file():
+                    modules.add(part)
+            else:
+                libraries.add(name.split(".")[0])
+    return modules, libraries
+
+
+def _layer_of(module: str) -> str:
+    return next(layer for layer, members in LAYERS.items() if module in members)
+
+
+MODULES = sorted(path.stem for path in PACKAGE.glob("*.py"))
+
+
+def test_every_module_is_in_exactly_one_layer():
+    placed = [module for members in LAYERS.values() for module in members]
+    assert sorted(placed) == sorted(set(placed)), "a module is in two layers"
+    assert set(placed) == set(MODULES), (f"unplaced: {sorted(set(MODULES) - set(placed))}; "
+                                         f"gone: {sorted(set(placed) - set(MODULES))}")
+
+
+@pytest.mark.parametrize("module", MODULES)
+def test_module_imports_only_what_its_layer_may(module):
+    layer = _layer_of(module)
+    modules, libraries = _imports(PACKAGE / f"{module}.py")
+    wrong = sorted(m for m in modules if _layer_of(m) not in MAY_IMPORT[layer])
+    assert not wrong, f"{module} ({layer}) imports {[(m, _layer_of(m)) for m in wrong]}"
+    banned = sorted(libraries & FORBIDDEN_LIBRARIES.get(layer, set()))
+    assert not banned, f"{module} ({layer}) imports {banned}"
+
+
+def test_the_checker_sees_lazy_and_from_imports(tmp_path):
+    source = tmp_path / "probe.py"
+    source.write_text("def f():\n    import torch.nn\n    from pemj import sim\n    from pemj.monitor import valence\n")
+    assert _imports(source) == ({"sim", "monitor"}, {"torch"})
