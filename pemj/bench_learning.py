@@ -27,9 +27,9 @@ from pemj.goals import GoalSOM
 from pemj.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel, torch_threads
 
 UPDATE_SAMPLES = 1016
-"""16 recent samples + a full 1000-slot memory (OC §2.4)."""
+"""16 recent samples + a full 1000-slot memory (AC §3.6)."""
 TEST_SAMPLES = 200
-"""Test-set size (OC §9)."""
+"""Test-set size (AC §8.1)."""
 
 
 def _median_seconds(function: Callable[[], object], repeats: int, inner: int = 1) -> tuple[float, float]:

@@ -2,7 +2,7 @@
 
 Two architectures (``cae.architecture``):
 
-* ``paper``: the authors' layers exactly (OC §2.1). Encoder conv 256/128/128 (3×3, ReLU, same)
+* ``paper``: the authors' layers exactly (AC §3.2). Encoder conv 256/128/128 (3×3, ReLU, same)
   each followed by 2×2 max-pooling, flatten 8192, dense 32 sigmoid. Decoder dense 64 ReLU, reshape
   8×8×1, conv 32/128/512 (3×3, ReLU) each followed by 2× nearest upsampling, conv 1 sigmoid.
   Its last decoder layer convolves 512 channels at 64×64: ~2.4 GMAC per frame for a training
@@ -12,9 +12,9 @@ Two architectures (``cae.architecture``):
   ReLU, sigmoid). Same input, code and output as ``paper``; docs/learning.md has the measured
   costs and reconstruction errors of both on this scene.
 
-Frames are uint8 (n, 64, 64); the networks see float32 (n, 1, 64, 64) = frames / 255 (OC §1.2).
+Frames are uint8 (n, 64, 64); the networks see float32 (n, 1, 64, 64) = frames / 255 (AC §2.2).
 Codes are float32 in (0, 1)^32. Pretraining (:func:`train_cae`) is Adam 1e-3 on the MSE, batch
-32 (OC §2.1), resumable from a per-epoch checkpoint; the CAE is frozen during experiments
+32 (AC §3.2), resumable from a per-epoch checkpoint; the CAE is frozen during experiments
 (:class:`FrozenEncoder`). :func:`ensure_cae` finds or trains the CAE a run needs.
 """
 
@@ -36,9 +36,9 @@ from pemj.errors import PemjError
 from pemj.training import torch_threads
 
 FRAME_SIZE = 64
-"""Frame side in pixels (OC §1.1)."""
+"""Frame side in pixels (AC §2.1)."""
 PIXEL_SCALE = 255.0
-"""uint8 frames are divided by this to give [0, 1] inputs (OC §1.2)."""
+"""uint8 frames are divided by this to give [0, 1] inputs (AC §2.2)."""
 ARCHITECTURES = ("light", "paper")
 """Values of ``cae.architecture``."""
 PRECISIONS = ("float32", "channels_last", "bfloat16")
@@ -84,7 +84,7 @@ class _Reshape(nn.Module):
 
 
 def _keras_init(module: nn.Module, generator: torch.Generator) -> None:
-    """Keras defaults (OC §2): glorot-uniform kernels, zero biases, for every conv and dense layer."""
+    """Keras defaults (AC §3.1): glorot-uniform kernels, zero biases, for every conv and dense layer."""
     for layer in module.modules():
         if isinstance(layer, (nn.Conv2d, nn.ConvTranspose2d, nn.Linear)):
             weight = layer.weight
@@ -103,7 +103,7 @@ def _keras_init(module: nn.Module, generator: torch.Generator) -> None:
 
 
 def _paper(code_size: int) -> tuple[nn.Module, nn.Module]:
-    """The authors' encoder and decoder (OC §2.1); decoder filters are side²/2 = 32, 128, 512."""
+    """The authors' encoder and decoder (AC §3.2); decoder filters are side²/2 = 32, 128, 512."""
     def conv(c_in: int, c_out: int) -> nn.Conv2d:
         return nn.Conv2d(c_in, c_out, 3, padding=1)
 
@@ -249,7 +249,7 @@ def training_threads(config: CAEConfig) -> int:
 
 def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarray, seed: int,
               progress: Progress | None = None, checkpoint_path: str | Path | None = None) -> tuple[CAE, dict]:
-    """Pretrain a CAE: Adam(lr) on the pixel MSE, ``config.batch_size``, ``config.epochs`` epochs (OC §2.1).
+    """Pretrain a CAE: Adam(lr) on the pixel MSE, ``config.batch_size``, ``config.epochs`` epochs (AC §3.2).
 
     ``frames_train`` / ``frames_val``: uint8 (n, 64, 64). Each epoch visits ``frames_train`` in a
     shuffled order drawn from (seed, epoch), so a resumed run sees the same batches. With

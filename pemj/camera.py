@@ -6,7 +6,7 @@ Frames are ``(64, 64) uint8``; row 0 is the far +y edge of the view and column 0
 (the camera looks straight down, image up = world +y, image right = world +x).
 
 Grayscale uses the ITU-R BT.601 luma weights Y = 0.299 R + 0.587 G + 0.114 B, rounded to the
-nearest integer: the weights of OpenCV's ``cvtColor(BGR2GRAY)``, which the authors used (OC §1.1).
+nearest integer: the weights of OpenCV's ``cvtColor(BGR2GRAY)``, which the authors used (AC §2.1).
 The shipped scene is gray already (R = G = B), so the conversion changes nothing there.
 """
 
@@ -22,9 +22,9 @@ import numpy as np  # noqa: E402
 from pemj.errors import PemjError  # noqa: E402
 
 FRAME_SIZE = 64
-"""Frame side in pixels (the CAE input, OC §1.1)."""
+"""Frame side in pixels (the CAE input, AC §2.1)."""
 LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114])
-"""ITU-R BT.601 R, G, B weights (OpenCV's BGR2GRAY, used by the authors, OC §1.1)."""
+"""ITU-R BT.601 R, G, B weights (OpenCV's BGR2GRAY, used by the authors, AC §2.1)."""
 CAMERA_NAME = "down"
 """The carriage camera of ``mjcf/gantry.xml``."""
 GANTRY_GEOM_GROUP = 1

@@ -1,7 +1,7 @@
 """Typed, frozen configuration with documented defaults.
 
 The defaults follow the paper and, where the paper is silent, the authors' code
-(``shared/docs/original-code.md`` §11 has the numbers; "OC §n" below points there).
+(``docs/authors-code.md`` AC §12 has the numbers; "AC §n" below is its section n).
 YAML files hold overrides only, nested by section::
 
     goals:
@@ -34,9 +34,9 @@ class SimConfig:
     is the world calibrated for learnability; ``scene.xml`` (218 mm view) is the first version's, hard, world
     (docs/world.md)."""
     motor_range_mm: float = 750.0
-    """Commands in [0, 1] map linearly to [0, motor_range_mm] mm on both axes (OC §1.2)."""
+    """Commands in [0, 1] map linearly to [0, motor_range_mm] mm on both axes (AC §2.2)."""
     sample_spacing_mm: float = 1.0
-    """A sample is taken each time the carriage has travelled this much path (OC §1.3: one per mm)."""
+    """A sample is taken each time the carriage has travelled this much path (AC §2.3: one per mm)."""
     settle_position_mm: float = 0.5
     """A move has settled when both axes are within this distance of the target, in mm ..."""
     settle_velocity_mm_s: float = 5.0
@@ -50,15 +50,15 @@ class DatasetConfig:
     """The synthetic visuo-motor dataset (raster scan) and the fixed test set."""
 
     grid_step_mm: float = 5.0
-    """Scan grid spacing, mm (the authors' dataset: 5 mm, OC §1.1)."""
+    """Scan grid spacing, mm (the authors' dataset: 5 mm, AC §2.1)."""
     grid_max_mm: float = 785.0
-    """Last grid coordinate on both axes, mm: 0..785 gives 158 × 158 = 24,964 points (OC §1.1)."""
+    """Last grid coordinate on both axes, mm: 0..785 gives 158 × 158 = 24,964 points (AC §2.1)."""
     test_size: int = 200
-    """Samples in the fixed test set (paper footnote; OC §9)."""
+    """Samples in the fixed test set (paper footnote; AC §8.1)."""
     test_seed: int = 10
-    """Seed of the test-set draw; the same test set serves every run and experiment (OC §9)."""
+    """Seed of the test-set draw; the same test set serves every run and experiment (AC §8.1)."""
     test_with_replacement: bool = False
-    """The authors drew with replacement (duplicates possible, OC §9); pemj draws distinct samples."""
+    """The authors drew with replacement (duplicates possible, AC §8.1); pemj draws distinct samples."""
     path: str = ""
     """Dataset file (``.npz``); empty: the cache, regenerated when missing."""
     authors_folder: str = ""
@@ -70,15 +70,15 @@ class CAEConfig:
     """The convolutional autoencoder, pretrained offline and frozen during experiments."""
 
     architecture: str = "light"
-    """``light`` (pemj's default, cheap on a CPU) or ``paper`` (the authors' layers, OC §2.1)."""
+    """``light`` (pemj's default, cheap on a CPU) or ``paper`` (the authors' layers, AC §3.2)."""
     epochs: int = 40
     """Pretraining epochs (paper: 40)."""
     batch_size: int = 32
-    """Pretraining minibatch (OC §2.1)."""
+    """Pretraining minibatch (AC §3.2)."""
     learning_rate: float = 1e-3
-    """Adam learning rate (Keras default, OC §2.1)."""
+    """Adam learning rate (Keras default, AC §3.2)."""
     code_size: int = 32
-    """Dimension of the sigmoid code (OC §2.1)."""
+    """Dimension of the sigmoid code (AC §3.2)."""
     weights: str = ""
     """CAE weights file; empty: the cache, trained when missing."""
     precision: str = "float32"
@@ -95,30 +95,30 @@ class ModelsConfig:
     """Forward model F (motor → code) and inverse model I (code → motor), trained online."""
 
     learning_rate: float = 1.0
-    """Adadelta learning rate; 1.0 is the Keras-1 default the paper's runs most likely used (OC §2.3)."""
+    """Adadelta learning rate; 1.0 is the Keras-1 default the paper's runs most likely used (AC §3.5)."""
     rho: float = 0.95
     """Adadelta decay (Keras default)."""
     epsilon: float = 1e-7
     """Adadelta epsilon (Keras ``K.epsilon()``)."""
     batch_size: int = 16
-    """Minibatch of the online epoch (OC §2.4)."""
+    """Minibatch of the online epoch (AC §3.6)."""
     recent_samples: int = 16
-    """Newest samples of the stream added to the memory content at each update (OC §2.4)."""
+    """Newest samples of the stream added to the memory content at each update (AC §3.6)."""
     forward_hidden: tuple[int, ...] = (32, 320)
-    """Hidden ReLU widths of F; its output is 32 sigmoid units (OC §2.2)."""
+    """Hidden ReLU widths of F; its output is 32 sigmoid units (AC §3.3)."""
     inverse_hidden: tuple[int, ...] = (32, 320, 320)
-    """Hidden widths of I, each followed by dropout after the first two (OC §2.3)."""
+    """Hidden widths of I, each followed by dropout after the first two (AC §3.4)."""
     inverse_activation: str = "linear"
-    """Activation of I's hidden layers: ``linear`` as in the authors' code (OC §2.3), ``relu`` or ``tanh``."""
+    """Activation of I's hidden layers: ``linear`` as in the authors' code (AC §3.4), ``relu`` or ``tanh``."""
     inverse_dropout: float = 0.1
-    """Dropout after I's first two hidden layers (OC §2.3)."""
+    """Dropout after I's first two hidden layers (AC §3.4)."""
     compiled_adadelta: bool = True
     """Use the one-pass C Adadelta kernel (built once with the system C compiler); false or no compiler: torch ops."""
 
 
 @dataclass(frozen=True)
 class MemoryConfig:
-    """Episodic memory of (motor, code) pairs (OC §3)."""
+    """Episodic memory of (motor, code) pairs (AC §4)."""
 
     capacity: int = 1000
     """Slots."""
@@ -128,22 +128,22 @@ class MemoryConfig:
 
 @dataclass(frozen=True)
 class GoalsConfig:
-    """The goal SOM (OC §4)."""
+    """The goal SOM (AC §5)."""
 
     grid: int = 3
     """The SOM is grid × grid neurons; each neuron's weight vector is a goal."""
     fixed: bool = False
     """True: pretrained on dataset codes and never updated ("fixed goals"); False: online ("moving")."""
     sigma: float = 0.5
-    """Neighbourhood width of the online SOM (OC §4.1)."""
+    """Neighbourhood width of the online SOM (AC §5.2)."""
     learning_rate: float = 0.5
-    """MiniSom learning rate before the divisor (OC §4.1)."""
+    """MiniSom learning rate before the divisor (AC §5.2)."""
     learning_rate_divisor: float = 2000.0
-    """The online learning rate is learning_rate / divisor = 2.5e-4 (OC §4.1)."""
+    """The online learning rate is learning_rate / divisor = 2.5e-4 (AC §5.2)."""
     pretrain_iterations: int = 100
-    """Single-sample updates that pretrain the fixed SOM from 9 random data codes (OC §4.2)."""
+    """Single-sample updates that pretrain the fixed SOM from 9 random data codes (AC §5.3)."""
     authors_two_sample_update: bool = False
-    """Authors' quirk: the online update learns from only the 2 oldest of the 16 window codes (OC §10.9).
+    """Authors' quirk: the online update learns from only the 2 oldest of the 16 window codes (AC §5.2).
     Takes precedence over ``pace_to_authors``, which is then ignored."""
     pace_to_authors: bool = True
     """Online update from all 16 window codes at 2/16 of the rate on the authors' t = 0, 1 steps, so each
@@ -152,7 +152,7 @@ class GoalsConfig:
 
 @dataclass(frozen=True)
 class MonitorConfig:
-    """Multi-level prediction-error monitoring, exploration noise and goal selection (OC §5)."""
+    """Multi-level prediction-error monitoring, exploration noise and goal selection (AC §6)."""
 
     mse_buffer_size: int = 10
     """Entries of the forward-MSE buffer (general level)."""
@@ -165,15 +165,15 @@ class MonitorConfig:
     pe_buffer_max: int = 50
     """Upper bound of B."""
     min_errors_for_slope: int = 5
-    """A goal buffer needs this many errors for a slope; paper: "more than four" (authors: 4, OC §10.17)."""
+    """A goal buffer needs this many errors for a slope; paper: "more than four" (authors: 4, AC §6.2)."""
     switch_threshold: float = 0.001
-    """A goal is kept while its slope is below −switch_threshold (OC §5.6)."""
+    """A goal is kept while its slope is below −switch_threshold (AC §6.6)."""
     min_dwell: int = 50
-    """Non-improving iterations a goal is kept before a switch (OC §5.6)."""
+    """Non-improving iterations a goal is kept before a switch (AC §6.6)."""
     random_goal_probability: float = 0.01
     """Chance of a uniformly random goal at each selection (paper: 1 %)."""
     fixed_noise: bool = False
-    """True: σ is ``fixed_sigma``; False: σ follows the MSE slope (OC §5.5)."""
+    """True: σ is ``fixed_sigma``; False: σ follows the MSE slope (AC §6.5)."""
     fixed_sigma: float = 0.05
     """Fixed exploration noise, normalised motor units (0.05 = 37.5 mm)."""
     sigma_initial: float = 0.15
@@ -185,14 +185,14 @@ class MonitorConfig:
     slope_at_sigma_min: float = -0.001
     """MSE slope (per buffer entry) mapped to ``sigma_min``."""
     slope_at_sigma_max: float = 0.0001
-    """MSE slope mapped to ``sigma_max``; between the two the map is affine (OC §5.5)."""
+    """MSE slope mapped to ``sigma_max``; between the two the map is affine (AC §6.5)."""
     valence_scale: float = 0.001
     """Slope magnitude at which valence = tanh(−slope / scale) reaches ±0.76."""
     threshold_units: str = "slope_noise"
     """Units in which the σ map, the goal switch and valence read slopes (docs/fidelity.md row 26; the
     default ``slope_noise`` because σ then follows the MSE slope: results/thresholds/):
     ``absolute`` – raw OLS slopes per buffer entry against the authors' constants above
-    (``slope_at_sigma_*``, ``switch_threshold``, ``valence_scale``; OC §5.5–5.6);
+    (``slope_at_sigma_*``, ``switch_threshold``, ``valence_scale``; AC §6.5–6.6);
     ``slope_noise`` – each slope over its own OLS standard error (a t statistic), against
     ``t_at_sigma_*``, ``switch_t``, ``valence_t_scale``;
     ``initial_mse`` – MSE slopes over the run's first MSE-buffer entry, goal slopes over the run's
@@ -215,11 +215,11 @@ class MonitorConfig:
     valence_fraction_scale: float = 6.0e-4
     """initial_mse: valence = tanh(−fraction / scale); = switch_fraction."""
     authors_switch_bug: bool = False
-    """Authors' argsort bug: test the slope at the loop position, not the candidate's (OC §10.6)."""
+    """Authors' argsort bug: test the slope at the loop position, not the candidate's (AC §6.6)."""
     authors_skip_updates_on_random: bool = False
-    """Authors' behaviour: a random command at a multiple of 40 skips the MSE, σ and B update (OC §10.13)."""
+    """Authors' behaviour: a random command at a multiple of 40 skips the MSE, σ and B update (AC §6.7)."""
     authors_crash_on_first_random: bool = False
-    """Authors' behaviour: stop the run if iteration 0 was a random command (OC §10.12)."""
+    """Authors' behaviour: stop the run if iteration 0 was a random command (AC §6.7)."""
 
 
 @dataclass(frozen=True)

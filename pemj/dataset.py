@@ -1,14 +1,14 @@
 """The synthetic visuo-motor dataset: raster scan, fixed test set, file format, readers.
 
 **Scan.** The gantry drives under its actuators over the 5 mm grid 0..785 mm (158 × 158 =
-24,964 points, OC §1.1) in a serpentine raster (x fast, y slow; every move is one 5 mm step),
+24,964 points, AC §2.1) in a serpentine raster (x fast, y slow; every move is one 5 mm step),
 settles at each point (``sim.settle_*`` tolerances) and takes one 64×64 grayscale frame there.
 Samples are stored in grid order, index = ix · n + iy with x = ix · step, y = iy · step (the
-authors' table ``[x/5][y/5]``, OC §1.3), so the order does not depend on the scan path.
+authors' table ``[x/5][y/5]``, AC §2.3), so the order does not depend on the scan path.
 
 **Test set.** ``dataset.test_size`` (200) indices drawn uniformly from all N samples by
 ``Seeds(dataset.test_seed).generator("test_set")``, distinct unless
-``dataset.test_with_replacement`` (the authors' draw, which allowed duplicates, OC §9); kept
+``dataset.test_with_replacement`` (the authors' draw, which allowed duplicates, AC §8.1); kept
 in draw order. As in the authors' code it may include points beyond the 750 mm motor range.
 
 **File.** One ``.npz`` (zip of arrays) holding ``frames``, ``positions_mm``, ``grid_mm``,
@@ -16,7 +16,7 @@ in draw order. As in the authors' code it may include points beyond the 750 mm m
 grid, seed, time). It is written to a temporary file beside the target and renamed, so a
 killed write never leaves a half file under the real name.
 
-**Authors' layout.** A folder of ``x{XXX}_y{YYY}.jpeg`` files, coordinates in mm (OC §1.1);
+**Authors' layout.** A folder of ``x{XXX}_y{YYY}.jpeg`` files, coordinates in mm (AC §2.1);
 :func:`read_jpeg_folder` converts to gray with the BT.601 weights and resizes to 64×64 by
 bilinear interpolation with half-pixel centres and no antialiasing, which is what the authors'
 ``cv2.cvtColor`` + ``cv2.resize`` did, without needing OpenCV.
@@ -48,13 +48,13 @@ FORMAT = "pemj-dataset"
 FORMAT_VERSION = 1
 """Bumped when the file layout changes."""
 FRAME_SIZE = 64
-"""Frame side, pixels (OC §1.1)."""
+"""Frame side, pixels (AC §2.1)."""
 ARRAYS = ("frames", "positions_mm", "grid_mm", "test_indices")
 """The arrays of a dataset file besides the manifest."""
 JPEG_NAME = re.compile(r"^x(-?\d+(?:\.\d+)?)_y(-?\d+(?:\.\d+)?)\.jpe?g$", re.IGNORECASE)
-"""File names of the authors' layout: ``x{XXX}_y{YYY}.jpeg``, mm (OC §1.1)."""
+"""File names of the authors' layout: ``x{XXX}_y{YYY}.jpeg``, mm (AC §2.1)."""
 LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114])
-"""ITU-R BT.601 R, G, B weights (OpenCV's BGR2GRAY, OC §1.1)."""
+"""ITU-R BT.601 R, G, B weights (OpenCV's BGR2GRAY, AC §2.1)."""
 JPEG_QUALITY = 95
 """Quality of the JPEGs :func:`write_jpeg_folder` writes."""
 
@@ -85,7 +85,7 @@ class Dataset:
         return np.setdiff1d(np.arange(len(self.frames), dtype=np.int64), self.test_indices)
 
     def positions(self, motor_range_mm: float) -> np.ndarray:
-        """Measured positions normalised by ``motor_range_mm`` (N, 2) float64 (OC §1.2; not clamped)."""
+        """Measured positions normalised by ``motor_range_mm`` (N, 2) float64 (AC §2.2; not clamped)."""
         return self.positions_mm / motor_range_mm
 
 

@@ -20,7 +20,7 @@ work on a scan of any scene, on a ``.npz`` dataset or on a folder of the authors
    (*predict-the-mean*) and the untrained F (update 0). I is trained alongside, as in the loop,
    and scored against predicting the mean position.
 
-MSEs are the loop's (OC §9): squared error summed over the 32 code dimensions (F) or the 2 motor
+MSEs are the loop's (AC §8.2): squared error summed over the 32 code dimensions (F) or the 2 motor
 axes (I, normalised units), averaged over the test samples.
 
 **Learnable** means both :data:`MAX_FORWARD_RATIO` and :data:`MIN_AFFINE_R2` hold (see
@@ -51,7 +51,7 @@ MAX_FORWARD_RATIO = 0.5
 MIN_AFFINE_R2 = 0.7
 """Learnable: an affine code → position map explains at least this share of the position variance."""
 RECENT_SAMPLES = 16
-"""Fresh samples added to the memory at each offline update (the loop's window, OC §2.4)."""
+"""Fresh samples added to the memory at each offline update (the loop's window, AC §3.6)."""
 
 Progress = Callable[[int, int], None]
 """``progress(done_updates, total_updates)``; library code never prints."""

@@ -1,11 +1,11 @@
-"""The goal SOM: a grid × grid MiniSom over code space; each neuron's weight vector is a goal (OC §4).
+"""The goal SOM: a grid × grid MiniSom over code space; each neuron's weight vector is a goal (AC §5).
 
 Used through MiniSom's public API only (``MiniSom``, ``winner``, ``update``,
 ``random_weights_init``, ``train_random``, ``get_weights``); nothing is copied or patched.
 ``get_weights()`` returns MiniSom's live weight array, so the uniform initialisation and
 :meth:`GoalSOM.restore` write into that array in place.
 
-* **Moving goals** (``goals.fixed = false``, OC §4.1): weights start uniform in [0, 1)^32 (the
+* **Moving goals** (``goals.fixed = false``, AC §5.2): weights start uniform in [0, 1)^32 (the
   authors' vendored MiniSom; upstream initialises in [−1, 1) and normalises), learning rate
   0.5 / 2000 = 2.5e-4, σ = 0.5. :meth:`GoalSOM.update` has three behaviours:
 
@@ -19,14 +19,14 @@ Used through MiniSom's public API only (``MiniSom``, ``winner``, ``update``,
     authors' code, and the moving goals collapse onto one spot;
   - ``goals.authors_two_sample_update = true`` (takes precedence; ``pace_to_authors`` is then
     ignored): the authors' ``train_batch(codes, 2)`` quirk, only the two oldest codes, at t = 0
-    and t = 1, max_iteration 32 (T = 16 in the authors' notation) (OC §4.1, §10.9).
+    and t = 1, max_iteration 32 (T = 16 in the authors' notation) (AC §5.2).
 
   The authors' schedule restarts at every call, so there is no decay to keep across iterations.
 
 Derivation of the pace. MiniSom 2.3.6 (installed) ``update(x, win, t, max_iteration)`` moves
 neuron n by η(t)·h_n(σ(t))·(x − w_n), where both η and σ use its default ``_asymptotic_decay``,
 p / (1 + t / (max_iteration / 2)); the authors' vendored copy has the same function with
-T = num_iteration / 2 (OC §4.3), and ``train_batch(window, 2)`` sets num_iteration = 16·2.
+T = num_iteration / 2 (AC §5.4), and ``train_batch(window, 2)`` sets num_iteration = 16·2.
 With max_iteration = 32: η(0) = lr, η(1) = lr / (1 + 1/16) = (16/17)·lr, σ(1) = (16/17)·σ.
 The winner's neighbourhood factor is 1 for any σ, so the authors' update pulls the winner by
 (1 + 16/17)·lr = (33/17)·lr ≈ 1.94·lr times (x − w) per iteration (:data:`AUTHORS_WINNER_PULL`;
@@ -39,7 +39,7 @@ distance 1) to 30 % (opposite corner) more than the authors' pull, since σ woul
 The pace assumes windows of 16 codes (``models.recent_samples``); a window of n codes pulls
 n/16 of the authors' amount.
 
-* **Fixed goals** (``goals.fixed = true``, OC §4.2): :meth:`GoalSOM.pretrain` initialises from 9
+* **Fixed goals** (``goals.fixed = true``, AC §5.3): :meth:`GoalSOM.pretrain` initialises from 9
   random data codes and makes 100 single-sample updates (lr 0.5, σ 0.5, decay T = 50); the goals
   never change afterwards.
 
@@ -47,7 +47,7 @@ Neighbourhood: the authors' MiniSom uses exp(−d²/(2πσ²)); MiniSom 2.3 uses
 pemj passes σ·√π to MiniSom, which gives the authors' numbers exactly (factor 0.529 at grid
 distance 1 for σ = 0.5).
 
-Goal index g = gx · grid + gy (OC §4).
+Goal index g = gx · grid + gy (AC §5.1).
 """
 
 from __future__ import annotations
@@ -60,11 +60,11 @@ from minisom import MiniSom
 from pemj.config import GoalsConfig
 
 AUTHORS_SIGMA_SCALE = math.sqrt(math.pi)
-"""MiniSom 2.3's Gaussian uses 2σ²; the authors' vendored copy 2πσ² (OC §4.1): σ_minisom = σ·√π."""
+"""MiniSom 2.3's Gaussian uses 2σ²; the authors' vendored copy 2πσ² (AC §5.2): σ_minisom = σ·√π."""
 AUTHORS_WINDOW = 16
-"""The authors' online SOM batch is the 16-sample window; train_batch(·, 2) gives T = 16 (OC §4.1)."""
+"""The authors' online SOM batch is the 16-sample window; train_batch(·, 2) gives T = 16 (AC §5.2)."""
 AUTHORS_STEPS = 2
-"""train_batch(window, num_iteration=2): the authors' update makes two steps, t = 0 and t = 1 (OC §4.1)."""
+"""train_batch(window, num_iteration=2): the authors' update makes two steps, t = 0 and t = 1 (AC §5.2)."""
 AUTHORS_MAX_ITERATION = AUTHORS_STEPS * AUTHORS_WINDOW
 """MiniSom's max_iteration for the authors' schedule: its asymptotic decay divides t by max_iteration / 2 = 16."""
 AUTHORS_WINNER_PULL = 1.0 + 1.0 / (1.0 + 1.0 / (AUTHORS_MAX_ITERATION / 2))
@@ -123,7 +123,7 @@ class GoalSOM:
             return
         codes = self._check(codes)
         if self.config.authors_two_sample_update:
-            # train_batch(codes, num_iteration=2): samples 0 and 1 at t = 0, 1; T = len(window) (OC §4.1)
+            # train_batch(codes, num_iteration=2): samples 0 and 1 at t = 0, 1; T = len(window) (AC §5.2)
             for t, x in enumerate(codes[:AUTHORS_STEPS]):
                 self.som.update(x, self.som.winner(x), t, AUTHORS_MAX_ITERATION)
             return
@@ -136,7 +136,7 @@ class GoalSOM:
             self.som.update(x, self.som.winner(x), 0, 1)
 
     def pretrain(self, codes: np.ndarray) -> None:
-        """Fixed goals (OC §4.2): init from grid² random rows of ``codes``, then
+        """Fixed goals (AC §5.3): init from grid² random rows of ``codes``, then
         ``pretrain_iterations`` single-sample updates at lr ``learning_rate``, σ ``sigma``."""
         codes = self._check(codes)
         if len(codes) == 0:

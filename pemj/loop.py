@@ -1,21 +1,21 @@
-"""The experiment: one run of the intrinsic-motivation loop (paper §2; OC §6).
+"""The experiment: one run of the intrinsic-motivation loop (paper §2; AC §7.1).
 
 Each iteration t (pemj's order, which follows the authors' code except where noted):
 
-1. log the test-set MSE of F and I, measured before this iteration's training (OC §9);
+1. log the test-set MSE of F and I, measured before this iteration's training (AC §8.2);
 2. select a goal from the goal slopes, in ``monitor.threshold_units`` (:class:`~pemj.monitor.GoalSelector`);
 3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability, a uniform random
-   command; both clamped to [0, 1]² (OC §5.7);
+   command; both clamped to [0, 1]² (AC §6.7);
 4. move the gantry to the command with real dynamics; the samples along the move are the
    measured carriage positions, one per ``sim.sample_spacing_mm`` of path;
 5. offer every sample to the episodic memory, then render and encode only the frames that
    are used: the newest ``models.recent_samples`` samples and those the memory takes;
 6. every ``mse_update_period`` iterations: the forward MSE enters the MSE buffer, whose
-   slope sets the goal-buffer size B and σ (OC §5.3–5.5);
+   slope sets the goal-buffer size B and σ (AC §6.3–6.5);
 7. on goal-directed iterations, the goal error ‖goal − F(I(goal))‖ (F before training, no
-   noise, OC §5.2) enters that goal's buffer;
-8. train F and I one epoch on the newest samples plus the memory (OC §2.4);
-9. with moving goals, update the goal SOM with the newest codes (OC §4.1);
+   noise, AC §6.2) enters that goal's buffer;
+8. train F and I one epoch on the newest samples plus the memory (AC §3.6);
+9. with moving goals, update the goal SOM with the newest codes (AC §5.2);
 10. write one metrics row; every ``run.checkpoint_every`` iterations, a checkpoint.
 
 The simulator, the learning stack and the monitor meet only here.
@@ -60,7 +60,7 @@ class Timings:
 
 
 class RecentWindow:
-    """The newest ``size`` (motor, code) samples of the whole sample stream (OC §2.4)."""
+    """The newest ``size`` (motor, code) samples of the whole sample stream (AC §3.6)."""
 
     def __init__(self, size: int, code_size: int) -> None:
         self.size = size
@@ -165,8 +165,8 @@ class Experiment:
         uniform = self.command_rng.random(2)
         random_command = draw_greedy < config.run.greedy_probability
         if random_command and t == 0 and monitor_config.authors_crash_on_first_random:
-            raise PemjError("iteration 0 was a random command: the authors' code exits here (OC §10.12); "
-                            "set monitor.authors_crash_on_first_random=false to go on")
+            raise PemjError("iteration 0 was a random command: the authors' code exits here "
+                            "(docs/authors-code.md §6.7); set monitor.authors_crash_on_first_random=false to go on")
         command = uniform if random_command else np.clip(intended + noise, 0.0, 1.0)
         clock = self.timings.add("monitoring", clock)
 

@@ -1,4 +1,4 @@
-"""Episodic memory of (motor, code) pairs (OC §3); numpy only.
+"""Episodic memory of (motor, code) pairs (AC §4); numpy only.
 
 Capacity 1000. Every offered sample enters with probability p = 0.01 while the memory is not
 full; once full, a uniformly random slot is drawn and overwritten with probability p. At most
@@ -13,7 +13,7 @@ capacity⌋ when full. :meth:`plan` draws them for the whole move at once; :meth
 same rule one sample at a time and consumes the same draws in the same order.
 
 **Fill rate vs the authors.** The authors' simulator offers max(|Δx|, |Δy|) + 1 samples per move
-(Bresenham, one per mm of the major axis, OC §1.3). pemj's simulator samples every
+(Bresenham, one per mm of the major axis, AC §2.3). pemj's simulator samples every
 ``sim.sample_spacing_mm`` (1 mm) of travelled path, so an axis-aligned move gives the same count
 and a diagonal one up to √2 more; over uniformly distributed directions the mean ratio is
 (4/π)·asinh(1) ≈ 1.12. pemj keeps p = 0.01 per offered sample, so its memory fills about 12 %

@@ -1,11 +1,11 @@
 """Forward model F (motor → code) and inverse model I (code → motor), as torch modules.
 
 Both are small dense networks initialised as Keras does by default (glorot-uniform kernels,
-zero biases; OC §2), from an explicit :class:`torch.Generator`, never from torch's global seed.
+zero biases; AC §3.1), from an explicit :class:`torch.Generator`, never from torch's global seed.
 
-* F (OC §2.2): motor (n, 2) in [0, 1] → Dense 32 ReLU → Dense 320 ReLU → Dense 32 sigmoid → code
+* F (AC §3.3): motor (n, 2) in [0, 1] → Dense 32 ReLU → Dense 320 ReLU → Dense 32 sigmoid → code
   (n, 32) in (0, 1).
-* I (OC §2.3): code (n, 32) → Dense 32 → Dropout 0.1 → Dense 320 → Dropout 0.1 → Dense 320 →
+* I (AC §3.4): code (n, 32) → Dense 32 → Dropout 0.1 → Dense 320 → Dropout 0.1 → Dense 320 →
   Dense 2 → motor (n, 2), unbounded. The hidden layers have no activation in the authors' code
   (``linear``); ``relu`` and ``tanh`` are selectable through :class:`~pemj.config.ModelsConfig`.
 
@@ -23,10 +23,10 @@ from torch import nn
 from pemj.config import ModelsConfig
 
 MOTOR_SIZE = 2
-"""Motor command dimensions: x and y of the gantry, normalised to [0, 1] (OC §1.2)."""
+"""Motor command dimensions: x and y of the gantry, normalised to [0, 1] (AC §2.2)."""
 
 ACTIVATIONS = ("linear", "relu", "tanh")
-"""Hidden activations the inverse model accepts (OC §2.3: the authors' code uses none)."""
+"""Hidden activations the inverse model accepts (AC §3.4: the authors' code uses none)."""
 
 
 def glorot_uniform_(weight: torch.Tensor, generator: torch.Generator) -> torch.Tensor:
@@ -64,7 +64,7 @@ def _activation(name: str) -> nn.Module:
 class ForwardModel(nn.Module):
     """F: motor (n, 2) in [0, 1] → predicted code (n, code_size) in (0, 1).
 
-    Hidden ReLU layers of ``hidden`` widths (default 32, 320; OC §2.2), sigmoid output.
+    Hidden ReLU layers of ``hidden`` widths (default 32, 320; AC §3.3), sigmoid output.
     """
 
     def __init__(self, generator: torch.Generator, code_size: int = 32,
@@ -85,7 +85,7 @@ class ForwardModel(nn.Module):
 class InverseModel(nn.Module):
     """I: code (n, code_size) → motor command (n, 2), normalised units, linear output.
 
-    Hidden layers of ``hidden`` widths (default 32, 320, 320; OC §2.3), each followed by
+    Hidden layers of ``hidden`` widths (default 32, 320, 320; AC §3.4), each followed by
     ``activation``; dropout of rate ``dropout`` follows every hidden layer except the last.
     """
 

@@ -1,4 +1,4 @@
-"""Multi-level monitoring of prediction-error dynamics (paper §2.5–2.7; OC §5). numpy only.
+"""Multi-level monitoring of prediction-error dynamics (paper §2.5–2.7; AC §6). numpy only.
 
 Two levels are tracked:
 
@@ -14,14 +14,14 @@ The emotional read-out (paper §1, "tracking emotions") is a valence in (−1, 1
 system (the MSE slope) and for each goal (its buffer slope) – :func:`valence`; slope and scale
 are in the active threshold units (:func:`valence_scale`).
 
-Slopes are per buffer entry: the x values are 0, 1, …, n−1 (OC §5.1).
+Slopes are per buffer entry: the x values are 0, 1, …, n−1 (AC §6.1).
 
 **Threshold units** (``monitor.threshold_units``). The σ map, the goal switch and valence read a
 *scaled* slope, compared with thresholds in the same units (:func:`sigma_window`,
 :func:`switch_threshold`, :func:`valence_scale`):
 
 * ``absolute`` – the raw slope, error per buffer entry, against the authors' constants, set on
-  their own error scale (OC §5.5–5.6). The scaled slope *is* the raw slope, bit for bit.
+  their own error scale (AC §6.5–6.6). The scaled slope *is* the raw slope, bit for bit.
 * ``slope_noise`` – the slope over its own OLS standard error: the t statistic of the buffer's
   trend (:func:`ols_t_statistic`), unitless; invariant to the error's scale and offset.
 * ``initial_mse`` – the slope over a reference fixed once per run (:func:`relative_slope`): the
@@ -149,14 +149,14 @@ def valence_scale(config: MonitorConfig) -> float:
 
 
 def next_buffer_size(size: int, mse_slope: float, config: MonitorConfig) -> int:
-    """Goal-buffer size after an MSE update: +1 if the MSE rises (s > 0), else −1, within bounds (OC §5.4)."""
+    """Goal-buffer size after an MSE update: +1 if the MSE rises (s > 0), else −1, within bounds (AC §6.4)."""
     if mse_slope > 0:
         return min(size + 1, config.pe_buffer_max)
     return max(size - 1, config.pe_buffer_min)
 
 
 def adaptive_sigma(mse_slope: float, config: MonitorConfig) -> float:
-    """Exploration σ (normalised motor units) from the scaled MSE slope: affine, clipped (OC §5.5).
+    """Exploration σ (normalised motor units) from the scaled MSE slope: affine, clipped (AC §6.5).
 
     The ends of :func:`sigma_window` map to ``sigma_min`` and ``sigma_max``; slopes outside are
     clipped to them (±inf included). ``mse_slope`` is in the active units. In absolute units with
@@ -192,7 +192,7 @@ class GoalErrorBuffers:
         self.reference: float | None = None
 
     def append(self, goal: int, error: float) -> None:
-        """Add the error of ``goal`` and trim every buffer to the current size (OC §5.2)."""
+        """Add the error of ``goal`` and trim every buffer to the current size (AC §6.2)."""
         self.buffers[goal].append(float(error))
         if self.reference is None:
             self.reference = float(error)
@@ -244,7 +244,7 @@ class GoalErrorBuffers:
 
 
 class MseMonitor:
-    """The general level: a FIFO of forward-model MSEs, its slope, B and σ (OC §5.3–5.5).
+    """The general level: a FIFO of forward-model MSEs, its slope, B and σ (AC §6.3–6.5).
 
     ``slope`` is the raw OLS slope (MSE per entry), ``scaled_slope`` the same trend in the active
     threshold units, which σ follows; ``reference`` is the first MSE appended (``initial_mse``).
@@ -297,7 +297,7 @@ class MseMonitor:
 
 
 class GoalSelector:
-    """Which goal to pursue, from the goal slopes (paper §2.7; OC §5.6).
+    """Which goal to pursue, from the goal slopes (paper §2.7; AC §6.6).
 
     * With probability ``random_goal_probability`` (and at the very first call) a uniformly
       random goal is chosen and the dwell counter is reset.
@@ -307,7 +307,7 @@ class GoalSelector:
       chosen); on the next one the selector switches to the other goal with the steepest
       negative slope, or, if no other goal has a negative slope, to a random other goal.
 
-    ``authors_switch_bug`` reproduces the authors' ranking bug (OC §10.6): the candidate at
+    ``authors_switch_bug`` reproduces the authors' ranking bug (AC §6.6): the candidate at
     rank i is accepted if the slope of goal *i* (not of the candidate) is negative, so the
     selector can jump to a goal whose own slope is ≥ 0. The authors' random fallback may also
     return the current goal; pemj's, like the paper ("switches to a different goal"), does not.

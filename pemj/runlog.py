@@ -42,7 +42,7 @@ from pemj.errors import PemjError
 
 BASE_COLUMNS: tuple[str, ...] = (
     "iteration",
-    "forward_mse",            # test-set MSE of F before this iteration's training (OC §9)
+    "forward_mse",            # test-set MSE of F before this iteration's training (AC §8.2)
     "inverse_mse",            # test-set MSE of I, likewise
     "goal",                   # selected goal index 0..grid²−1
     "goal_error",             # ‖goal − F(I(goal))‖, empty on random-command iterations

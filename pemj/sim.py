@@ -1,7 +1,7 @@
 """The gantry world: load the MJCF, convert commands, move the carriage with real dynamics.
 
 Units: the MJCF is in metres; everything pemj exchanges is in millimetres (``*_mm``) or in
-normalised motor units, p = mm / ``motor_range_mm`` (OC §1.2: [0, 1] ↔ [0, 750] mm). The two
+normalised motor units, p = mm / ``motor_range_mm`` (AC §2.2: [0, 1] ↔ [0, 750] mm). The two
 axes are addressed by name (joints, actuators and sensors ``x``/``y``, ``x_pos``/``y_pos``,
 ``x_vel``/``y_vel``; camera ``down``), never by index.
 
@@ -190,7 +190,7 @@ class Gantry:
         return np.clip(target, self.travel_mm[:, 0], self.travel_mm[:, 1])
 
     def normalised_to_mm(self, p: Sequence[float]) -> np.ndarray:
-        """Normalised command (2,) → mm (2,): clamped to [0, 1]², then × ``motor_range_mm`` (OC §1.2)."""
+        """Normalised command (2,) → mm (2,): clamped to [0, 1]², then × ``motor_range_mm`` (AC §2.2)."""
         p = np.asarray(p, dtype=np.float64)
         return np.clip(p, 0.0, 1.0) * self.config.motor_range_mm
 

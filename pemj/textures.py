@@ -16,11 +16,11 @@ import numpy as np
 DESK_SIZE_PX = 512
 """Side of the desk texture; stretched over the 1.2 m desk it gives 2.3 mm per texel."""
 DESK_SEED = 20200411
-"""Seed of the desk pattern (the date of the authors' submission commit, OC §0)."""
+"""Seed of the desk pattern (the date of the authors' submission commit, AC §1.1)."""
 NOTEBOOK_SIZE_PX = 128
 """Side of the notebook-cover texture (printed on the book and the sheet of paper)."""
 NOTEBOOK_SEED = 3552827
-"""Seed of the notebook pattern (the Zenodo record of the authors' dataset, OC §1.1)."""
+"""Seed of the notebook pattern (the Zenodo record of the authors' dataset, AC §2.1)."""
 
 
 def _value_noise(rng: np.random.Generator, size: int, cells: int) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""Online training of F and I: one epoch of minibatch Adadelta per iteration (OC §2.4).
+"""Online training of F and I: one epoch of minibatch Adadelta per iteration (AC §3.6).
 
 The authors call Keras ``fit(epochs=1, batch_size=16, shuffle=True)`` on F, then on I, every
 iteration, over the 16 newest samples stacked with the whole episodic memory (≤ 1,016 samples,
@@ -548,7 +548,7 @@ class OnlineLearner:
         return self._kernel is not None
 
     def evaluate(self, motor_test: np.ndarray, codes_test: np.ndarray) -> tuple[float, float]:
-        """(forward MSE, inverse MSE) on a test set, as the authors define them (OC §9).
+        """(forward MSE, inverse MSE) on a test set, as the authors define them (AC §8.2).
 
         Squared error summed over output dimensions (32 for F, 2 for I), averaged over the n
         test samples: forward = (1/n) Σᵢ ‖F(mᵢ) − sᵢ‖², inverse = (1/n) Σᵢ ‖I(sᵢ) − mᵢ‖².

@@ -1,4 +1,4 @@
-"""Every rule of the monitor on hand-made error sequences (paper §2.5–2.7; OC §5)."""
+"""Every rule of the monitor on hand-made error sequences (paper §2.5–2.7; AC §6)."""
 
 import dataclasses
 
@@ -12,7 +12,7 @@ from pemj.monitor import (GoalErrorBuffers, GoalSelector, MseMonitor, adaptive_s
                           switch_threshold, valence, valence_scale)
 
 CONFIG = dataclasses.replace(MonitorConfig(), threshold_units="absolute")
-"""The authors' absolute constants: most tests below check the authors' numbers (OC §5)."""
+"""The authors' absolute constants: most tests below check the authors' numbers (AC §6)."""
 ABSOLUTE = CONFIG
 SLOPE_NOISE = dataclasses.replace(CONFIG, threshold_units="slope_noise")
 INITIAL_MSE = dataclasses.replace(CONFIG, threshold_units="initial_mse")
@@ -98,7 +98,7 @@ def test_stale_slopes_change_only_when_trimmed():
 
 def test_buffer_grows_on_rising_mse_and_shrinks_otherwise():
     assert next_buffer_size(10, 1e-6, CONFIG) == 11
-    assert next_buffer_size(20, 0.0, CONFIG) == 19, "a zero slope shrinks (OC §5.4)"
+    assert next_buffer_size(20, 0.0, CONFIG) == 19, "a zero slope shrinks (AC §6.4)"
     assert next_buffer_size(20, -1.0, CONFIG) == 19
 
 
@@ -363,7 +363,7 @@ def test_the_default_units_are_the_slope_noise_and_the_authors_constants_one_fla
 
 @pytest.mark.parametrize("slope, sigma", [(-0.0005, 0.07363636), (0.0, 0.13727273), (5e-5, 0.14363636)])
 def test_absolute_units_reproduce_the_authors_table_through_the_monitor(slope, sigma):
-    """OC §5.5: a linear MSE buffer with slope s gives σ = 0.01 + 127.27·(s + 0.001)."""
+    """AC §6.5: a linear MSE buffer with slope s gives σ = 0.01 + 127.27·(s + 0.001)."""
     monitor = MseMonitor(ABSOLUTE)
     for k in range(10):
         monitor.update(1.2 + slope * k, 10)
