@@ -240,7 +240,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
             sets.append(f"run.iterations={args.iterations}")
         config = build_config(args.config, sets)
         folder = _run_folder(args, config.run.seed)
-        if (folder / "run.json").exists():
+        if RunLog(folder).phase() != "new":
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
         close, update = _progress_bar(config.run.iterations, 0)

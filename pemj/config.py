@@ -114,6 +114,10 @@ class ModelsConfig:
     """Dropout after I's first two hidden layers (AC §3.4)."""
     compiled_adadelta: bool = True
     """Use the one-pass C Adadelta kernel (built once with the system C compiler); false or no compiler: torch ops."""
+    gradients: str = "hand"
+    """How the online update gets F's and I's gradients: ``hand`` (the derived backward pass, fast) or
+    ``autograd`` (torch's autograd through the modules' forward: for changed models, whose gradients
+    nobody derived; slower, and equal to ``hand`` only up to rounding)."""
 
 
 @dataclass(frozen=True)
@@ -259,6 +263,7 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "cae.architecture": ("light", "paper"),
     "cae.precision": ("float32", "channels_last", "bfloat16"),
     "models.inverse_activation": ("linear", "relu", "tanh"),
+    "models.gradients": ("hand", "autograd"),
     "monitor.threshold_units": ("absolute", "slope_noise", "initial_mse"),
 }
 
@@ -446,7 +451,8 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
 
 
 LEGACY_DEFAULTS: dict[tuple[str, str], Any] = {("goals", "pace_to_authors"): False,
-                                               ("monitor", "threshold_units"): "absolute"}
+                                               ("monitor", "threshold_units"): "absolute",
+                                               ("models", "gradients"): "hand"}
 """Keys added after run folders were first written, with the value that reproduces those runs.
 A resolved config (config.yaml) holds every key, so a section without one predates it:
 :func:`config_from_dict` fills in this value, and a resumed old run goes on as it started."""

@@ -109,6 +109,18 @@ class InverseModel(nn.Module):
                 x = self.dropouts[i](x)
         return self.layers[-1](x)
 
+    def forward_with_masks(self, codes: torch.Tensor, masks: list[torch.Tensor]) -> torch.Tensor:
+        """The training pass with given dropout masks: (n, code_size) → (n, 2).
+
+        ``masks[k]``: (n, width of hidden layer k), already scaled by 1 / (1 − rate); one per dropout.
+        """
+        x = codes
+        for i, layer in enumerate(self.layers[:-1]):
+            x = self.act(layer(x))
+            if i < len(masks):
+                x = x * masks[i]
+        return self.layers[-1](x)
+
 
 def build_models(config: ModelsConfig, seed: int, code_size: int = 32) -> tuple[ForwardModel, InverseModel]:
     """F and I initialised from one torch generator seeded with ``seed`` (F first, then I)."""

@@ -222,7 +222,8 @@ class OnlineLearner:
         self._batch_buffers: dict[tuple[str, int, int], torch.Tensor] = {}
         self._transposes: dict[int, torch.Tensor] = {}
         self._flatten()
-        self._fuse_tail = config.inverse_activation == "linear" and len(self._inv_w) >= 2
+        self._autograd = config.gradients == "autograd"
+        self._fuse_tail = config.inverse_activation == "linear" and len(self._inv_w) >= 2 and not self._autograd
         use_kernel = config.compiled_adadelta and dtype == torch.float32
         self._kernel = adadelta_kernel() if use_kernel else None
         buffers = (self.flat, self.grad, self.acc_grad, self.acc_delta, self._tmp1, self._tmp2)
@@ -256,6 +257,7 @@ class OnlineLearner:
         self.n_forward_params = sum(p.numel() for p in self.forward.parameters())
         n_fw = len(list(self.forward.parameters()))
         fw_grads, inv_grads = grads[:n_fw], grads[n_fw:]
+        self._fw_grads, self._inv_grads = fw_grads, inv_grads
         self._fw_w = [layer.weight for layer in self.forward.layers]
         self._fw_b = [layer.bias for layer in self.forward.layers]
         self._fw_gw, self._fw_gb = fw_grads[0::2], fw_grads[1::2]
@@ -343,14 +345,53 @@ class OnlineLearner:
         fw_diff = torch.empty(n, self.code_size, dtype=self.dtype)
         inv_diff = torch.empty(n, MOTOR_SIZE, dtype=self.dtype)
         fw_diffs, inv_diffs = fw_diff.split(bs), inv_diff.split(bs)
+        forward_step = self._forward_step_autograd if self._autograd else self._forward_step
+        inverse_step = self._inverse_step_autograd if self._autograd else self._inverse_step
         with torch_threads(UPDATE_THREADS):
             for k in range(batches):
-                self._forward_step(fw_x[k], fw_t[k], fw_diffs[k])
+                forward_step(fw_x[k], fw_t[k], fw_diffs[k])
                 self._adadelta(0)
-                self._inverse_step(inv_x[k], inv_t[k], masks[k], inv_diffs[k])
+                inverse_step(inv_x[k], inv_t[k], masks[k], inv_diffs[k])
                 self._adadelta(1)
         return {"forward_loss": float(fw_diff.square().mean()), "inverse_loss": float(inv_diff.square().mean()),
                 "batches": batches}
+
+    def _autograd_gradients(self, model: torch.nn.Module, loss_of: Callable[[], torch.Tensor]) -> None:
+        """Gradients of ``loss_of()`` with respect to ``model``'s parameters, by autograd, into their
+        views of ``self.grad`` (``models.gradients: autograd``)."""
+        params = list(model.parameters())
+        grads = self._fw_grads if model is self.forward else self._inv_grads
+        for param in params:
+            param.requires_grad_(True)
+        try:
+            with torch.enable_grad():
+                computed = torch.autograd.grad(loss_of(), params)
+        finally:
+            for param in params:
+                param.requires_grad_(False)
+        for grad, value in zip(grads, computed):
+            grad.copy_(value)
+
+    def _forward_step_autograd(self, x: torch.Tensor, t: torch.Tensor, diff: torch.Tensor) -> None:
+        """:meth:`_forward_step` through autograd and :class:`~pemj.models.ForwardModel`'s own forward."""
+
+        def loss() -> torch.Tensor:
+            prediction = self.forward(x)
+            diff.copy_(prediction.detach() - t)
+            return torch.nn.functional.mse_loss(prediction, t)
+
+        self._autograd_gradients(self.forward, loss)
+
+    def _inverse_step_autograd(self, x: torch.Tensor, t: torch.Tensor, masks: list[torch.Tensor] | tuple,
+                               diff: torch.Tensor) -> None:
+        """:meth:`_inverse_step` through autograd and :meth:`~pemj.models.InverseModel.forward_with_masks`."""
+
+        def loss() -> torch.Tensor:
+            prediction = self.inverse.forward_with_masks(x, list(masks))
+            diff.copy_(prediction.detach() - t)
+            return torch.nn.functional.mse_loss(prediction, t)
+
+        self._autograd_gradients(self.inverse, loss)
 
     def _forward_step(self, x: torch.Tensor, t: torch.Tensor, diff: torch.Tensor) -> None:
         """Gradients of F's minibatch MSE into ``self.grad``; prediction − target into ``diff``."""
@@ -535,12 +576,14 @@ class OnlineLearner:
     def update_path(self) -> dict[str, Any]:
         """Which arithmetic the updates run: ``{"kind": "c-kernel", "build_key", "cpu"}`` or
         ``{"kind": "torch", "reason", "cpu"}``. Runs on different paths (or CPUs, for the kernel built
-        with -march=native) agree only up to the last bits, so run.json and the checkpoint record it."""
+        with -march=native) agree only up to the last bits, so run.json and the checkpoint record it.
+        With ``models.gradients: autograd`` the dict also holds ``"gradients": "autograd"``."""
+        extra = {"gradients": "autograd"} if self._autograd else {}
         if self._kernel is not None:
-            return {"kind": "c-kernel", "build_key": kernel_status()["key"], "cpu": _cpu_model()}
+            return {"kind": "c-kernel", "build_key": kernel_status()["key"], "cpu": _cpu_model(), **extra}
         reason = ("models.compiled_adadelta is false" if not self.config.compiled_adadelta
                   else "float64 learner" if self.dtype != torch.float32 else kernel_status()["error"])
-        return {"kind": "torch", "reason": reason, "cpu": _cpu_model()}
+        return {"kind": "torch", "reason": reason, "cpu": _cpu_model(), **extra}
 
     @property
     def uses_compiled_kernels(self) -> bool:

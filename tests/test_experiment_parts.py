@@ -116,3 +116,14 @@ def test_building_an_experiment_scans_and_trains_nothing(fake_parts, monkeypatch
         experiment.close()
     assert row["iteration"] == 0 and experiment.iteration == 1
     assert not pemj_cache.exists() or not any(pemj_cache.iterdir()), "nothing written to the cache"
+
+
+def test_autograd_gradients_run_end_to_end_and_are_recorded(fake_parts, tmp_path):
+    config, inputs = fake_parts
+    hand = _run(config, inputs, tmp_path / "hand")
+    auto_config = dataclasses.replace(config, models=dataclasses.replace(config.models, gradients="autograd"))
+    auto = _run(auto_config, inputs, tmp_path / "auto")
+    assert auto["update_path"]["gradients"] == "autograd" and "gradients" not in hand["update_path"]
+    a, b = RunLog(tmp_path / "hand").read_metrics(), RunLog(tmp_path / "auto").read_metrics()
+    assert a["forward_mse"][1:] == pytest.approx(b["forward_mse"][1:], rel=1e-3)
+    assert RunLog(tmp_path / "auto").read_config()["models"]["gradients"] == "autograd"

@@ -146,3 +146,40 @@ def test_shapes_are_validated():
         learner.update(np.zeros((4, 3)), np.zeros((4, 32)))
     with pytest.raises(ValueError, match="differ in length"):
         learner.update(np.zeros((4, 2)), np.zeros((5, 32)))
+
+
+@pytest.mark.parametrize("activation", ["linear", "relu"])
+@pytest.mark.parametrize("dtype,compiled,tol", [(torch.float64, False, 1e-10), (torch.float32, True, 2e-5)])
+def test_autograd_gradients_match_the_derived_ones(activation, dtype, compiled, tol):
+    hand = OnlineLearner(ModelsConfig(inverse_activation=activation, compiled_adadelta=compiled), seed=5, dtype=dtype)
+    auto = OnlineLearner(ModelsConfig(inverse_activation=activation, compiled_adadelta=compiled,
+                                      gradients="autograd"), seed=5, dtype=dtype)
+    assert not auto._fuse_tail and auto.update_path["gradients"] == "autograd"
+    assert "gradients" not in hand.update_path
+    for update in range(3):
+        motor, codes = _data(41 + 30 * update, seed=update)
+        m, c = torch.as_tensor(motor, dtype=dtype), torch.as_tensor(codes, dtype=dtype)
+        draws = hand.draw_epoch(len(m))
+        auto.draw_epoch(len(m))
+        losses_hand = hand.update_with(m, c, draws)
+        losses_auto = auto.update_with(m, c, draws)
+        assert losses_auto["batches"] == losses_hand["batches"]
+        assert losses_auto["forward_loss"] == pytest.approx(losses_hand["forward_loss"], rel=1e-4)
+    moved = (hand.flat - OnlineLearner(ModelsConfig(), seed=5, dtype=dtype).flat).abs().max().item()
+    assert moved > 1e-3
+    diff = (hand.flat - auto.flat).abs().max().item()
+    assert diff < tol, f"max |hand - autograd| = {diff:.3g}"
+    assert not any(p.requires_grad for p in (*auto.forward.parameters(), *auto.inverse.parameters()))
+
+
+def test_autograd_learner_resumes_bit_identically():
+    config = ModelsConfig(gradients="autograd")
+    whole, cut = OnlineLearner(config, seed=2), OnlineLearner(config, seed=2)
+    motor, codes = _data(50)
+    whole.update(motor, codes)
+    cut.update(motor, codes)
+    resumed = OnlineLearner(config, seed=2)
+    resumed.restore(cut.state())
+    whole.update(motor, codes)
+    resumed.update(motor, codes)
+    assert torch.equal(whole.flat, resumed.flat)
