@@ -1,12 +1,16 @@
 """``pemj bench learning``: what the learning stack costs per iteration, on this machine.
 
 Medians over ``--repeats`` repetitions (short operations are timed over an inner loop and
-divided): encoding one frame and a batch of 20 (each precision), one online update of F and I
-on 1,016 samples (the fast learner, its torch-only fallback, and a plain autograd +
+divided): encoding one frame and a batch of 20 (each precision; with the cost per frame), one
+online update of F and I on 1,016 samples (the fast learner, its torch-only fallback, and a plain autograd +
 ``torch.optim.Adadelta`` loop for comparison), one goal-SOM update from a 16-code window, one
 test-set (200 samples) MSE evaluation, and one CAE training step (batch 32) per architecture.
 The precision check reports the largest code difference from float32 on real frames with the
 cached CAE when both exist (else on synthetic frames with an untrained CAE).
+
+Encoding and the CAE training steps run on ``cae.device`` (``--device cuda`` on a GPU machine: the
+"40 epochs" estimate of the paper CAE is then the GPU's); the online updates always run on the CPU,
+where pemj runs them.
 """
 
 from __future__ import annotations
@@ -21,7 +25,8 @@ from typing import Callable
 import numpy as np
 import torch
 
-from pemj.cae import ENCODE_THREADS, PRECISIONS, FrozenEncoder, build_cae, frames_to_tensor
+from pemj.cae import (ENCODE_THREADS, PRECISIONS, FrozenEncoder, build_cae, describe_device, frames_to_tensor,
+                      resolve_device)
 from pemj.config import Config, GoalsConfig, build_config
 from pemj.goals import GoalSOM
 from pemj.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel, torch_threads
@@ -93,6 +98,7 @@ def main(args: argparse.Namespace) -> int:
     """Print the benchmark table; returns 0."""
     repeats = int(getattr(args, "repeats", 5))
     config = build_config(getattr(args, "config", []) or [], getattr(args, "sets", []) or [])
+    device = resolve_device(config.cae.device)
     rng = np.random.default_rng(0)
     rows: list[tuple[str, str, str, str]] = []
 
@@ -112,17 +118,17 @@ def main(args: argparse.Namespace) -> int:
                 model.load_state_dict(trained.state_dict())
             else:
                 model = build_cae(architecture)
-            encoder = FrozenEncoder(model, precision)
+            encoder = FrozenEncoder(model, precision, device=device)
             inner = 20 if architecture == "light" else 2
             one = _median_seconds(lambda: encoder.encode(frames[:1]), repeats, inner)
             twenty = _median_seconds(lambda: encoder.encode(frames[:20]), repeats, max(inner // 4, 1))
-            note = ""
+            note = f"{twenty[0] / 20 * 1e3:.3f} ms per frame"
             if architecture == config.cae.architecture:
                 codes = encoder.encode(check_frames)
                 if precision == "float32":
                     reference_codes = codes
                 else:
-                    note = f"max |code − float32| = {np.abs(codes - reference_codes).max():.1e} ({source})"
+                    note += f"; max |code − float32| = {np.abs(codes - reference_codes).max():.1e} ({source})"
             add(f"encode 1 frame, {architecture}, {precision}", one)
             add(f"encode 20 frames, {architecture}, {precision}", twenty, note)
 
@@ -150,9 +156,9 @@ def main(args: argparse.Namespace) -> int:
         _median_seconds(lambda: fast.evaluate(test_motor, test_codes), repeats, 20))
 
     # --- CAE training steps
-    batch = frames_to_tensor(frames[:32])
-    for architecture, steps in (("light", repeats), ("paper", 1)):
-        model = build_cae(architecture).train()
+    batch = frames_to_tensor(frames[:32]).to(device)
+    for architecture, steps in (("light", repeats), ("paper", 1 if device.type == "cpu" else repeats)):
+        model = build_cae(architecture).to(device).train()
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
 
         def step() -> None:
@@ -160,6 +166,8 @@ def main(args: argparse.Namespace) -> int:
             optimizer.zero_grad()
             loss.backward()
             optimizer.step()
+            if device.type == "cuda":
+                torch.cuda.synchronize(device)
 
         with torch_threads(config.cae.train_threads or torch.get_num_threads()):
             seconds = _median_seconds(step, steps)
@@ -169,7 +177,8 @@ def main(args: argparse.Namespace) -> int:
 
     print(f"pemj bench learning — {platform.processor() or platform.machine()}, torch {torch.__version__}, "
           f"{torch.get_num_threads()} torch threads by default (encode: {ENCODE_THREADS}, update: {UPDATE_THREADS}, "
-          f"CAE training: {config.cae.train_threads or 'default'}), medians of {repeats}")
+          f"CAE training: {config.cae.train_threads or 'default'}), medians of {repeats}; CAE encoding and "
+          f"training on {describe_device(device)}, online updates on the CPU")
     width = max(len(r[0]) for r in rows)
     print(f"{'':<{width}}  {'median':>11}  {'min':>11}")
     for name, median, best, note in rows:

@@ -16,10 +16,17 @@ Frames are uint8 (n, 64, 64); the networks see float32 (n, 1, 64, 64) = frames /
 Codes are float32 in (0, 1)^32. Pretraining (:func:`train_cae`) is Adam 1e-3 on the MSE, batch
 32 (AC §3.2), resumable from a per-epoch checkpoint; the CAE is frozen during experiments
 (:class:`FrozenEncoder`). :func:`ensure_cae` finds or trains the CAE a run needs.
+
+Both pretraining and encoding run on ``cae.device`` (:func:`resolve_device`: ``auto``, ``cpu`` or
+``cuda``). The weights are drawn and stored on the CPU whatever the device, so the device changes
+neither the cache file's name nor the dataset fingerprint; on the CPU the arithmetic is the same as
+before the switch existed, bit for bit.
 """
 
 from __future__ import annotations
 
+import contextlib
+import copy
 import hashlib
 import time
 from pathlib import Path
@@ -42,6 +49,8 @@ ARCHITECTURES = ("light", "paper")
 """Values of ``cae.architecture``."""
 PRECISIONS = ("float32", "channels_last", "bfloat16")
 """Values of ``cae.precision`` (encoder arithmetic on the hot path)."""
+DEVICES = ("auto", "cpu", "cuda")
+"""Values of ``cae.device``: where the CAE is pretrained and encodes."""
 WEIGHTS_FORMAT = "pemj-cae"
 """The ``format`` tag inside a CAE weights file."""
 WEIGHTS_VERSION = 1
@@ -54,6 +63,45 @@ cost 66 ms instead of 1 ms (docs/learning.md); idle, the second thread gains lit
 
 Progress = Callable[[int, int], None]
 """``progress(done_steps, total_steps)``: called after each training step; library code never prints."""
+
+
+def resolve_device(setting: str) -> torch.device:
+    """``cae.device`` → the torch device it names: ``auto`` is the first CUDA GPU when torch sees one,
+    else the CPU; ``cuda`` where torch sees none is a one-line :class:`PemjError`."""
+    if setting not in DEVICES:
+        raise PemjError(f"cae.device must be one of {', '.join(DEVICES)}, not {setting!r}")
+    if setting == "cpu":
+        return torch.device("cpu")
+    if torch.cuda.is_available():
+        return torch.device("cuda")
+    if setting == "auto":
+        return torch.device("cpu")
+    why = (f"this torch ({torch.__version__}) is built for the CPU only" if torch.version.cuda is None
+           else f"torch {torch.__version__} (CUDA {torch.version.cuda}) finds no GPU or driver")
+    raise PemjError(f"cae.device is cuda, but {why}; use cae.device=auto or cpu (or --device auto)")
+
+
+def describe_device(device: torch.device) -> str:
+    """``cpu``, or ``cuda`` with the GPU's name (``cuda (NVIDIA H100 80GB HBM3)``): what run.json records."""
+    if device.type != "cuda":
+        return device.type
+    return f"cuda ({torch.cuda.get_device_name(device)})"
+
+
+@contextlib.contextmanager
+def _deterministic_gpu(device: torch.device):
+    """On a GPU, cuDNN's deterministic algorithms for the duration (the same seed gives the same CAE on
+    the same GPU); nothing changes on the CPU."""
+    if device.type != "cuda":
+        yield
+        return
+    cudnn = torch.backends.cudnn
+    before = (cudnn.deterministic, cudnn.benchmark)
+    cudnn.deterministic, cudnn.benchmark = True, False
+    try:
+        yield
+    finally:
+        cudnn.deterministic, cudnn.benchmark = before
 
 
 class CAE(nn.Module):
@@ -161,18 +209,25 @@ class FrozenEncoder:
 
     ``precision``: ``float32`` (reference), ``channels_last`` (float32 in NHWC memory layout) or
     ``bfloat16`` (autocast; faster on AVX-512/AMX CPUs but codes differ by ~1e-2).
+    ``device``: where :meth:`encode` runs (:func:`resolve_device`); on a GPU it uses a copy of the
+    encoder there, and ``model`` (the weights, :meth:`decode`) stays on the CPU. ``metadata`` is
+    kept, with ``encode_device`` (:func:`describe_device`) added.
     """
 
-    def __init__(self, model: CAE, precision: str = "float32", metadata: Mapping[str, Any] | None = None) -> None:
+    def __init__(self, model: CAE, precision: str = "float32", metadata: Mapping[str, Any] | None = None,
+                 device: str | torch.device = "cpu") -> None:
         if precision not in PRECISIONS:
             raise PemjError(f"cae.precision must be one of {', '.join(PRECISIONS)}, not {precision!r}")
         self.model = model.eval()
         for p in self.model.parameters():
             p.requires_grad_(False)
         self.encoder = self.model.encoder
+        self.device = torch.device(device)
+        if self.device.type != "cpu":
+            self.encoder = copy.deepcopy(self.encoder).to(self.device)
         self.precision = precision
         self.code_size = model.code_size
-        self.metadata = dict(metadata or {})
+        self.metadata = {**dict(metadata or {}), "encode_device": describe_device(self.device)}
         if precision == "channels_last":
             self.encoder = self.encoder.to(memory_format=torch.channels_last)
 
@@ -182,17 +237,17 @@ class FrozenEncoder:
         if frames.ndim == 2:
             frames = frames[None]
         out = np.empty((len(frames), self.code_size), dtype=np.float32)
-        with torch.inference_mode(), torch_threads(ENCODE_THREADS):
+        with torch.inference_mode(), torch_threads(ENCODE_THREADS), _deterministic_gpu(self.device):
             for start in range(0, len(frames), ENCODE_BATCH):
-                x = frames_to_tensor(frames[start:start + ENCODE_BATCH])
-                out[start:start + len(x)] = self._encode_tensor(x).float().numpy()
+                x = frames_to_tensor(frames[start:start + ENCODE_BATCH]).to(self.device)
+                out[start:start + len(x)] = self._encode_tensor(x).float().cpu().numpy()
         return out
 
     def _encode_tensor(self, x: torch.Tensor) -> torch.Tensor:
         if self.precision == "channels_last":
             return self.encoder(x.contiguous(memory_format=torch.channels_last))
         if self.precision == "bfloat16":
-            with torch.autocast("cpu", dtype=torch.bfloat16):
+            with torch.autocast(self.device.type, dtype=torch.bfloat16):
                 return self.encoder(x)
         return self.encoder(x)
 
@@ -205,14 +260,16 @@ class FrozenEncoder:
 # ------------------------------------------------------------------------------------------- training
 
 def _reconstruction_mse(model: CAE, frames: np.ndarray, batch: int = 256) -> float:
-    """Mean squared pixel error (pixels in [0, 1]) of ``model`` on uint8 frames; nan when empty."""
+    """Mean squared pixel error (pixels in [0, 1]) of ``model`` on uint8 frames, on the model's device;
+    nan when empty."""
     if len(frames) == 0:
         return float("nan")
     total = 0.0
     model.eval()
+    device = next(model.parameters()).device
     with torch.inference_mode():
         for start in range(0, len(frames), batch):
-            x = frames_to_tensor(frames[start:start + batch])
+            x = frames_to_tensor(frames[start:start + batch]).to(device)
             total += float(torch.nn.functional.mse_loss(model(x), x, reduction="sum"))
     return total / (len(frames) * FRAME_SIZE * FRAME_SIZE)
 
@@ -224,15 +281,21 @@ def _atomic_torch_save(obj: Any, path: Path) -> None:
         torch.save(obj, stream)
 
 
-def _training_signature(config: CAEConfig, n_train: int, n_val: int, seed: int) -> dict[str, Any]:
+def _training_signature(config: CAEConfig, n_train: int, n_val: int, seed: int,
+                        device: torch.device) -> dict[str, Any]:
     """What a checkpoint must match to be resumed (the epoch count may grow).
 
     The torch thread count is part of it: it changes the rounding of the convolutions' sums, so
-    epochs trained with different counts would give weights that no single setting reproduces.
+    epochs trained with different counts would give weights that no single setting reproduces. The
+    device is too, for the same reason, where it is not the CPU (CPU checkpoints from before the
+    device switch carry none and still resume).
     """
-    return {"architecture": config.architecture, "code_size": config.code_size, "batch_size": config.batch_size,
-            "learning_rate": config.learning_rate, "n_train": int(n_train), "n_val": int(n_val), "seed": int(seed),
-            "threads": training_threads(config)}
+    signature = {"architecture": config.architecture, "code_size": config.code_size,
+                 "batch_size": config.batch_size, "learning_rate": config.learning_rate, "n_train": int(n_train),
+                 "n_val": int(n_val), "seed": int(seed), "threads": training_threads(config)}
+    if device.type != "cpu":
+        signature["device"] = device.type
+    return signature
 
 
 def training_threads(config: CAEConfig) -> int:
@@ -241,8 +304,12 @@ def training_threads(config: CAEConfig) -> int:
 
 
 def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarray, seed: int,
-              progress: Progress | None = None, checkpoint_path: str | Path | None = None) -> tuple[CAE, dict]:
+              progress: Progress | None = None, checkpoint_path: str | Path | None = None,
+              device: torch.device | None = None) -> tuple[CAE, dict]:
     """Pretrain a CAE: Adam(lr) on the pixel MSE, ``config.batch_size``, ``config.epochs`` epochs (AC §3.2).
+
+    ``device``: where to train (default: :func:`resolve_device` of ``config.device``); the initial
+    weights are drawn on the CPU, and the returned model is on the CPU, whichever device trained it.
 
     ``frames_train`` / ``frames_val``: uint8 (n, 64, 64). Each epoch visits ``frames_train`` in a
     shuffled order drawn from (seed, epoch), so a resumed run sees the same batches. With
@@ -252,10 +319,11 @@ def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarra
     "seconds"} lists (losses: mean per-pixel squared error, pixels in [0, 1]).
     """
     frames_train = np.ascontiguousarray(frames_train)
-    model = build_cae(config.architecture, config.code_size, seed)
+    device = device if device is not None else resolve_device(config.device)
+    model = build_cae(config.architecture, config.code_size, seed).to(device)
     optimizer = torch.optim.Adam(model.parameters(), lr=config.learning_rate)
     history: dict[str, list] = {"epoch": [], "train_loss": [], "val_loss": [], "seconds": []}
-    signature = _training_signature(config, len(frames_train), len(frames_val), seed)
+    signature = _training_signature(config, len(frames_train), len(frames_val), seed, device)
     start_epoch = 0
     checkpoint = Path(checkpoint_path).expanduser() if checkpoint_path else None
     if checkpoint is not None and checkpoint.is_file():
@@ -270,10 +338,10 @@ def train_cae(config: CAEConfig, frames_train: np.ndarray, frames_val: np.ndarra
     done = steps_per_epoch * min(start_epoch, config.epochs)
     if progress is not None:
         progress(done, total)
-    with torch_threads(training_threads(config)):
+    with torch_threads(training_threads(config)), _deterministic_gpu(device):
         _run_epochs(model, optimizer, history, config, frames_train, frames_val, seed, signature, start_epoch,
                     done, total, progress, checkpoint)
-    return model.eval(), history
+    return model.to("cpu").eval(), history
 
 
 def _run_epochs(model: CAE, optimizer: torch.optim.Optimizer, history: dict, config: CAEConfig,
@@ -282,13 +350,14 @@ def _run_epochs(model: CAE, optimizer: torch.optim.Optimizer, history: dict, con
                 checkpoint: Path | None) -> None:
     """Epochs ``start_epoch`` .. ``config.epochs`` − 1 of :func:`train_cae`, checkpointing after each."""
     n = len(frames_train)
+    device = next(model.parameters()).device
     for epoch in range(start_epoch, config.epochs):
         began = time.perf_counter()
         order = np.random.default_rng([int(seed), epoch]).permutation(n)
         model.train()
         loss_sum = 0.0
         for start in range(0, n, config.batch_size):
-            x = frames_to_tensor(frames_train[np.sort(order[start:start + config.batch_size])])
+            x = frames_to_tensor(frames_train[np.sort(order[start:start + config.batch_size])]).to(device)
             loss = torch.nn.functional.mse_loss(model(x), x)
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -395,24 +464,27 @@ def cae_cache_path(config: Config, dataset: Any, fingerprint: str | None = None)
 
 def train_and_save(config: Config, dataset: Any, path: Path, progress: Progress | None = None,
                    fingerprint: str | None = None) -> tuple[CAE, dict, dict]:
-    """Train on the dataset minus its test set (validate on the test set), save to ``path``.
+    """Train on the dataset minus its test set (validate on the test set), on ``cae.device``; save to ``path``.
 
     The per-epoch checkpoint lives beside ``path`` (``<name>.ckpt``) and is removed once the
-    weights are written. Returns (model, history, metadata).
+    weights are written. Returns (model, history, metadata); ``metadata["train_device"]`` names the
+    device that trained it (:func:`describe_device`).
     """
     train = dataset.train_indices()
     test = np.unique(dataset.test_indices)
     checkpoint = path.with_name(path.name + ".ckpt")
+    device = resolve_device(config.cae.device)
     began = time.perf_counter()
     model, history = train_cae(config.cae, dataset.frames[train], dataset.frames[test], config.cae.seed,
-                               progress=progress, checkpoint_path=checkpoint)
+                               progress=progress, checkpoint_path=checkpoint, device=device)
     metadata = {"scene_hash": dataset.manifest.get("scene_hash"),
                 "dataset_fingerprint": fingerprint or dataset_fingerprint(dataset),
                 "epochs": config.cae.epochs, "seed": config.cae.seed, "batch_size": config.cae.batch_size,
                 "learning_rate": config.cae.learning_rate, "n_train": int(len(train)),
                 "train_loss": history["train_loss"], "val_loss": history["val_loss"],
                 "seconds": history["seconds"], "wall_seconds_last_call": time.perf_counter() - began,
-                "torch": str(torch.__version__), "torch_threads": training_threads(config.cae)}
+                "torch": str(torch.__version__), "torch_threads": training_threads(config.cae),
+                "train_device": describe_device(device)}
     save_cae(model, path, metadata)
     checkpoint.unlink(missing_ok=True)
     return model, history, metadata
@@ -430,16 +502,20 @@ def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None) -
     scene hash. Otherwise the cache file :func:`cae_cache_path`; else the shipped file of the same name
     (:data:`SHIPPED_DIR`: same architecture, epochs, seed, scene and dataset fingerprint); else one
     trained now (resuming a killed training from its checkpoint). The encoder's ``metadata`` records
-    ``cae_file`` and ``cae_source`` (``given``, ``cached``, ``shipped`` or ``trained``).
+    ``cae_file``, ``cae_source`` (``given``, ``cached``, ``shipped`` or ``trained``) and ``encode_device``;
+    ``train_device`` is the file's own record (absent from files trained before the device switch).
+    Training and encoding run on ``cae.device`` (:func:`resolve_device`).
     """
     c = config.cae
+    device = resolve_device(c.device)
     scene = dataset.manifest.get("scene_hash")
     expected: dict[str, Any] = {"architecture": c.architecture, "code_size": c.code_size}
     if c.weights:
         if scene:
             expected["scene_hash"] = scene
         model, metadata = load_cae(c.weights, expected)
-        return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(c.weights), "cae_source": "given"})
+        return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(c.weights), "cae_source": "given"},
+                             device)
     fingerprint = dataset_fingerprint(dataset)
     path = cae_cache_path(config, dataset, fingerprint)
     shipped = SHIPPED_DIR / path.name
@@ -452,4 +528,4 @@ def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None) -
     else:
         model, _, metadata = train_and_save(config, dataset, path, progress, fingerprint)
         source = "trained"
-    return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(path), "cae_source": source})
+    return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(path), "cae_source": source}, device)

@@ -35,6 +35,27 @@ def _add_config_arguments(parser: argparse.ArgumentParser) -> None:
                         help="one override, e.g. --set goals.fixed=true (value parsed as YAML)")
 
 
+def _add_device_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--device", choices=("auto", "cpu", "cuda"),
+                        help="where the CAE is pretrained and encodes (cae.device; auto: a GPU if torch sees one)")
+
+
+def _add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
+    parser.add_argument("--tensorboard", action="store_true",
+                        help="write live TensorBoard scalars into each run folder's tensorboard/ "
+                             "(run.tensorboard=true; needs pip install 'pemj[tensorboard]')")
+
+
+def _shortcut_sets(args: argparse.Namespace) -> list[str]:
+    """The ``--set`` assignments that the shortcut flags stand for (``--device``, ``--tensorboard``)."""
+    sets = []
+    if getattr(args, "device", None):
+        sets.append(f"cae.device={args.device}")
+    if getattr(args, "tensorboard", False):
+        sets.append("run.tensorboard=true")
+    return sets
+
+
 class _OneLineParser(argparse.ArgumentParser):
     """argparse, but a usage error is one line on stderr (exit 2) that names the --help to read."""
 
@@ -69,6 +90,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--iterations", type=int, help="loop benchmark: iterations per repeat (default 200)")
     bench.add_argument("--quick", action="store_true",
                        help="world: scan a 31x31 corner and extrapolate instead of the full scan")
+    _add_device_argument(bench)
     train_cae = sub.add_parser("train-cae", help="pretrain the CAE on the dataset minus the test set (resumable)")
     _add_config_arguments(train_cae)
     train_cae.add_argument("--epochs", type=int, help="pretraining epochs (cae.epochs; paper: 40)")
@@ -76,6 +98,7 @@ def _parser() -> argparse.ArgumentParser:
                            help="folder for the loss curve, reconstructions and history (default runs/cae)")
     train_cae.add_argument("--weights", metavar="FILE", help="weights file to write (default: the CAE cache)")
     train_cae.add_argument("--force", action="store_true", help="retrain even if the weights exist")
+    _add_device_argument(train_cae)
     run = sub.add_parser("run", help="run one experiment (or resume one with --resume RUN_DIR)")
     _add_config_arguments(run)
     run.add_argument("--seed", type=int, help="run seed (run.seed)")
@@ -83,6 +106,8 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument("--out", metavar="DIR", help="run folder (default: runs/<config>-seed<N>)")
     run.add_argument("--resume", metavar="RUN_DIR", help="continue a killed run from its last checkpoint")
     run.add_argument("--no-plots", action="store_true", help="skip the figures at the end")
+    _add_device_argument(run)
+    _add_tensorboard_argument(run)
 
     plot = sub.add_parser("plot", help="(re)make the figures of a run folder")
     plot.add_argument("run_dir", metavar="RUN_DIR")
@@ -98,6 +123,7 @@ def _parser() -> argparse.ArgumentParser:
     grid.add_argument("--address", help="Ray cluster address, e.g. ray://head:10001 (default: local Ray)")
     grid.add_argument("--compress", action="store_true",
                       help="gzip each finished run's metrics (metrics.csv.gz; report and plot read it)")
+    _add_tensorboard_argument(grid)
 
     diagnose = sub.add_parser("diagnose", help="learnability of a world: code distance, affine inverse R², offline F")
     _add_config_arguments(diagnose)
@@ -222,7 +248,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pemj.runlog import RunLog
 
     if args.resume:
-        if args.config or args.sets or args.seed is not None or args.iterations is not None or args.out:
+        if (args.config or args.sets or args.seed is not None or args.iterations is not None or args.out
+                or _shortcut_sets(args)):
             raise PemjError("--resume continues a run exactly as it was configured; drop the other options")
         folder = Path(args.resume)
         info = RunLog(folder).read_info()
@@ -233,7 +260,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         finally:
             close()
     else:
-        sets = list(args.sets)
+        sets = list(args.sets) + _shortcut_sets(args)
         if args.seed is not None:
             sets.append(f"run.seed={args.seed}")
         if args.iterations is not None:
@@ -282,7 +309,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_grid(args: argparse.Namespace) -> int:
     from pemj.grid import plan_grid, run_grid
 
-    specs = plan_grid(args.configs, args.seeds, args.iterations, args.sets, args.compress)
+    specs = plan_grid(args.configs, args.seeds, args.iterations, [*args.sets, *_shortcut_sets(args)], args.compress)
     with _GridProgress(specs) as progress:
         data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event)
     failed = {name: run for name, run in data["runs"].items() if run.get("status") != "finished"}
@@ -393,17 +420,18 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
 
     import torch
 
-    from pemj.cae import FrozenEncoder, cae_cache_path, load_cae, train_and_save, training_threads
+    from pemj.cae import FrozenEncoder, cae_cache_path, load_cae, resolve_device, train_and_save, training_threads
     from pemj.cae_plots import plot_loss_curve, plot_reconstructions
     from pemj.config import build_config
     from pemj.dataset import ensure_dataset
     from pemj.files import atomic_write_text, check_can_create
     from pemj.runlog import command_line
 
-    sets = list(args.sets)
+    sets = list(args.sets) + _shortcut_sets(args)
     if args.epochs is not None:
         sets.append(f"cae.epochs={args.epochs}")
     config = build_config(args.config, sets)
+    device = resolve_device(config.cae.device)
     out = Path(args.out)
     check_can_create(out, "--out")
     if args.weights:
@@ -421,7 +449,7 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
     epochs = list(range(1, len(metadata.get("train_loss", [])) + 1))
     history = {"epoch": epochs, "train_loss": metadata.get("train_loss", []), "val_loss": metadata.get("val_loss", [])}
     test = dataset.test_indices[:10]
-    encoder = FrozenEncoder(model, "float32", metadata)
+    encoder = FrozenEncoder(model, "float32", metadata, device)
     out.mkdir(parents=True, exist_ok=True)
     plot_loss_curve(history, out / "loss_curve.png", f"CAE pretraining ({config.cae.architecture}, {config.sim.scene})")
     plot_reconstructions(dataset.frames[test], encoder.decode(encoder.encode(dataset.frames[test])),
@@ -433,9 +461,11 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
               "final_train_loss": (metadata.get("train_loss") or [None])[-1],
               "final_test_loss": (metadata.get("val_loss") or [None])[-1],
               "machine": f"{platform.machine()}, torch {torch.__version__}, {training_threads(config.cae)} threads",
+              "device": metadata.get("train_device"),
               "history": history}
     atomic_write_text(out / "history.json", json.dumps(record, indent=2) + "\n")
-    print(f"pemj: CAE {path}: final test loss {record['final_test_loss']}; wrote {out}/loss_curve.png, "
+    print(f"pemj: CAE {path}: final test loss {record['final_test_loss']}, {record['train_seconds']:.0f} s of "
+          f"training on {record['device'] or 'an unrecorded device'}; wrote {out}/loss_curve.png, "
           f"reconstructions.png, history.json")
     return 0
 
@@ -537,6 +567,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 def _cmd_bench(args: argparse.Namespace) -> int:
     import importlib
 
+    args.sets = [*args.sets, *_shortcut_sets(args)]
     name = f"pemj.bench_{args.part}"
     try:
         module = importlib.import_module(name)

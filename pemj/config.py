@@ -88,6 +88,11 @@ class CAEConfig:
     train_threads: int = 1
     """Torch threads while pretraining (0: torch's default); 1 because OpenMP's spinning threads are ~15x
     slower on a shared CPU."""
+    device: str = "auto"
+    """Where the CAE is pretrained and encodes frames: ``auto`` (a CUDA GPU when torch sees one, else the
+    CPU), ``cpu`` or ``cuda`` (an error where torch sees no GPU). Neither the CAE cache name nor the dataset
+    fingerprint depends on it; run.json's ``cae`` record and the CAE file's metadata say which device ran.
+    The online F and I stay on the CPU (docs/learning.md)."""
 
 
 @dataclass(frozen=True)
@@ -243,6 +248,10 @@ class RunConfig:
     reference_updates: int = 1500
     """Offline updates of the reference F and I on a uniform memory (pemj diagnose), whose test MSE
     run.json records beside predict-the-mean; computed once per world and cached (0: skip)."""
+    tensorboard: bool = False
+    """Also write the run's scalars (MSEs, σ, B, MSE slope, valence, goal) as TensorBoard events into
+    ``RUN_DIR/tensorboard/`` while it runs (needs ``pip install 'pemj[tensorboard]'``); the metrics are the
+    same with and without."""
 
 
 @dataclass(frozen=True)
@@ -262,6 +271,7 @@ class Config:
 _CHOICES: dict[str, tuple[str, ...]] = {
     "cae.architecture": ("light", "paper"),
     "cae.precision": ("float32", "channels_last", "bfloat16"),
+    "cae.device": ("auto", "cpu", "cuda"),
     "models.inverse_activation": ("linear", "relu", "tanh"),
     "models.gradients": ("hand", "autograd"),
     "monitor.threshold_units": ("absolute", "slope_noise", "initial_mse"),
@@ -452,7 +462,9 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
 
 LEGACY_DEFAULTS: dict[tuple[str, str], Any] = {("goals", "pace_to_authors"): False,
                                                ("monitor", "threshold_units"): "absolute",
-                                               ("models", "gradients"): "hand"}
+                                               ("models", "gradients"): "hand",
+                                               ("cae", "device"): "cpu",
+                                               ("run", "tensorboard"): False}
 """Keys added after run folders were first written, with the value that reproduces those runs.
 A resolved config (config.yaml) holds every key, so a section without one predates it:
 :func:`config_from_dict` fills in this value, and a resumed old run goes on as it started."""

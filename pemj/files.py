@@ -22,14 +22,16 @@ FILE_MODE = 0o644
 
 
 @contextlib.contextmanager
-def atomic_writer(path: str | Path) -> Iterator[BinaryIO]:
+def atomic_writer(path: str | Path, prefix: str | None = None) -> Iterator[BinaryIO]:
     """A binary stream whose content replaces ``path`` when the ``with`` block ends without error.
 
     The parent folder must exist. On an error (or a kill) the target is left as it was and the
     temporary file is removed (after a kill, a hidden ``.<name>.*.tmp`` may remain beside it).
+    ``prefix``: the temporary file's name starts with it instead of ``.<name>.``, for folders whose
+    readers take files by name (TensorBoard reads every ``*tfevents*``).
     """
     path = Path(path)
-    handle, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
+    handle, tmp = tempfile.mkstemp(prefix=prefix or f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(handle, "wb") as stream:
             yield stream

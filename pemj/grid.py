@@ -447,7 +447,10 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
              address: str | None = None, on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
     """Run every spec not yet finished; returns grid.json's content.
 
-    Bad arguments and an unreachable Ray cluster fail before anything is written.
+    Bad arguments, a run this machine cannot do (:func:`pemj.loop.check_requirements`: ``cae.device``
+    cuda without a GPU, ``run.tensorboard`` without the package) and an unreachable Ray cluster fail
+    before anything is written. With ``run.tensorboard``, each run writes its events into its own folder
+    (``GRID_DIR/<experiment>/seed<N>/tensorboard/``), so ``tensorboard --logdir GRID_DIR`` shows them all.
     """
     out = Path(out)
     on_event = on_event or (lambda kind, name, payload: None)
@@ -463,6 +466,11 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
         recover_folder_swap(out / spec.folder)
     finished = {spec.name for spec in specs if RunLog(out / spec.folder).phase() == "finished"}
     todo = [spec for spec in specs if spec.name not in finished]
+    if todo:
+        from pemj.loop import check_requirements
+
+        for spec in todo:
+            check_requirements(spec.config())
     connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
     with connection:
         prepare_folder(out, "--out")

@@ -43,9 +43,12 @@ TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "eval
 """Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
 
 Progress = Callable[[int, dict[str, Any]], None]
-"""``progress(iteration, metrics_row)`` after each iteration."""
+"""``progress(iteration, metrics_row)`` after each iteration (``iteration`` iterations done; the row's
+``iteration`` is the one just run, ``iteration - 1``)."""
 CheckpointListener = Callable[[int], None]
-"""``on_checkpoint(iteration)`` once the checkpoint after ``iteration`` iterations is on disk."""
+"""``on_checkpoint(iteration)`` once the checkpoint after ``iteration`` iterations is on disk, and after
+``progress`` of that iteration: a listener that ships the folder then ships every listener's output
+up to the checkpoint (e.g. the TensorBoard events, :mod:`pemj.tensorboard`)."""
 
 
 @dataclass
@@ -303,6 +306,8 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     Resumes from the log's checkpoint when there is one. Metrics rows after the checkpoint
     are discarded and recomputed, so the final metrics equal those of an uninterrupted run.
     ``on_checkpoint(iteration)`` is called after every checkpoint written (the last one included).
+    With ``run.tensorboard``, a :class:`pemj.tensorboard.ScalarWriter` listens to the same two events
+    before them and writes the scalars into ``RUN_DIR/tensorboard/``.
     """
     checkpoint = log.load_checkpoint()
     if checkpoint is not None:
@@ -313,6 +318,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                             f"{str(error).splitlines()[0] if str(error) else 'damaged'}); delete checkpoint.npz "
                             "to restart the run from iteration 0") from None
         _note_update_path_change(log, checkpoint.get("update_path"), experiment)
+        _note_encode_device_change(log, experiment)
     else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
@@ -320,6 +326,12 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
         log.update_info(resumed=log.read_info().get("resumed", 0) + 1)
     started = time.perf_counter()
     already = experiment.timings.seconds.copy()
+    scalars = None
+    if experiment.config.run.tensorboard:
+        from pemj.tensorboard import ScalarWriter
+
+        scalars = ScalarWriter(log.folder)
+        progress, on_checkpoint = _chain(scalars.progress, progress), _chain(scalars.on_checkpoint, on_checkpoint)
     try:
         _loop(experiment, log, progress, on_checkpoint)
     except KeyboardInterrupt:
@@ -332,6 +344,8 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
         raise
     finally:
         log.close()
+        if scalars is not None:
+            scalars.close()
     wall = time.perf_counter() - started
     spent = {k: experiment.timings.seconds[k] - already[k] for k in TIMED_PARTS}
     return log.update_info(status="finished", error=None, iterations_done=experiment.iteration,
@@ -339,6 +353,44 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                            wall_s_last_session=round(wall, 3),
                            timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
                            timings_last_session_s={k: round(v, 3) for k, v in spent.items()})
+
+
+def _chain(first: Callable[..., None], then: Callable[..., None] | None) -> Callable[..., None]:
+    """A listener that calls ``first``, then ``then`` (when given), with the same arguments."""
+    if then is None:
+        return first
+
+    def both(*args: Any) -> None:
+        first(*args)
+        then(*args)
+
+    return both
+
+
+def _note_encode_device_change(log: RunLog, experiment: Experiment) -> None:
+    """Record in run.json's ``encode_device_changes`` a resume that encodes on another device than the run
+    started on (``cae.device: auto`` on a machine with another GPU, or none): codes then differ in the last
+    bits, and the run is no longer bit-exact with an uninterrupted one. Runs from before the record carry none."""
+    info = log.read_info()
+    before = (info.get("cae") or {}).get("encode_device")
+    now = experiment.encoder.metadata.get("encode_device")
+    if before is None or now is None or before == now:
+        return
+    changes = info.get("encode_device_changes", [])
+    log.update_info(encode_device_changes=[*changes, {"at_iteration": experiment.iteration, "from": before,
+                                                      "to": now}])
+
+
+def check_requirements(config: Config) -> None:
+    """Fail at once, before any work or file, where this machine cannot run ``config``: ``cae.device``
+    is cuda and torch sees no GPU, or ``run.tensorboard`` is on and the tensorboard package is missing."""
+    from pemj.cae import resolve_device
+
+    resolve_device(config.cae.device)
+    if config.run.tensorboard:
+        from pemj.tensorboard import require_tensorboard
+
+        require_tensorboard()
 
 
 def _note_update_path_change(log: RunLog, before: dict | None, experiment: Experiment) -> None:
@@ -354,20 +406,22 @@ def _note_update_path_change(log: RunLog, before: dict | None, experiment: Exper
 
 def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
           on_checkpoint: CheckpointListener | None) -> None:
-    """Iterate to ``run.iterations``, logging every row and checkpointing every ``run.checkpoint_every``."""
+    """Iterate to ``run.iterations``, logging every row and checkpointing every ``run.checkpoint_every``;
+    after each iteration ``progress``, then, after a checkpoint, ``on_checkpoint`` (both timed as logging)."""
     config = experiment.config
     while experiment.iteration < config.run.iterations:
         row = experiment.step()
         clock = time.perf_counter()
         log.append_metrics(row)
-        if experiment.iteration % config.run.checkpoint_every == 0 or experiment.iteration == config.run.iterations:
+        due = experiment.iteration % config.run.checkpoint_every == 0 or experiment.iteration == config.run.iterations
+        if due:
             experiment.record_goals()
             _checkpoint(experiment, log, "running")
-            if on_checkpoint is not None:
-                on_checkpoint(experiment.iteration)
-        experiment.timings.add("logging", clock)
         if progress is not None:
             progress(experiment.iteration, row)
+        if due and on_checkpoint is not None:
+            on_checkpoint(experiment.iteration)
+        experiment.timings.add("logging", clock)
 
 
 def _assemble(config: Config, preparation: Preparation | None, inputs: RunInputs | None,
@@ -394,6 +448,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
     from pemj.gl import backend
 
     folder = Path(folder)
+    check_requirements(config)
     created = prepare_folder(folder)
     lock = RunLock(folder)
     lock.acquire()
@@ -411,8 +466,9 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
                 "update_path": experiment.learner.update_path,
-                "cae": {key: experiment.encoder.metadata.get(key)
-                        for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed")},
+                "cae": {**{key: experiment.encoder.metadata.get(key)
+                           for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed",
+                                       "train_device", "encode_device")}, "device": config.cae.device},
                 "reference": experiment.reference,
             })
             started = True
@@ -441,6 +497,7 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
         config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return info
+        check_requirements(config)
         experiment = _assemble(config, preparation, inputs, gantry)
         try:
             return run_experiment(experiment, log, progress, resuming=True, on_checkpoint=on_checkpoint)

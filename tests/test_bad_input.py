@@ -33,6 +33,8 @@ CONFIG_VALUES = [
     ("models.forward_hidden=foo", "must be a list of integers"),
     ("goals.grid=0", "goals.grid must be positive"),
     ("cae.architecture=huge", "cae.architecture must be one of"),
+    ("cae.device=gpu", "cae.device must be one of auto, cpu, cuda"),
+    ("run.tensorboard=yes please", "run.tensorboard in --set run.tensorboard=yes please must be true or false"),
     ("monitor.threshold_units=weird", "monitor.threshold_units must be one of"),
     ("sim.motor_range_mm=-5", "sim.motor_range_mm must be positive"),
     ("monitor.sigma_min=0.2", "sigma_min must not exceed"),
@@ -113,6 +115,9 @@ ARGUMENTS_AND_FILES = [
     (["grid", "--configs", TINY, "--seeds", "0", "--out", "g"], "--seeds must be at least 1"),
     (["diagnose", "--updates", "0", "--out", "d"], "--updates and --memory must be positive"),
     (["run", "--resume", "empty_config", "--seed", "1"], "drop the other options"),
+    (["run", "--resume", "empty_config", "--tensorboard"], "drop the other options"),
+    (["run", "--resume", "empty_config", "--device", "cpu"], "drop the other options"),
+    (["run", "--device", "gpu"], "invalid choice: 'gpu'"),
     (["run", "--resume", "nowhere"], "is not a pemj run folder"),
     (["run", "--config", "missing.yaml"], "does not exist"),
     (["run", "--config", "binary.yaml"], "is not a text file"),
@@ -142,6 +147,38 @@ def test_a_bad_argument_or_file_is_refused(workdir, capsys, argv, message):
     before = _tree(workdir)
     status, err = _run_cli(argv, capsys)
     _assert_refused(status, err, message, workdir, before)
+
+
+NEEDS_A_GPU = [
+    ["run", "--config", TINY, "--device", "cuda", "--out", "out"],
+    ["run", "--config", TINY, "--set", "cae.device=cuda", "--out", "out"],
+    ["train-cae", "--config", TINY, "--device", "cuda", "--out", "o", "--weights", "w.pt"],
+    ["grid", "--configs", TINY, "--set", "cae.device=cuda", "--out", "g"],
+    ["bench", "learning", "--device", "cuda"],
+]
+
+
+@pytest.mark.parametrize("argv", NEEDS_A_GPU)
+def test_cuda_where_torch_sees_no_gpu_is_refused_before_any_work(workdir, capsys, monkeypatch, argv):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    before = _tree(workdir)
+    status, err = _run_cli(argv, capsys)
+    _assert_refused(status, err, "cae.device is cuda, but", workdir, before)
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--config", TINY, "--tensorboard", "--out", "out"],
+    ["run", "--config", TINY, "--set", "run.tensorboard=true", "--out", "out"],
+    ["grid", "--configs", TINY, "--seeds", "1", "--tensorboard", "--out", "g"],
+])
+def test_tensorboard_without_its_package_is_refused_with_the_install_line(workdir, capsys, monkeypatch, argv):
+    for name in ("tensorboard", "torch.utils.tensorboard"):
+        monkeypatch.setitem(sys.modules, name, None)  # as if the extra were not installed
+    before = _tree(workdir)
+    status, err = _run_cli(argv, capsys)
+    _assert_refused(status, err, "install it with pip install 'pemj[tensorboard]'", workdir, before)
 
 
 @pytest.mark.parametrize("cache, message", [("a_file", "is a file, not a folder"),

@@ -16,7 +16,7 @@ LAYERS: dict[str, set[str]] = {
     "world": {"assets", "gl", "camera", "textures", "sim", "dataset"},
     "learning": {"models", "training", "cae", "memory", "goals"},
     "motivation": {"monitor"},
-    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid"},
+    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "tensorboard"},
     "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "cli", "__main__"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop"},
 }
