@@ -113,7 +113,8 @@ def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
         assert (tmp_path / "ray" / spec.folder / "metrics.csv").read_bytes() == local
         assert (tmp_path / "ray" / spec.folder / "checkpoint.npz").is_file()
         assert ("progress", spec.name) in seen
-        assert [(i, state) for name, i, state in synced if name == spec.name] == [(4, "partial"), (8, "partial")]
+        assert [(i, state) for name, i, state in synced if name == spec.name] == [
+            (4, "partial"), (8, "partial"), (12, "partial")], "every checkpoint, the last one (still running) too"
 
 
 def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
