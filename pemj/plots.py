@@ -3,15 +3,21 @@
 ``pemj plot RUN_DIR`` writes into ``RUN_DIR/figures/``:
 
 * ``mse.png`` – forward and inverse test-set MSE per iteration (paper Figs. mse_fwd / mse_inv);
-* ``dynamics.png`` – movement amplitude, σ, MSE slope and goal-buffer size B (paper Fig. slopes);
-* ``goals.png`` – selected goal over time and each goal's error slope (paper Fig. goal_buffer);
+* ``dynamics.png`` – movement amplitude, σ, MSE slope and goal-buffer size B (paper Fig. slopes), the
+  slope against the σ window and the sign line that sets B;
+* ``goals.png`` – selected goal over time and each goal's error slope against the switch threshold, on
+  one scale (paper Fig. goal_buffer);
 * ``valence.png`` – the emotional read-out: system valence and the selected goal's valence;
 * ``thresholds.png`` – MSE and goal slopes against the σ window and the switch threshold, σ
   against the MSE slope, in the run's ``monitor.threshold_units``, with how goal visits end;
 * ``exploration.png`` – where the camera went, with the goals as I(goal) at each checkpoint;
 * ``goal_spread.png`` – how far apart the goals are at each checkpoint: mean pairwise distance of the
   goal codes and of I(goal), in mm (from goals.npz; a collapse of the moving goals shows here);
-* ``camera.gif`` – the camera view during the run (imageio).
+* ``camera.gif`` – the camera view during the run, each frame captioned with its iteration and the
+  gantry's position in mm (imageio; captions drawn by matplotlib).
+
+Slopes are drawn in the run's ``monitor.threshold_units``, the units its thresholds are in; σ and
+positions in normalised command units, where 1 is ``sim.motor_range_mm``.
 """
 
 from __future__ import annotations
@@ -24,8 +30,13 @@ from pemj.runlog import GOALS_FILE, VIDEO_FILE, RunLog
 
 FIGURE_DPI = 110
 GIF_FRAME_SECONDS = 0.08
-GIF_SCALE = 3
-"""Each 64×64 frame is enlarged 3× (nearest) in the GIF so that it can be seen."""
+GIF_SCALE = 4
+"""Each 64×64 frame is enlarged 4× (nearest) in the GIF, to 256×256, so that it and its caption can be read."""
+GIF_CAPTION_PX = 40
+"""Height of the black caption strip under each GIF frame: two lines of 9-point text at 100 dpi."""
+ROBUST_PERCENTILES = (2.0, 98.0)
+"""A slope panel's y-axis spans these percentiles of its values (widened to keep its thresholds in view):
+the first MSE updates' spike, a few percent of a run's updates, is left off the axis and counted."""
 
 
 def _pyplot():
@@ -53,14 +64,20 @@ MSE_REFERENCES = {
 """Reference levels of run.json's ``reference`` drawn on ``mse.png``: (key, label, line style)."""
 
 
-def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str, reference: dict | None = None) -> Path:
+def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str, reference: dict | None = None,
+             code_size: int = 32, motor_range_mm: float = 750.0, test_size: int | None = None) -> Path:
     """Forward and inverse test-set MSE per iteration, with the run's reference levels (run.json) when it
-    has them; the y-axis starts at 0 and leaves out the first iterations' spike."""
+    has them; the y-axis starts at 0 and leaves out the first iterations' spike.
+
+    The MSE is the squared error summed over the output's dimensions (``code_size`` code dimensions for
+    F, the 2 motor axes for I, in normalised command units of ``motor_range_mm``), averaged over the
+    ``test_size`` test views (:meth:`pemj.training.OnlineLearner.evaluate`)."""
     plt = _pyplot()
-    figure, axes = plt.subplots(2, 1, figsize=(8, 6), sharex=True)
+    figure, axes = plt.subplots(2, 1, figsize=(8, 6.4), sharex=True)
     t = metrics["iteration"]
     reference = reference or {}
-    units = {"forward_mse": "summed over 32 code dims", "inverse_mse": "2-D, normalised motor units²"}
+    units = {"forward_mse": f"code units², summed\nover the {code_size} code dimensions",
+             "inverse_mse": f"normalised command units²\n(× {motor_range_mm:g} mm)², summed over x, y"}
     for axis, key, label in ((axes[0], "forward_mse", "forward model"), (axes[1], "inverse_mse", "inverse model")):
         values = metrics[key]
         axis.plot(t, values, lw=0.8, label=label)
@@ -76,68 +93,216 @@ def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str, reference: 
         axis.grid(alpha=0.3)
         if levels:
             axis.legend(fontsize=8, loc="upper right")
-    axes[0].set_title(title)
+    views = f"the {test_size} test views" if test_size else "the test views"
+    axes[0].set_title(f"{title}\nhow well F (position → code) and I (code → position) predict {views}, "
+                      f"per iteration", fontsize=10)
     axes[1].set_xlabel("iteration")
     return _save(figure, path)
 
 
-def plot_dynamics(metrics: dict[str, np.ndarray], path: Path, title: str) -> Path:
+def robust_range(values: np.ndarray, levels: tuple[float, ...] | list[float] = (),
+                 percentiles: tuple[float, float] = ROBUST_PERCENTILES, margin: float = 0.1) -> tuple[float, float]:
+    """Y-limits (bottom, top) that span ``percentiles`` of the finite ``values`` and every one of ``levels``
+    (thresholds to keep in view), widened by ``margin`` of that span on each side; ±inf and NaN are ignored."""
+    values = np.asarray(values, dtype=np.float64)
+    finite = values[np.isfinite(values)]
+    ends = [float(level) for level in levels] + (np.percentile(finite, percentiles).tolist() if finite.size else [])
+    if not ends:
+        return -1.0, 1.0
+    low, high = min(ends), max(ends)
+    span = high - low if high > low else max(abs(high), 1e-12)
+    return low - margin * span, high + margin * span
+
+
+def _draw_off_axis(axis, t: np.ndarray, values: np.ndarray, bottom: float, top: float, color: str) -> int:
+    """Mark the ``values`` outside [bottom, top] with ▲/▼ at the axis' edge; returns how many there are."""
+    above, below = values > top, values < bottom
+    for mask, edge, marker in ((above, top, "^"), (below, bottom, "v")):
+        if mask.any():  # an empty unclipped line would upset tight_layout
+            axis.plot(t[mask], np.full(mask.sum(), edge), marker, ms=3, color=color, clip_on=False, zorder=4)
+    return int(above.sum() + below.sum())
+
+
+def _off_axis_note(count: int, total: int, values: np.ndarray, what: str) -> str:
+    if not count:
+        return ""
+    finite = values[np.isfinite(values)]
+    extremes = f"; all lie in [{finite.min():.3g}, {finite.max():.3g}]" if finite.size else ""
+    return f"{count} of {total} {what} off the axis, at ▲/▼{extremes}"
+
+
+def plot_dynamics(metrics: dict[str, np.ndarray], path: Path, title: str, monitor,
+                  motor_range_mm: float = 750.0) -> Path:
+    """Movement amplitude (mm), σ (normalised command units, right axis in mm), the MSE-buffer slope that σ
+    reads (in ``monitor.threshold_units``) against the σ window and the sign line that sets B, and B.
+
+    The slope axis spans :data:`ROBUST_PERCENTILES` of the slopes at MSE updates (the first, a one-entry
+    buffer, left out) and the thresholds; updates beyond it are marked at its edge and counted.
+    """
+    from matplotlib.ticker import MaxNLocator
+
+    from pemj.monitor import sigma_window
+
     plt = _pyplot()
-    figure, axes = plt.subplots(4, 1, figsize=(8, 9), sharex=True)
+    figure, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
     t = metrics["iteration"]
     directed = metrics["random_command"] == 0
     axes[0].plot(t[directed], metrics["amplitude_mm"][directed], lw=0.5, label="goal-directed")
     axes[0].plot(t[~directed], metrics["amplitude_mm"][~directed], ".", ms=2, color="tab:orange",
                  label="random command")
-    axes[0].set_ylabel("movement amplitude, mm")
+    axes[0].set_ylabel("movement amplitude, mm\n(command to command)")
     axes[0].legend(loc="upper right", fontsize=7)
-    axes[1].plot(t, metrics["sigma"], lw=0.8)
-    axes[1].set_ylabel("exploration σ")
-    axes[2].plot(t, metrics["mse_slope"], lw=0.8)
-    axes[2].axhline(0.0, color="k", lw=0.5)
-    axes[2].set_ylabel("MSE slope")
+
+    noise = f"fixed σ = {monitor.fixed_sigma:g}" if monitor.fixed_noise else \
+        f"adaptive σ in [{monitor.sigma_min:g}, {monitor.sigma_max:g}]"
+    axes[1].plot(t, metrics["sigma"], lw=0.8, label=noise)
+    axes[1].set_ylabel(f"exploration σ, normalised\ncommand units (× {motor_range_mm:g} mm)")
+    axes[1].secondary_yaxis("right", functions=(lambda s: s * motor_range_mm, lambda mm: mm / motor_range_mm)) \
+        .set_ylabel("σ, mm")
+    axes[1].legend(loc="best", fontsize=7)
+
+    axis = axes[2]
+    low, high = sigma_window(monitor)
+    slope = metrics["mse_slope_scaled"]
+    updates = np.flatnonzero(metrics["mse_updated"] == 1)[1:]
+    bottom, top = robust_range(slope[updates], (low, high, 0.0))
+    in_force = " (not in force: fixed noise)" if monitor.fixed_noise else ""
+    axis.axhspan(low, high, color="tab:red", alpha=0.12, lw=0)
+    axis.axhline(low, color="tab:red", ls="--", lw=0.8,
+                 label=f"σ window {low:.3g} … {high:.3g}: σ_min below, σ_max above{in_force}")
+    axis.axhline(high, color="tab:red", ls="--", lw=0.8)
+    axis.axhline(0.0, color="k", lw=0.8, label="sign line: B grows above, shrinks below")
+    axis.plot(t, np.clip(slope, bottom, top), lw=0.8, color="tab:blue", label="slope at the last MSE update")
+    off = _draw_off_axis(axis, t[updates], slope[updates], bottom, top, "tab:blue")
+    axis.set_ylim(bottom, top)
+    axis.set_ylabel(f"MSE-buffer slope,\n{SLOPE_UNITS[monitor.threshold_units][0]}", fontsize=9)
+    axis.legend(loc="best", fontsize=7)
+    note = _off_axis_note(off, updates.size, slope[updates], "MSE updates")
+    if note:
+        axis.text(0.01, 0.97, note, transform=axis.transAxes, va="top", fontsize=7,
+                  bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
+
     axes[3].plot(t, metrics["buffer_size"], lw=0.8)
-    axes[3].set_ylabel("goal buffer size B")
+    axes[3].set_ylabel("goal-buffer size B,\nerrors kept per goal")
+    axes[3].yaxis.set_major_locator(MaxNLocator(integer=True, min_n_ticks=1))
     axes[3].set_xlabel("iteration")
     for axis in axes:
         axis.grid(alpha=0.3)
-    axes[0].set_title(title)
+    axes[0].set_title(f"{title}\nexploration: movement amplitude, σ, the MSE-buffer slope "
+                      f"({monitor.threshold_units} units) and B", fontsize=10)
     return _save(figure, path)
 
 
-def plot_goals(metrics: dict[str, np.ndarray], path: Path, title: str, n_goals: int = 9) -> Path:
+def goal_scaled_slopes(metrics: dict[str, np.ndarray], monitor) -> np.ndarray:
+    """Every goal's slope in ``monitor.threshold_units`` after each iteration, (n_iterations, n_goals) float64.
+
+    This is what the goal selector compares with the switch threshold and ranks. metrics.csv logs it
+    only for the selected goal (``goal_slope_scaled``); for every goal it is rebuilt from the goal
+    errors and each buffer's length: goal g's buffer after iteration t holds the last
+    ``buffer_goal_g[t]`` errors of the goal-directed iterations ≤ t on g (FIFO), its reference is
+    the run's first goal error, and a buffer shorter than ``min_errors_for_slope`` reads 0, as in
+    :class:`~pemj.monitor.GoalErrorBuffers`. In absolute units these are the ``slope_goal_g`` columns.
+    """
+    from pemj.monitor import scaled_slope
+
+    n_goals = sum(1 for key in metrics if key.startswith("slope_goal_"))
+    units = monitor.threshold_units
+    if units == "absolute":
+        return np.stack([metrics[f"slope_goal_{g}"] for g in range(n_goals)], axis=1)
+    errors = metrics["goal_error"]
+    directed = (metrics["random_command"] == 0) & np.isfinite(errors)
+    first = np.flatnonzero(directed)
+    reference = float(errors[first[0]]) if first.size else None
+    goal = np.nan_to_num(metrics["goal"]).astype(int)
+    history: list[list[float]] = [[] for _ in range(n_goals)]
+    lengths = np.stack([metrics[f"buffer_goal_{g}"] for g in range(n_goals)], axis=1).astype(int)
+    slopes = np.zeros((goal.size, n_goals))
+    current = np.zeros(n_goals)
+    seen: list[tuple[int, int] | None] = [None] * n_goals
+    for t in range(goal.size):
+        if directed[t]:
+            history[goal[t]].append(float(errors[t]))
+        for g in range(n_goals):
+            state = (len(history[g]), int(lengths[t, g]))
+            if state != seen[g]:  # the buffer changed: an error was added or B trimmed it
+                buffer = history[g][max(state[0] - state[1], 0):]
+                current[g] = scaled_slope(buffer, units, reference) if state[1] >= monitor.min_errors_for_slope \
+                    else 0.0
+                seen[g] = state
+        slopes[t] = current
+    return slopes
+
+
+def plot_goals(metrics: dict[str, np.ndarray], path: Path, title: str, monitor, n_goals: int = 9) -> Path:
+    """The selected goal over time, and each goal's slope in ``monitor.threshold_units`` (what the selector
+    reads, :func:`goal_scaled_slopes`) against −the switch threshold, on one y-scale for every goal.
+
+    The slope axis spans :data:`ROBUST_PERCENTILES` of the selected goals' slopes (of buffers long enough
+    to have one), widened to show the threshold and 0; selected slopes beyond it are marked at its edge and
+    counted.
+    """
+    from pemj.monitor import switch_threshold
+
     plt = _pyplot()
-    figure, axes = plt.subplots(n_goals + 1, 1, figsize=(8, 1.1 * (n_goals + 1) + 1), sharex=True)
+    figure, axes = plt.subplots(n_goals + 1, 1, figsize=(8, 1.1 * (n_goals + 1) + 1.4), sharex=True)
     t = metrics["iteration"]
+    threshold = switch_threshold(monitor)
+    slopes = goal_scaled_slopes(metrics, monitor)
+    has_slope = np.stack([metrics[f"buffer_goal_{g}"] >= monitor.min_errors_for_slope for g in range(n_goals)],
+                         axis=1)
+    shown = np.where(has_slope, slopes, np.nan)
+    own = shown[np.arange(t.size), np.clip(np.nan_to_num(metrics["goal"]).astype(int), 0, n_goals - 1)]
+    bottom, top = robust_range(own, (-threshold, 0.0))
     axes[0].plot(t, metrics["goal"], ".", ms=1.5)
     axes[0].set_ylim(-0.5, n_goals - 0.5)
-    axes[0].set_ylabel("goal")
-    axes[0].set_title(title)
+    axes[0].set_ylabel("selected\ngoal", fontsize=8)
+    goal_unit = SLOPE_UNITS[monitor.threshold_units][1]
+    axes[0].set_title(f"{title}\nthe selected goal, and each goal's error slope ({goal_unit})"
+                      f"\nagainst the switch threshold: a goal is kept while its slope is below "
+                      f"−{threshold:.3g}", fontsize=9, pad=16)
+    off = 0
     for g in range(n_goals):
         axis = axes[g + 1]
         selected = metrics["goal"] == g
-        axis.plot(t, metrics[f"slope_goal_{g}"], lw=0.6, color="0.5")
-        axis.plot(t[selected], metrics[f"slope_goal_{g}"][selected], ".", ms=1.5, color="tab:blue")
+        axis.axhspan(bottom, -threshold, color="tab:green", alpha=0.08, lw=0)
+        axis.axhline(-threshold, color="tab:red", ls="--", lw=0.8,
+                     label=f"−switch threshold ({-threshold:.3g}): below it the goal is kept")
         axis.axhline(0.0, color="k", lw=0.4)
-        axis.set_ylabel(f"slope {g}", fontsize=7)
+        axis.plot(t, np.clip(shown[:, g], bottom, top), lw=0.6, color="0.5", label="slope, goal not selected")
+        axis.plot(t[selected], np.clip(shown[selected, g], bottom, top), ".", ms=1.5, color="tab:blue",
+                  label="slope while the goal is selected")
+        off += _draw_off_axis(axis, t[selected], shown[selected, g], bottom, top, "tab:blue")
+        axis.set_ylim(bottom, top)
+        axis.set_ylabel(f"goal {g}", fontsize=7)
         axis.tick_params(labelsize=6)
-    axes[-1].set_xlabel("iteration (blue: the goal is selected)")
+    handles, labels = axes[1].get_legend_handles_labels()
+    axes[0].legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, fontsize=6, frameon=False)
+    note = _off_axis_note(off, int(np.isfinite(own).sum()), own, "selected goals' slopes")
+    axes[-1].set_xlabel("iteration (blue: the goal is selected; a slope needs "
+                        f"{monitor.min_errors_for_slope} errors in its buffer)" + (f"\n{note}" if note else ""),
+                        fontsize=8)
     return _save(figure, path)
 
 
-def plot_valence(metrics: dict[str, np.ndarray], path: Path, title: str) -> Path:
+def plot_valence(metrics: dict[str, np.ndarray], path: Path, title: str, monitor=None) -> Path:
+    """System valence (from the MSE-buffer slope) and the selected goal's (from its buffer's slope), unitless
+    in (−1, 1): tanh(−slope / scale), the slope and ``monitor``'s valence scale in its threshold units."""
+    from pemj.monitor import valence_scale
+
     plt = _pyplot()
-    figure, axes = plt.subplots(2, 1, figsize=(8, 4.5), sharex=True)
+    figure, axes = plt.subplots(2, 1, figsize=(8, 4.8), sharex=True)
     t = metrics["iteration"]
-    for axis, key, label in ((axes[0], "valence_system", "system valence"),
-                             (axes[1], "valence_goal", "selected goal's valence")):
+    for axis, key, label in ((axes[0], "valence_system", "system valence\n(MSE slope)"),
+                             (axes[1], "valence_goal", "selected goal's\nvalence (its slope)")):
         values = metrics[key]
         axis.fill_between(t, 0, values, where=values >= 0, color="tab:green", lw=0, alpha=0.6)
         axis.fill_between(t, 0, values, where=values < 0, color="tab:red", lw=0, alpha=0.6)
         axis.set_ylim(-1.05, 1.05)
         axis.set_ylabel(label)
         axis.grid(alpha=0.3)
-    axes[0].set_title(f"{title}: valence > 0 while the error falls")
+    scale = f"; tanh(−slope / {valence_scale(monitor):.3g}), slope in {monitor.threshold_units} units" \
+        if monitor is not None else ""
+    axes[0].set_title(f"{title}\nvalence, unitless in (−1, 1): > 0 (green) while the error falls{scale}", fontsize=9)
     axes[1].set_xlabel("iteration")
     return _save(figure, path)
 
@@ -178,7 +343,8 @@ def _symlog_bins(values: np.ndarray, linear_width: float, count: int) -> np.ndar
     return linear_width * np.sinh(np.linspace(min(u.min(), -1.0), max(u.max(), 1.0), count + 1))
 
 
-def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: str) -> Path:
+def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: str,
+                    motor_range_mm: float = 750.0) -> Path:
     """The monitor's slopes against its thresholds, in the run's ``monitor.threshold_units``.
 
     1. histogram of the scaled MSE-buffer slope at each MSE update (the first, a one-entry
@@ -218,7 +384,7 @@ def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: 
     axis.set_xlabel(f"MSE-buffer slope at MSE updates, {mse_unit} (symlog)")
     axis.set_ylabel("MSE updates")
     axis.legend(loc="upper right", fontsize=7)
-    axis.set_title(f"{title}: slopes against thresholds ({units} units)")
+    axis.set_title(f"{title}\nthe monitor's slopes against its thresholds ({units} units)", fontsize=10)
 
     goal = np.nan_to_num(metrics["goal"]).astype(int)
     goal_slope = metrics["goal_slope_scaled"]
@@ -261,7 +427,7 @@ def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: 
     axis.axvspan(low, high, color="tab:red", alpha=0.12)
     axis.set_xscale("symlog", linthresh=span)
     axis.set_xlabel(f"MSE-buffer slope, {mse_unit} (symlog)")
-    axis.set_ylabel("exploration σ, normalised motor units")
+    axis.set_ylabel(f"exploration σ, normalised\ncommand units (× {motor_range_mm:g} mm)")
     axis.legend(loc="lower right", fontsize=7)
     for axis in axes:
         axis.grid(alpha=0.3)
@@ -275,28 +441,70 @@ def monitor_config_of(resolved: dict):
     return config_from_dict(resolved).monitor
 
 
+LABEL_GAP = 0.045
+"""Least distance between two goal labels' centres on ``exploration.png``, normalised units: a digit of
+8-point text is about 12 px and the 1.1-unit-wide map about 400 px (≈ 0.033 units), plus a margin."""
+MARKER_CLEARANCE = 0.035
+"""Least distance from a goal label's centre to any goal marker (radius 3 pt ≈ 5 px), normalised units."""
+
+
+def spread_labels(points: np.ndarray, gap: float = LABEL_GAP, clearance: float = MARKER_CLEARANCE,
+                  bounds: tuple[float, float] = (-0.03, 1.03), steps: int = 500) -> np.ndarray:
+    """Label centres (n, 2) near ``points`` (n, 2) with no two closer than ``gap`` and none closer than
+    ``clearance`` to any point: each label starts ``gap`` from its point in its own direction (evenly
+    spread angles, so coincident points part), then overlapping labels and labels over points push
+    apart, ``steps`` times, within ``bounds``. Deterministic: no random draw."""
+    points = np.asarray(points, dtype=np.float64)
+    n = points.shape[0]
+    angles = 2 * np.pi * np.arange(n) / max(n, 1) + np.pi / 4
+    directions = np.c_[np.cos(angles), np.sin(angles)]
+    labels = np.clip(points + gap * directions, *bounds)
+    tie = directions[:, None, :] - directions[None, :, :]   # parts labels that sit exactly on each other
+
+    def push(difference: np.ndarray, fallback: np.ndarray, least: float) -> np.ndarray:
+        distance = np.linalg.norm(difference, axis=-1, keepdims=True)
+        difference = np.where(distance > 1e-12, difference, fallback)
+        unit = difference / np.linalg.norm(difference, axis=-1, keepdims=True).clip(1e-12)
+        return (np.clip(least - distance, 0.0, None) * unit).sum(axis=1)
+
+    for _ in range(steps):  # a label's own entry (difference 0, tie 0) pushes nothing
+        apart = push(labels[:, None, :] - labels[None, :, :], tie, gap) / 2
+        away = push(labels[:, None, :] - points[None, :, :], directions[:, None, :], clearance)
+        labels = np.clip(labels + apart + away, *bounds)
+    return labels
+
+
 def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray] | None, path: Path,
-                     title: str) -> Path:
+                     title: str, motor_range_mm: float = 750.0) -> Path:
+    """Where each move ended (colour: iteration), and where I sends each goal at each goals.npz
+    checkpoint (a path per goal, the last one marked and labelled, labels kept apart by :func:`spread_labels`)."""
     plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(6.4, 6))
+    figure, axis = plt.subplots(figsize=(6.8, 6.4))
     t = metrics["iteration"]
     points = axis.scatter(metrics["position_x"], metrics["position_y"], c=t, s=3, cmap="viridis", lw=0)
-    figure.colorbar(points, ax=axis, label="iteration")
+    figure.colorbar(points, ax=axis, label="iteration", shrink=0.85)
     if goals is not None:
         commands = goals["commands"]
-        for g in range(commands.shape[1]):
-            axis.plot(commands[:, g, 0], commands[:, g, 1], "-", color="tab:red", lw=0.6, alpha=0.5)
-        axis.plot(commands[-1, :, 0], commands[-1, :, 1], "o", color="tab:red", ms=6, label="goals as I(goal), end")
-        for g in range(commands.shape[1]):
-            axis.annotate(str(g), commands[-1, g], textcoords="offset points", xytext=(4, 4), fontsize=8,
-                          color="tab:red")
-        axis.legend(loc="upper right", fontsize=8)
+        n_checkpoints, n_goals = commands.shape[:2]
+        for g in range(n_goals):
+            axis.plot(commands[:, g, 0], commands[:, g, 1], "-", color="tab:red", lw=0.6, alpha=0.5,
+                      label=f"goal paths: I(goal) at {n_checkpoints} checkpoints" if g == 0 else None)
+        axis.plot(commands[0, :, 0], commands[0, :, 1], "x", color="tab:red", ms=4, mew=0.8,
+                  label=f"I(goal), first checkpoint (iteration {int(goals['iterations'][0])})")
+        axis.plot(commands[-1, :, 0], commands[-1, :, 1], "o", color="tab:red", ms=6,
+                  label=f"I(goal), last checkpoint (iteration {int(goals['iterations'][-1])})")
+        for g, place in enumerate(spread_labels(commands[-1])):
+            axis.annotate(str(g), commands[-1, g], xytext=place, textcoords="data", fontsize=8, color="darkred",
+                          ha="center", va="center", zorder=5,
+                          bbox={"boxstyle": "round,pad=0.1", "facecolor": "white", "alpha": 0.85, "lw": 0},
+                          arrowprops={"arrowstyle": "-", "color": "darkred", "lw": 0.7, "shrinkA": 4, "shrinkB": 0})
+        axis.legend(loc="upper right", fontsize=7, framealpha=0.9)
     axis.set_xlim(-0.05, 1.05)
     axis.set_ylim(-0.05, 1.05)
     axis.set_aspect("equal")
-    axis.set_xlabel("x, normalised (1 = 750 mm)")
-    axis.set_ylabel("y, normalised")
-    axis.set_title(f"{title}: end of each move")
+    axis.set_xlabel(f"x, normalised command units (1 = {motor_range_mm:g} mm)")
+    axis.set_ylabel("y, normalised command units")
+    axis.set_title(f"{title}\nwhere each move ended, and where the inverse model I sends each goal", fontsize=10)
     return _save(figure, path)
 
 
@@ -327,7 +535,7 @@ def plot_goal_spread(goals: dict[str, np.ndarray], path: Path, title: str, motor
     if code_reference is not None:
         axes[0].axhline(code_reference, color="k", ls="--", lw=0.8,
                         label=f"random pairs of test codes ({code_reference:.3g})")
-    axes[0].set_ylabel("mean pairwise distance,\ncode units (Euclidean, 32-D)")
+    axes[0].set_ylabel(f"mean pairwise distance,\ncode units (Euclidean, {goals['goals'].shape[2]}-D)")
     scale, unit = (motor_range_mm, "mm") if motor_range_mm else (1.0, "normalised motor units")
     axes[1].plot(t, scale * mean_pairwise_distance(goals["commands"]), "o-", ms=3, lw=1, color="tab:red",
                  label="I(goal), clipped to the motor range")
@@ -341,7 +549,8 @@ def plot_goal_spread(goals: dict[str, np.ndarray], path: Path, title: str, motor
         axis.grid(alpha=0.3)
         axis.legend(loc="best", fontsize=7)
     n_goals = goals["goals"].shape[1]
-    axes[0].set_title(f"{title}: spread of the {n_goals} goals")
+    axes[0].set_title(f"{title}\nspread of the {n_goals} goals: mean distance between two of them, "
+                      f"at each checkpoint", fontsize=10)
     return _save(figure, path)
 
 
@@ -354,10 +563,49 @@ def _code_pair_reference(info: dict) -> float | None:
     return float(value) if isinstance(value, (int, float)) and not isinstance(value, bool) else None
 
 
-def write_gif(video: dict[str, np.ndarray], path: Path) -> Path:
+def caption_strips(captions: list[str], width: int, height: int = GIF_CAPTION_PX) -> np.ndarray:
+    """(n, height, width) uint8: each caption in white 9-point text on black, drawn by matplotlib's Agg."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    figure = Figure(figsize=(width / 100, height / 100), dpi=100, facecolor="black")
+    canvas = FigureCanvasAgg(figure)
+    text = figure.text(0.04, 0.5, "", color="white", fontsize=9, va="center", ha="left", family="DejaVu Sans Mono")
+    strips = np.zeros((len(captions), height, width), dtype=np.uint8)
+    for k, caption in enumerate(captions):
+        text.set_text(caption)
+        canvas.draw()
+        pixels = np.asarray(canvas.buffer_rgba())[:height, :width, 0]
+        strips[k, :pixels.shape[0], :pixels.shape[1]] = pixels
+    return strips
+
+
+def gif_captions(video: dict[str, np.ndarray], metrics: dict[str, np.ndarray] | None = None,
+                 motor_range_mm: float = 750.0) -> list[str]:
+    """One caption a frame of video.npz: its iteration, and where the gantry stood (the end of that
+    iteration's move, metrics' ``position_x``/``position_y`` × ``motor_range_mm``) when ``metrics`` has the row."""
+    rows = {int(t): k for k, t in enumerate(metrics["iteration"])} if metrics is not None else {}
+    captions = []
+    for t in np.asarray(video["iterations"]).astype(int):
+        caption = f"iteration {t}"
+        if t in rows:
+            x, y = metrics["position_x"][rows[t]] * motor_range_mm, metrics["position_y"][rows[t]] * motor_range_mm
+            caption += f"\nx {x:4.0f} mm, y {y:4.0f} mm"
+        captions.append(caption)
+    return captions
+
+
+def write_gif(video: dict[str, np.ndarray], path: Path, captions: list[str] | None = None) -> Path:
+    """camera.gif: each frame of video.npz ((n, 64, 64) grey or (n, 64, 64, 3)) enlarged :data:`GIF_SCALE`×
+    (nearest) over a caption strip (:func:`gif_captions`; the iteration alone when None), every
+    :data:`GIF_FRAME_SECONDS`, looping."""
     import imageio.v2 as imageio
 
     frames = np.repeat(np.repeat(video["frames"], GIF_SCALE, axis=1), GIF_SCALE, axis=2)
+    strips = caption_strips(captions if captions is not None else gif_captions(video), frames.shape[2])
+    if frames.ndim == 4:
+        strips = np.repeat(strips[..., None], frames.shape[3], axis=3)
+    frames = np.concatenate([frames, strips.astype(frames.dtype)], axis=1)
     # imageio's pillow writer reads ``duration`` in milliseconds: in seconds the delay rounded to 0
     imageio.mimsave(path, list(frames), duration=GIF_FRAME_SECONDS * 1000.0, loop=0)
     return path
@@ -365,27 +613,34 @@ def write_gif(video: dict[str, np.ndarray], path: Path) -> Path:
 
 def plot_run(folder: str | Path) -> list[Path]:
     """Every figure of the run in ``folder``; returns the paths written."""
+    from pemj.config import config_from_dict
+
     log = RunLog(folder)
     info = log.read_info()
     metrics = log.read_metrics()
+    config = config_from_dict(log.read_config())
+    monitor, motor_range_mm = config.monitor, config.sim.motor_range_mm
     out = Path(folder) / "figures"
     out.mkdir(exist_ok=True)
-    title = f"{Path(folder).name} (seed {info.get('seed')})"
+    name = Path(folder).resolve().name
+    if name.startswith("seed"):  # a grid's <experiment>/seed<N>
+        name = f"{Path(folder).resolve().parent.name}/{name}"
+    title = f"{name} (seed {info.get('seed')})"
     n_goals = sum(1 for key in metrics if key.startswith("slope_goal_"))
-    written = [
-        plot_mse(metrics, out / "mse.png", title, info.get("reference")),
-        plot_dynamics(metrics, out / "dynamics.png", title),
-        plot_goals(metrics, out / "goals.png", title, n_goals),
-        plot_valence(metrics, out / "valence.png", title),
-        plot_thresholds(metrics, monitor_config_of(log.read_config()), out / "thresholds.png", title),
-        plot_exploration(metrics, log.load_arrays(GOALS_FILE), out / "exploration.png", title),
-    ]
     goal_history = log.load_arrays(GOALS_FILE)
+    written = [
+        plot_mse(metrics, out / "mse.png", title, info.get("reference"), config.cae.code_size, motor_range_mm,
+                 config.dataset.test_size),
+        plot_dynamics(metrics, out / "dynamics.png", title, monitor, motor_range_mm),
+        plot_goals(metrics, out / "goals.png", title, monitor, n_goals),
+        plot_valence(metrics, out / "valence.png", title, monitor),
+        plot_thresholds(metrics, monitor, out / "thresholds.png", title, motor_range_mm),
+        plot_exploration(metrics, goal_history, out / "exploration.png", title, motor_range_mm),
+    ]
     if goal_history is not None:
-        motor_range_mm = float((log.read_config().get("sim") or {}).get("motor_range_mm", 0.0)) or None
         written.append(plot_goal_spread(goal_history, out / "goal_spread.png", title, motor_range_mm,
                                         _code_pair_reference(info)))
     video = log.load_arrays(VIDEO_FILE)
     if video is not None:
-        written.append(write_gif(video, out / "camera.gif"))
+        written.append(write_gif(video, out / "camera.gif", gif_captions(video, metrics, motor_range_mm)))
     return written

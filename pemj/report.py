@@ -58,6 +58,14 @@ class Experiment:
     (the MSEs at iteration 0); runs from before references were recorded have only the latter."""
     summaries: list[dict[str, float]] = field(default_factory=list)
     """Per seed: :func:`run_summary` (memory coverage, σ, B and goal switching)."""
+    description: str = ""
+    """What the experiment is, from its runs' configs (:func:`describe_config`), e.g. "moving goals, adaptive
+    σ, 3 % greedy"; seeds whose configs disagree on it give each description, joined by " | "."""
+
+    @property
+    def label(self) -> str:
+        """Its name and description, for legends: "exp4: moving goals, adaptive σ, 3 % greedy"."""
+        return f"{self.name}: {self.description}" if self.description else self.name
 
     def final(self, key: str) -> np.ndarray:
         window = min(FINAL_WINDOW, self.curves[key].shape[1])
@@ -66,6 +74,18 @@ class Experiment:
     def initial(self, key: str) -> np.ndarray:
         window = min(INITIAL_WINDOW, self.curves[key].shape[1])
         return self.curves[key][:, :window].mean(axis=1)
+
+
+def describe_config(config: dict[str, Any]) -> str:
+    """The paper's three factors of a run's resolved config (config.yaml): goal SOM moving or fixed
+    (``goals.fixed``), adaptive or fixed σ (``monitor.fixed_noise``, ``monitor.fixed_sigma``), and the share of
+    greedy random commands (``run.greedy_probability``), e.g. "moving goals, adaptive σ, 3 % greedy"."""
+    from pemj.config import config_from_dict
+
+    resolved = config_from_dict(config)
+    goals = "fixed goals" if resolved.goals.fixed else "moving goals"
+    noise = f"fixed σ = {resolved.monitor.fixed_sigma:g}" if resolved.monitor.fixed_noise else "adaptive σ"
+    return f"{goals}, {noise}, {100 * resolved.run.greedy_probability:g} % greedy"
 
 
 def _sort_key(name: str) -> tuple[int, str]:
@@ -96,6 +116,9 @@ def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
             continue
         experiment = experiments.setdefault(folder.parent.name, Experiment(folder.parent.name, [], {}))
         experiment.seeds.append(int(info.get("seed", -1)))
+        description = describe_config(log.read_config())
+        if description not in experiment.description.split(" | "):
+            experiment.description = " | ".join(filter(None, [experiment.description, description]))
         for key, _ in MODELS:
             experiment.curves.setdefault(key, []).append(metrics[key])
         aimed = metrics["random_command"] != 1  # a run that did not record it counts every move as aimed
@@ -340,6 +363,16 @@ def _pyplot():
     return plt
 
 
+FIGURE_DPI = 110
+
+
+def _save(figure: Any, path: Path) -> Path:
+    """Write ``figure`` (laid out by its constrained layout) to ``path`` and close it."""
+    figure.savefig(path, dpi=FIGURE_DPI)
+    _pyplot().close(figure)
+    return path
+
+
 def _limit_y_after_start(axis: Any, series: list[np.ndarray], levels: list[float] = ()) -> str:
     """Set the y axis from 0 to just above every series after its first :data:`INITIAL_WINDOW`
     iterations, so the first updates' spike (the inverse model starts far off) does not flatten
@@ -366,59 +399,143 @@ def _draw_references(axis: Any, references: dict[str, float], key: str) -> list[
     return levels
 
 
+ZOOM_FACTOR = 2.0
+"""The zoomed panel of the all-experiments figures fits its y-axis to the experiments whose final MSE is at
+most this many times the lowest: the ones that compete for "learns best", whose curves tangle."""
+
+
+def spread_1d(values: np.ndarray, gap: float) -> np.ndarray:
+    """Positions as close to ``values`` (n,) as possible, in the same order, no two closer than ``gap``:
+    labels too close form a group, spaced ``gap`` apart and centred on the mean of their values; groups
+    that then come too close merge, until none do."""
+    values = np.asarray(values, dtype=np.float64)
+    order = np.argsort(values, kind="stable")
+    groups = [[float(value)] for value in values[order]]
+
+    def placed(group: list[float]) -> np.ndarray:
+        return float(np.mean(group)) + gap * (np.arange(len(group)) - (len(group) - 1) / 2)
+
+    k = 0
+    while k < len(groups) - 1:
+        if placed(groups[k + 1])[0] - placed(groups[k])[-1] < gap:
+            groups[k:k + 2] = [groups[k] + groups[k + 1]]
+            k = max(k - 1, 0)   # the wider group may now reach the one below
+        else:
+            k += 1
+    positions = np.empty_like(values)
+    positions[order] = np.concatenate([placed(group) for group in groups]) if groups else values
+    return positions
+
+
+def _draw_mean_and_band(axis: Any, t: np.ndarray, mean: np.ndarray, half: np.ndarray, colour: Any,
+                        label: str | None) -> list[np.ndarray]:
+    """A mean curve and its 95 % band; returns the series to keep in view."""
+    axis.plot(t, mean, lw=1.0, color=colour, label=label)
+    if not np.all(np.isfinite(half)):
+        return [mean]
+    axis.fill_between(t, mean - half, mean + half, color=colour, alpha=0.15, lw=0)
+    return [mean, mean + half]
+
+
 def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: str, path: Path) -> Path:
     """Every experiment's mean curve with its 95 % band and the reference levels, the axis limited by
-    :func:`_limit_y_after_start`."""
+    :func:`_limit_y_after_start`; the legend says what each experiment is (:attr:`Experiment.label`).
+
+    A second panel zooms on the means over the second half of the run, its y-axis fitted to the experiments whose final
+    MSE is within :data:`ZOOM_FACTOR` of the lowest, each labelled at its end: where the curves tangle."""
     plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(9, 5))
+    figure, axes = plt.subplots(2, 1, figsize=(12, 9), layout="constrained")
     colours = plt.get_cmap("tab10")
-    shown = []
+    shown, curves = [], {}
     for i, (name, experiment) in enumerate(experiments.items()):
         mean, half = mean_and_halfwidth(experiment.curves[key])
-        t = np.arange(mean.size)
-        axis.plot(t, mean, lw=1.0, color=colours(i % 10), label=f"{name} (n={len(experiment.seeds)})")
-        shown.append(mean)
-        if np.all(np.isfinite(half)):
-            axis.fill_between(t, mean - half, mean + half, color=colours(i % 10), alpha=0.15, lw=0)
-            shown.append(mean + half)
-    levels = _draw_references(axis, references_of(experiments), key)
+        curves[name] = (mean, half, colours(i % 10))
+        shown += _draw_mean_and_band(axes[0], np.arange(mean.size), mean, half, colours(i % 10),
+                                     f"{experiment.label} (n={len(experiment.seeds)})")
+    references = references_of(experiments)
+    levels = _draw_references(axes[0], references, key)
+    axes[0].set_xlabel("iteration")
+    axes[0].set_ylabel(f"{label} MSE on the test set")
+    cut = _limit_y_after_start(axes[0], shown, levels)
+    axes[0].set_title(f"{label} model: test-set MSE, mean over seeds, 95 % confidence band (axis from 0{cut})",
+                      fontsize=10)
+    axes[0].legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), title="experiment (seeds)",
+                   title_fontsize=8)
+
+    axis = axes[1]
+    n = min(mean.size for mean, _, _ in curves.values())
+    start = n // 2
+    window = min(FINAL_WINDOW, n)
+    finals = {name: float(mean[-window:].mean()) for name, (mean, _, _) in curves.items()}
+    lowest = min(finals.values())
+    zoomed = [name for name, final in finals.items() if final <= ZOOM_FACTOR * lowest]
+    t = np.arange(start, n)
+    for name, (mean, _, colour) in curves.items():
+        axis.plot(t, mean[start:n], lw=1.0, color=colour)
+    _draw_references(axis, references, key)
+    bottom = min(float(np.nanmin(curves[name][0][start:n])) for name in zoomed)
+    top = max(float(np.nanmax(curves[name][0][start:n])) for name in zoomed)
+    pad = 0.08 * (top - bottom) if top > bottom else 0.05 * max(abs(top), 1e-9)
+    axis.set_ylim(bottom - pad, top + pad)
+    axis.set_xlim(start, n - 1 + 0.12 * (n - start))
+    ends = np.array([curves[name][0][n - 1] for name in zoomed])
+    for name, place, end in zip(zoomed, spread_1d(ends, 0.045 * (top - bottom + 2 * pad)), ends):
+        axis.annotate(name, (n - 1, end), xytext=(n - 1 + 0.02 * (n - start), place), textcoords="data",
+                      fontsize=8, va="center", color=curves[name][2],
+                      arrowprops={"arrowstyle": "-", "color": curves[name][2], "lw": 0.5})
+    others = [name for name in experiments if name not in zoomed]
+    axis.set_title(f"zoom on iterations {start}–{n - 1}, means only: the y-axis fits the experiments ending within "
+                   f"{ZOOM_FACTOR:g}× the lowest final MSE" + (f"\n({', '.join(others)} lie above)" if others else ""),
+                   fontsize=10)
     axis.set_xlabel("iteration")
     axis.set_ylabel(f"{label} MSE on the test set")
-    cut = _limit_y_after_start(axis, shown, levels)
-    axis.set_title(f"{label} model: mean over seeds, 95 % confidence band (axis from 0{cut})", fontsize=10)
-    axis.grid(alpha=0.3)
-    axis.legend(fontsize=8, ncol=2, loc="upper left")
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+    for axis in axes:
+        axis.grid(alpha=0.3)
+    return _save(figure, path)
 
 
 def plot_experiment(experiment: Experiment, path: Path) -> Path:
-    """Every seed's curves, their mean and 95 % band; the legend sits right of the plots."""
+    """Every seed's curves, their mean and 95 % band (left), and a zoom on the last :data:`FINAL_WINDOW`
+    iterations, over which a run's final MSE is averaged (right); the legend sits right of the plots."""
     plt = _pyplot()
-    figure, axes = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
-    for axis, (key, label) in zip(axes, MODELS):
+    figure, axes = plt.subplots(2, 2, figsize=(12, 6.5), sharex="col", width_ratios=(3, 1), layout="constrained")
+    for row, (key, label) in enumerate(MODELS):
         curves = experiment.curves[key]
         t = np.arange(curves.shape[1])
-        for seed, curve in zip(experiment.seeds, curves):
-            axis.plot(t, curve, lw=0.5, alpha=0.6, label=f"seed {seed}")
         mean, half = mean_and_halfwidth(curves)
-        axis.plot(t, mean, color="k", lw=1.2, label="mean")
-        levels = _draw_references(axis, references_of({experiment.name: experiment}), key)
-        if np.all(np.isfinite(half)):
-            axis.fill_between(t, mean - half, mean + half, color="k", alpha=0.12, lw=0)
-        cut = _limit_y_after_start(axis, list(curves), levels)
-        axis.set_ylabel(f"{label} MSE")
-        axis.set_title(f"{label} model" + (f" (axis from 0{cut})" if cut else ""), fontsize=9)
-        axis.grid(alpha=0.3)
-    axes[0].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
-    figure.suptitle(f"{experiment.name}: every seed, mean and 95 % band")
-    axes[1].set_xlabel("iteration")
-    figure.tight_layout()
-    figure.savefig(path, dpi=110)
-    plt.close(figure)
-    return path
+        references = references_of({experiment.name: experiment})
+        window = min(FINAL_WINDOW, t.size)
+        for column, part in ((0, slice(None)), (1, slice(t.size - window, None))):
+            axis = axes[row, column]
+            for seed, curve in zip(experiment.seeds, curves):
+                axis.plot(t[part], curve[part], lw=0.5, alpha=0.6, label=f"seed {seed}")
+            axis.plot(t[part], mean[part], color="k", lw=1.2, label="mean")
+            levels = _draw_references(axis, references, key)
+            if np.all(np.isfinite(half)):
+                axis.fill_between(t[part], (mean - half)[part], (mean + half)[part], color="k", alpha=0.12, lw=0)
+            axis.grid(alpha=0.3)
+        cut = _limit_y_after_start(axes[row, 0], list(curves), levels)
+        axes[row, 0].set_ylabel(f"{label} MSE on the test set", fontsize=9)
+        axes[row, 0].set_title(f"{label} model" + (f" (axis from 0{cut})" if cut else ""), fontsize=9)
+        axes[row, 1].set_title(f"last {window} iterations (final MSE)", fontsize=9)
+        axes[row, 1].set_ylim(*_fit(np.r_[curves[:, -window:].ravel(), mean[-window:]]))
+    axes[0, 1].legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.04, 1.0))
+    handles, labels = axes[1, 1].get_legend_handles_labels()   # the inverse model's own reference levels
+    kept = [(h, text) for h, text in zip(handles, labels) if not text.startswith(("seed ", "mean"))]
+    if kept:
+        axes[1, 1].legend(*zip(*kept), fontsize=7, loc="upper left", bbox_to_anchor=(1.04, 1.0))
+    figure.suptitle(f"{experiment.label}: every seed, mean and 95 % band")
+    axes[1, 0].set_xlabel("iteration")
+    axes[1, 1].set_xlabel("iteration")
+    return _save(figure, path)
+
+
+def _fit(values: np.ndarray, margin: float = 0.08) -> tuple[float, float]:
+    """Y-limits around the finite ``values`` with ``margin`` of their span on each side."""
+    finite = values[np.isfinite(values)]
+    low, high = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 1.0)
+    pad = margin * (high - low) if high > low else 0.05 * max(abs(high), 1e-9)
+    return low - pad, high + pad
 
 
 # --- the report -------------------------------------------------------------------------------------

@@ -7,16 +7,19 @@ import pytest
 
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
-from pemj.report import build_report, holm, load_grid, mean_and_halfwidth, visited_fraction
+from pemj import report
+from pemj.report import build_report, describe_config, holm, load_grid, mean_and_halfwidth, spread_1d, visited_fraction
 from pemj.runlog import RunLog
 
 ITERATIONS = 300
 
 
-def _fake_run(folder, seed, start, end, noise_rng, reach=1.0):
+def _fake_run(folder, seed, start, end, noise_rng, reach=1.0, overrides=None):
     """A finished run folder whose forward MSE goes linearly from start to end, and whose carriage
-    ends its moves uniformly in [0, reach]²."""
+    ends its moves uniformly in [0, reach]²; ``overrides``: {section: {key: value}} of its config."""
     config = config_to_dict(Config())
+    for section, values in (overrides or {}).items():
+        config[section].update(values)
     config["run"]["iterations"] = ITERATIONS
     config["run"]["seed"] = seed
     log = RunLog(folder)
@@ -170,3 +173,54 @@ def test_a_claim_reads_the_effect_size_in_its_own_direction(grid):
     for claim in report["claims"]:
         for part in claim["details"]:
             assert np.sign(part["hedges_g"]) == np.sign(part["difference"]), part
+
+
+PAPER_FACTORS = {
+    "exp0": {}, "exp3": {"goals": {"fixed": True}, "monitor": {"fixed_noise": True}},
+    "exp4": {"run": {"greedy_probability": 0.03}},
+    "exp7": {"goals": {"fixed": True}, "monitor": {"fixed_noise": True}, "run": {"greedy_probability": 0.03}},
+}
+
+
+def test_describe_config_names_the_papers_three_factors():
+    assert describe_config(config_to_dict(Config())) == "moving goals, adaptive σ, 0 % greedy"
+    config = config_to_dict(Config())
+    for section, values in PAPER_FACTORS["exp7"].items():
+        config[section].update(values)
+    assert describe_config(config) == "fixed goals, fixed σ = 0.05, 3 % greedy"
+
+
+def test_spread_1d_keeps_order_and_gap():
+    values = np.array([1.0, 1.01, 0.99, 3.0, 1.0])
+    placed = spread_1d(values, 0.1)
+    order = np.argsort(values, kind="stable")
+    assert np.all(np.diff(placed[order]) >= 0.1 - 1e-12)
+    assert placed[3] == pytest.approx(3.0) and abs(placed[[0, 1, 2, 4]].mean() - 1.0) < 0.02
+
+
+def test_report_figures_say_what_each_experiment_is(tmp_path, monkeypatch):
+    kept = []
+    save = report._save
+    monkeypatch.setattr(report, "_save", lambda figure, path: kept.append((path.name, figure)) or save(figure, path))
+    rng = np.random.default_rng(2)
+    finals = {"exp0": 1.0, "exp3": 6.0, "exp4": 0.9, "exp7": 1.1}
+    for name, final in finals.items():
+        for seed in range(3):
+            _fake_run(tmp_path / name / f"seed{seed}", seed, 3.0, final + 0.01 * seed, rng,
+                      overrides=PAPER_FACTORS[name])
+    build_report(tmp_path)
+    figures = dict(kept)
+    overview = figures["mse_forward.png"]
+    legend = [text.get_text() for text in overview.axes[0].get_legend().get_texts()]
+    assert "exp4: moving goals, adaptive σ, 3 % greedy (n=3)" in legend
+    assert "exp3: fixed goals, fixed σ = 0.05, 0 % greedy (n=3)" in legend
+    zoom = overview.axes[1]
+    bottom, top = zoom.get_ylim()
+    exp7_at_half = 3.0 - (3.0 - 1.1) / 2     # the zoom starts half-way, where exp7 is highest
+    assert 0.8 < bottom < 0.9 and exp7_at_half < top < 2.5, "the zoom fits exp0, exp4, exp7, not exp3 far above"
+    assert "exp3 lie above" in zoom.get_title()
+    assert {text.get_text() for text in zoom.texts} == {"exp0", "exp4", "exp7"}
+    per_experiment = figures["exp7.png"]
+    assert per_experiment.get_suptitle().startswith("exp7: fixed goals, fixed σ = 0.05, 3 % greedy")
+    last = per_experiment.axes[1]
+    assert last.get_xlim()[0] > ITERATIONS - report.FINAL_WINDOW - 10, "the right panel zooms on the final window"
