@@ -6,3 +6,33 @@ authors' dataset look-up simulator is replaced by a MuJoCo gantry with a top-dow
 """
 
 __version__ = "0.1.0"
+
+GYMNASIUM_ENV_ID = "pemj/GantryCamera-v0"
+"""The Gymnasium id of :class:`pemj.gym_env.GantryCameraEnv`; ``import pemj`` registers it when Gymnasium is
+installed (``pip install 'pemj[gym]'``), so that ``gymnasium.make(GYMNASIUM_ENV_ID)`` finds it."""
+
+API = ("make_config", "run_experiment", "resume_experiment", "load_metrics", "run_grid", "load_grid_metrics",
+       "build_report")
+"""The functions of :mod:`pemj.api`, also reachable as ``pemj.<name>`` (imported on first use)."""
+__all__ = ["GYMNASIUM_ENV_ID", *API]
+
+
+def __getattr__(name: str):
+    if name in API:
+        from pemj import api
+
+        return getattr(api, name)
+    raise AttributeError(f"module 'pemj' has no attribute {name!r}")
+
+
+def _register_gymnasium_env() -> None:
+    """Register the environment by its entry point (nothing of pemj's is imported until it is made)."""
+    try:
+        from gymnasium.envs.registration import register, registry
+    except ModuleNotFoundError:
+        return
+    if GYMNASIUM_ENV_ID not in registry:
+        register(id=GYMNASIUM_ENV_ID, entry_point="pemj.gym_env:GantryCameraEnv")
+
+
+_register_gymnasium_env()

@@ -33,7 +33,8 @@ import numpy as np
 
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
-from pemj.monitor import GoalErrorBuffers, GoalSelector, MseMonitor, valence, valence_scale
+from pemj.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
+                          valence_scale)
 from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog, prepare_folder
 from pemj.seeding import Seeds
 
@@ -79,9 +80,14 @@ class RecentWindow:
 
 
 class Experiment:
-    """One run: builds every part from the config, runs, checkpoints and logs."""
+    """One run: builds every part from the config, runs, checkpoints and logs.
 
-    def __init__(self, config: Config, preparation: Preparation | None = None) -> None:
+    ``goal_selector``: the goal-selection rule's factory (:data:`pemj.monitor.GoalSelectorFactory`);
+    None: the paper's :class:`~pemj.monitor.GoalSelector`.
+    """
+
+    def __init__(self, config: Config, preparation: Preparation | None = None,
+                 goal_selector: GoalSelectorFactory | None = None) -> None:
         from pemj.cae import ensure_cae
         from pemj.dataset import ensure_dataset
         from pemj.goals import GoalSOM
@@ -107,7 +113,7 @@ class Experiment:
             self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
         self.n_goals = config.goals.grid ** 2
         self.memory = EpisodicMemory(config.memory, seeds.generator("memory"))
-        self.selector = GoalSelector(self.n_goals, config.monitor, seeds.generator("goals"))
+        self.selector = (goal_selector or GoalSelector)(self.n_goals, config.monitor, seeds.generator("goals"))
         self.goal_buffers = GoalErrorBuffers(self.n_goals, config.monitor)
         self.mse_monitor = MseMonitor(config.monitor)
         self.command_rng = seeds.generator("command")
@@ -384,9 +390,20 @@ def _loop(experiment: Experiment, log: RunLog, progress: Progress | None) -> Non
             progress(experiment.iteration, row)
 
 
+def goal_selector_name(factory: GoalSelectorFactory | None) -> str | None:
+    """What run.json's ``goal_selector`` records: None for the paper's rule, else the factory's import name."""
+    if factory is None or factory is GoalSelector:
+        return None
+    return f"{getattr(factory, '__module__', None)}.{getattr(factory, '__qualname__', type(factory).__qualname__)}"
+
+
 def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
-              preparation: Preparation | None = None) -> dict[str, Any]:
+              preparation: Preparation | None = None, goal_selector: GoalSelectorFactory | None = None
+              ) -> dict[str, Any]:
     """Build an experiment, create its run folder, and run it from iteration 0.
+
+    ``goal_selector`` replaces the paper's goal-selection rule (:class:`Experiment`); run.json then
+    records its name as ``goal_selector`` (absent for the paper's rule).
 
     The folder is locked (:class:`~pemj.runlog.RunLock`) before anything else, so two runs started on
     one folder at once give one run and one refusal. If the run cannot start, a folder this call
@@ -403,7 +420,8 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         if (folder / RUN_FILE).exists():
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        experiment = Experiment(config, preparation)
+        experiment = Experiment(config, preparation, goal_selector)
+        selector_name = goal_selector_name(goal_selector)
         try:
             log = RunLog(folder)
             log.create(config_to_dict(config), {
@@ -415,6 +433,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "cae": {key: experiment.encoder.metadata.get(key)
                         for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed")},
                 "reference": experiment.reference,
+                **({"goal_selector": selector_name} if selector_name else {}),
             })
             started = True
             return run_experiment(experiment, log, progress)
@@ -429,18 +448,26 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
 
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
-               preparation: Preparation | None = None) -> dict[str, Any]:
+               preparation: Preparation | None = None, goal_selector: GoalSelectorFactory | None = None
+               ) -> dict[str, Any]:
     """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none),
-    holding its lock; ``resumed`` in run.json counts the resumes that got going."""
+    holding its lock; ``resumed`` in run.json counts the resumes that got going. ``goal_selector``
+    must be the rule the run was started with (run.json's ``goal_selector``)."""
     from pemj.config import config_from_dict
 
     log = RunLog(folder)
     info = log.read_info()
+    started_with = info.get("goal_selector")
+    if started_with != goal_selector_name(goal_selector):
+        if started_with is None:
+            raise PemjError(f"{folder} was started with the paper's goal selection; resume it without goal_selector")
+        raise PemjError(f"{folder} was started with goal selector {started_with}; resume it from Python with "
+                        "pemj.api.resume_experiment(folder, goal_selector=<that factory>)")
     with RunLock(Path(folder)):
         config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return info
-        experiment = Experiment(config, preparation)
+        experiment = Experiment(config, preparation, goal_selector)
         try:
             return run_experiment(experiment, log, progress, resuming=True)
         finally:

@@ -34,7 +34,7 @@ The goal-buffer size B follows the sign of the raw slope in every unit (a sign h
 from __future__ import annotations
 
 from collections import deque
-from typing import Any
+from typing import Any, Callable, Protocol
 
 import numpy as np
 
@@ -359,3 +359,26 @@ class GoalSelector:
         self.current = state["current"]
         self.dwell = int(state["dwell"])
         self.rng.bit_generator.state = state["rng"]
+
+
+class GoalSelection(Protocol):
+    """What the loop asks of a goal-selection rule (:class:`GoalSelector` is the paper's).
+
+    ``select(slopes)`` gets every goal's current slope, (n_goals,) float64, in the active threshold
+    units (:meth:`GoalErrorBuffers.scaled_slopes`; NaN while a goal's buffer holds fewer than
+    ``min_errors_for_slope`` errors; lower = the goal's error falls faster) and returns the goal
+    index 0..n_goals−1 for this iteration. ``state()`` returns what a checkpoint must keep (dicts,
+    lists, numpy arrays, scalars, strings, None: what :meth:`pemj.runlog.RunLog.save_checkpoint`
+    stores) and ``restore(state)`` takes it back, so that a resumed run goes on bit for bit.
+    """
+
+    def select(self, slopes: np.ndarray) -> int: ...
+
+    def state(self) -> dict[str, Any]: ...
+
+    def restore(self, state: dict[str, Any]) -> None: ...
+
+
+GoalSelectorFactory = Callable[[int, MonitorConfig, np.random.Generator], GoalSelection]
+"""``factory(n_goals, monitor_config, rng) -> GoalSelection``: how the loop builds its rule, with the run's
+``goals`` random stream (:class:`GoalSelector` itself is the default factory)."""

@@ -1,0 +1,201 @@
+"""pemj from Python: what the CLI does, as documented functions (each a thin wrapper over what it calls).
+
+::
+
+    import pemj
+
+    config = pemj.make_config("configs/tiny.yaml", overrides={"goals.fixed": True, "run.seed": 3})
+    run = pemj.run_experiment(config, "runs/fixed-seed3")       # pemj run
+    run.metrics                                                 # one row per iteration
+    pemj.run_grid(["configs/exp0.yaml", "configs/exp1.yaml"], "runs/grid", seeds=5)   # pemj grid
+    table = pemj.load_grid_metrics("runs/grid")                 # every run's rows, one table
+    pemj.build_report("runs/grid")                              # pemj report
+
+Metrics come as a :class:`pandas.DataFrame` where pandas is installed (``pip install 'pemj[pandas]'``)
+and otherwise as a dict of numpy arrays, column name → (rows,) array; ``as_frame`` forces either.
+Columns are :func:`pemj.runlog.metric_columns` (float64; empty cells are NaN).
+
+Overrides are dotted keys, given as a mapping (``{"monitor.min_dwell": 20}``) or as ``--set``
+strings (``["monitor.min_dwell=20"]``); they are checked like the CLI's, and bad input raises
+:class:`~pemj.errors.PemjError` with the same one-line message.
+
+**Extension point: goal selection.** ``run_experiment(..., goal_selector=factory)`` replaces the
+paper's rule (:class:`pemj.monitor.GoalSelector`) by ``factory(n_goals, monitor_config, rng)``, an
+object with ``select(slopes) -> goal``, ``state()`` and ``restore(state)``
+(:class:`pemj.monitor.GoalSelection`); ``rng`` is the run's seeded ``goals`` stream. Everything else
+of the loop stays as it is, and run.json records the factory's name as ``goal_selector``.
+``examples/custom_goal_selection.py`` shows one. Grids run the paper's rule.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+import numpy as np
+
+from pemj.config import Config
+from pemj.errors import PemjError
+from pemj.monitor import GoalSelectorFactory
+
+Overrides = Mapping[str, Any] | Sequence[str]
+"""Dotted-key overrides: ``{"goals.fixed": True}`` or ``["goals.fixed=true"]`` (values as YAML)."""
+Metrics = Any
+"""A :class:`pandas.DataFrame`, or a dict of column name → numpy array (see the module docstring)."""
+
+
+@dataclass(frozen=True)
+class Run:
+    """A finished run: its folder, run.json's content and its metrics (one row per iteration)."""
+
+    folder: Path
+    info: dict[str, Any]
+    metrics: Metrics
+
+
+def _yaml_value(value: Any) -> str:
+    """``value`` as the YAML text a ``--set`` parses back to the same value (tuples as lists)."""
+    import yaml
+
+    def plain(item: Any) -> Any:
+        if isinstance(item, np.generic):
+            return item.item()
+        if isinstance(item, (tuple, list)):
+            return [plain(x) for x in item]
+        if isinstance(item, Mapping):
+            return {key: plain(x) for key, x in item.items()}
+        if isinstance(item, Path):
+            return str(item)
+        return item
+
+    text = yaml.safe_dump(plain(value), default_flow_style=True, width=10**6)
+    return text.removesuffix("...\n").strip()
+
+
+def _as_sets(overrides: Overrides | None) -> list[str]:
+    """Overrides as ``--set`` strings."""
+    if not overrides:
+        return []
+    if isinstance(overrides, str):
+        return [overrides]
+    if isinstance(overrides, Mapping):
+        return [f"{key}={_yaml_value(value)}" for key, value in overrides.items()]
+    return [str(item) for item in overrides]
+
+
+def make_config(*files: str | Path, overrides: Overrides | None = None) -> Config:
+    """The defaults, then each YAML file in order, then the overrides (``pemj --config F --set K=V``)."""
+    from pemj.config import build_config
+
+    return build_config(list(files), _as_sets(overrides))
+
+
+def _frame_or_dict(columns: dict[str, np.ndarray], as_frame: bool | None) -> Metrics:
+    if as_frame is False:
+        return columns
+    try:
+        import pandas
+    except ModuleNotFoundError:
+        if as_frame:
+            raise PemjError("as_frame=True needs pandas: pip install 'pemj[pandas]'") from None
+        return columns
+    return pandas.DataFrame(columns)
+
+
+def load_metrics(run_dir: str | Path, as_frame: bool | None = None) -> Metrics:
+    """The metrics of the run in ``run_dir`` (finished or not: the rows written so far)."""
+    from pemj.runlog import RunLog
+
+    return _frame_or_dict(RunLog(run_dir).read_metrics(), as_frame)
+
+
+def run_experiment(config: Config, out: str | Path, *, goal_selector: GoalSelectorFactory | None = None,
+                   progress: Callable[[int, dict[str, Any]], None] | None = None, plots: bool = True,
+                   as_frame: bool | None = None) -> Run:
+    """Run one experiment into the new folder ``out`` (``pemj run --out``); returns the finished run.
+
+    ``progress(iteration, row)`` is called after every iteration; ``plots`` makes the figures
+    (``pemj plot``); ``goal_selector`` replaces the goal-selection rule (module docstring).
+    """
+    from pemj.gl import ensure_backend
+
+    ensure_backend()
+    from pemj.loop import start_run
+
+    info = start_run(config, out, progress, goal_selector=goal_selector)
+    return _finished(Path(out), info, plots, as_frame)
+
+
+def resume_experiment(run_dir: str | Path, *, goal_selector: GoalSelectorFactory | None = None,
+                      progress: Callable[[int, dict[str, Any]], None] | None = None, plots: bool = True,
+                      as_frame: bool | None = None) -> Run:
+    """Continue a killed run from its last checkpoint (``pemj run --resume``), with the rule it started with."""
+    from pemj.gl import ensure_backend
+
+    ensure_backend()
+    from pemj.loop import resume_run
+
+    info = resume_run(run_dir, progress, goal_selector=goal_selector)
+    return _finished(Path(run_dir), info, plots, as_frame)
+
+
+def _finished(folder: Path, info: dict[str, Any], plots: bool, as_frame: bool | None) -> Run:
+    if plots:
+        from pemj.plots import plot_run
+
+        plot_run(folder)
+    return Run(folder, info, load_metrics(folder, as_frame))
+
+
+def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int = 5, iterations: int | None = None,
+             overrides: Overrides | None = None, workers: int | None = None, backend: str = "local",
+             address: str | None = None, compress: bool = False,
+             on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
+    """Every config × seeds 0..seeds−1 into ``out`` (``pemj grid``); returns grid.json's content.
+
+    Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
+    reports ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped`` and ``failed``.
+    """
+    from pemj.grid import plan_grid, run_grid as grid_run
+
+    specs = plan_grid([str(path) for path in configs], seeds, iterations, _as_sets(overrides), compress)
+    return grid_run(specs, out, workers, backend, address, on_event)
+
+
+def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finished_only: bool = True) -> Metrics:
+    """Every run of a grid in one table: columns ``experiment`` and ``seed``, then the metrics.
+
+    ``finished_only``: leave out runs that are not finished (killed, failed, still running).
+    Runs with different goal counts share the columns they have; the others are NaN.
+    """
+    from pemj.grid import run_state
+    from pemj.runlog import RUN_FILE, RunLog
+
+    grid_dir = Path(grid_dir)
+    if not grid_dir.is_dir():
+        raise PemjError(f"{grid_dir} is not a folder; pass the --out folder of 'pemj grid'")
+    tables = []
+    for run_file in sorted(grid_dir.glob(f"*/seed*/{RUN_FILE}")):
+        folder = run_file.parent
+        if finished_only and run_state(folder) != "finished":
+            continue
+        metrics = RunLog(folder).read_metrics()
+        rows = len(metrics["iteration"])
+        seed = int(RunLog(folder).read_info().get("seed", -1))
+        tables.append({"experiment": np.full(rows, folder.parent.name, dtype=object),
+                       "seed": np.full(rows, seed, dtype=np.int64), **metrics})
+    if not tables:
+        raise PemjError(f"{grid_dir} holds no {'finished ' if finished_only else ''}run "
+                        "(expected <experiment>/seed<N>/run.json); run 'pemj grid' first")
+    names = list(dict.fromkeys(name for table in tables for name in table))
+    columns = {name: np.concatenate([table[name] if name in table else np.full(len(table["seed"]), np.nan)
+                                     for table in tables]) for name in names}
+    return _frame_or_dict(columns, as_frame)
+
+
+def build_report(grid_dir: str | Path) -> Path:
+    """The grid's figures, tables, tests and markdown report (``pemj report``); returns report.md's path."""
+    from pemj.report import build_report as report
+
+    return report(grid_dir)

@@ -1,0 +1,165 @@
+"""The Python API: configs with overrides, runs and their metrics, the goal-selection extension point, grids."""
+
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+import pemj
+from pemj import api
+from pemj.config import build_config
+from pemj.errors import PemjError
+from pemj.monitor import GoalSelector
+from pemj.runlog import METRIC_COLUMNS, RunLog
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "tiny.yaml")
+ITERATIONS = 12
+
+
+class ConstantGoal:
+    """A goal-selection rule that always pursues goal 4 and counts its calls (its checkpointed state)."""
+
+    def __init__(self, n_goals, monitor, rng):
+        self.calls = 0
+
+    def select(self, slopes):
+        assert slopes.shape == (9,)
+        self.calls += 1
+        return 4
+
+    def state(self):
+        return {"calls": self.calls}
+
+    def restore(self, state):
+        self.calls = int(state["calls"])
+
+
+def test_make_config_takes_files_and_overrides_as_a_mapping_or_set_strings():
+    expected = build_config([TINY], ["goals.fixed=true", "models.epsilon=1.0e-08", "models.forward_hidden=[16, 8]",
+                                     "sim.scene=scene.xml"])
+    mapping = {"goals.fixed": True, "models.epsilon": 1e-8, "models.forward_hidden": (16, 8),
+               "sim.scene": Path("scene.xml")}
+    assert pemj.make_config(TINY, overrides=mapping) == expected
+    assert api.make_config(TINY, overrides=["goals.fixed=true", "models.epsilon=1.0e-08",
+                                            "models.forward_hidden=[16, 8]", "sim.scene=scene.xml"]) == expected
+    assert api.make_config(overrides={"monitor": {"min_dwell": 7}}).monitor.min_dwell == 7
+    assert api.make_config(overrides={"run.seed": np.int64(3)}).run.seed == 3
+    assert api.make_config() == build_config()
+
+
+@pytest.mark.parametrize("overrides, message", [
+    ({"run.iteration": 3}, "unknown key 'run.iteration'"),
+    ({"run.iterations": -1}, "run.iterations must be positive"),
+    ({"goals.fixed": "yes please"}, "goals.fixed .* must be true or false"),
+])
+def test_bad_overrides_are_the_clis_one_line_errors(overrides, message):
+    with pytest.raises(PemjError, match=message) as error:
+        api.make_config(overrides=overrides)
+    assert "\n" not in str(error.value)
+
+
+def test_the_api_is_reachable_from_the_package_without_importing_it_eagerly():
+    code = "import sys, pemj; assert 'pemj.api' not in sys.modules; pemj.make_config; assert 'pemj.api' in sys.modules"
+    assert subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120).returncode == 0
+    with pytest.raises(AttributeError, match="no attribute 'no_such_function'"):
+        pemj.no_such_function  # noqa: B018
+
+
+def _finished_run(folder):
+    log = RunLog(folder)
+    log.create({"run": {"iterations": 2}, "goals": {"grid": 3}}, {"seed": 0})
+    log.open_metrics(0)
+    for t in range(2):
+        log.append_metrics({"iteration": t, "forward_mse": 1.0 - t / 10, "goal": t})
+    log.close()
+    log.update_info(status="finished", iterations_done=2)
+    return folder
+
+
+def test_load_metrics_gives_a_dataframe_where_pandas_is_installed_and_arrays_otherwise(tmp_path, monkeypatch):
+    folder = _finished_run(tmp_path / "run")
+    columns = api.load_metrics(folder, as_frame=False)
+    assert list(columns) == list(METRIC_COLUMNS) and np.array_equal(columns["forward_mse"], [1.0, 0.9])
+    monkeypatch.setitem(sys.modules, "pandas", None)
+    assert isinstance(api.load_metrics(folder), dict)
+    with pytest.raises(PemjError, match=r"pip install 'pemj\[pandas\]'"):
+        api.load_metrics(folder, as_frame=True)
+    monkeypatch.undo()
+    pandas = pytest.importorskip("pandas")
+    frame = api.load_metrics(folder)
+    assert isinstance(frame, pandas.DataFrame) and list(frame.columns) == list(METRIC_COLUMNS)
+    assert frame["goal"].tolist() == [0.0, 1.0]
+
+
+def test_load_grid_metrics_stacks_the_finished_runs_and_names_an_empty_grid(tmp_path):
+    _finished_run(tmp_path / "exp0" / "seed0")
+    _finished_run(tmp_path / "exp1" / "seed0")
+    unfinished = RunLog(tmp_path / "exp1" / "seed1")
+    unfinished.create({"run": {"iterations": 2}, "goals": {"grid": 3}}, {"seed": 1})
+    table = api.load_grid_metrics(tmp_path, as_frame=False)
+    assert list(table["experiment"]) == ["exp0", "exp0", "exp1", "exp1"] and list(table["seed"]) == [0, 0, 0, 0]
+    with pytest.raises(PemjError, match="holds no finished run"):
+        api.load_grid_metrics(tmp_path / "exp0", as_frame=False)
+    with pytest.raises(PemjError, match="is not a folder"):
+        api.load_grid_metrics(tmp_path / "nothing")
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_run_experiment_with_the_default_rule_equals_the_cli_run(tmp_path, tiny_cache):
+    from pemj.loop import start_run
+
+    config = api.make_config(TINY, overrides={"run.iterations": ITERATIONS})
+    run = api.run_experiment(config, tmp_path / "api", goal_selector=GoalSelector, plots=False, as_frame=False)
+    start_run(config, tmp_path / "loop")
+    assert (tmp_path / "api" / "metrics.csv").read_bytes() == (tmp_path / "loop" / "metrics.csv").read_bytes()
+    assert "goal_selector" not in run.info and run.info["status"] == "finished"
+    assert run.folder == tmp_path / "api" and len(run.metrics["iteration"]) == ITERATIONS
+    assert not (tmp_path / "api" / "figures").exists()
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_a_custom_goal_selector_drives_the_loop_is_recorded_and_resumes_bit_for_bit(tmp_path, tiny_cache):
+    config = api.make_config(TINY, overrides={"run.iterations": ITERATIONS, "run.checkpoint_every": 5})
+    whole = api.run_experiment(config, tmp_path / "whole", goal_selector=ConstantGoal, as_frame=False)
+    assert np.all(whole.metrics["goal"] == 4)
+    assert whole.info["goal_selector"] == f"{__name__}.ConstantGoal"
+    assert (tmp_path / "whole" / "figures" / "mse.png").is_file()
+
+    def stop_at_seven(iteration, row):
+        if iteration == 7:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        api.run_experiment(config, tmp_path / "cut", goal_selector=ConstantGoal, progress=stop_at_seven)
+    with pytest.raises(PemjError, match="was started with goal selector .*ConstantGoal"):
+        api.resume_experiment(tmp_path / "cut")
+    cli = subprocess.run([sys.executable, "-m", "pemj", "run", "--resume", str(tmp_path / "cut")],
+                         capture_output=True, text=True, timeout=300)
+    assert cli.returncode == 2 and "resume it from Python" in cli.stderr and "Traceback" not in cli.stderr
+    resumed = api.resume_experiment(tmp_path / "cut", goal_selector=ConstantGoal, plots=False)
+    assert resumed.info["resumed"] == 1
+    assert (tmp_path / "cut" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
+    with pytest.raises(PemjError, match="paper's goal selection"):
+        api.resume_experiment(_finished_run(tmp_path / "paper"), goal_selector=ConstantGoal)
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_run_grid_then_its_table_and_report(tmp_path, tiny_cache):
+    events = []
+    data = api.run_grid([TINY], tmp_path, seeds=2, iterations=ITERATIONS, overrides={"monitor.min_dwell": 5},
+                        workers=1, on_event=lambda kind, name, payload: events.append((kind, name)))
+    assert {run["status"] for run in data["runs"].values()} == {"finished"}
+    assert ("finished", "tiny/seed1") in events
+    assert json.loads((tmp_path / "grid.json").read_text())["runs"].keys() == data["runs"].keys()
+    assert RunLog(tmp_path / "tiny" / "seed0").read_config()["monitor"]["min_dwell"] == 5
+    table = api.load_grid_metrics(tmp_path, as_frame=False)
+    assert len(table["iteration"]) == 2 * ITERATIONS and set(table["seed"]) == {0, 1}
+    report = api.build_report(tmp_path)
+    assert report == tmp_path / "report" / "report.md" and "| 1 | tiny | 2 |" in report.read_text()
