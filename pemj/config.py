@@ -18,8 +18,9 @@ import math
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Mapping, Sequence
 
+import numpy as np
 import yaml
 
 from pemj.errors import PemjError
@@ -433,6 +434,39 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
     if not isinstance(data, dict):
         raise PemjError(f"config file {path} must hold a mapping of sections, not {type(data).__name__}")
     return data
+
+
+Overrides = Mapping[str, Any] | Sequence[str]
+"""Dotted-key overrides: ``{"goals.fixed": True}`` or ``["goals.fixed=true"]`` (values as YAML)."""
+
+
+def _yaml_text(value: Any) -> str:
+    """``value`` as the YAML text a ``--set`` parses back to the same value (tuples as lists)."""
+
+    def plain(item: Any) -> Any:
+        if isinstance(item, np.generic):
+            return item.item()
+        if isinstance(item, (tuple, list)):
+            return [plain(x) for x in item]
+        if isinstance(item, Mapping):
+            return {key: plain(x) for key, x in item.items()}
+        if isinstance(item, Path):
+            return str(item)
+        return item
+
+    text = yaml.safe_dump(plain(value), default_flow_style=True, width=10**6)
+    return text.removesuffix("...\n").strip()
+
+
+def override_sets(overrides: Overrides | None) -> list[str]:
+    """``overrides`` as ``--set`` strings for :func:`build_config` (a mapping's values written as YAML)."""
+    if not overrides:
+        return []
+    if isinstance(overrides, str):
+        return [overrides]
+    if isinstance(overrides, Mapping):
+        return [f"{key}={_yaml_text(value)}" for key, value in overrides.items()]
+    return [str(item) for item in overrides]
 
 
 def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:

@@ -33,7 +33,8 @@ import numpy as np
 
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
-from pemj.monitor import GoalErrorBuffers, GoalSelector, MseMonitor, valence, valence_scale
+from pemj.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
+                          valence_scale)
 from pemj.preparation import Preparation, RunInputs, prepare
 from pemj.files import prepare_folder
 from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
@@ -84,12 +85,15 @@ class Experiment:
 
     ``inputs``: the dataset, encoder and reference levels (:func:`pemj.preparation.prepare`);
     ``gantry``: the world and its camera (:class:`pemj.sim.Gantry`; a fake camera for tests without GL).
+    ``goal_selector``: the goal-selection rule's factory (:data:`pemj.monitor.GoalSelectorFactory`);
+    None: the paper's :class:`~pemj.monitor.GoalSelector`.
     The experiment takes over the gantry and closes it in :meth:`close`. Building one does no
     scanning, pretraining or file access; it encodes the test set and, with fixed goals, the
     training frames for the goal SOM.
     """
 
-    def __init__(self, config: Config, inputs: RunInputs, gantry: Any) -> None:
+    def __init__(self, config: Config, inputs: RunInputs, gantry: Any,
+                 goal_selector: GoalSelectorFactory | None = None) -> None:
         from pemj.goals import GoalSOM
         from pemj.memory import EpisodicMemory
         from pemj.training import OnlineLearner
@@ -109,7 +113,7 @@ class Experiment:
             self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
         self.n_goals = config.goals.grid ** 2
         self.memory = EpisodicMemory(config.memory, seeds.generator("memory"))
-        self.selector = GoalSelector(self.n_goals, config.monitor, seeds.generator("goals"))
+        self.selector = (goal_selector or GoalSelector)(self.n_goals, config.monitor, seeds.generator("goals"))
         self.goal_buffers = GoalErrorBuffers(self.n_goals, config.monitor)
         self.mse_monitor = MseMonitor(config.monitor)
         self.command_rng = seeds.generator("command")
@@ -371,22 +375,33 @@ def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
 
 
 def _assemble(config: Config, preparation: Preparation | None, inputs: RunInputs | None,
-              gantry: Any | None) -> Experiment:
+              gantry: Any | None, goal_selector: GoalSelectorFactory | None) -> Experiment:
     """An :class:`Experiment` from the given parts; the missing ones are prepared (:func:`prepare`)
     or built (a :class:`~pemj.sim.Gantry` with the GL camera)."""
     from pemj.sim import Gantry
 
     inputs = inputs if inputs is not None else prepare(config, preparation)
-    return Experiment(config, inputs, gantry if gantry is not None else Gantry(config.sim, render=True))
+    return Experiment(config, inputs, gantry if gantry is not None else Gantry(config.sim, render=True),
+                      goal_selector)
+
+
+def goal_selector_name(factory: GoalSelectorFactory | None) -> str | None:
+    """What run.json's ``goal_selector`` records: None for the paper's rule, else the factory's import name."""
+    if factory is None or factory is GoalSelector:
+        return None
+    return f"{getattr(factory, '__module__', None)}.{getattr(factory, '__qualname__', type(factory).__qualname__)}"
 
 
 def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
               preparation: Preparation | None = None, *, inputs: RunInputs | None = None,
-              gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None) -> dict[str, Any]:
+              gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None,
+              goal_selector: GoalSelectorFactory | None = None) -> dict[str, Any]:
     """Assemble an experiment, create its run folder, and run it from iteration 0.
 
     ``inputs`` and ``gantry``: the parts to assemble it from (default: :func:`pemj.preparation.prepare`
-    and a gantry with the GL camera); ``on_checkpoint``: see :func:`run_experiment`.
+    and a gantry with the GL camera); ``on_checkpoint``: see :func:`run_experiment`;
+    ``goal_selector`` replaces the paper's goal-selection rule (:class:`Experiment`), and run.json then
+    records its name as ``goal_selector`` (absent for the paper's rule).
     The folder is locked (:class:`~pemj.runlog.RunLock`) before anything else, so two runs started on
     one folder at once give one run and one refusal. If the run cannot start, a folder this call
     created is removed again: bad input leaves nothing behind.
@@ -402,7 +417,8 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         if (folder / RUN_FILE).exists():
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        experiment = _assemble(config, preparation, inputs, gantry)
+        experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
+        selector_name = goal_selector_name(goal_selector)
         try:
             log = RunLog(folder)
             log.create(config_to_dict(config), {
@@ -414,6 +430,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "cae": {key: experiment.encoder.metadata.get(key)
                         for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed")},
                 "reference": experiment.reference,
+                **({"goal_selector": selector_name} if selector_name else {}),
             })
             started = True
             return run_experiment(experiment, log, progress, on_checkpoint=on_checkpoint)
@@ -429,19 +446,27 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
                preparation: Preparation | None = None, *, inputs: RunInputs | None = None,
-               gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None) -> dict[str, Any]:
+               gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None,
+               goal_selector: GoalSelectorFactory | None = None) -> dict[str, Any]:
     """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none),
     holding its lock; ``resumed`` in run.json counts the resumes that got going. The other
-    arguments are those of :func:`start_run`."""
+    arguments are those of :func:`start_run`; ``goal_selector`` must be the rule the run was
+    started with (run.json's ``goal_selector``)."""
     from pemj.config import config_from_dict
 
     log = RunLog(folder)
     info = log.read_info()
+    started_with = info.get("goal_selector")
+    if started_with != goal_selector_name(goal_selector):
+        if started_with is None:
+            raise PemjError(f"{folder} was started with the paper's goal selection; resume it without goal_selector")
+        raise PemjError(f"{folder} was started with goal selector {started_with}; resume it from Python with "
+                        "pemj.api.resume_experiment(folder, goal_selector=<that factory>)")
     with RunLock(Path(folder)):
         config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return info
-        experiment = _assemble(config, preparation, inputs, gantry)
+        experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
         try:
             return run_experiment(experiment, log, progress, resuming=True, on_checkpoint=on_checkpoint)
         finally:

@@ -12,15 +12,17 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 
 LAYERS: dict[str, set[str]] = {
-    "common": {"__init__", "config", "errors", "seeding", "cache", "files"},
-    "world": {"assets", "gl", "camera", "textures", "sim", "dataset"},
+    "common": {"config", "errors", "seeding", "cache", "files"},
+    "world": {"assets", "gl", "camera", "textures", "sim", "dataset", "gym_env"},
     "learning": {"models", "training", "cae", "memory", "goals"},
     "motivation": {"monitor"},
     "experiment": {"preparation", "loop", "runlog", "diagnose", "grid"},
-    "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "cli", "__main__"},
+    "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "cli", "__main__", "api"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop"},
 }
-"""Each module of pemj/ in exactly one layer."""
+"""Each module of pemj/ in exactly one layer. ``pemj/__init__.py`` is in none: it is the package's front
+door, holding ``__version__`` and loading the Python API (:mod:`pemj.api`) on first attribute access, so
+a module's bare ``import pemj`` (for the version) loads nothing else and is not counted."""
 
 MAY_IMPORT: dict[str, set[str]] = {
     "common": {"common"},
@@ -58,8 +60,10 @@ def _imports(path: Path) -> tuple[set[str], set[str]]:
         else:
             continue
         for name in names:
-            if name == "pemj" or name.startswith("pemj."):
-                part = name.split(".")[1] if "." in name else "__init__"
+            if name == "pemj":
+                continue
+            if name.startswith("pemj."):
+                part = name.split(".")[1]
                 if (PACKAGE / f"{part}.py").is_file():
                     modules.add(part)
             else:
@@ -71,7 +75,7 @@ def _layer_of(module: str) -> str:
     return next(layer for layer, members in LAYERS.items() if module in members)
 
 
-MODULES = sorted(path.stem for path in PACKAGE.glob("*.py"))
+MODULES = sorted(path.stem for path in PACKAGE.glob("*.py") if path.stem != "__init__")
 
 
 def test_every_module_is_in_exactly_one_layer():
