@@ -137,16 +137,15 @@ def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finish
     ``finished_only``: leave out runs that are not finished (killed, failed, still running).
     Runs with different goal counts share the columns they have; the others are NaN.
     """
-    from pemj.grid import run_state
-    from pemj.runlog import RUN_FILE, RunLog
+    from pemj.grid import run_folders
+    from pemj.runlog import RunLog
 
     grid_dir = Path(grid_dir)
     if not grid_dir.is_dir():
         raise PemjError(f"{grid_dir} is not a folder; pass the --out folder of 'pemj grid'")
     tables = []
-    for run_file in sorted(grid_dir.glob(f"*/seed*/{RUN_FILE}")):
-        folder = run_file.parent
-        if finished_only and run_state(folder) != "finished":
+    for folder in run_folders(grid_dir):
+        if finished_only and RunLog(folder).phase() != "finished":
             continue
         metrics = RunLog(folder).read_metrics()
         rows = len(metrics["iteration"])

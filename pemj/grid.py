@@ -34,7 +34,7 @@ from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
 from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
                         swap_in_folder)
-from pemj.runlog import RunLog
+from pemj.runlog import RUN_FILE, RunLog
 
 GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
@@ -69,6 +69,16 @@ class RunSpec:
         return self.folder
 
 
+def run_folder_name(experiment: str, seed: int) -> str:
+    """Where a grid keeps a run, relative to the grid folder: ``<experiment>/seed<N>``."""
+    return f"{experiment}/seed{seed}"
+
+
+def run_folders(grid_dir: str | Path) -> list[Path]:
+    """Every run folder of a grid (each holding run.json), sorted by path; finished or not."""
+    return sorted(path.parent for path in Path(grid_dir).glob(f"*/seed*/{RUN_FILE}"))
+
+
 def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = None,
               sets: Iterable[str] = (), compress: bool = False) -> list[RunSpec]:
     """The runs of a grid, validated up front so that a bad config fails before anything runs.
@@ -90,7 +100,7 @@ def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = 
         for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])
             resolved = config_to_dict(build_config([path], list(sets_of_run)))
-            specs.append(RunSpec(stem, (path,), sets_of_run, seed, f"{stem}/seed{seed}", resolved, compress))
+            specs.append(RunSpec(stem, (path,), sets_of_run, seed, run_folder_name(stem, seed), resolved, compress))
     return specs
 
 

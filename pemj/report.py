@@ -28,7 +28,8 @@ import numpy as np
 
 from pemj.errors import PemjError
 from pemj.files import recover_folder_swap, staging_folder, swap_in_folder
-from pemj.runlog import RUN_FILE, RunLog
+from pemj.grid import run_folders
+from pemj.runlog import RunLog
 
 FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
@@ -101,8 +102,7 @@ def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
         raise PemjError(f"{grid_dir} is not a folder; pass the --out folder of 'pemj grid'")
     experiments: dict[str, Experiment] = {}
     left_out: list[str] = []
-    for run_file in sorted(grid_dir.glob(f"*/seed*/{RUN_FILE}")):
-        folder = run_file.parent
+    for folder in run_folders(grid_dir):
         name = f"{folder.parent.name}/{folder.name}"
         log = RunLog(folder)
         try:
