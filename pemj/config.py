@@ -15,6 +15,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import re
 import typing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -393,7 +394,7 @@ def parse_set(assignment: str) -> tuple[list[str], Any]:
         raise PemjError(f"--set expects section.key=value, got '{assignment}'")
     key, raw = assignment.split("=", 1)
     try:
-        value = yaml.safe_load(raw) if raw.strip() else ""
+        value = yaml.load(raw, Loader=_UniqueKeyLoader) if raw.strip() else ""
     except yaml.YAMLError:
         raise PemjError(f"--set {key}: cannot parse value '{raw}' as YAML") from None
     return key.strip().split("."), value
@@ -412,6 +413,11 @@ class _UniqueKeyLoader(yaml.SafeLoader):
                                                         key_node.start_mark)
             seen.add(key)
         return super().construct_mapping(node, deep=deep)
+
+
+EXPONENT_FLOAT = re.compile(r"^[-+]?([0-9]+(\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$")
+"""Floats such as ``1e-7``: YAML 1.2 reads them as numbers, PyYAML's YAML 1.1 as strings (it wants a dot)."""
+_UniqueKeyLoader.add_implicit_resolver("tag:yaml.org,2002:float", EXPONENT_FLOAT, list("-+0123456789."))
 
 
 def load_yaml(path: str | Path) -> dict[str, Any]:

@@ -115,3 +115,15 @@ def test_cli_config_lists_every_key_with_its_documentation_and_reads_back(tmp_pa
     path = tmp_path / "listed.yaml"
     path.write_text(result.stdout)
     assert config_to_dict(build_config([path])) == expected
+
+
+def test_exponent_floats_without_a_dot_are_numbers_in_files_and_sets(tmp_path):
+    """PyYAML reads 1e-7 as a string (YAML 1.1 wants a dot); a config must take it as the number it is."""
+    from pemj.config import build_config
+
+    path = tmp_path / "eps.yaml"
+    path.write_text("models:\n  epsilon: 1e-7\n  learning_rate: 5E-1\n")
+    config = build_config([path], ["memory.capacity=1000", "monitor.sigma_min=2.5e-2"])
+    assert config.models.epsilon == 1e-7 and config.models.learning_rate == 0.5
+    assert config.monitor.sigma_min == 0.025
+    assert build_config([], ["models.epsilon=1e-08"]).models.epsilon == 1e-8
