@@ -1,4 +1,4 @@
-"""The ``pemj`` command line: ``run | dataset | train-cae | plot | bench | grid | report``.
+"""The pemj command line: run, plot, grid, report, dataset, train-cae, diagnose, config, bench.
 
 Each sub-command is one small handler that turns arguments into library calls. Bad input
 raises :class:`~pemj.errors.PemjError`; :func:`main` prints it as one line, exits 2, and never
@@ -46,12 +46,20 @@ class _OneLineParser(argparse.ArgumentParser):
 def _parser() -> argparse.ArgumentParser:
     from pemj import __version__
 
-    parser = _OneLineParser(prog="pemj", description=__doc__.splitlines()[0])
+    from pemj.config import RunConfig
+
+    parser = _OneLineParser(prog="pemj", description=__doc__.splitlines()[0],
+                            epilog="'pemj COMMAND --help' describes one command; python -m pemj is the same as pemj.")
     parser.add_argument("--version", action="version", version=f"pemj {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
 
-    dataset = sub.add_parser("dataset", help="regenerate the synthetic visuo-motor dataset (raster scan)")
+    def command(name: str, summary: str, details: str = "") -> argparse.ArgumentParser:
+        """A sub-command whose --help starts with its one-line summary (and any details)."""
+        return sub.add_parser(name, help=summary, description=f"{summary[0].upper()}{summary[1:]}. {details}".strip())
+
+    dataset = command("dataset", "regenerate the synthetic visuo-motor dataset (raster scan)",
+                      "Kept in the cache ($PEMJ_CACHE, default ~/.cache/pemj) unless --out says otherwise.")
     _add_config_arguments(dataset)
     dataset.add_argument("--out", metavar="FILE", help="dataset file to write (default: the cache)")
     dataset.add_argument("--jpeg-folder", metavar="DIR",
@@ -61,32 +69,42 @@ def _parser() -> argparse.ArgumentParser:
     dataset.add_argument("--frame", metavar="PNG",
                          help="also write the centre frame enlarged 8x (nearest) to look at")
 
-    bench = sub.add_parser("bench", help="benchmarks: rendering, physics, scan, learning, loop")
+    bench = command("bench", "benchmarks: rendering, physics, scan, learning, loop")
     _add_config_arguments(bench)
     bench.add_argument("part", nargs="?", default="world", choices=("world", "learning", "loop"),
                        help="which benchmark (default: world)")
-    bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported")
+    bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported (default 5)")
     bench.add_argument("--iterations", type=int, help="loop benchmark: iterations per repeat (default 200)")
     bench.add_argument("--quick", action="store_true",
                        help="world: scan a 31x31 corner and extrapolate instead of the full scan")
-    train_cae = sub.add_parser("train-cae", help="pretrain the CAE on the dataset minus the test set (resumable)")
+    train_cae = command("train-cae", "pretrain the CAE on the dataset minus the test set (resumable)",
+                        "pemj run does this by itself when no cached or shipped CAE matches the dataset.")
     _add_config_arguments(train_cae)
     train_cae.add_argument("--epochs", type=int, help="pretraining epochs (cae.epochs; paper: 40)")
     train_cae.add_argument("--out", default="runs/cae", metavar="DIR",
                            help="folder for the loss curve, reconstructions and history (default runs/cae)")
     train_cae.add_argument("--weights", metavar="FILE", help="weights file to write (default: the CAE cache)")
     train_cae.add_argument("--force", action="store_true", help="retrain even if the weights exist")
-    run = sub.add_parser("run", help="run one experiment (or resume one with --resume RUN_DIR)")
+    run = command("run", "run one experiment (or resume one with --resume RUN_DIR)",
+                  "It prints its plan first (dataset, CAE, iterations, cache folder), then a progress bar (a line "
+                  "every 30 s into a log file), and ends with the wall time, the final MSEs against predicting "
+                  "the mean, and where the figures are. Without --config the defaults of pemj/config.py apply "
+                  "(see 'pemj config').")
     _add_config_arguments(run)
-    run.add_argument("--seed", type=int, help="run seed (run.seed)")
-    run.add_argument("--iterations", type=int, help="iterations (run.iterations)")
-    run.add_argument("--out", metavar="DIR", help="run folder (default: runs/<config>-seed<N>)")
-    run.add_argument("--resume", metavar="RUN_DIR", help="continue a killed run from its last checkpoint")
-    run.add_argument("--no-plots", action="store_true", help="skip the figures at the end")
+    run.add_argument("--seed", type=int, help=f"run seed (run.seed; default: the config's, {RunConfig.seed})")
+    run.add_argument("--iterations", type=int,
+                     help=f"iterations (run.iterations; default: the config's, {RunConfig.iterations})")
+    run.add_argument("--out", metavar="DIR", help="run folder (default: runs/<config name>-seed<seed>)")
+    run.add_argument("--resume", metavar="RUN_DIR",
+                     help="continue the run in the folder RUN_DIR (made by pemj run) from its last checkpoint")
+    run.add_argument("--no-plots", action="store_true", help="skip the figures at the end (pemj plot draws them later)")
 
-    plot = sub.add_parser("plot", help="(re)make the figures of a run folder")
-    plot.add_argument("run_dir", metavar="RUN_DIR")
-    grid = sub.add_parser("grid", help="run experiments x seeds in parallel (locally or on Ray), resumable")
+    plot = command("plot", "draw (or redraw) the figures of a run folder",
+                   "Works on a finished run and on one still going (it draws the rows written so far).")
+    plot.add_argument("run_dir", metavar="RUN_DIR",
+                      help="a run folder made by pemj run or pemj grid (holds run.json); figures go to RUN_DIR/figures")
+    grid = command("grid", "run experiments x seeds in parallel (locally or on Ray), resumable",
+                   "Run the same command again to resume; finished runs are skipped.")
     grid.add_argument("--configs", nargs="+", required=True, metavar="YAML", help="one config per experiment")
     grid.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per experiment (default 5)")
     grid.add_argument("--iterations", type=int, help="iterations per run (default: the configs')")
@@ -94,12 +112,13 @@ def _parser() -> argparse.ArgumentParser:
                       help="an override for every run")
     grid.add_argument("--workers", type=int, help="parallel local runs (default: number of cores)")
     grid.add_argument("--out", default="runs/grid", metavar="DIR", help="grid folder (default runs/grid)")
-    grid.add_argument("--backend", choices=("local", "ray"), default="local")
+    grid.add_argument("--backend", choices=("local", "ray"), default="local",
+                      help="local processes or Ray tasks (default local; ray needs pip install '.[ray]')")
     grid.add_argument("--address", help="Ray cluster address, e.g. ray://head:10001 (default: local Ray)")
     grid.add_argument("--compress", action="store_true",
                       help="gzip each finished run's metrics (metrics.csv.gz; report and plot read it)")
 
-    diagnose = sub.add_parser("diagnose", help="learnability of a world: code distance, affine inverse R², offline F")
+    diagnose = command("diagnose", "learnability of a world: code distance, affine inverse R², offline F")
     _add_config_arguments(diagnose)
     diagnose.add_argument("--dataset", metavar="FILE",
                           help="a pemj dataset .npz (dataset.path; default: the scene's scan)")
@@ -113,11 +132,14 @@ def _parser() -> argparse.ArgumentParser:
                                "(default runs/diagnose/<config>)")
     diagnose.add_argument("--title", help="figure and table title (default: the scene or folder)")
 
-    config = sub.add_parser("config", help="print the resolved configuration as YAML, every key with its documentation")
+    config = command("config", "print the resolved configuration as YAML, every key with its documentation",
+                     "The output is a valid override file for --config.")
     _add_config_arguments(config)
 
-    report = sub.add_parser("report", help="figures, tables, tests and a markdown report of a grid")
-    report.add_argument("grid_dir", metavar="GRID_DIR")
+    report = command("report", "figures, tables, tests and a markdown report of a grid",
+                     "Finished runs only; the others are listed by name.")
+    report.add_argument("grid_dir", metavar="GRID_DIR",
+                        help="a grid folder made by pemj grid (its --out); the report goes to GRID_DIR/report")
     return parser
 
 
@@ -134,22 +156,28 @@ LOG_LINE_SECONDS = 30.0
 
 def _log_lines(total: int, initial: int):
     """Progress as plain lines on stderr, one every :data:`LOG_LINE_SECONDS` and one at the end: what a
-    log file can show instead of a bar's carriage returns."""
+    log file can show instead of a bar's carriage returns. The clock starts at the first iteration, so
+    the preparation (scan, CAE) counts in neither the rate nor the time left."""
     import time
 
-    state = {"last": time.monotonic(), "since": time.monotonic(), "from": initial}
+    state = {"from": initial}
 
     def update(iteration: int, row: dict) -> None:
         now = time.monotonic()
+        if "since" not in state:
+            state.update(since=now, last=now, **{"from": iteration})
         if now - state["last"] < LOG_LINE_SECONDS and iteration != total:
             return
         state["last"] = now
         done = iteration - state["from"]
-        per_iteration = (now - state["since"]) / done if done > 0 else float("nan")
-        left = (total - iteration) * per_iteration / 60.0
+        pace = ""
+        if done > 0:
+            per_iteration = (now - state["since"]) / done
+            pace = f", {per_iteration * 1000:.0f} ms/iteration"
+            if iteration < total:
+                pace += f", about {(total - iteration) * per_iteration / 60.0:.1f} min left"
         print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}), forward MSE {row['forward_mse']:.4f}, "
-              f"goal {row['goal']}, sigma {row['sigma']:.3f}, {per_iteration * 1000:.0f} ms/iteration, "
-              f"about {left:.1f} min left", file=sys.stderr, flush=True)
+              f"goal {row['goal']}, sigma {row['sigma']:.3f}{pace}", file=sys.stderr, flush=True)
 
     return (lambda: None), update
 
@@ -211,12 +239,190 @@ def _preparation(stage: str):
     return progress
 
 
+SCAN_FRAMES_PER_S = 480.0
+"""Frames a scan renders and settles per second: 24,964 in at most 52 s on the 2-core development machine
+(README, Speed); for the plan's time estimates only."""
+CAE_S_PER_FRAME_EPOCH = 300.0 / (40 * 24_764)
+"""CAE pretraining seconds per training frame and epoch: 40 epochs on 24,764 frames in about 5 min on that
+machine when idle, 12 min under load (README, Speed); for the plan's time estimates only."""
+OFFLINE_UPDATE_S = 0.0207
+"""Seconds of one update of F and I on 1,016 samples on that machine (README, Speed); for the plan only."""
+ITERATION_S = 0.0645
+"""Seconds an iteration of experiment 4 takes on that machine when quiet (README, Speed); for the plan only."""
+
+
+def _duration(seconds: float) -> str:
+    """``48 s``, ``6 min 12 s``, ``1 h 5 min``."""
+    seconds = max(float(seconds), 0.0)
+    if seconds < 60:
+        return f"{seconds:.0f} s" if seconds >= 1 else f"{seconds:.1f} s"
+    if seconds < 3600:
+        minutes, rest = int(seconds // 60), int(seconds % 60)
+        return f"{minutes} min {rest} s" if rest else f"{minutes} min"
+    return f"{int(seconds // 3600)} h {int(seconds % 3600 // 60)} min"
+
+
+def _caes_in(folder: Path, config) -> list[Path]:
+    """CAE files in ``folder`` named for this scene and these cae settings (:func:`pemj.cae.cae_cache_path`),
+    whatever data they were trained on; any scene's for a dataset given as a file or JPEG folder."""
+    from pemj.dataset import scene_hash
+
+    c = config.cae
+    scene = "*" if config.dataset.path or config.dataset.authors_folder else scene_hash(config.sim)
+    return sorted(folder.glob(f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{scene}-*.pt"))
+
+
+def _shipped_caes(config) -> list[Path]:
+    """Shipped CAE files for this scene and these cae settings (none for a dataset given as a file or folder)."""
+    from pemj import cae
+
+    if config.cae.weights or config.dataset.path or config.dataset.authors_folder:
+        return []
+    return _caes_in(cae.SHIPPED_DIR, config)
+
+
+def _about(seconds: float) -> str:
+    """A time estimate: ``a few seconds`` below 5 s, else ``about 6 min 12 s``."""
+    return "a few seconds" if seconds < 5 else f"about {_duration(seconds)}"
+
+
+def _fingerprint_of(path: Path) -> str:
+    """The dataset fingerprint in a CAE file's name (:func:`pemj.cae.cae_cache_path`)."""
+    return path.stem.rsplit("-", 1)[-1]
+
+
+def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | None = None) -> list[str]:
+    """What ``pemj run`` is about to do, stage by stage, from what can be known before loading anything:
+    the dataset (given, cached or scanned), the CAE (given, the run's own, cached or shipped when the
+    dataset's fingerprint matches, else trained), the reference levels and the iterations."""
+    from pemj import dataset as ds
+    from pemj.cache import cache_dir
+
+    c, d = config.cae, config.dataset
+    if any(given and not Path(given).expanduser().is_file() for given in (d.path, c.weights)):
+        return []  # the run stops at once with the one-line error that names the missing file
+    cache = cache_dir()
+    if d.path:
+        dataset_line = f"given: {d.path} (dataset.path)"
+    elif d.authors_folder:
+        dataset_line = f"read from the JPEG folder {d.authors_folder} (dataset.authors_folder)"
+    elif ds.cache_path(config).is_file():
+        dataset_line = f"cached: {ds.cache_path(config)}"
+    else:
+        frames = len(ds.grid_axis(d)) ** 2
+        dataset_line = (f"scan {frames:,} frames of {Path(config.sim.scene).name} into {ds.cache_path(config)} "
+                        f"({_about(frames / SCAN_FRAMES_PER_S)} on a quiet 2-core machine)")
+    frames = len(ds.grid_axis(d)) ** 2 - d.test_size
+    training = (f"trained now ({c.epochs} epochs, {_about(frames * c.epochs * CAE_S_PER_FRAME_EPOCH)} on a "
+                f"quiet 2-core machine) and cached in {cache / 'cae'}")
+    candidates = [f"{_fingerprint_of(path)} (cached)" for path in _caes_in(cache / "cae", config)]
+    candidates += [f"{_fingerprint_of(path)} (shipped with pemj)" for path in _shipped_caes(config)]
+    if c.weights:
+        cae_line = f"given: {c.weights} (cae.weights)"
+    elif previous_cae and previous_cae.get("cae_file") and Path(previous_cae["cae_file"]).is_file():
+        cae_line = f"the run's own, {previous_cae['cae_file']} ({previous_cae.get('cae_source')} when it started)"
+    elif candidates:
+        cae_line = (f"the one made from this dataset, found by the dataset's fingerprint among "
+                    f"{', '.join(candidates)}; if none matches, {training}")
+    else:
+        cae_line = f"{training} (none is cached or shipped for this scene and these cae settings)"
+    updates = config.run.reference_updates
+    reference_line = ("predict-the-mean and the code-pair distance only (run.reference_updates is 0)" if updates == 0
+                      else f"predict-the-mean, and F and I after {updates} offline updates on a uniform memory: "
+                           "from the cache if this dataset and CAE were seen before, else computed now "
+                           f"({_about(updates * OFFLINE_UPDATE_S)})")
+    total = config.run.iterations
+    iterations_line = (f"{start} -> {total} into {folder} (checkpoint every {config.run.checkpoint_every}; "
+                       f"{_about((total - start) * ITERATION_S)} at experiment 4's pace on a quiet machine)")
+    figures_line = (f"{folder / 'figures'}" if plots else "not drawn (--no-plots); 'pemj plot' draws them")
+    return [f"pemj: plan (cache folder {cache}):",
+            f"pemj:   dataset     {dataset_line}",
+            f"pemj:   CAE         {cae_line}",
+            f"pemj:   references  {reference_line}",
+            f"pemj:   iterations  {iterations_line}",
+            f"pemj:   figures     {figures_line}"]
+
+
+def _training_note(config) -> str:
+    """Said just before a CAE is trained: why no shipped or cached CAE could be used."""
+    from pemj.cache import cache_dir
+
+    shipped = _shipped_caes(config)
+    if shipped:
+        fingerprints = ", ".join(_fingerprint_of(path) for path in shipped)
+        why = (f"the shipped CAE for this scene ({', '.join(path.name for path in shipped)}) was made from a dataset "
+               f"with fingerprint {fingerprints}, and this dataset's differs (another MuJoCo or Mesa can render "
+               "other bytes), so it is not used")
+    else:
+        why = "no CAE is cached or shipped for this dataset and these cae settings"
+    return (f"pemj: CAE: {why}; training one now ({config.cae.epochs} epochs), cached in {cache_dir() / 'cae'} "
+            "for later runs")
+
+
+class _RunPreparation:
+    """The preparation callback of ``pemj run`` (:data:`pemj.loop.Preparation`): the plan, printed when the
+    first stage begins (after the run folder was checked and locked, so a refusal stays one line),
+    :func:`_preparation`'s bars or log lines, a note before a CAE is trained, and the stages that did work,
+    with their seconds."""
+
+    def __init__(self, config, plan: list[str]) -> None:
+        self.config = config
+        self.plan = plan
+        self.worked: dict[str, float] = {}
+
+    def __call__(self, stage: str):
+        import time
+
+        if self.plan:
+            print("\n".join(self.plan), file=sys.stderr, flush=True)
+            self.plan = []
+        progress = _preparation(stage)
+        began: list[float] = []
+
+        def tracked(done: int, total: int) -> None:
+            if not began:
+                began.append(time.monotonic())
+                if stage == "cae":
+                    print(_training_note(self.config), file=sys.stderr, flush=True)
+            self.worked[stage] = time.monotonic() - began[0]
+            progress(done, total)
+
+        return tracked
+
+
+def _final_mse_line(folder: Path, info: dict) -> str:
+    """The last metrics row's test-set MSEs beside the run's reference levels (run.json's ``reference``)."""
+    from pemj.runlog import RunLog
+
+    metrics = RunLog(folder).read_metrics()
+    if metrics["iteration"].size == 0:
+        return "pemj: no metrics rows yet"
+    forward, inverse = float(metrics["forward_mse"][-1]), float(metrics["inverse_mse"][-1])
+    reference = info.get("reference") or {}
+
+    def against(value: float, mean_key: str, what: str) -> str:
+        mean = reference.get(mean_key)
+        return f"{value:.4f} ({value / mean:.2f} x predicting the mean {what}, {mean:.4f})" if mean else f"{value:.4f}"
+
+    line = (f"pemj: final test-set MSE (iteration {int(metrics['iteration'][-1])}): forward "
+            f"{against(forward, 'forward_mean', 'code')}, inverse {against(inverse, 'inverse_mean', 'position')}")
+    if reference.get("offline_forward") is not None:
+        line += (f"; F and I trained offline on a uniform memory reach {reference['offline_forward']:.4f} and "
+                 f"{reference['offline_inverse']:.4f}")
+    elif not reference:
+        line += " (this run recorded no reference levels)"
+    return line
+
+
 @_command("run")
 def _cmd_run(args: argparse.Namespace) -> int:
+    import time
+
+    began = time.monotonic()
     from pemj.gl import ensure_backend
 
     ensure_backend()
-    from pemj.config import build_config
+    from pemj.config import build_config, config_from_dict
     from pemj.loop import resume_run, start_run
     from pemj.plots import plot_run
     from pemj.runlog import RunLog
@@ -226,12 +432,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise PemjError("--resume continues a run exactly as it was configured; drop the other options")
         folder = Path(args.resume)
         info = RunLog(folder).read_info()
-        total = int(RunLog(folder).read_config()["run"]["iterations"])
-        close, update = _progress_bar(total, int(info.get("iterations_done", 0)))
-        try:
-            info = resume_run(folder, update, _preparation)
-        finally:
-            close()
+        config = config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml"))
+        start = int(info.get("iterations_done", 0))
+        finished_before = info.get("status") == "finished" and start == config.run.iterations
     else:
         sets = list(args.sets)
         if args.seed is not None:
@@ -243,11 +446,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if (folder / "run.json").exists():
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        close, update = _progress_bar(config.run.iterations, 0)
-        try:
-            info = start_run(config, folder, update, _preparation)
-        finally:
-            close()
+        info, start, finished_before = {}, 0, False
+    preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
+    close, update = _progress_bar(config.run.iterations, start)
+    prepared: list[float] = []
+
+    def first_then_update(iteration: int, row: dict) -> None:
+        if not prepared:
+            prepared.append(time.monotonic() - began)
+            print(_ready_line(folder, preparation, prepared[0], start, config.run.iterations, bool(args.resume)),
+                  file=sys.stderr, flush=True)
+        update(iteration, row)
+
+    try:
+        if args.resume:
+            info = resume_run(folder, first_then_update, preparation)
+        else:
+            info = start_run(config, folder, first_then_update, preparation)
+    finally:
+        close()
+    ran = time.monotonic() - began
     path = info.get("update_path", {})
     if path.get("kind") == "torch" and path.get("reason") != "models.compiled_adadelta is false":
         print(f"pemj: note: the updates ran on torch ops, not the compiled kernel ({path.get('reason')}); "
@@ -259,11 +477,43 @@ def _cmd_run(args: argparse.Namespace) -> int:
               file=sys.stderr)
     if not args.no_plots:
         plot_run(folder)
-    timings = info.get("timings_s", {})
-    print(f"pemj: run finished in {folder} ({info['iterations_done']} iterations, "
-          f"{info.get('wall_s_last_session', 0):.0f} s this session; "
-          + ", ".join(f"{k} {v:.0f} s" for k, v in timings.items()) + ")")
+    wall = time.monotonic() - began
+    total = info["iterations_done"]
+    if finished_before:
+        print(f"pemj: {folder} had already finished its {total} iterations; nothing was run"
+              + (f", the figures were redrawn ({_duration(wall)})" if not args.no_plots else ""))
+    else:
+        loop = float(info.get("wall_s_last_session", 0.0))
+        what = f"iterations {start} -> {total}" if start else f"{total} iterations"
+        print(f"pemj: {folder} finished: {what} in {_duration(wall)} all told (preparation "
+              f"{_duration(ran - loop)}, iterations {_duration(loop)}"
+              + (f", figures {_duration(wall - ran)}" if not args.no_plots else "") + ")"
+              + (f"; the iterations of all sessions took {_duration(sum(info.get('timings_s', {}).values()))}"
+                 if start else ""))
+    print(_final_mse_line(folder, info))
+    if args.no_plots:
+        print(f"pemj: no figures drawn (--no-plots); draw them with 'pemj plot {folder}'")
+    else:
+        print(f"pemj: figures in {folder / 'figures'}; redraw them with 'pemj plot {folder}'")
     return 0
+
+
+def _ready_line(folder: Path, preparation: _RunPreparation, seconds: float, start: int, total: int,
+                resumed: bool) -> str:
+    """Said at the first iteration: how long the preparation took and what it did (run.json's ``cae``)."""
+    from pemj.runlog import RunLog
+
+    done = []
+    done.append(f"dataset scanned in {_duration(preparation.worked['dataset'])}" if "dataset" in preparation.worked
+                else "dataset loaded")
+    if "cae" in preparation.worked:
+        done.append(f"CAE trained in {_duration(preparation.worked['cae'])}")
+    elif not resumed:
+        record = RunLog(folder).read_info().get("cae") or {}
+        done.append(f"CAE {record.get('cae_source', 'loaded')} ({record.get('cae_file')})")
+    else:
+        done.append("CAE loaded")
+    return f"pemj: ready after {_duration(seconds)} ({', '.join(done)}); iterations {start} -> {total}"
 
 
 @_command("plot")
@@ -298,7 +548,8 @@ class _GridProgress:
 
     Work done before this session (skipped runs, the checkpointed part of resumed runs) counts as
     the bar's ``initial``, so the rate and the time left describe this session's work only. On a
-    terminal the bar redraws up to 10 times a second; into a log file it writes a line every 30 s.
+    terminal the bar redraws up to 10 times a second; into a log file (stderr not a terminal) the bar
+    draws nowhere and a plain line is written every 30 s and at the end instead of its carriage returns.
     """
 
     TERMINAL_INTERVAL_S = 0.1
@@ -315,14 +566,21 @@ class _GridProgress:
         self._bar = None
         self._reached: dict[str, int] = {}
         self._outcome = {"finished": 0, "failed": 0, "skipped": 0}
+        self._terminal = sys.stderr.isatty()
+        self._hidden = None
+        self._last_line = float("-inf")
 
     @property
     def bar(self):
-        """The bar, drawn at the grid's first event (so an error before it prints one line only)."""
+        """The bar, made at the grid's first event (so an error before it prints one line only)."""
         if self._bar is None:
-            interval = self.TERMINAL_INTERVAL_S if sys.stderr.isatty() else self.LOG_INTERVAL_S
+            import os
+
+            if not self._terminal:
+                self._hidden = open(os.devnull, "w")
             self._bar = self._tqdm(total=sum(self._iterations.values()), unit="it", dynamic_ncols=True,
-                                   file=sys.stderr, mininterval=interval, maxinterval=max(interval, 10.0))
+                                   file=sys.stderr if self._terminal else self._hidden,
+                                   mininterval=self.TERMINAL_INTERVAL_S, maxinterval=10.0)
         return self._bar
 
     def __enter__(self) -> "_GridProgress":
@@ -330,7 +588,31 @@ class _GridProgress:
 
     def __exit__(self, *exc_info) -> None:
         if self._bar is not None:
+            self._log_line(final=True)
             self._bar.close()
+        if self._hidden is not None:
+            self._hidden.close()
+
+    def _log_line(self, final: bool = False) -> None:
+        """Into a log file: one plain line of the grid's progress, at most every :attr:`LOG_INTERVAL_S`."""
+        import time
+
+        now = time.monotonic()
+        if self._terminal or (not final and now - self._last_line < self.LOG_INTERVAL_S):
+            return
+        self._last_line = now
+        bar = self.bar
+        done_here = bar.n - bar.initial
+        elapsed = bar.format_dict["elapsed"]
+        pace = ""
+        if done_here > 0 and elapsed > 0:
+            rate = done_here / elapsed
+            pace = f", {rate:.1f} it/s this session"
+            if bar.n < bar.total and not final:
+                pace += f", about {(bar.total - bar.n) / rate / 60.0:.1f} min left"
+        print(f"pemj: grid: {bar.n:,}/{bar.total:,} iterations ({bar.n / max(bar.total, 1):.0%}), "
+              f"{self._outcome['finished'] + self._outcome['skipped']} of {len(self._iterations)} runs done, "
+              f"{self._outcome['failed']} failed{pace}", file=sys.stderr, flush=True)
 
     def _count_as_initial(self, amount: int) -> None:
         self.bar.initial += amount
@@ -356,6 +638,7 @@ class _GridProgress:
             self._tqdm.write(f"pemj: run {name} failed: {payload['error']}", file=sys.stderr)
         self.bar.set_postfix(done=self._outcome["finished"] + self._outcome["skipped"],
                              failed=self._outcome["failed"], refresh=False)
+        self._log_line()
 
     def _advance(self, name: str, reached: int) -> None:
         step = reached - self._reached.get(name, 0)

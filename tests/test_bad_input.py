@@ -206,6 +206,10 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
     while time.time() < deadline and not (folder / "checkpoint.npz").exists():
         time.sleep(0.2)
     assert "running (pid" in RunLog(folder).state()
+    live = subprocess.run([sys.executable, "-m", "pemj", "plot", str(folder)], capture_output=True, text=True,
+                          timeout=300)
+    assert live.returncode == 0 and "running (pid" in live.stderr, "pemj plot draws a run that is still going"
+    assert (folder / "figures" / "mse.png").stat().st_size > 5_000 and process.poll() is None
     process.send_signal(signal.SIGKILL)
     process.wait(timeout=60)
     assert json.loads((folder / "run.json").read_text())["status"] == "running"

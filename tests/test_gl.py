@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import subprocess
 import sys
+from pathlib import Path
 
 import pytest
 
@@ -63,8 +64,12 @@ def test_no_backend_names_the_packages_and_keeps_physics():
     assert result.returncode == 0, result.stderr
     lines = dict(line.split(" ", 1) for line in result.stdout.strip().splitlines())
     assert lines["OPTIONAL"] == "'' disable None"
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    set_up = readme.split("<!-- setup-commands -->")[1].split("<!-- /setup-commands -->")[0]
+    named = {word for word in set_up.split() if word.startswith("lib")}
+    assert {"libosmesa6", "libegl1", "libegl-mesa0", "libgl1-mesa-dri"} <= named
     for key in ("ERR", "CAMERA"):
-        assert "libosmesa6" in lines[key] and "libegl1" in lines[key]
+        assert named <= set(lines[key].replace("(", " ").split()), f"{key} does not name every README package"
         assert "egl: simulated failure" in lines[key] and "osmesa: simulated failure" in lines[key]
     assert lines["PHYSICS"] == "True"
 

@@ -88,6 +88,7 @@ def test_a_failing_run_is_reported_and_the_others_complete(tmp_path, tiny_cache)
     assert json.loads((tmp_path / "grid.json").read_text())["runs"]["crash/seed0"]["status"] == "failed"
 
 
+@pytest.mark.ray
 def test_ray_grid_matches_the_local_grid(tmp_path, tiny_cache):
     ray = pytest.importorskip("ray")
     sets = ["run.checkpoint_every=4"]
@@ -126,6 +127,8 @@ def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
     result = subprocess.run(command, capture_output=True, text=True, timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
     assert "2 of 2 runs finished" in result.stdout
+    assert "\r" not in result.stderr, "into a log file the grid writes plain lines, not a bar"
+    assert result.stderr.splitlines()[-1].startswith("pemj: grid: 8/8 iterations (100%), 2 of 2 runs done, 0 failed")
     report = subprocess.run([sys.executable, "-m", "pemj", "report", str(out)], capture_output=True, text=True,
                             timeout=300)
     assert report.returncode == 0, report.stderr[-3000:]
@@ -143,6 +146,7 @@ def test_grid_and_report_through_the_cli(tmp_path, tiny_cache):
         assert gzip.decompress((run / "metrics.csv.gz").read_bytes()) == plain
     again = subprocess.run([*command[:-1], str(packed), "--compress"], capture_output=True, text=True, timeout=600)
     assert again.returncode == 0 and "2 of 2 runs finished" in again.stdout
+    assert again.stderr.splitlines()[-1] == "pemj: grid: 8/8 iterations (100%), 2 of 2 runs done, 0 failed"
     assert subprocess.run([sys.executable, "-m", "pemj", "report", str(packed)], capture_output=True,
                           timeout=300).returncode == 0
     assert (packed / "report" / "report.json").read_text().replace(str(packed), "") == \

@@ -2,6 +2,8 @@
 
 from pathlib import Path
 
+import pytest
+
 from pemj.cli import _GridProgress
 from pemj.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid
 from pemj.runlog import recover_folder_swap
@@ -58,8 +60,6 @@ def test_grid_record_keeps_every_session(tmp_path):
 
 
 def test_bad_arguments_fail_before_anything_is_written(tmp_path):
-    import pytest
-
     from pemj.errors import PemjError
     from pemj.grid import run_grid
 
@@ -69,11 +69,22 @@ def test_bad_arguments_fail_before_anything_is_written(tmp_path):
         run_grid(specs, out, workers=0)
     with pytest.raises(PemjError, match="--backend must be local or ray"):
         run_grid(specs, out, backend="slurm")
-    with pytest.raises(PemjError, match="--address must be HOST:PORT"):
-        run_grid(specs, out, backend="ray", address="head-node")
     assert not out.exists()
 
 
+@pytest.mark.ray
+def test_a_bad_ray_address_fails_before_anything_is_written(tmp_path):
+    pytest.importorskip("ray")
+    from pemj.errors import PemjError
+    from pemj.grid import run_grid
+
+    out = tmp_path / "grid"
+    with pytest.raises(PemjError, match="--address must be HOST:PORT"):
+        run_grid(plan_grid([TINY], 1, iterations=10), out, backend="ray", address="head-node")
+    assert not out.exists()
+
+
+@pytest.mark.ray
 def test_an_unreachable_ray_cluster_is_a_quick_one_line_error(tmp_path):
     import socket
     import time
@@ -93,4 +104,19 @@ def test_an_unreachable_ray_cluster_is_a_quick_one_line_error(tmp_path):
     with pytest.raises(PemjError, match=f"nothing answers at ray://127.0.0.1:{free_port}"):
         run_grid(specs, out, backend="ray", address=f"ray://127.0.0.1:{free_port}")
     assert time.perf_counter() - began < 10
+    assert not out.exists()
+
+
+def test_the_ray_backend_without_ray_is_a_one_line_error(tmp_path):
+    """Ray is not in the test extra: where it is missing, `pemj grid --backend ray` says how to add it, in one
+    line, and writes nothing."""
+    import subprocess
+    import sys
+
+    hide_ray = "import sys; sys.modules['ray'] = None; from pemj.cli import main; raise SystemExit(main(sys.argv[1:]))"
+    out = tmp_path / "grid"
+    result = subprocess.run([sys.executable, "-c", hide_ray, "grid", "--configs", TINY, "--seeds", "1", "--backend",
+                             "ray", "--out", str(out)], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == ["pemj: error: the ray backend needs Ray: pip install 'pemj[ray]'"]
     assert not out.exists()

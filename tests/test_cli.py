@@ -1,0 +1,173 @@
+"""The command line as a user meets it: every --help, the plan and the closing lines of `pemj run` (a new
+run, a resumed one, a finished one), the shipped CAE taken or refused, and the README's set-up commands as
+.ci/fresh-clone reads them."""
+
+import json
+import os
+import shutil
+import subprocess
+import sys
+from pathlib import Path
+
+import pytest
+
+from pemj.cli import main
+from pemj.config import build_config
+from pemj.runlog import RunLog
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "tiny.yaml")
+MARKUP = ("``", ":class:", ":func:", ":data:", ":mod:", ":meth:", "`")
+"""reStructuredText (and Markdown) markup that must not reach a --help."""
+
+
+def _pemj(*args, cwd):
+    return subprocess.run([sys.executable, "-m", "pemj", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=300, env=os.environ.copy())
+
+
+def _help(argv, capsys) -> str:
+    with pytest.raises(SystemExit) as exit_:
+        main([*argv, "--help"])
+    assert exit_.value.code == 0
+    return capsys.readouterr().out
+
+
+def test_every_help_is_plain_text_and_explains_every_argument(capsys):
+    from pemj.cli import _HANDLERS, _parser
+
+    for command in ([], *([name] for name in sorted(_HANDLERS))):
+        text = _help(command, capsys)
+        assert not [mark for mark in MARKUP if mark in text], f"markup in pemj {' '.join(command)} --help:\n{text}"
+        assert text.startswith("usage: pemj")
+    subcommands = next(action for action in _parser()._actions if action.dest == "command").choices
+    for name, parser in subcommands.items():
+        assert parser.description, f"pemj {name} --help has no description"
+        for action in parser._actions:
+            assert action.help, f"pemj {name}: {action.dest} has no help text"
+    run = " ".join(_help(["run"], capsys).split())
+    assert "run seed (run.seed; default: the config's, 0)" in run
+    assert "iterations (run.iterations; default: the config's, 5000)" in run
+    assert "run folder (default: runs/<config name>-seed<seed>)" in run
+    assert "RUN_DIR a run folder made by pemj run or pemj grid" in " ".join(_help(["plot"], capsys).split())
+    assert "GRID_DIR a grid folder made by pemj grid" in " ".join(_help(["report"], capsys).split())
+
+
+@pytest.mark.gl
+def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
+    """The plan comes first (cache folder, dataset, CAE, iterations, figures), then the line that says the
+    preparation is over, then progress; the closing lines give the wall time and its parts, the last row's
+    MSEs beside run.json's predict-the-mean references, and the figures' folder. A resume of the finished
+    run runs nothing, says so, and changes nothing."""
+    folder = tmp_path / "run"
+    result = _pemj("run", "--config", TINY, "--iterations", "12", "--out", str(folder), cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    err, out = result.stderr, result.stdout
+    assert f"pemj: plan (cache folder {tiny_cache}):" in err
+    assert "pemj:   dataset     cached: " in err and "pemj:   iterations  0 -> 12 into" in err
+    assert "(cached)" in err.split("pemj:   CAE ")[1].splitlines()[0], "the cached CAE is among the candidates"
+    assert f"pemj:   figures     {folder / 'figures'}" in err
+    assert err.index("pemj: plan") < err.index("pemj: ready after") < err.index("pemj: iteration 12/12")
+    assert "dataset loaded, CAE cached (" in err
+    info = json.loads((folder / "run.json").read_text())
+    metrics = RunLog(folder).read_metrics()
+    reference = info["reference"]
+    assert f"pemj: {folder} finished: 12 iterations in " in out and "(preparation " in out and ", figures " in out
+    assert (f"forward {metrics['forward_mse'][-1]:.4f} ({metrics['forward_mse'][-1] / reference['forward_mean']:.2f}"
+            f" x predicting the mean code, {reference['forward_mean']:.4f})") in out
+    assert (f"inverse {metrics['inverse_mse'][-1]:.4f} ({metrics['inverse_mse'][-1] / reference['inverse_mean']:.2f}"
+            f" x predicting the mean position, {reference['inverse_mean']:.4f})") in out
+    assert f"pemj: figures in {folder / 'figures'}; redraw them with 'pemj plot {folder}'" in out
+    assert (folder / "figures" / "mse.png").stat().st_size > 5_000
+
+    before = (folder / "run.json").read_bytes(), (folder / "metrics.csv").read_bytes()
+    again = _pemj("run", "--resume", str(folder), "--no-plots", cwd=tmp_path)
+    assert again.returncode == 0, again.stderr
+    assert "pemj: plan" not in again.stderr and "ready after" not in again.stderr
+    assert again.stdout.startswith(f"pemj: {folder} had already finished its 12 iterations; nothing was run\n")
+    assert "preparation" not in again.stdout and " in " not in again.stdout.splitlines()[0]
+    assert f"forward {metrics['forward_mse'][-1]:.4f} (" in again.stdout
+    assert ((folder / "run.json").read_bytes(), (folder / "metrics.csv").read_bytes()) == before
+
+
+@pytest.mark.gl
+def test_a_resumed_run_counts_only_the_iterations_it_ran(tiny_cache, tmp_path):
+    from pemj.loop import start_run
+
+    folder = tmp_path / "cut"
+
+    def interrupt(iteration, row):
+        if iteration == 15:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        start_run(build_config([TINY]), folder, interrupt)
+    assert json.loads((folder / "run.json").read_text())["iterations_done"] == 10
+    result = _pemj("run", "--resume", str(folder), "--no-plots", cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
+    assert "pemj:   iterations  10 -> 40 into" in result.stderr
+    assert "pemj:   CAE         the run's own, " in result.stderr and "(cached when it started)" in result.stderr
+    first = result.stdout.splitlines()[0]
+    assert first.startswith(f"pemj: {folder} finished: iterations 10 -> 40 in ") and "all sessions took" in first
+    assert f"pemj: no figures drawn (--no-plots); draw them with 'pemj plot {folder}'" in result.stdout
+
+
+@pytest.mark.gl
+def test_a_run_takes_the_shipped_cae_that_matches_and_says_why_it_trains_when_none_does(tiny_cache, tmp_path,
+                                                                                          monkeypatch, capsys):
+    """With the dataset cached and no CAE in the cache: a shipped CAE named for this dataset's fingerprint is
+    used (run.json says shipped; nothing is trained or cached); one named for other data is refused, and
+    the run says so, before the training starts, and trains one."""
+    import pemj.cae as cae
+    from pemj.dataset import cache_path
+
+    config = build_config([TINY])
+    dataset = cache_path(config)
+    made = next((tiny_cache / "cae").glob(f"cae-light-e{config.cae.epochs}-s0-*.pt"))
+    cache = tmp_path / "cache"
+    cache.mkdir()
+    shutil.copy(dataset, cache / dataset.name)
+    monkeypatch.setenv("PEMJ_CACHE", str(cache))
+    shipped = tmp_path / "shipped"
+    shipped.mkdir()
+    monkeypatch.setattr(cae, "SHIPPED_DIR", shipped)
+    shutil.copy(made, shipped / made.name)
+    fingerprint = made.stem.rsplit("-", 1)[1]
+
+    argv = ["run", "--config", TINY, "--iterations", "3", "--no-plots", "--out"]
+    assert main([*argv, str(tmp_path / "matching")]) == 0
+    err = capsys.readouterr().err
+    assert f"{fingerprint} (shipped with pemj)" in err and "CAE shipped (" in err and "training" not in err
+    record = json.loads((tmp_path / "matching" / "run.json").read_text())["cae"]
+    assert record["cae_source"] == "shipped" and record["cae_file"] == str(shipped / made.name)
+    assert record["dataset_fingerprint"] == fingerprint
+    assert not list((cache / "cae").glob("*.pt")) if (cache / "cae").exists() else True
+
+    other = made.name.replace(fingerprint, "0" * 16)
+    (shipped / made.name).rename(shipped / other)
+    assert main([*argv, str(tmp_path / "other")]) == 0
+    err = capsys.readouterr().err
+    note = next(line for line in err.splitlines() if line.startswith("pemj: CAE: "))
+    assert f"the shipped CAE for this scene ({other}) was made from a dataset with fingerprint {'0' * 16}" in note
+    assert "this dataset's differs" in note and "training one now (2 epochs)" in note
+    assert err.index(note) < err.index("pemj: pretraining the CAE"), "said before the training"
+    assert json.loads((tmp_path / "other" / "run.json").read_text())["cae"]["cae_source"] == "trained"
+    assert (cache / "cae" / made.name).is_file(), "the trained CAE is cached under this dataset's fingerprint"
+
+
+def test_the_fresh_clone_check_runs_the_readmes_set_up_commands():
+    """.ci/fresh-clone finds the README's two set-up commands (apt-get; venv, install and run) and swaps the
+    main experiment for the README's smoke test; --as-written keeps the main experiment."""
+    from pemj.gl import PACKAGES
+
+    smoke = subprocess.run(["bash", ".ci/fresh-clone", "--dry-run"], cwd=ROOT, capture_output=True, text=True,
+                           timeout=60)
+    assert smoke.returncode == 0, smoke.stderr
+    system, install = smoke.stdout.splitlines()
+    assert system.startswith("+ apt-get update && apt-get install -y ")
+    assert {word for word in PACKAGES.split() if word.startswith("lib")} <= set(system.split())
+    assert install.startswith("+ python3 -m venv .venv && . .venv/bin/activate && pip install torch==2.13.0")
+    assert install.endswith("&& pemj run --config configs/tiny.yaml")
+    written = subprocess.run(["bash", ".ci/fresh-clone", "--dry-run", "--as-written"], cwd=ROOT, capture_output=True,
+                             text=True, timeout=60)
+    assert written.stdout.splitlines()[1].endswith("&& pemj run --config configs/exp4.yaml")
