@@ -100,3 +100,20 @@ def tiny_cache(tmp_path_factory):
         os.environ.pop("PEMJ_CACHE", None)
     else:
         os.environ["PEMJ_CACHE"] = previous
+
+
+def _default_sigint() -> None:
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
+@pytest.fixture
+def take_sigint_as_ctrl_c():
+    """A ``preexec_fn`` for a child that a test interrupts with SIGINT: the signal's default action, so
+    that Python turns it into KeyboardInterrupt as on a user's Ctrl-C.
+
+    A shell starts background jobs with SIGINT ignored (``pytest … &``, nohup, CI runners), and a child
+    inherits that; a pemj started so rightly ignores SIGINT, and the test could not play the Ctrl-C.
+    """
+    return _default_sigint

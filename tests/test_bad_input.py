@@ -228,7 +228,7 @@ def test_two_runs_on_one_folder_give_one_run_and_one_refusal(tiny_cache, tmp_pat
 
 
 @pytest.mark.gl
-def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, tmp_path):
+def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, tmp_path, take_sigint_as_ctrl_c):
     import json
     import signal
     import time
@@ -256,7 +256,8 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
     assert plot.returncode == 0 and "dead: its process ended without finishing" in plot.stderr
 
     resumed = subprocess.Popen([sys.executable, "-m", "pemj", "run", "--resume", str(folder), "--no-plots"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=take_sigint_as_ctrl_c)
     deadline = time.time() + 120
     while time.time() < deadline and json.loads((folder / "run.json").read_text()).get("resumed", 0) < 1:
         time.sleep(0.2)

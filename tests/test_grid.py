@@ -191,7 +191,7 @@ def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cac
     assert (folder / "metrics.csv").read_bytes() == (fresh / "metrics.csv").read_bytes()
 
 
-def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path, tiny_cache):
+def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path, tiny_cache, take_sigint_as_ctrl_c):
     """SIGINT to the driver alone (not its process group): no worker goes on writing a run folder,
     and grid.json keeps the interrupted session."""
     import signal
@@ -205,7 +205,8 @@ def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path,
     folder = out / "tiny" / "seed0"
     command = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "1", "--iterations", "2000",
                "--workers", "1", "--out", str(out)]
-    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True,
+                               preexec_fn=take_sigint_as_ctrl_c)
     deadline = time.monotonic() + 300
     while time.monotonic() < deadline:
         info = folder / "run.json"
