@@ -88,7 +88,7 @@ def run_experiment(config: Config, out: str | Path, *, goal_selector: GoalSelect
     """
     from pemj.gl import ensure_backend
 
-    ensure_backend()
+    ensure_backend(required=False)  # a world that renders requires it (pemj.loop); the look-up world does not
     from pemj.loop import start_run
 
     info = start_run(config, out, progress, goal_selector=goal_selector)
@@ -101,7 +101,7 @@ def resume_experiment(run_dir: str | Path, *, goal_selector: GoalSelectorFactory
     """Continue a killed run from its last checkpoint (``pemj run --resume``), with the rule it started with."""
     from pemj.gl import ensure_backend
 
-    ensure_backend()
+    ensure_backend(required=False)  # a world that renders requires it (pemj.loop); the look-up world does not
     from pemj.loop import resume_run
 
     info = resume_run(run_dir, progress, goal_selector=goal_selector)

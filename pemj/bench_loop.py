@@ -5,6 +5,9 @@ Runs the configured experiment (default: configs/exp4.yaml's settings if passed 
 and prints the median wall time per iteration, the share of each part of the loop (physics,
 rendering, encoding, training, goal SOM, evaluation, monitoring, logging), and the projected
 time of a full run. The dataset and CAE are prepared before timing starts.
+
+The world is the configured one (``--set sim.world=lookup`` for the authors' look-up world, docs/worlds.md);
+there "physics" is the Bresenham line and the grid rounding, and "rendering" the look-up of the frames.
 """
 
 from __future__ import annotations
@@ -22,21 +25,23 @@ from pemj.config import build_config
 def main(args: argparse.Namespace) -> int:
     from pemj.gl import ensure_backend
 
-    backend = ensure_backend()
+    backend = ensure_backend(required=False)
     from pemj.config import config_to_dict
-    from pemj.loop import TIMED_PARTS, Experiment, run_experiment
+    from pemj.loop import TIMED_PARTS, Experiment, build_world, check_world, needs_gl, run_experiment
     from pemj.preparation import prepare
     from pemj.runlog import RunLog
-    from pemj.sim import Gantry
 
     iterations = args.iterations or 200
     config = build_config(args.config, list(args.sets) + [f"run.iterations={iterations}",
                                                           f"run.checkpoint_every={iterations}"])
     full = build_config(args.config, list(args.sets)).run.iterations
+    check_world(config)
+    if needs_gl(config):
+        backend = ensure_backend()
     inputs = prepare(config)
     per_iteration, parts = [], []
     for repeat in range(args.repeats):
-        experiment = Experiment(config, inputs, Gantry(config.sim, render=True))
+        experiment = Experiment(config, inputs, build_world(config, inputs.dataset))
         with tempfile.TemporaryDirectory(prefix="pemj-bench-") as folder:
             log = RunLog(folder)
             log.create(config_to_dict(config), {"seed": config.run.seed})
@@ -47,7 +52,8 @@ def main(args: argparse.Namespace) -> int:
         per_iteration.append(wall / iterations)
         parts.append({part: experiment.timings.seconds[part] / iterations for part in TIMED_PARTS})
     median = statistics.median(per_iteration)
-    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend}")
+    print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend or 'none'}")
+    print(f"world: {config.sim.world}")
     print(f"config: {' '.join(args.config) or 'defaults'}; {iterations} iterations x {args.repeats} repeats")
     print(f"per iteration (median): {median * 1e3:.1f} ms  ->  {full} iterations: {median * full / 60:.1f} min")
     for part in TIMED_PARTS:

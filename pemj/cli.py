@@ -132,9 +132,9 @@ LOG_LINE_SECONDS = 30.0
 """Seconds between progress lines when stderr is not a terminal (a log file, a pipe)."""
 
 
-def _log_lines(total: int, initial: int):
+def _log_lines(total: int, initial: int, world: str):
     """Progress as plain lines on stderr, one every :data:`LOG_LINE_SECONDS` and one at the end: what a
-    log file can show instead of a bar's carriage returns."""
+    log file can show instead of a bar's carriage returns; each names the run's world (``sim.world``)."""
     import time
 
     state = {"last": time.monotonic(), "since": time.monotonic(), "from": initial}
@@ -147,25 +147,27 @@ def _log_lines(total: int, initial: int):
         done = iteration - state["from"]
         per_iteration = (now - state["since"]) / done if done > 0 else float("nan")
         left = (total - iteration) * per_iteration / 60.0
-        print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}), forward MSE {row['forward_mse']:.4f}, "
+        print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}) in the {world} world, "
+              f"forward MSE {row['forward_mse']:.4f}, "
               f"goal {row['goal']}, sigma {row['sigma']:.3f}, {per_iteration * 1000:.0f} ms/iteration, "
               f"about {left:.1f} min left", file=sys.stderr, flush=True)
 
     return (lambda: None), update
 
 
-def _progress_bar(total: int, initial: int):
-    """A tqdm bar that appears at the first iteration (after any preparation bars); plain lines every
-    30 s instead when stderr is not a terminal."""
+def _progress_bar(total: int, initial: int, world: str):
+    """A tqdm bar, labelled with the run's world, that appears at the first iteration (after any
+    preparation bars); plain lines every 30 s instead when stderr is not a terminal."""
     from tqdm import tqdm
 
     if not sys.stderr.isatty():
-        return _log_lines(total, initial)
+        return _log_lines(total, initial, world)
     holder: dict = {}
 
     def update(iteration: int, row: dict) -> None:
         if "bar" not in holder:
-            holder["bar"] = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, file=sys.stderr)
+            holder["bar"] = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, file=sys.stderr,
+                                 desc=world)
         bar = holder["bar"]
         bar.update(iteration - bar.n)
         if iteration % 10 == 0 or iteration == total:
@@ -215,7 +217,7 @@ def _preparation(stage: str):
 def _cmd_run(args: argparse.Namespace) -> int:
     from pemj.gl import ensure_backend
 
-    ensure_backend()
+    ensure_backend(required=False)  # chosen before mujoco loads; a world that renders requires it (pemj.loop)
     from pemj.config import build_config
     from pemj.loop import resume_run, start_run
     from pemj.plots import plot_run
@@ -226,8 +228,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
             raise PemjError("--resume continues a run exactly as it was configured; drop the other options")
         folder = Path(args.resume)
         info = RunLog(folder).read_info()
-        total = int(RunLog(folder).read_config()["run"]["iterations"])
-        close, update = _progress_bar(total, int(info.get("iterations_done", 0)))
+        resolved = RunLog(folder).read_config()
+        total = int(resolved["run"]["iterations"])
+        world = resolved["sim"].get("world", "gantry") if isinstance(resolved.get("sim"), dict) else "gantry"
+        close, update = _progress_bar(total, int(info.get("iterations_done", 0)), world)
         try:
             info = resume_run(folder, update, _preparation)
         finally:
@@ -243,7 +247,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if RunLog(folder).phase() != "new":
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        close, update = _progress_bar(config.run.iterations, 0)
+        close, update = _progress_bar(config.run.iterations, 0, config.sim.world)
         try:
             info = start_run(config, folder, update, _preparation)
         finally:

@@ -45,6 +45,11 @@ class SimConfig:
     """... and both joint speeds are below this, in mm/s."""
     move_timeout_s: float = 5.0
     """Simulated seconds after which a move ends even if it has not settled."""
+    world: str = "gantry"
+    """Which world a run moves in (docs/worlds.md): ``gantry``, pemj's MuJoCo gantry with real dynamics and
+    rendered frames; ``lookup``, the authors' simulator (AC §2.3): a Bresenham path in whole mm, each point's
+    frame looked up on the dataset's grid, no time and no GL (``pemj.lookup``). ``dataset.authors_folder``
+    (photographs) needs ``lookup``; the settle, spacing and time-out keys above are the gantry's only."""
 
 
 @dataclass(frozen=True)
@@ -64,7 +69,8 @@ class DatasetConfig:
     path: str = ""
     """Dataset file (``.npz``); empty: the cache, regenerated when missing."""
     authors_folder: str = ""
-    """A folder of ``x{XXX}_y{YYY}.jpeg`` frames (the authors' recording) to use instead of the scan."""
+    """A folder of ``x{XXX}_y{YYY}.jpeg`` frames (the authors' recording) to use instead of the scan; a run on
+    one needs ``sim.world: lookup`` (photographs cannot be rendered, docs/worlds.md)."""
 
 
 @dataclass(frozen=True)
@@ -262,6 +268,7 @@ class Config:
 
 
 _CHOICES: dict[str, tuple[str, ...]] = {
+    "sim.world": ("gantry", "lookup"),
     "cae.architecture": ("light", "paper"),
     "cae.precision": ("float32", "channels_last", "bfloat16"),
     "models.inverse_activation": ("linear", "relu", "tanh"),
@@ -492,7 +499,8 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
 
 LEGACY_DEFAULTS: dict[tuple[str, str], Any] = {("goals", "pace_to_authors"): False,
                                                ("monitor", "threshold_units"): "absolute",
-                                               ("models", "gradients"): "hand"}
+                                               ("models", "gradients"): "hand",
+                                               ("sim", "world"): "gantry"}
 """Keys added after run folders were first written, with the value that reproduces those runs.
 A resolved config (config.yaml) holds every key, so a section without one predates it:
 :func:`config_from_dict` fills in this value, and a resumed old run goes on as it started."""

@@ -95,11 +95,15 @@ def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = 
     stems = [Path(path).stem for path in config_files]
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
+    from pemj.loop import check_world
+
     specs = []
     for seed in range(seeds):
         for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])
-            resolved = config_to_dict(build_config([path], list(sets_of_run)))
+            config = build_config([path], list(sets_of_run))
+            check_world(config)
+            resolved = config_to_dict(config)
             specs.append(RunSpec(stem, (path,), sets_of_run, seed, run_folder_name(stem, seed), resolved, compress))
     return specs
 
@@ -116,11 +120,10 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
     started = time.perf_counter()
     try:
         from pemj.gl import ensure_backend
-
-        ensure_backend()
-        from pemj.loop import resume_run, start_run
+        from pemj.loop import needs_gl, resume_run, start_run
 
         config = spec.config()
+        ensure_backend(required=needs_gl(config))
         log = RunLog(folder)
         phase = log.phase()
         if phase == "finished":
@@ -157,8 +160,9 @@ def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
     Returns the cache files the runs read, keyed by their path relative to the cache folder.
     """
     from pemj.gl import ensure_backend
+    from pemj.loop import needs_gl
 
-    ensure_backend()
+    ensure_backend(required=any(needs_gl(spec.config()) for spec in specs))
     from pemj.cache import cache_dir
     from pemj.preparation import prepare
 

@@ -6,9 +6,10 @@ Each iteration t (pemj's order, which follows the authors' code except where not
 2. select a goal from the goal slopes, in ``monitor.threshold_units`` (:class:`~pemj.monitor.GoalSelector`);
 3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability, a uniform random
    command; both clamped to [0, 1]² (AC §6.7);
-4. move the gantry to the command with real dynamics; the samples along the move are the
-   measured carriage positions, one per ``sim.sample_spacing_mm`` of path;
-5. offer every sample to the episodic memory, then render and encode only the frames that
+4. move the world to the command (``sim.world``): the gantry with real dynamics, whose samples
+   are the measured carriage positions, one per ``sim.sample_spacing_mm`` of path; or the
+   authors' look-up world, one sample per whole-mm point of a Bresenham line (AC §2.3, :mod:`pemj.lookup`);
+5. offer every sample to the episodic memory, then render (or look up) and encode only the frames that
    are used: the newest ``models.recent_samples`` samples and those the memory takes;
 6. every ``mse_update_period`` iterations: the forward MSE enters the MSE buffer, whose
    slope sets the goal-buffer size B and σ (AC §6.3–6.5);
@@ -84,7 +85,9 @@ class Experiment:
     """One run, assembled from parts it is given: runs, checkpoints and logs.
 
     ``inputs``: the dataset, encoder and reference levels (:func:`pemj.preparation.prepare`);
-    ``gantry``: the world and its camera (:class:`pemj.sim.Gantry`; a fake camera for tests without GL).
+    ``gantry``: the world and its camera (:class:`pemj.sim.Gantry`, a fake camera for tests without GL, or
+    :class:`pemj.lookup.LookupWorld`; anything with their ``reset``/``move``/``render_states``/``state``/
+    ``restore``/``mm_to_normalised``/``position_mm``/``close``).
     ``goal_selector``: the goal-selection rule's factory (:data:`pemj.monitor.GoalSelectorFactory`);
     None: the paper's :class:`~pemj.monitor.GoalSelector`.
     The experiment takes over the gantry and closes it in :meth:`close`. Building one does no
@@ -374,14 +377,43 @@ def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
             progress(experiment.iteration, row)
 
 
+def needs_gl(config: Config) -> bool:
+    """Whether ``config``'s world renders its frames (``sim.world: gantry``); the look-up world reads them
+    from the dataset. (A scan that is not cached yet needs GL in either world.)"""
+    return config.sim.world == "gantry"
+
+
+def check_world(config: Config) -> None:
+    """Refuse a world that does not fit the data (docs/worlds.md): photographs (``dataset.authors_folder``)
+    only go with the look-up world, which shows them; the gantry would render pemj's scene instead."""
+    if config.dataset.authors_folder and config.sim.world != "lookup":
+        raise PemjError(f"dataset.authors_folder ({config.dataset.authors_folder}) holds photographs, which the "
+                        f"{config.sim.world} world cannot render; add --set sim.world=lookup to run the authors' "
+                        "look-up world on them, or clear dataset.authors_folder to run on the scan")
+
+
+def build_world(config: Config, dataset: Any) -> Any:
+    """The world ``sim.world`` names: a :class:`~pemj.sim.Gantry` with the GL camera, or a
+    :class:`~pemj.lookup.LookupWorld` over ``dataset`` (no GL)."""
+    if config.sim.world == "lookup":
+        from pemj.lookup import LookupWorld
+
+        return LookupWorld(config.sim, dataset, config.dataset.grid_step_mm)
+    from pemj.sim import Gantry
+
+    return Gantry(config.sim, render=True)
+
+
 def _assemble(config: Config, preparation: Preparation | None, inputs: RunInputs | None,
               gantry: Any | None, goal_selector: GoalSelectorFactory | None) -> Experiment:
     """An :class:`Experiment` from the given parts; the missing ones are prepared (:func:`prepare`)
-    or built (a :class:`~pemj.sim.Gantry` with the GL camera)."""
-    from pemj.sim import Gantry
+    or built (:func:`build_world`). A world that renders needs GL, checked before anything is prepared."""
+    if gantry is None and needs_gl(config):
+        from pemj.gl import ensure_backend
 
+        ensure_backend()
     inputs = inputs if inputs is not None else prepare(config, preparation)
-    return Experiment(config, inputs, gantry if gantry is not None else Gantry(config.sim, render=True),
+    return Experiment(config, inputs, gantry if gantry is not None else build_world(config, inputs.dataset),
                       goal_selector)
 
 
@@ -399,15 +431,17 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
     """Assemble an experiment, create its run folder, and run it from iteration 0.
 
     ``inputs`` and ``gantry``: the parts to assemble it from (default: :func:`pemj.preparation.prepare`
-    and a gantry with the GL camera); ``on_checkpoint``: see :func:`run_experiment`;
+    and the world ``sim.world`` names, :func:`build_world`); ``on_checkpoint``: see :func:`run_experiment`;
     ``goal_selector`` replaces the paper's goal-selection rule (:class:`Experiment`), and run.json then
     records its name as ``goal_selector`` (absent for the paper's rule).
+    A world that does not fit the data is refused first (:func:`check_world`); run.json records ``world``.
     The folder is locked (:class:`~pemj.runlog.RunLock`) before anything else, so two runs started on
     one folder at once give one run and one refusal. If the run cannot start, a folder this call
     created is removed again: bad input leaves nothing behind.
     """
     from pemj.gl import backend
 
+    check_world(config)
     folder = Path(folder)
     created = prepare_folder(folder)
     lock = RunLock(folder)
@@ -423,6 +457,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
             log = RunLog(folder)
             log.create(config_to_dict(config), {
                 "seed": config.run.seed,
+                "world": config.sim.world,
                 "gl_backend": backend(),
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,

@@ -34,6 +34,7 @@ CONFIG_VALUES = [
     ("goals.grid=0", "goals.grid must be positive"),
     ("cae.architecture=huge", "cae.architecture must be one of"),
     ("monitor.threshold_units=weird", "monitor.threshold_units must be one of"),
+    ("sim.world=moon", "sim.world must be one of gantry, lookup"),
     ("sim.motor_range_mm=-5", "sim.motor_range_mm must be positive"),
     ("monitor.sigma_min=0.2", "sigma_min must not exceed"),
     ("monitor.t_at_sigma_min=1", "t_at_sigma_min must be below"),

@@ -13,7 +13,7 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 
 LAYERS: dict[str, set[str]] = {
     "common": {"config", "errors", "seeding", "cache", "files"},
-    "world": {"assets", "gl", "camera", "textures", "sim", "dataset", "gym_env"},
+    "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
     "learning": {"models", "training", "cae", "memory", "goals"},
     "motivation": {"monitor"},
     "experiment": {"preparation", "loop", "runlog", "diagnose", "grid"},

@@ -98,7 +98,7 @@ def test_cli_run_writes_a_self_describing_folder_and_figures(tmp_path, tiny_cach
     assert result.returncode == 0, result.stderr[-3000:]
     info = json.loads((out / "run.json").read_text())
     assert info["status"] == "finished" and info["seed"] == 3 and info["iterations_done"] == 20
-    assert info["gl_backend"] in ("egl", "osmesa")
+    assert info["gl_backend"] in ("egl", "osmesa") and info["world"] == "gantry"
     assert set(info["timings_s"]) >= {"physics", "rendering", "encoding", "training", "monitoring"}
     assert "mujoco" in info["versions"] and "--seed 3" in info["command"]
     for name in ("mse.png", "dynamics.png", "goals.png", "valence.png", "exploration.png", "goal_spread.png",
@@ -171,4 +171,5 @@ def test_progress_into_a_log_file_is_plain_lines(tiny_cache, tmp_path):
     assert result.returncode == 0, result.stderr
     assert "\r" not in result.stderr
     lines = [line for line in result.stderr.splitlines() if line.startswith("pemj: iteration ")]
-    assert lines and lines[-1].startswith("pemj: iteration 40/40 (100%)") and "ms/iteration" in lines[-1]
+    assert lines and lines[-1].startswith("pemj: iteration 40/40 (100%) in the gantry world")
+    assert "ms/iteration" in lines[-1]
