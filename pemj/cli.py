@@ -180,10 +180,11 @@ LOG_LINE_SECONDS = 30.0
 """Seconds between progress lines when stderr is not a terminal (a log file, a pipe)."""
 
 
-def _log_lines(total: int, initial: int):
+def _log_lines(total: int, initial: int, world: str):
     """Progress as plain lines on stderr, one every :data:`LOG_LINE_SECONDS` and one at the end: what a
-    log file can show instead of a bar's carriage returns. The clock starts at the first iteration, so
-    the preparation (scan, CAE) counts in neither the rate nor the time left."""
+    log file can show instead of a bar's carriage returns; each names the run's world (``sim.world``). The
+    clock starts at the first iteration, so the preparation (scan, CAE) counts in neither the rate nor the
+    time left."""
     import time
 
     state = {"from": initial}
@@ -202,24 +203,26 @@ def _log_lines(total: int, initial: int):
             pace = f", {per_iteration * 1000:.0f} ms/iteration"
             if iteration < total:
                 pace += f", about {(total - iteration) * per_iteration / 60.0:.1f} min left"
-        print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}), forward MSE {row['forward_mse']:.4f}, "
+        print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}) in the {world} world, "
+              f"forward MSE {row['forward_mse']:.4f}, "
               f"goal {row['goal']}, sigma {row['sigma']:.3f}{pace}", file=sys.stderr, flush=True)
 
     return (lambda: None), update
 
 
-def _progress_bar(total: int, initial: int):
-    """A tqdm bar that appears at the first iteration (after any preparation bars); plain lines every
-    30 s instead when stderr is not a terminal."""
+def _progress_bar(total: int, initial: int, world: str):
+    """A tqdm bar, labelled with the run's world, that appears at the first iteration (after any
+    preparation bars); plain lines every 30 s instead when stderr is not a terminal."""
     from tqdm import tqdm
 
     if not sys.stderr.isatty():
-        return _log_lines(total, initial)
+        return _log_lines(total, initial, world)
     holder: dict = {}
 
     def update(iteration: int, row: dict) -> None:
         if "bar" not in holder:
-            holder["bar"] = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, file=sys.stderr)
+            holder["bar"] = tqdm(total=total, initial=initial, unit="it", dynamic_ncols=True, file=sys.stderr,
+                                 desc=world)
         bar = holder["bar"]
         bar.update(iteration - bar.n)
         if iteration % 10 == 0 or iteration == total:
@@ -447,7 +450,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     began = time.monotonic()
     from pemj.gl import ensure_backend
 
-    ensure_backend()
+    ensure_backend(required=False)  # chosen before mujoco loads; a world that renders requires it (pemj.loop)
     from pemj.config import build_config, config_from_dict
     from pemj.loop import resume_run, start_run
     from pemj.plots import plot_run
@@ -475,7 +478,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             f"or pass another --out")
         info, start, finished_before = {}, 0, False
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
-    close, update = _progress_bar(config.run.iterations, start)
+    close, update = _progress_bar(config.run.iterations, start, config.sim.world)
     prepared: list[float] = []
 
     def first_then_update(iteration: int, row: dict) -> None:

@@ -36,6 +36,7 @@ CONFIG_VALUES = [
     ("cae.device=gpu", "cae.device must be one of auto, cpu, cuda"),
     ("run.tensorboard=yes please", "run.tensorboard in --set run.tensorboard=yes please must be true or false"),
     ("monitor.threshold_units=weird", "monitor.threshold_units must be one of"),
+    ("sim.world=moon", "sim.world must be one of gantry, lookup"),
     ("sim.motor_range_mm=-5", "sim.motor_range_mm must be positive"),
     ("monitor.sigma_min=0.2", "sigma_min must not exceed"),
     ("monitor.t_at_sigma_min=1", "t_at_sigma_min must be below"),
