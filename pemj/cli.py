@@ -452,7 +452,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     ensure_backend(required=False)  # chosen before mujoco loads; a world that renders requires it (pemj.loop)
     from pemj.config import build_config, config_from_dict
-    from pemj.loop import resume_run, start_run
+    from pemj.loop import check_requirements, check_world, resume_run, start_run
     from pemj.plots import plot_run
     from pemj.runlog import RunLog
 
@@ -476,7 +476,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if RunLog(folder).phase() != "new":
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
+        check_world(config)
         info, start, finished_before = {}, 0, False
+    check_requirements(config)
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
     close, update = _progress_bar(config.run.iterations, start, config.sim.world)
     prepared: list[float] = []
