@@ -45,6 +45,11 @@ class SimConfig:
     """... and both joint speeds are below this, in mm/s."""
     move_timeout_s: float = 5.0
     """Simulated seconds after which a move ends even if it has not settled."""
+    world: str = "gantry"
+    """Which world a run moves in (docs/worlds.md): ``gantry``, pemj's MuJoCo gantry with real dynamics and
+    rendered frames; ``lookup``, the authors' simulator (AC §2.3): a Bresenham path in whole mm, each point's
+    frame looked up on the dataset's grid, no time and no GL (``pemj.lookup``). ``dataset.authors_folder``
+    (photographs) needs ``lookup``; the settle, spacing and time-out keys above are the gantry's only."""
 
 
 @dataclass(frozen=True)
@@ -64,7 +69,8 @@ class DatasetConfig:
     path: str = ""
     """Dataset file (``.npz``); empty: the cache, regenerated when missing."""
     authors_folder: str = ""
-    """A folder of ``x{XXX}_y{YYY}.jpeg`` frames (the authors' recording) to use instead of the scan."""
+    """A folder of ``x{XXX}_y{YYY}.jpeg`` frames (the authors' recording) to use instead of the scan; a run on
+    one needs ``sim.world: lookup`` (photographs cannot be rendered, docs/worlds.md)."""
 
 
 @dataclass(frozen=True)
@@ -90,6 +96,11 @@ class CAEConfig:
     train_threads: int = 1
     """Torch threads while pretraining (0: torch's default); 1 because OpenMP's spinning threads are ~15x
     slower on a shared CPU."""
+    device: str = "auto"
+    """Where the CAE is pretrained and encodes frames: ``auto`` (a CUDA GPU when torch sees one, else the
+    CPU), ``cpu`` or ``cuda`` (an error where torch sees no GPU). Neither the CAE cache name nor the dataset
+    fingerprint depends on it; run.json's ``cae`` record and the CAE file's metadata say which device ran.
+    The online F and I stay on the CPU (docs/learning.md)."""
 
 
 @dataclass(frozen=True)
@@ -245,6 +256,10 @@ class RunConfig:
     reference_updates: int = 1500
     """Offline updates of the reference F and I on a uniform memory (pemj diagnose), whose test MSE
     run.json records beside predict-the-mean; computed once per world and cached (0: skip)."""
+    tensorboard: bool = False
+    """Also write the run's scalars (MSEs, σ, B, MSE slope, valence, goal) as TensorBoard events into
+    ``RUN_DIR/tensorboard/`` while it runs (needs ``pip install 'pemj[tensorboard]'``); the metrics are the
+    same with and without."""
 
 
 @dataclass(frozen=True)
@@ -262,8 +277,10 @@ class Config:
 
 
 _CHOICES: dict[str, tuple[str, ...]] = {
+    "sim.world": ("gantry", "lookup"),
     "cae.architecture": ("light", "paper"),
     "cae.precision": ("float32", "channels_last", "bfloat16"),
+    "cae.device": ("auto", "cpu", "cuda"),
     "models.inverse_activation": ("linear", "relu", "tanh"),
     "models.gradients": ("hand", "autograd"),
     "monitor.threshold_units": ("absolute", "slope_noise", "initial_mse"),
@@ -492,7 +509,10 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
 
 LEGACY_DEFAULTS: dict[tuple[str, str], Any] = {("goals", "pace_to_authors"): False,
                                                ("monitor", "threshold_units"): "absolute",
-                                               ("models", "gradients"): "hand"}
+                                               ("models", "gradients"): "hand",
+                                               ("cae", "device"): "cpu",
+                                               ("run", "tensorboard"): False,
+                                               ("sim", "world"): "gantry"}
 """Keys added after run folders were first written, with the value that reproduces those runs.
 A resolved config (config.yaml) holds every key, so a section without one predates it:
 :func:`config_from_dict` fills in this value, and a resumed old run goes on as it started."""

@@ -6,9 +6,10 @@ Each iteration t (pemj's order, which follows the authors' code except where not
 2. select a goal from the goal slopes, in ``monitor.threshold_units`` (:class:`~pemj.monitor.GoalSelector`);
 3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability, a uniform random
    command; both clamped to [0, 1]² (AC §6.7);
-4. move the gantry to the command with real dynamics; the samples along the move are the
-   measured carriage positions, one per ``sim.sample_spacing_mm`` of path;
-5. offer every sample to the episodic memory, then render and encode only the frames that
+4. move the world to the command (``sim.world``): the gantry with real dynamics, whose samples
+   are the measured carriage positions, one per ``sim.sample_spacing_mm`` of path; or the
+   authors' look-up world, one sample per whole-mm point of a Bresenham line (AC §2.3, :mod:`pemj.lookup`);
+5. offer every sample to the episodic memory, then render (or look up) and encode only the frames that
    are used: the newest ``models.recent_samples`` samples and those the memory takes;
 6. every ``mse_update_period`` iterations: the forward MSE enters the MSE buffer, whose
    slope sets the goal-buffer size B and σ (AC §6.3–6.5);
@@ -44,9 +45,12 @@ TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "eval
 """Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
 
 Progress = Callable[[int, dict[str, Any]], None]
-"""``progress(iteration, metrics_row)`` after each iteration."""
+"""``progress(iteration, metrics_row)`` after each iteration (``iteration`` iterations done; the row's
+``iteration`` is the one just run, ``iteration - 1``)."""
 CheckpointListener = Callable[[int], None]
-"""``on_checkpoint(iteration)`` once the checkpoint after ``iteration`` iterations is on disk."""
+"""``on_checkpoint(iteration)`` once the checkpoint after ``iteration`` iterations is on disk, and after
+``progress`` of that iteration: a listener that ships the folder then ships every listener's output
+up to the checkpoint (e.g. the TensorBoard events, :mod:`pemj.tensorboard`)."""
 
 
 @dataclass
@@ -84,7 +88,9 @@ class Experiment:
     """One run, assembled from parts it is given: runs, checkpoints and logs.
 
     ``inputs``: the dataset, encoder and reference levels (:func:`pemj.preparation.prepare`);
-    ``gantry``: the world and its camera (:class:`pemj.sim.Gantry`; a fake camera for tests without GL).
+    ``gantry``: the world and its camera (:class:`pemj.sim.Gantry`, a fake camera for tests without GL, or
+    :class:`pemj.lookup.LookupWorld`; anything with their ``reset``/``move``/``render_states``/``state``/
+    ``restore``/``mm_to_normalised``/``position_mm``/``close``).
     ``goal_selector``: the goal-selection rule's factory (:data:`pemj.monitor.GoalSelectorFactory`);
     None: the paper's :class:`~pemj.monitor.GoalSelector`.
     The experiment takes over the gantry and closes it in :meth:`close`. Building one does no
@@ -307,6 +313,8 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     Resumes from the log's checkpoint when there is one. Metrics rows after the checkpoint
     are discarded and recomputed, so the final metrics equal those of an uninterrupted run.
     ``on_checkpoint(iteration)`` is called after every checkpoint written (the last one included).
+    With ``run.tensorboard``, a :class:`pemj.tensorboard.ScalarWriter` listens to the same two events
+    before them and writes the scalars into ``RUN_DIR/tensorboard/``.
     """
     checkpoint = log.load_checkpoint()
     if checkpoint is not None:
@@ -317,6 +325,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                             f"{str(error).splitlines()[0] if str(error) else 'damaged'}); delete checkpoint.npz "
                             "to restart the run from iteration 0") from None
         _note_update_path_change(log, checkpoint.get("update_path"), experiment)
+        _note_encode_device_change(log, experiment)
     else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
@@ -324,6 +333,12 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
         log.update_info(resumed=log.read_info().get("resumed", 0) + 1)
     started = time.perf_counter()
     already = experiment.timings.seconds.copy()
+    scalars = None
+    if experiment.config.run.tensorboard:
+        from pemj.tensorboard import ScalarWriter
+
+        scalars = ScalarWriter(log.folder)
+        progress, on_checkpoint = _chain(scalars.progress, progress), _chain(scalars.on_checkpoint, on_checkpoint)
     try:
         _loop(experiment, log, progress, on_checkpoint)
     except KeyboardInterrupt:
@@ -336,6 +351,8 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
         raise
     finally:
         log.close()
+        if scalars is not None:
+            scalars.close()
     wall = time.perf_counter() - started
     spent = {k: experiment.timings.seconds[k] - already[k] for k in TIMED_PARTS}
     return log.update_info(status="finished", error=None, iterations_done=experiment.iteration,
@@ -343,6 +360,44 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                            wall_s_last_session=round(wall, 3),
                            timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
                            timings_last_session_s={k: round(v, 3) for k, v in spent.items()})
+
+
+def _chain(first: Callable[..., None], then: Callable[..., None] | None) -> Callable[..., None]:
+    """A listener that calls ``first``, then ``then`` (when given), with the same arguments."""
+    if then is None:
+        return first
+
+    def both(*args: Any) -> None:
+        first(*args)
+        then(*args)
+
+    return both
+
+
+def _note_encode_device_change(log: RunLog, experiment: Experiment) -> None:
+    """Record in run.json's ``encode_device_changes`` a resume that encodes on another device than the run
+    started on (``cae.device: auto`` on a machine with another GPU, or none): codes then differ in the last
+    bits, and the run is no longer bit-exact with an uninterrupted one. Runs from before the record carry none."""
+    info = log.read_info()
+    before = (info.get("cae") or {}).get("encode_device")
+    now = experiment.encoder.metadata.get("encode_device")
+    if before is None or now is None or before == now:
+        return
+    changes = info.get("encode_device_changes", [])
+    log.update_info(encode_device_changes=[*changes, {"at_iteration": experiment.iteration, "from": before,
+                                                      "to": now}])
+
+
+def check_requirements(config: Config) -> None:
+    """Fail at once, before any work or file, where this machine cannot run ``config``: ``cae.device``
+    is cuda and torch sees no GPU, or ``run.tensorboard`` is on and the tensorboard package is missing."""
+    from pemj.cae import resolve_device
+
+    resolve_device(config.cae.device)
+    if config.run.tensorboard:
+        from pemj.tensorboard import require_tensorboard
+
+        require_tensorboard()
 
 
 def _note_update_path_change(log: RunLog, before: dict | None, experiment: Experiment) -> None:
@@ -358,30 +413,61 @@ def _note_update_path_change(log: RunLog, before: dict | None, experiment: Exper
 
 def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
           on_checkpoint: CheckpointListener | None) -> None:
-    """Iterate to ``run.iterations``, logging every row and checkpointing every ``run.checkpoint_every``."""
+    """Iterate to ``run.iterations``, logging every row and checkpointing every ``run.checkpoint_every``;
+    after each iteration ``progress``, then, after a checkpoint, ``on_checkpoint`` (both timed as logging)."""
     config = experiment.config
     while experiment.iteration < config.run.iterations:
         row = experiment.step()
         clock = time.perf_counter()
         log.append_metrics(row)
-        if experiment.iteration % config.run.checkpoint_every == 0 or experiment.iteration == config.run.iterations:
+        due = experiment.iteration % config.run.checkpoint_every == 0 or experiment.iteration == config.run.iterations
+        if due:
             experiment.record_goals()
             _checkpoint(experiment, log, "running")
-            if on_checkpoint is not None:
-                on_checkpoint(experiment.iteration)
-        experiment.timings.add("logging", clock)
         if progress is not None:
             progress(experiment.iteration, row)
+        if due and on_checkpoint is not None:
+            on_checkpoint(experiment.iteration)
+        experiment.timings.add("logging", clock)
+
+
+def needs_gl(config: Config) -> bool:
+    """Whether ``config``'s world renders its frames (``sim.world: gantry``); the look-up world reads them
+    from the dataset. (A scan that is not cached yet needs GL in either world.)"""
+    return config.sim.world == "gantry"
+
+
+def check_world(config: Config) -> None:
+    """Refuse a world that does not fit the data (docs/worlds.md): photographs (``dataset.authors_folder``)
+    only go with the look-up world, which shows them; the gantry would render pemj's scene instead."""
+    if config.dataset.authors_folder and config.sim.world != "lookup":
+        raise PemjError(f"dataset.authors_folder ({config.dataset.authors_folder}) holds photographs, which the "
+                        f"{config.sim.world} world cannot render; add --set sim.world=lookup to run the authors' "
+                        "look-up world on them, or clear dataset.authors_folder to run on the scan")
+
+
+def build_world(config: Config, dataset: Any) -> Any:
+    """The world ``sim.world`` names: a :class:`~pemj.sim.Gantry` with the GL camera, or a
+    :class:`~pemj.lookup.LookupWorld` over ``dataset`` (no GL)."""
+    if config.sim.world == "lookup":
+        from pemj.lookup import LookupWorld
+
+        return LookupWorld(config.sim, dataset, config.dataset.grid_step_mm)
+    from pemj.sim import Gantry
+
+    return Gantry(config.sim, render=True)
 
 
 def _assemble(config: Config, preparation: Preparation | None, inputs: RunInputs | None,
               gantry: Any | None, goal_selector: GoalSelectorFactory | None) -> Experiment:
     """An :class:`Experiment` from the given parts; the missing ones are prepared (:func:`prepare`)
-    or built (a :class:`~pemj.sim.Gantry` with the GL camera)."""
-    from pemj.sim import Gantry
+    or built (:func:`build_world`). A world that renders needs GL, checked before anything is prepared."""
+    if gantry is None and needs_gl(config):
+        from pemj.gl import ensure_backend
 
+        ensure_backend()
     inputs = inputs if inputs is not None else prepare(config, preparation)
-    return Experiment(config, inputs, gantry if gantry is not None else Gantry(config.sim, render=True),
+    return Experiment(config, inputs, gantry if gantry is not None else build_world(config, inputs.dataset),
                       goal_selector)
 
 
@@ -399,16 +485,19 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
     """Assemble an experiment, create its run folder, and run it from iteration 0.
 
     ``inputs`` and ``gantry``: the parts to assemble it from (default: :func:`pemj.preparation.prepare`
-    and a gantry with the GL camera); ``on_checkpoint``: see :func:`run_experiment`;
+    and the world ``sim.world`` names, :func:`build_world`); ``on_checkpoint``: see :func:`run_experiment`;
     ``goal_selector`` replaces the paper's goal-selection rule (:class:`Experiment`), and run.json then
     records its name as ``goal_selector`` (absent for the paper's rule).
+    A world that does not fit the data is refused first (:func:`check_world`); run.json records ``world``.
     The folder is locked (:class:`~pemj.runlog.RunLock`) before anything else, so two runs started on
     one folder at once give one run and one refusal. If the run cannot start, a folder this call
     created is removed again: bad input leaves nothing behind.
     """
     from pemj.gl import backend
 
+    check_world(config)
     folder = Path(folder)
+    check_requirements(config)
     created = prepare_folder(folder)
     lock = RunLock(folder)
     lock.acquire()
@@ -423,12 +512,14 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
             log = RunLog(folder)
             log.create(config_to_dict(config), {
                 "seed": config.run.seed,
+                "world": config.sim.world,
                 "gl_backend": backend(),
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
                 "update_path": experiment.learner.update_path,
-                "cae": {key: experiment.encoder.metadata.get(key)
-                        for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed")},
+                "cae": {**{key: experiment.encoder.metadata.get(key)
+                           for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed",
+                                       "train_device", "encode_device")}, "device": config.cae.device},
                 "reference": experiment.reference,
                 **({"goal_selector": selector_name} if selector_name else {}),
             })
@@ -466,6 +557,7 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
         config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return info
+        check_requirements(config)
         experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
         try:
             return run_experiment(experiment, log, progress, resuming=True, on_checkpoint=on_checkpoint)

@@ -33,7 +33,10 @@ CONFIG_VALUES = [
     ("models.forward_hidden=foo", "must be a list of integers"),
     ("goals.grid=0", "goals.grid must be positive"),
     ("cae.architecture=huge", "cae.architecture must be one of"),
+    ("cae.device=gpu", "cae.device must be one of auto, cpu, cuda"),
+    ("run.tensorboard=yes please", "run.tensorboard in --set run.tensorboard=yes please must be true or false"),
     ("monitor.threshold_units=weird", "monitor.threshold_units must be one of"),
+    ("sim.world=moon", "sim.world must be one of gantry, lookup"),
     ("sim.motor_range_mm=-5", "sim.motor_range_mm must be positive"),
     ("monitor.sigma_min=0.2", "sigma_min must not exceed"),
     ("monitor.t_at_sigma_min=1", "t_at_sigma_min must be below"),
@@ -113,6 +116,9 @@ ARGUMENTS_AND_FILES = [
     (["grid", "--configs", TINY, "--seeds", "0", "--out", "g"], "--seeds must be at least 1"),
     (["diagnose", "--updates", "0", "--out", "d"], "--updates and --memory must be positive"),
     (["run", "--resume", "empty_config", "--seed", "1"], "drop the other options"),
+    (["run", "--resume", "empty_config", "--tensorboard"], "drop the other options"),
+    (["run", "--resume", "empty_config", "--device", "cpu"], "drop the other options"),
+    (["run", "--device", "gpu"], "invalid choice: 'gpu'"),
     (["run", "--resume", "nowhere"], "is not a pemj run folder"),
     (["run", "--config", "missing.yaml"], "does not exist"),
     (["run", "--config", "binary.yaml"], "is not a text file"),
@@ -142,6 +148,38 @@ def test_a_bad_argument_or_file_is_refused(workdir, capsys, argv, message):
     before = _tree(workdir)
     status, err = _run_cli(argv, capsys)
     _assert_refused(status, err, message, workdir, before)
+
+
+NEEDS_A_GPU = [
+    ["run", "--config", TINY, "--device", "cuda", "--out", "out"],
+    ["run", "--config", TINY, "--set", "cae.device=cuda", "--out", "out"],
+    ["train-cae", "--config", TINY, "--device", "cuda", "--out", "o", "--weights", "w.pt"],
+    ["grid", "--configs", TINY, "--set", "cae.device=cuda", "--out", "g"],
+    ["bench", "learning", "--device", "cuda"],
+]
+
+
+@pytest.mark.parametrize("argv", NEEDS_A_GPU)
+def test_cuda_where_torch_sees_no_gpu_is_refused_before_any_work(workdir, capsys, monkeypatch, argv):
+    import torch
+
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: False)
+    before = _tree(workdir)
+    status, err = _run_cli(argv, capsys)
+    _assert_refused(status, err, "cae.device is cuda, but", workdir, before)
+
+
+@pytest.mark.parametrize("argv", [
+    ["run", "--config", TINY, "--tensorboard", "--out", "out"],
+    ["run", "--config", TINY, "--set", "run.tensorboard=true", "--out", "out"],
+    ["grid", "--configs", TINY, "--seeds", "1", "--tensorboard", "--out", "g"],
+])
+def test_tensorboard_without_its_package_is_refused_with_the_install_line(workdir, capsys, monkeypatch, argv):
+    for name in ("tensorboard", "torch.utils.tensorboard"):
+        monkeypatch.setitem(sys.modules, name, None)  # as if the extra were not installed
+    before = _tree(workdir)
+    status, err = _run_cli(argv, capsys)
+    _assert_refused(status, err, "install it with pip install 'pemj[tensorboard]'", workdir, before)
 
 
 @pytest.mark.parametrize("cache, message", [("a_file", "is a file, not a folder"),
@@ -191,7 +229,7 @@ def test_two_runs_on_one_folder_give_one_run_and_one_refusal(tiny_cache, tmp_pat
 
 
 @pytest.mark.gl
-def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, tmp_path):
+def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, tmp_path, take_sigint_as_ctrl_c):
     import json
     import signal
     import time
@@ -206,6 +244,10 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
     while time.time() < deadline and not (folder / "checkpoint.npz").exists():
         time.sleep(0.2)
     assert "running (pid" in RunLog(folder).state()
+    live = subprocess.run([sys.executable, "-m", "pemj", "plot", str(folder)], capture_output=True, text=True,
+                          timeout=300)
+    assert live.returncode == 0 and "running (pid" in live.stderr, "pemj plot draws a run that is still going"
+    assert (folder / "figures" / "mse.png").stat().st_size > 5_000 and process.poll() is None
     process.send_signal(signal.SIGKILL)
     process.wait(timeout=60)
     assert json.loads((folder / "run.json").read_text())["status"] == "running"
@@ -215,7 +257,8 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
     assert plot.returncode == 0 and "dead: its process ended without finishing" in plot.stderr
 
     resumed = subprocess.Popen([sys.executable, "-m", "pemj", "run", "--resume", str(folder), "--no-plots"],
-                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
+                               stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                               preexec_fn=take_sigint_as_ctrl_c)
     deadline = time.time() + 120
     while time.time() < deadline and json.loads((folder / "run.json").read_text()).get("resumed", 0) < 1:
         time.sleep(0.2)

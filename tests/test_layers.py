@@ -13,10 +13,10 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 
 LAYERS: dict[str, set[str]] = {
     "common": {"config", "errors", "seeding", "cache", "files"},
-    "world": {"assets", "gl", "camera", "textures", "sim", "dataset", "gym_env"},
+    "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
     "learning": {"models", "training", "cae", "memory", "goals"},
     "motivation": {"monitor"},
-    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid"},
+    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "tensorboard"},
     "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "cli", "__main__", "api"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop"},
 }
