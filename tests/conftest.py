@@ -117,3 +117,31 @@ def take_sigint_as_ctrl_c():
     inherits that; a pemj started so rightly ignores SIGINT, and the test could not play the Ctrl-C.
     """
     return _default_sigint
+
+
+@pytest.fixture(scope="session")
+def fake_run_inputs(fake_dataset, tmp_path_factory):
+    """``inputs_for(config)``: :class:`~pemj.preparation.RunInputs` on the fake-camera scan, with a CAE of
+    ``config.cae`` trained on it in a private cache and reference levels without the offline F; no GL."""
+    import os
+
+    from pemj.cae import ensure_cae
+    from pemj.diagnose import World, run_references
+    from pemj.preparation import RunInputs
+
+    cache = tmp_path_factory.mktemp("fake-inputs-cache")
+
+    def inputs_for(config: Config) -> RunInputs:
+        previous = os.environ.get("PEMJ_CACHE")
+        os.environ["PEMJ_CACHE"] = str(cache)
+        try:
+            encoder = ensure_cae(config, fake_dataset)
+        finally:
+            if previous is None:
+                os.environ.pop("PEMJ_CACHE")
+            else:
+                os.environ["PEMJ_CACHE"] = previous
+        world = World.of(fake_dataset, encoder.encode, config.sim.motor_range_mm)
+        return RunInputs(fake_dataset, encoder, run_references(world, config.models, config.memory.capacity, 0))
+
+    return inputs_for

@@ -24,30 +24,13 @@ class Interrupt(Exception):
 
 
 @pytest.fixture(scope="module")
-def fake_parts(fake_dataset, tmp_path_factory):
+def fake_parts(fake_run_inputs):
     """(config, inputs): the small fake-camera scan, a 1-epoch CAE trained on it, references without
     the offline F."""
-    import os
-
-    from pemj.cae import ensure_cae
-    from pemj.diagnose import World, run_references
-    from pemj.preparation import RunInputs
-
     config = build_config([], [f"run.iterations={ITERATIONS}", f"run.checkpoint_every={CHECKPOINT_EVERY}",
                                "run.video_frames=3", "cae.epochs=1", f"sim.motor_range_mm={SMALL_GRID_MAX_MM}",
                                f"dataset.grid_max_mm={SMALL_GRID_MAX_MM}", f"dataset.test_size={SMALL_TEST_SIZE}"])
-    previous = os.environ.get("PEMJ_CACHE")
-    os.environ["PEMJ_CACHE"] = str(tmp_path_factory.mktemp("fake-cache"))
-    try:
-        encoder = ensure_cae(config, fake_dataset)
-    finally:
-        if previous is None:
-            os.environ.pop("PEMJ_CACHE")
-        else:
-            os.environ["PEMJ_CACHE"] = previous
-    world = World.of(fake_dataset, encoder.encode, config.sim.motor_range_mm)
-    reference = run_references(world, config.models, config.memory.capacity, 0)
-    return config, RunInputs(fake_dataset, encoder, reference)
+    return config, fake_run_inputs(config)
 
 
 def _gantry(config):

@@ -182,24 +182,10 @@ def test_a_dataset_the_world_cannot_use_is_refused():
 # --- runs in the look-up world ----------------------------------------------------------------------------
 
 @pytest.fixture(scope="module")
-def lookup_parts(fake_dataset, tmp_path_factory):
+def lookup_parts(fake_run_inputs):
     """(config, inputs): the small fake-camera scan, a 1-epoch CAE on it, references without the offline F."""
-    from pemj.cae import ensure_cae
-    from pemj.diagnose import World, run_references
-    from pemj.preparation import RunInputs
-
     config = build_config([], SMALL_RUN)
-    previous = os.environ.get("PEMJ_CACHE")
-    os.environ["PEMJ_CACHE"] = str(tmp_path_factory.mktemp("lookup-cache"))
-    try:
-        encoder = ensure_cae(config, fake_dataset)
-    finally:
-        if previous is None:
-            os.environ.pop("PEMJ_CACHE")
-        else:
-            os.environ["PEMJ_CACHE"] = previous
-    world = World.of(fake_dataset, encoder.encode, config.sim.motor_range_mm)
-    return config, RunInputs(fake_dataset, encoder, run_references(world, config.models, config.memory.capacity, 0))
+    return config, fake_run_inputs(config)
 
 
 class Interrupt(Exception):
