@@ -2,9 +2,10 @@
 
 Medians over ``--repeats`` repetitions (short operations are timed over an inner loop and
 divided): encoding one frame and a batch of 20 (each precision; with the cost per frame), one
-online update of F and I on 1,016 samples (the fast learner, its torch-only fallback, and a plain autograd +
-``torch.optim.Adadelta`` loop for comparison), one goal-SOM update from a 16-code window, one
-test-set (200 samples) MSE evaluation, and one CAE training step (batch 32) per architecture.
+online update of F and I on 1,016 samples (the compiled epoch, the torch-ops path with and without
+its C Adadelta kernel, and a plain autograd + ``torch.optim.Adadelta`` loop for comparison), one
+goal-SOM update from a 16-code window, one test-set (200 samples) MSE evaluation, and one CAE
+training step (batch 32) per architecture.
 The precision check reports the largest code difference from float32 on real frames with the
 cached CAE when both exist (else on synthetic frames with an untrained CAE).
 
@@ -29,6 +30,7 @@ from pemj.cae import (ENCODE_THREADS, PRECISIONS, FrozenEncoder, build_cae, desc
                       resolve_device)
 from pemj.config import Config, GoalsConfig, build_config
 from pemj.goals import GoalSOM
+from pemj.epoch import numba_version
 from pemj.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel, torch_threads
 
 UPDATE_SAMPLES = 1016
@@ -134,18 +136,25 @@ def main(args: argparse.Namespace) -> int:
 
     # --- online update of F and I
     motor, codes = rng.random((UPDATE_SAMPLES, 2)), rng.random((UPDATE_SAMPLES, 32)).astype(np.float32)
-    fast = OnlineLearner(config.models, seed=0)
-    kernel = "compiled Adadelta kernel" if adadelta_kernel() is not None else "no C compiler: torch ops"
-    add(f"update F+I, {UPDATE_SAMPLES} samples, fast", _median_seconds(lambda: fast.update(motor, codes), repeats),
-        f"{kernel}; {UPDATE_THREADS} torch thread(s)")
-    fallback = OnlineLearner(dataclasses.replace(config.models, compiled_adadelta=False), seed=0)
+    fast = OnlineLearner(dataclasses.replace(config.models, compiled_epoch=True), seed=0)
+    fast_seconds = _median_seconds(lambda: fast.update(motor, codes), repeats)
+    add(f"update F+I, {UPDATE_SAMPLES} samples, compiled epoch", fast_seconds,
+        f"one numba call per epoch (models.compiled_epoch, numba {numba_version()})")
+    ops_config = dataclasses.replace(config.models, compiled_epoch=False)
+    kernel = "C Adadelta kernel" if adadelta_kernel() is not None else "no C compiler: torch ops"
+    ops = OnlineLearner(ops_config, seed=0)
+    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops + kernel", _median_seconds(lambda: ops.update(motor, codes),
+                                                                                    repeats),
+        f"compiled_epoch: false; {kernel}; {UPDATE_THREADS} torch thread(s)")
+    fallback = OnlineLearner(dataclasses.replace(ops_config, compiled_adadelta=False), seed=0)
     add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops only",
         _median_seconds(lambda: fallback.update(motor, codes), repeats))
     naive = _naive_update(fast)
     with torch_threads(UPDATE_THREADS):
         naive_seconds = _median_seconds(lambda: naive(motor, codes), max(repeats // 2, 1))
     add(f"update F+I, {UPDATE_SAMPLES} samples, naive autograd loop", naive_seconds,
-        f"{UPDATE_THREADS} torch thread(s), for comparison")
+        f"{UPDATE_THREADS} torch thread(s), for comparison; compiled epoch "
+        f"{naive_seconds[0] / fast_seconds[0]:.1f}x faster (medians)")
 
     # --- goal SOM, evaluation
     som = GoalSOM(GoalsConfig(), 32, 0)

@@ -51,6 +51,7 @@ def main(args: argparse.Namespace) -> int:
         experiment.close()
         per_iteration.append(wall / iterations)
         parts.append({part: experiment.timings.seconds[part] / iterations for part in TIMED_PARTS})
+        work = experiment.work.per_iteration()
     median = statistics.median(per_iteration)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend or 'none'}")
     print(f"world: {config.sim.world}")
@@ -59,4 +60,6 @@ def main(args: argparse.Namespace) -> int:
     for part in TIMED_PARTS:
         value = statistics.median(p[part] for p in parts)
         print(f"  {part:<11} {value * 1e3:7.2f} ms  {100 * value / median:5.1f} %")
+    print(f"per iteration (means of the last repeat): {work['move_samples']:.1f} samples along the move, "
+          f"{work['frames_rendered']:.1f} frames rendered, {work['training_samples']:.0f} training samples")
     return 0

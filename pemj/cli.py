@@ -90,9 +90,9 @@ def _parser() -> argparse.ArgumentParser:
     dataset.add_argument("--frame", metavar="PNG",
                          help="also write the centre frame enlarged 8x (nearest) to look at")
 
-    bench = command("bench", "benchmarks: rendering, physics, scan, learning, loop")
+    bench = command("bench", "benchmarks: rendering, physics, scan, learning, loop, costs")
     _add_config_arguments(bench)
-    bench.add_argument("part", nargs="?", default="world", choices=("world", "learning", "loop"),
+    bench.add_argument("part", nargs="?", default="world", choices=("world", "learning", "loop", "costs"),
                        help="which benchmark (default: world)")
     bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported (default 5)")
     bench.add_argument("--iterations", type=int, help="loop benchmark: iterations per repeat (default 200)")

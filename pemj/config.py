@@ -125,8 +125,14 @@ class ModelsConfig:
     """Activation of I's hidden layers: ``linear`` as in the authors' code (AC §3.4), ``relu`` or ``tanh``."""
     inverse_dropout: float = 0.1
     """Dropout after I's first two hidden layers (AC §3.4)."""
+    compiled_epoch: bool = True
+    """Run each online epoch (forward, backward and Adadelta of every minibatch of F and I) as one
+    numba-compiled call (``pemj.epoch``), ~2x faster than the torch-ops path. False: the torch-ops path,
+    whose matrix products sum in the BLAS's order, so the two agree up to rounding; runs made before this
+    key existed ran the torch-ops path. Applies to ``gradients: hand``; ``autograd`` always runs on torch."""
     compiled_adadelta: bool = True
-    """Use the one-pass C Adadelta kernel (built once with the system C compiler); false or no compiler: torch ops."""
+    """On the torch-ops path (``compiled_epoch: false``), use the one-pass C Adadelta kernel (built once with
+    the system C compiler); false or no compiler: torch ops."""
     gradients: str = "hand"
     """How the online update gets F's and I's gradients: ``hand`` (the derived backward pass, fast) or
     ``autograd`` (torch's autograd through the modules' forward: for changed models, whose gradients
@@ -510,6 +516,7 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
 LEGACY_DEFAULTS: dict[tuple[str, str], Any] = {("goals", "pace_to_authors"): False,
                                                ("monitor", "threshold_units"): "absolute",
                                                ("models", "gradients"): "hand",
+                                               ("models", "compiled_epoch"): False,
                                                ("cae", "device"): "cpu",
                                                ("run", "tensorboard"): False,
                                                ("sim", "world"): "gantry"}

@@ -65,6 +65,34 @@ class Timings:
         return now
 
 
+COUNTED_WORK = ("iterations", "move_samples", "frames_rendered", "training_samples")
+"""What the loop counts beside its timings, so that cost can be read per unit of work: iterations counted,
+samples recorded along the moves, frames rendered (or looked up, in the look-up world) and samples in
+the online epochs (the recent window plus the memory)."""
+
+
+@dataclass
+class WorkCounts:
+    """Accumulated counts of :data:`COUNTED_WORK`; :meth:`per_iteration` gives the means run.json reports."""
+
+    counts: dict[str, int] = field(default_factory=lambda: {name: 0 for name in COUNTED_WORK})
+
+    def add(self, move_samples: int, frames_rendered: int, training_samples: int) -> None:
+        self.counts["iterations"] += 1
+        self.counts["move_samples"] += move_samples
+        self.counts["frames_rendered"] += frames_rendered
+        self.counts["training_samples"] += training_samples
+
+    def per_iteration(self) -> dict[str, float]:
+        """Means per counted iteration (``{}`` before the first), and ``iterations_counted``: a run resumed
+        from a checkpoint written before the counts existed counts from its resume on."""
+        done = self.counts["iterations"]
+        if done == 0:
+            return {}
+        return {"iterations_counted": done,
+                **{name: round(self.counts[name] / done, 2) for name in COUNTED_WORK if name != "iterations"}}
+
+
 class RecentWindow:
     """The newest ``size`` (motor, code) samples of the whole sample stream (AC §3.6)."""
 
@@ -127,6 +155,7 @@ class Experiment:
         self.previous_command = self.gantry.mm_to_normalised(self.gantry.position_mm)
         self.iteration = 0
         self.timings = Timings()
+        self.work = WorkCounts()
         self.video_iterations: list[int] = []
         self.video_frames: list[np.ndarray] = []
         self.goal_history: list[tuple[int, np.ndarray, np.ndarray]] = []
@@ -195,6 +224,7 @@ class Experiment:
         train_codes = np.concatenate([self.window.codes, self.memory.codes])
         self.learner.update(train_motor, train_codes)
         clock = self.timings.add("training", clock)
+        self.work.add(n_samples, len(used), len(train_motor))
         if not config.goals.fixed:
             self.goal_som.update(self.window.codes)
         clock = self.timings.add("goal_som", clock)
@@ -266,6 +296,7 @@ class Experiment:
             "video": (list(self.video_iterations), [f.copy() for f in self.video_frames]),
             "goal_history": list(self.goal_history),
             "timings": dict(self.timings.seconds),
+            "work_counts": dict(self.work.counts),
             "update_path": self.learner.update_path,
         }
 
@@ -284,6 +315,7 @@ class Experiment:
         self.video_iterations, self.video_frames = list(state["video"][0]), list(state["video"][1])
         self.goal_history = list(state["goal_history"])
         self.timings.seconds.update(state["timings"])
+        self.work.counts.update(state.get("work_counts", {}))
 
     def save_arrays(self, log: RunLog) -> None:
         if self.goal_history:
@@ -303,6 +335,7 @@ def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
     log.save_checkpoint(experiment.state())
     log.update_info(status=status, iterations_done=experiment.iteration,
                     timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
+                    work_per_iteration=experiment.work.per_iteration(),
                     memory_far_share=experiment.memory_far_share())
 
 
@@ -359,6 +392,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                            memory_far_share=experiment.memory_far_share(),
                            wall_s_last_session=round(wall, 3),
                            timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
+                           work_per_iteration=experiment.work.per_iteration(),
                            timings_last_session_s={k: round(v, 3) for k, v in spent.items()})
 
 

@@ -3,7 +3,14 @@
 The authors call Keras ``fit(epochs=1, batch_size=16, shuffle=True)`` on F, then on I, every
 iteration, over the 16 newest samples stacked with the whole episodic memory (≤ 1,016 samples,
 ≤ 64 minibatch steps per model). Done naively in torch that costs about 190 ms on a 2-core CPU;
-:class:`OnlineLearner` does the same maths in a few milliseconds:
+:class:`OnlineLearner` does the same maths in a few milliseconds, on one of two paths:
+
+* ``models.compiled_epoch`` (the default): the whole epoch, every minibatch of F and I, forward,
+  backward and Adadelta, is one numba-compiled call (:mod:`pemj.epoch`), ~10 ms;
+* the torch-ops path (``compiled_epoch: false``, and every run made before that key existed), ~20 ms,
+  described below; it is also the reference the compiled epoch is tested against.
+
+The torch-ops path:
 
 * all parameters of F and I are views into ONE flat float buffer, their gradients views into a
   second one, so the Adadelta step is a handful of element-wise ops on one vector per minibatch
@@ -41,6 +48,7 @@ import numpy as np
 import torch
 
 from pemj.config import ModelsConfig
+from pemj.epoch import numba_version, run_epoch
 from pemj.models import MOTOR_SIZE, build_models
 from pemj.seeding import Seeds
 
@@ -234,6 +242,9 @@ class OnlineLearner:
         self._rank2 = adadelta_rank2_kernel() if self._kernel is not None and self._fuse_tail else None
         if self._rank2 is not None:
             self._setup_rank2(buffers)
+        self._compiled_epoch = config.compiled_epoch and not self._autograd
+        if self._compiled_epoch:
+            self._layer_tables = (self._layer_table(self.forward), self._layer_table(self.inverse))
 
     # ----------------------------------------------------------------------------------- layout
 
@@ -266,6 +277,13 @@ class OnlineLearner:
         self._inv_gw, self._inv_gb = inv_grads[0::2], inv_grads[1::2]
         self._fw_wt = [w.t() for w in self._fw_w]
         self._inv_wt = [w.t() for w in self._inv_w]
+
+    def _layer_table(self, model: torch.nn.Module) -> np.ndarray:
+        """(L, 4) int64 rows ``(weight offset, bias offset, outputs, inputs)`` of ``model``'s dense layers in
+        ``self.flat``, for :func:`pemj.epoch.run_epoch`."""
+        base, size = self.flat.data_ptr(), self.flat.element_size()
+        return np.array([[(layer.weight.data_ptr() - base) // size, (layer.bias.data_ptr() - base) // size,
+                          layer.weight.shape[0], layer.weight.shape[1]] for layer in model.layers], np.int64)
 
     def _setup_rank2(self, buffers: tuple[torch.Tensor, ...]) -> None:
         """Let the rank-2 kernel update I's 320×320 weight W3 from (W4, δᵀh) without forming its gradient.
@@ -334,6 +352,8 @@ class OnlineLearner:
 
     def update_with(self, motor: torch.Tensor, codes: torch.Tensor, draws: EpochDraws) -> dict[str, float]:
         """:meth:`update` with given draws (tensors of this learner's dtype)."""
+        if self._compiled_epoch:
+            return self._compiled_update(motor, codes, draws)
         n = motor.shape[0]
         bs = self.config.batch_size
         fw_x = motor.index_select(0, draws.forward_order).split(bs)
@@ -355,6 +375,21 @@ class OnlineLearner:
                 self._adadelta(1)
         return {"forward_loss": float(fw_diff.square().mean()), "inverse_loss": float(inv_diff.square().mean()),
                 "batches": batches}
+
+    def _compiled_update(self, motor: torch.Tensor, codes: torch.Tensor, draws: EpochDraws) -> dict[str, float]:
+        """:meth:`update_with` as one call of the compiled epoch (:func:`pemj.epoch.run_epoch`)."""
+        if self.flat.data_ptr() != self._flat_address:
+            raise RuntimeError("the flat parameter buffer was reallocated; the layer tables would point into freed "
+                               "memory (OnlineLearner must keep self.flat in place)")
+        cfg = self.config
+        fw_diff, inv_diff = run_epoch(
+            self.flat.numpy(), self.acc_grad.numpy(), self.acc_delta.numpy(), *self._layer_tables,
+            motor.contiguous().numpy(), codes.contiguous().numpy(), draws.forward_order.numpy(),
+            draws.inverse_order.numpy(), [m.numpy() for m in draws.masks], cfg.batch_size,
+            self.inverse.hidden_activation, self._fuse_tail, cfg.rho, cfg.epsilon, cfg.learning_rate)
+        batches = -(-motor.shape[0] // cfg.batch_size)
+        return {"forward_loss": float(torch.from_numpy(fw_diff).square().mean()),
+                "inverse_loss": float(torch.from_numpy(inv_diff).square().mean()), "batches": batches}
 
     def _autograd_gradients(self, model: torch.nn.Module, loss_of: Callable[[], torch.Tensor]) -> None:
         """Gradients of ``loss_of()`` with respect to ``model``'s parameters, by autograd, into their
@@ -574,11 +609,14 @@ class OnlineLearner:
 
     @property
     def update_path(self) -> dict[str, Any]:
-        """Which arithmetic the updates run: ``{"kind": "c-kernel", "build_key", "cpu"}`` or
-        ``{"kind": "torch", "reason", "cpu"}``. Runs on different paths (or CPUs, for the kernel built
-        with -march=native) agree only up to the last bits, so run.json and the checkpoint record it.
+        """Which arithmetic the updates run: ``{"kind": "compiled-epoch", "numba", "cpu"}``
+        (``models.compiled_epoch``), ``{"kind": "c-kernel", "build_key", "cpu"}`` or ``{"kind": "torch", "reason",
+        "cpu"}``. Runs on different paths (or CPUs: the kernel is built with -march=native, numba compiles for
+        the host) agree only up to the last bits, so run.json and the checkpoint record it.
         With ``models.gradients: autograd`` the dict also holds ``"gradients": "autograd"``."""
         extra = {"gradients": "autograd"} if self._autograd else {}
+        if self._compiled_epoch:
+            return {"kind": "compiled-epoch", "numba": numba_version(), "cpu": _cpu_model()}
         if self._kernel is not None:
             return {"kind": "c-kernel", "build_key": kernel_status()["key"], "cpu": _cpu_model(), **extra}
         reason = ("models.compiled_adadelta is false" if not self.config.compiled_adadelta
@@ -587,8 +625,9 @@ class OnlineLearner:
 
     @property
     def uses_compiled_kernels(self) -> bool:
-        """True when the C Adadelta kernel runs; runs with and without it differ in the last bits."""
-        return self._kernel is not None
+        """True when compiled code runs the Adadelta step (the compiled epoch, or the C kernel on the torch-ops
+        path); runs with and without it differ in the last bits."""
+        return self._compiled_epoch or self._kernel is not None
 
     def evaluate(self, motor_test: np.ndarray, codes_test: np.ndarray) -> tuple[float, float]:
         """(forward MSE, inverse MSE) on a test set, as the authors define them (AC §8.2).

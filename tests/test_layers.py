@@ -14,11 +14,11 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 LAYERS: dict[str, set[str]] = {
     "common": {"config", "errors", "seeding", "cache", "files"},
     "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
-    "learning": {"models", "training", "cae", "memory", "goals"},
+    "learning": {"models", "training", "epoch", "cae", "memory", "goals"},
     "motivation": {"monitor"},
     "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "tensorboard"},
     "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "cli", "__main__", "api"},
-    "benchmarks": {"bench_world", "bench_learning", "bench_loop"},
+    "benchmarks": {"bench_world", "bench_learning", "bench_loop", "bench_costs"},
 }
 """Each module of pemj/ in exactly one layer. ``pemj/__init__.py`` is in none: it is the package's front
 door, holding ``__version__`` and loading the Python API (:mod:`pemj.api`) on first attribute access, so

@@ -6,6 +6,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import subprocess
 import sys
 from pathlib import Path
@@ -317,6 +318,27 @@ def test_bench_loop_measures_either_world(tiny_cache, world, capsys):
     out = capsys.readouterr().out
     assert f"world: {world}" in out and "per iteration (median):" in out
     assert all(f"  {part}" in out for part in TIMED_PARTS)
+    counts = re.search(r"([\d.]+) samples along the move, ([\d.]+) frames rendered, (\d+) training samples", out)
+    assert counts and float(counts[1]) >= 2 and 1 <= float(counts[2]) <= float(counts[1])
+
+
+@pytest.mark.gl
+@pytest.mark.parametrize("world", ["gantry", "lookup"])
+def test_bench_costs_tables_cost_against_memory_size_and_amplitude(tiny_cache, world, capsys):
+    from pemj.bench_costs import AMPLITUDES_MM, MEMORY_SIZES
+    from pemj.cli import main
+
+    assert main(["bench", "costs", "--config", TINY, "--set", f"sim.world={world}", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    assert f"world: {world}" in out
+    row_pattern = r"\| \d+ \| \d+ \| [\d.]+ \| [\d.]+ \|$"
+    memory = [line.split("|")[1:-1] for line in out.splitlines() if re.match(row_pattern, line)]
+    assert [int(row[0]) for row in memory] == list(MEMORY_SIZES)
+    assert all(int(row[1]) == int(row[0]) + 16 and float(row[2]) > 0 for row in memory)
+    moves = [line.split("|")[1:-1] for line in out.splitlines() if line.count("|") == 7 and line[2].isdigit()]
+    assert [int(row[0]) for row in moves] == list(AMPLITUDES_MM)
+    samples = [float(row[1]) for row in moves]
+    assert samples == sorted(samples) and samples[-1] > samples[0], "longer moves record more samples"
 
 
 # --- coherence --------------------------------------------------------------------------------------------

@@ -54,11 +54,20 @@ def _data(n, seed=0):
     return rng.random((n, 2)), rng.random((n, 32)).astype(np.float32)
 
 
+PATHS = {"compiled epoch": {"compiled_epoch": True},
+         "torch ops + C kernel": {"compiled_epoch": False, "compiled_adadelta": True},
+         "torch ops": {"compiled_epoch": False, "compiled_adadelta": False}}
+"""The update paths of :class:`OnlineLearner` (``models.compiled_epoch``, ``models.compiled_adadelta``)."""
+
+
 @pytest.mark.parametrize("activation", ["linear", "relu", "tanh"])
-@pytest.mark.parametrize("dtype,compiled,tol", [(torch.float64, False, 1e-10), (torch.float32, True, 2e-5),
-                                                (torch.float32, False, 2e-5)])
-def test_fast_update_matches_autograd_adadelta(activation, dtype, compiled, tol):
-    config = ModelsConfig(inverse_activation=activation, compiled_adadelta=compiled)
+@pytest.mark.parametrize("path,dtype,tol", [("compiled epoch", torch.float64, 1e-10),
+                                            ("compiled epoch", torch.float32, 2e-5),
+                                            ("torch ops", torch.float64, 1e-10),
+                                            ("torch ops + C kernel", torch.float32, 2e-5),
+                                            ("torch ops", torch.float32, 2e-5)])
+def test_fast_update_matches_autograd_adadelta(activation, path, dtype, tol):
+    config = ModelsConfig(inverse_activation=activation, **PATHS[path])
     learner = OnlineLearner(config, seed=3, dtype=dtype)
     reference = Reference(learner)
     for update in range(3):
@@ -120,9 +129,10 @@ def test_evaluate_sums_over_dimensions_and_averages_over_samples():
     assert inverse_mse == pytest.approx(expected_i, rel=1e-5)
 
 
-def test_state_restore_resumes_bit_identically():
-    a = OnlineLearner(ModelsConfig(), seed=4)
-    b = OnlineLearner(ModelsConfig(), seed=4)
+@pytest.mark.parametrize("path", PATHS)
+def test_state_restore_resumes_bit_identically(path):
+    a = OnlineLearner(ModelsConfig(**PATHS[path]), seed=4)
+    b = OnlineLearner(ModelsConfig(**PATHS[path]), seed=4)
     a.update(*_data(100, 1))
     saved = copy.deepcopy(a.state())
     a.update(*_data(100, 2))
@@ -131,10 +141,11 @@ def test_state_restore_resumes_bit_identically():
     assert torch.equal(a.flat, b.flat) and torch.equal(a.acc_delta, b.acc_delta)
 
 
-def test_same_seed_same_training_other_seed_differs():
+@pytest.mark.parametrize("path", PATHS)
+def test_same_seed_same_training_other_seed_differs(path):
     runs = []
     for seed in (7, 7, 8):
-        learner = OnlineLearner(ModelsConfig(), seed=seed)
+        learner = OnlineLearner(ModelsConfig(**PATHS[path]), seed=seed)
         learner.update(*_data(64))
         runs.append(learner.flat.clone())
     assert torch.equal(runs[0], runs[1]) and not torch.equal(runs[0], runs[2])
@@ -149,11 +160,13 @@ def test_shapes_are_validated():
 
 
 @pytest.mark.parametrize("activation", ["linear", "relu"])
-@pytest.mark.parametrize("dtype,compiled,tol", [(torch.float64, False, 1e-10), (torch.float32, True, 2e-5)])
-def test_autograd_gradients_match_the_derived_ones(activation, dtype, compiled, tol):
-    hand = OnlineLearner(ModelsConfig(inverse_activation=activation, compiled_adadelta=compiled), seed=5, dtype=dtype)
-    auto = OnlineLearner(ModelsConfig(inverse_activation=activation, compiled_adadelta=compiled,
-                                      gradients="autograd"), seed=5, dtype=dtype)
+@pytest.mark.parametrize("path,dtype,tol", [("torch ops", torch.float64, 1e-10),
+                                            ("torch ops + C kernel", torch.float32, 2e-5),
+                                            ("compiled epoch", torch.float32, 2e-5)])
+def test_autograd_gradients_match_the_derived_ones(activation, path, dtype, tol):
+    hand = OnlineLearner(ModelsConfig(inverse_activation=activation, **PATHS[path]), seed=5, dtype=dtype)
+    auto = OnlineLearner(ModelsConfig(inverse_activation=activation, compiled_adadelta=PATHS[path].get(
+        "compiled_adadelta", True), gradients="autograd"), seed=5, dtype=dtype)
     assert not auto._fuse_tail and auto.update_path["gradients"] == "autograd"
     assert "gradients" not in hand.update_path
     for update in range(3):

@@ -1,0 +1,110 @@
+"""The compiled epoch (``models.compiled_epoch``) against the torch-ops reference path, on the same draws."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+
+from pemj.config import ModelsConfig, config_from_dict, config_to_dict, Config
+from pemj.training import OnlineLearner
+
+FLOAT32_AGREEMENT = 1e-5
+"""Largest |compiled − torch ops| difference of the parameters and Adadelta accumulators after 3 epochs in
+float32, relative to the largest value: the paths round the matrix products' sums in different orders
+(measured up to 3.4e-6, in the accumulators of squared steps after small batches)."""
+FLOAT64_AGREEMENT = 1e-13
+"""The same in float64 (measured ~9e-16)."""
+
+
+def _data(n, seed=0):
+    rng = np.random.default_rng(seed)
+    return rng.random((n, 2)), rng.random((n, 32)).astype(np.float32)
+
+
+def _pair(seed=3, dtype=torch.float32, **models):
+    compiled = OnlineLearner(ModelsConfig(compiled_epoch=True, **models), seed=seed, dtype=dtype)
+    reference = OnlineLearner(ModelsConfig(compiled_epoch=False, **models), seed=seed, dtype=dtype)
+    assert torch.equal(compiled.flat, reference.flat)
+    return compiled, reference
+
+
+def _epochs(learners, sizes, dtype):
+    losses = []
+    for epoch, n in enumerate(sizes):
+        motor, codes = _data(n, seed=epoch)
+        m, c = torch.as_tensor(motor, dtype=dtype), torch.as_tensor(codes, dtype=dtype)
+        draws = learners[0].draw_epoch(n)
+        for other in learners[1:]:
+            other.draw_epoch(n)  # keep every learner's RNG in step
+        losses.append([learner.update_with(m, c, draws) for learner in learners])
+    return losses
+
+
+@pytest.mark.parametrize("activation", ["linear", "relu", "tanh"])
+@pytest.mark.parametrize("dtype,agreement", [(torch.float32, FLOAT32_AGREEMENT), (torch.float64, FLOAT64_AGREEMENT)])
+@pytest.mark.parametrize("sizes", [(1016, 41, 1016), (5, 16, 33)], ids=["full memory", "small and partial batches"])
+def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, agreement, sizes):
+    compiled, reference = _pair(dtype=dtype, inverse_activation=activation)
+    losses = _epochs([compiled, reference], sizes, dtype)
+    moved = (compiled.flat - OnlineLearner(ModelsConfig(), seed=3, dtype=dtype).flat).abs().max().item()
+    assert moved > 1e-3  # the epochs really trained
+    scale = reference.flat.abs().max().item()
+    for name in ("flat", "acc_grad", "acc_delta"):
+        a, b = getattr(compiled, name), getattr(reference, name)
+        relative = (a - b).abs().max().item() / b.abs().max().item()
+        assert relative < agreement, f"{name}: max |compiled - torch ops| / max |torch ops| = {relative:.2g}"
+    assert (compiled.flat - reference.flat).abs().max().item() / scale < agreement
+    for fast, slow in losses:
+        assert fast["batches"] == slow["batches"]
+        assert fast["forward_loss"] == pytest.approx(slow["forward_loss"], rel=1e-5)
+        assert fast["inverse_loss"] == pytest.approx(slow["inverse_loss"], rel=1e-5)
+
+
+def test_compiled_epoch_is_bit_reproducible_and_resumes_bit_identically():
+    runs = []
+    for _ in range(2):
+        learner = OnlineLearner(ModelsConfig(), seed=11)
+        for epoch in range(3):
+            learner.update(*_data(200, epoch))
+        runs.append(learner)
+    assert torch.equal(runs[0].flat, runs[1].flat) and torch.equal(runs[0].acc_delta, runs[1].acc_delta)
+    whole, cut = OnlineLearner(ModelsConfig(), seed=2), OnlineLearner(ModelsConfig(), seed=2)
+    whole.update(*_data(70))
+    cut.update(*_data(70))
+    resumed = OnlineLearner(ModelsConfig(), seed=2)
+    resumed.restore(cut.state())
+    whole.update(*_data(90, 1))
+    resumed.update(*_data(90, 1))
+    assert torch.equal(whole.flat, resumed.flat)
+
+
+def test_compiled_epoch_handles_other_widths_and_batch_sizes():
+    config = dict(forward_hidden=(8, 24, 12), inverse_hidden=(20, 12), batch_size=7, inverse_dropout=0.3)
+    for activation in ("linear", "relu"):
+        compiled, reference = _pair(inverse_activation=activation, **config)
+        _epochs([compiled, reference], (30, 50), torch.float32)
+        relative = (compiled.flat - reference.flat).abs().max().item() / reference.flat.abs().max().item()
+        assert relative < FLOAT32_AGREEMENT
+
+
+def test_the_update_path_names_the_compiled_epoch_and_old_runs_keep_the_torch_path():
+    learner = OnlineLearner(ModelsConfig(), seed=0)
+    assert learner.update_path["kind"] == "compiled-epoch" and learner.uses_compiled_kernels
+    assert OnlineLearner(ModelsConfig(compiled_epoch=False), seed=0).update_path["kind"] in ("c-kernel", "torch")
+    autograd = OnlineLearner(ModelsConfig(gradients="autograd"), seed=0)
+    assert autograd.update_path["gradients"] == "autograd" and autograd.update_path["kind"] != "compiled-epoch"
+    saved = config_to_dict(Config())
+    del saved["models"]["compiled_epoch"]  # a config.yaml written before the key existed
+    assert config_from_dict(saved).models.compiled_epoch is False
+    assert dataclasses.replace(Config().models).compiled_epoch is True
+
+
+def test_cli_bench_learning_times_the_compiled_epoch_beside_the_reference_paths(capsys):
+    from pemj.cli import main
+
+    assert main(["bench", "learning", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    for row in ("compiled epoch", "torch ops + kernel", "torch ops only", "naive autograd loop"):
+        assert f"1016 samples, {row}" in out
+    assert "x faster (medians)" in out
