@@ -14,7 +14,7 @@ FLOAT32_AGREEMENT = 1e-5
 float32, relative to the largest value: the paths round the matrix products' sums in different orders
 (measured up to 3.4e-6, in the accumulators of squared steps after small batches)."""
 FLOAT64_AGREEMENT = 1e-13
-"""The same in float64 (measured ~9e-16)."""
+"""The same in float64 (measured up to 1.2e-14, in the accumulators)."""
 
 
 def _data(n, seed=0):
