@@ -30,6 +30,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Iterator
 
+import yaml
+
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
 from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
@@ -457,6 +459,48 @@ def _probe_ray_address(address: str) -> None:
                         f"'ray start --head' on its head node, or fix --address") from None
 
 
+def _flat_settings(resolved: dict[str, Any]) -> dict[str, Any]:
+    """``{"section.key": value}`` of a resolved config, without ``run.seed`` (the one key a grid varies), with
+    ``cae.device: auto`` resolved to the device it means on this machine (``cpu`` here, a run.json's
+    ``cae.encode_device``), so that ``auto`` and a legacy ``cpu`` agree where they run the same."""
+    settings = {f"{section}.{key}": value for section, values in resolved.items() for key, value in values.items()
+                if (section, key) != ("run", "seed")}
+    if settings.get("cae.device") == "auto":
+        from pemj.cae import resolve_device
+
+        settings["cae.device"] = resolve_device("auto").type
+    return settings
+
+
+def check_coherent(specs: list[RunSpec], out: Path) -> None:
+    """Refuse to start a run whose resolved config differs, in anything but its seed, from a run of the same
+    experiment already in ``out`` (finished or partial): e.g. a grid begun before a new config key existed,
+    continued by a pemj whose default for it differs, would otherwise mix two kinds of runs silently."""
+    existing: dict[str, tuple[str, dict[str, Any]]] = {}
+    for spec in specs:
+        log = RunLog(out / spec.folder)
+        if spec.experiment not in existing and log.phase() != "new":
+            config = config_from_dict(log.read_config(), str(out / spec.folder / "config.yaml"))
+            existing[spec.experiment] = (spec.folder, _flat_settings(config_to_dict(config)))
+    for spec in specs:
+        if spec.experiment not in existing or RunLog(out / spec.folder).phase() != "new":
+            continue
+        folder, before = existing[spec.experiment]
+        now = _flat_settings(spec.resolved)
+        changed = sorted(key for key in set(before) | set(now) if before.get(key) != now.get(key))
+        if changed:
+            shown = ", ".join(f"{key}={before.get(key)!r} there, {now.get(key)!r} now" for key in changed[:3])
+            fix = " ".join(f"--set {key}={_yaml_value(before.get(key))}" for key in changed[:3])
+            raise PemjError(f"{out / spec.folder} would not match {out / folder}, which ran with other settings "
+                            f"({shown}{', ...' if len(changed) > 3 else ''}); add {fix} to continue the grid as it "
+                            "began, or pass another --out")
+
+
+def _yaml_value(value: Any) -> str:
+    """``value`` as ``--set`` takes it (YAML: false, 0.5, [32, 320])."""
+    return yaml.safe_dump(value, default_flow_style=True).strip().removesuffix("...").strip()
+
+
 def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, backend: str = "local",
              address: str | None = None, on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
     """Run every spec not yet finished; returns grid.json's content.
@@ -480,6 +524,7 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
         recover_folder_swap(out / spec.folder)
     finished = {spec.name for spec in specs if RunLog(out / spec.folder).phase() == "finished"}
     todo = [spec for spec in specs if spec.name not in finished]
+    check_coherent(specs, out)
     if todo:
         from pemj.loop import check_requirements
 

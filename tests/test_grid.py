@@ -222,3 +222,19 @@ def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path,
     assert (folder / "metrics.csv").stat().st_size == size, "a worker kept writing after the driver stopped"
     history = json.loads((out / "grid.json").read_text())["session_history"]
     assert history and history[-1]["interrupted"] is True
+
+
+def test_a_grid_continued_with_other_settings_is_refused_before_anything_runs(tmp_path, tiny_cache, capsys):
+    from pemj.cli import main
+
+    out = tmp_path / "grid"
+    base = ["grid", "--configs", TINY, "--iterations", "3", "--workers", "1", "--out", str(out)]
+    assert main([*base, "--seeds", "1"]) == 0
+    capsys.readouterr()
+    assert main([*base, "--seeds", "2", "--set", "models.batch_size=8"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "would not match" in err[0] and "models.batch_size=16 there, 8 now" in err[0]
+    assert "add --set models.batch_size=16 to continue the grid as it began" in err[0]
+    assert not (out / "tiny" / "seed1").exists()
+    assert main([*base, "--seeds", "2"]) == 0
+    assert RunLog(out / "tiny" / "seed1").phase() == "finished"
