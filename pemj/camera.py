@@ -1,13 +1,23 @@
 """The one place that touches GL: 64×64 grayscale frames from a named MJCF camera.
 
-:class:`Camera` wraps :class:`mujoco.Renderer`; :class:`FakeCamera` makes a deterministic
-synthetic frame from the carriage position without any GL, for tests of other modules.
+:class:`Camera` makes MuJoCo's rendering calls itself (a GL context, an ``MjrContext``, an
+``MjvScene``): the calls :class:`mujoco.Renderer` makes, and its bytes, without its per-frame Python
+work; :meth:`Camera.render_poses` renders a batch of joint positions in one call. :class:`FakeCamera`
+makes a deterministic synthetic frame from the carriage position without any GL, for tests of other
+modules.
 Frames are ``(64, 64) uint8``; row 0 is the far +y edge of the view and column 0 the −x edge
 (the camera looks straight down, image up = world +y, image right = world +x).
 
 Grayscale uses the ITU-R BT.601 luma weights Y = 0.299 R + 0.587 G + 0.114 B, rounded to the
 nearest integer: the weights of OpenCV's ``cvtColor(BGR2GRAY)``, which the authors used (AC §2.1).
 The shipped scene is gray already (R = G = B), so the conversion changes nothing there.
+
+One frame, one read-back (issue 13): drawing several poses into tiles of one offscreen buffer with a
+single read-back was measured and not taken. Viewports at an offset round vertex positions
+differently, so 15 % of frames differ from single renders at 16 tiles (a few edge pixels each, up to
+109 gray levels); drawing each pose at the origin and copying it into a tile on the GPU keeps the
+bytes but is no faster: on llvmpipe a frame's cost is drawing the geometry (above all the desk
+planes' render grids, ``size[2]`` = 10 mm), not the read-back.
 """
 
 from __future__ import annotations
@@ -33,6 +43,15 @@ looks down past them (a camera set higher than the carriage, as a scene may plac
 the carriage's top instead of the desk)."""
 
 
+FONT_SCALE = mujoco.mjtFontScale.mjFONTSCALE_150
+"""Font scale of the ``MjrContext`` (:class:`mujoco.Renderer`'s default; frames carry no text)."""
+MAX_GEOMS = 10000
+"""Geoms an ``MjvScene`` can hold (:class:`mujoco.Renderer`'s default)."""
+DEPTH_MAP = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
+"""The ``MjrContext``'s depth mapping, set as :class:`mujoco.Renderer` sets it so that the context is
+configured as that one is (on the shipped scene, the other mapping changes no frame either)."""
+
+
 def to_gray(rgb: np.ndarray) -> np.ndarray:
     """RGB (..., 3) uint8 → luma (...) uint8 with :data:`LUMA_WEIGHTS`, rounded half to even."""
     return np.rint(rgb.astype(np.float32) @ LUMA_WEIGHTS.astype(np.float32)).astype(np.uint8)
@@ -43,7 +62,8 @@ class Camera:
 
     Creating it creates the GL context (:func:`pemj.gl.ensure_backend` must find a backend,
     else a :class:`PemjError` names the packages to install). Call :meth:`close` when done,
-    or use it as a context manager.
+    or use it as a context manager. The frames are those of :class:`mujoco.Renderer` with the
+    robot's geom group hidden, byte for byte (``tests/test_camera.py``).
     """
 
     def __init__(self, model: mujoco.MjModel, name: str = CAMERA_NAME, size: int = FRAME_SIZE) -> None:
@@ -56,31 +76,87 @@ class Camera:
         self.name = name
         self.size = size
         self.model = model
-        self._renderer = mujoco.Renderer(model, size, size)
-        self._rgb = np.empty((size, size, 3), np.uint8)
         self._option = mujoco.MjvOption()
         self._option.geomgroup[GANTRY_GEOM_GROUP] = 0
+        self._camera = mujoco.MjvCamera()
+        self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
+        self._camera.fixedcamid = model.camera(name).id
+        self._rect = mujoco.MjrRect(0, 0, size, size)
+        self._rgb = np.empty((size, size, 3), np.uint8)
         self.fovy_deg = float(model.cam_fovy[model.camera(name).id])
+        self._scene = mujoco.MjvScene(model, maxgeom=MAX_GEOMS)
+        self._context = None
+        self._gl = mujoco.GLContext(size, size)
+        try:
+            self._gl.make_current()
+            self._context = mujoco.MjrContext(model, FONT_SCALE.value)
+            mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
+            self._context.readDepthMap = DEPTH_MAP
+        except BaseException:
+            self.close()
+            raise
+
+    def _draw(self, data: mujoco.MjData, rgb: np.ndarray) -> None:
+        """Draw ``data``'s current kinematics and read the pixels into ``rgb`` (size, size, 3), bottom row first."""
+        mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera,
+                               mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
+        mujoco.mjr_render(self._rect, self._scene, self._context)
+        mujoco.mjr_readPixels(rgb, None, self._rect, self._context)
+
+    def _current(self) -> None:
+        if self._context is None:
+            raise PemjError("this camera was closed; create a new Camera to render")
+        self._gl.make_current()
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """The frame seen in ``data``'s current kinematics, (size, size) uint8 grayscale.
 
-        ``data`` must have had at least :func:`mujoco.mj_kinematics` run on its ``qpos``.
+        ``data`` must have had at least :func:`mujoco.mj_kinematics` and :func:`mujoco.mj_camlight`
+        (both part of :func:`mujoco.mj_forward`) run on its ``qpos``.
         """
-        self._renderer.update_scene(data, self.name, scene_option=self._option)
-        self._renderer.render(out=self._rgb)
-        return to_gray(self._rgb)
+        self._current()
+        self._draw(data, self._rgb)
+        return to_gray(self._rgb[::-1])
+
+    def render_poses(self, data: mujoco.MjData, qpos: np.ndarray) -> np.ndarray:
+        """Frames at each row of ``qpos`` (k, nq) joint positions (m), (k, size, size) uint8 grayscale.
+
+        Each row is written to ``data.qpos`` and the kinematics recomputed (:func:`mujoco.mj_kinematics`
+        and :func:`mujoco.mj_camlight`: all a frame reads) before it is drawn; ``data`` is left at the
+        last row, and the caller restores it. The frames equal :meth:`render` of each pose, byte for byte.
+        """
+        qpos = np.asarray(qpos, dtype=np.float64).reshape(-1, self.model.nq)
+        rgb = np.empty((len(qpos), self.size, self.size, 3), np.uint8)
+        self._current()
+        for row, frame in zip(qpos, rgb):
+            data.qpos[:] = row
+            mujoco.mj_kinematics(self.model, data)
+            mujoco.mj_camlight(self.model, data)
+            self._draw(data, frame)
+        return to_gray(rgb[:, ::-1])
 
     def render_rgb(self, data: mujoco.MjData) -> np.ndarray:
         """The same view in colour, (size, size, 3) uint8 (a fresh copy)."""
-        self._renderer.update_scene(data, self.name, scene_option=self._option)
-        return self._renderer.render().copy()
+        self._current()
+        self._draw(data, self._rgb)
+        return self._rgb[::-1].copy()
 
     def close(self) -> None:
         """Free the GL context (idempotent)."""
-        if self._renderer is not None:
-            self._renderer.close()
-            self._renderer = None
+        if self._gl is None:
+            return
+        if self._context is not None:
+            with self._gl.as_current():
+                self._context.free()
+            self._context = None
+        self._gl.free()
+        self._gl = None
+
+    def __del__(self) -> None:
+        # As mujoco.Renderer does: an MjrContext left to the garbage collector is freed in whatever GL
+        # context is current then; closing first frees it in this camera's own context.
+        if getattr(self, "_gl", None) is not None:
+            self.close()
 
     def __enter__(self) -> "Camera":
         return self
@@ -127,6 +203,18 @@ class FakeCamera:
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """The synthetic frame at ``data``'s carriage position, (size, size) uint8."""
         return self.frame_at(np.array([data.qpos[i] for i in self._qpos]) * 1000.0)
+
+    def render_poses(self, data: mujoco.MjData, qpos: np.ndarray) -> np.ndarray:
+        """Frames at each row of ``qpos`` (k, nq) joint positions (m), (k, size, size) uint8.
+
+        As :meth:`Camera.render_poses`: ``data.qpos`` is left at the last row.
+        """
+        qpos = np.asarray(qpos, dtype=np.float64).reshape(-1, self.model.nq)
+        out = np.empty((len(qpos), self.size, self.size), np.uint8)
+        for row, frame in zip(qpos, out):
+            data.qpos[:] = row
+            frame[:] = self.render(data)
+        return out
 
     def close(self) -> None:
         """Nothing to free."""

@@ -287,23 +287,19 @@ class Gantry:
     def render_states(self, move: Move, indices: Sequence[int] | np.ndarray) -> np.ndarray:
         """Frames of the chosen samples of ``move``, (k, 64, 64) uint8, rendered after the fact.
 
-        Each sample's joint positions are set, the kinematics recomputed and the frame rendered;
-        the current state is restored afterwards. The frames equal those of ``move(frames=True)``.
+        Each sample's joint positions are set, the kinematics recomputed and the frame rendered
+        (:meth:`pemj.camera.Camera.render_poses`); the current state is restored afterwards with
+        :func:`mujoco.mj_forward`. The frames equal those of ``move(frames=True)``.
         """
         if self.camera is None:
             raise PemjError("this Gantry was made with render=False; it cannot render")
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)
         saved = self.data.qpos.copy()
-        out = np.empty((len(indices), self.camera.size, self.camera.size), np.uint8)
         try:
-            for k, index in enumerate(indices):
-                self.data.qpos[:] = move.qpos[index]
-                mujoco.mj_forward(self.model, self.data)
-                out[k] = self.camera.render(self.data)
+            return self.camera.render_poses(self.data, move.qpos[indices])
         finally:
             self.data.qpos[:] = saved
             mujoco.mj_forward(self.model, self.data)
-        return out
 
     def state(self) -> np.ndarray:
         """A checkpoint of the simulation, (k,) float64 (MuJoCo's full integration state)."""

@@ -6,6 +6,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from pemj import gl
 from pemj.assets import scene_path
 from pemj.camera import Camera, FakeCamera, to_gray
 from pemj.errors import PemjError
@@ -67,3 +68,94 @@ def test_fake_camera_is_smooth_and_deterministic(model):
     near = camera.frame_at(np.array([205.0, 100.0])).astype(float)
     far = camera.frame_at(np.array([600.0, 500.0])).astype(float)
     assert 0 < np.abs(frame - near).mean() < 0.5 * np.abs(frame - far).mean()
+
+
+@pytest.fixture(scope="module")
+def wide():
+    """The default (wide) scene's gantry and poses to render: samples of real moves and random places."""
+    from pemj.config import SimConfig
+    from pemj.sim import Gantry
+
+    if not gl.backend():
+        pytest.skip("no GL")
+    with Gantry(SimConfig()) as gantry:
+        rng = np.random.default_rng(13)
+        samples = [gantry.move(rng.random(2)).qpos for _ in range(4)]
+        poses = np.concatenate([q[np.linspace(0, len(q) - 1, 12).astype(int)] for q in samples])
+        places = np.tile(gantry.data.qpos, (60, 1))
+        places[:, [model_axis(gantry.model, axis) for axis in ("x", "y")]] = rng.uniform(-0.005, 0.790, (60, 2))
+        yield gantry, np.concatenate([poses, places])
+
+
+def model_axis(model, axis):
+    return model.joint(axis).qposadr[0]
+
+
+def _renderer_frames(model, data, poses):
+    """Frames of :class:`mujoco.Renderer` (what :class:`Camera` wrapped before it made the calls itself)."""
+    from pemj.camera import GANTRY_GEOM_GROUP
+
+    option = mujoco.MjvOption()
+    option.geomgroup[GANTRY_GEOM_GROUP] = 0
+    frames = []
+    with mujoco.Renderer(model, 64, 64) as renderer:
+        for row in poses:
+            data.qpos[:] = row
+            mujoco.mj_forward(model, data)
+            renderer.update_scene(data, "down", scene_option=option)
+            frames.append(to_gray(renderer.render()))
+    return np.array(frames)
+
+
+@pytest.mark.gl
+def test_frames_are_byte_identical_to_mujoco_renderer(wide):
+    gantry, poses = wide
+    model, data = gantry.model, gantry.data
+    expected = _renderer_frames(model, data, poses)
+    single = []
+    for row in poses:
+        data.qpos[:] = row
+        mujoco.mj_forward(model, data)
+        single.append(gantry.camera.render(data))
+    assert np.array_equal(np.array(single), expected)
+    assert np.array_equal(gantry.camera.render_poses(data, poses), expected)
+    distinct_poses = len(np.unique(poses, axis=0))
+    assert len(np.unique(expected.reshape(len(expected), -1), axis=0)) == distinct_poses, "distinct views"
+
+
+@pytest.mark.gl
+def test_render_poses_equals_single_renders_for_any_batch(wide):
+    gantry, poses = wide
+    model, data = gantry.model, gantry.data
+    single = []
+    for row in poses:
+        data.qpos[:] = row
+        mujoco.mj_forward(model, data)
+        single.append(gantry.camera.render(data))
+    single = np.array(single)
+    for start, count in ((0, 1), (3, 17), (20, 16), (0, len(poses))):
+        batch = gantry.camera.render_poses(data, poses[start:start + count])
+        assert batch.shape == (count, 64, 64) and batch.dtype == np.uint8
+        assert np.array_equal(batch, single[start:start + count])
+        assert np.array_equal(data.qpos, poses[start + count - 1]), "data is left at the last pose"
+    assert gantry.camera.render_poses(data, poses[:0]).shape == (0, 64, 64)
+
+
+@pytest.mark.gl
+def test_a_closed_camera_says_so(model):
+    data = _data_at(model, 400.0, 400.0)
+    camera = Camera(model)
+    camera.close()
+    camera.close()
+    with pytest.raises(PemjError, match="closed"):
+        camera.render(data)
+
+
+def test_fake_camera_renders_poses(model):
+    camera = FakeCamera(model)
+    data = mujoco.MjData(model)
+    poses = np.tile(data.qpos, (3, 1))
+    poses[:, model.joint("x").qposadr[0]] = [0.1, 0.2, 0.3]
+    frames = camera.render_poses(data, poses)
+    assert frames.shape == (3, 64, 64)
+    assert np.array_equal(frames[1], camera.frame_at(np.array([200.0, 0.0])))

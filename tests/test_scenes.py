@@ -74,13 +74,12 @@ def test_hiding_the_gantry_changes_no_frame_of_the_narrow_scene():
     if not gl.backend():
         pytest.skip("no GL")
     rng = np.random.default_rng(0)
-    with Gantry(SimConfig(scene="scene.xml")) as gantry:
+    with Gantry(SimConfig(scene="scene.xml")) as gantry, mujoco.Renderer(gantry.model, 64, 64) as everything:
         for _ in range(20):
             gantry.reset(tuple(rng.uniform(0.0, 785.0, 2)))
-            mujoco.mj_kinematics(gantry.model, gantry.data)
-            hidden = gantry.camera.render(gantry.data).copy()
-            gantry.camera._renderer.update_scene(gantry.data, "down")
-            assert np.array_equal(hidden, to_gray(gantry.camera._renderer.render()))
+            hidden = gantry.camera.render(gantry.data)
+            everything.update_scene(gantry.data, "down")
+            assert np.array_equal(hidden, to_gray(everything.render()))
 
 
 @pytest.mark.gl
