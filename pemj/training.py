@@ -347,13 +347,15 @@ class OnlineLearner:
         n = motor_t.shape[0]
         if n == 0:
             return {"forward_loss": float("nan"), "inverse_loss": float("nan"), "batches": 0}
-        draws = self.draw_epoch(n)
-        return self.update_with(motor_t, codes_t, draws)
+        with torch_threads(UPDATE_THREADS):  # the masks' conversion too: two threads cost 10-60x on a busy CPU
+            draws = self.draw_epoch(n)
+            return self.update_with(motor_t, codes_t, draws)
 
     def update_with(self, motor: torch.Tensor, codes: torch.Tensor, draws: EpochDraws) -> dict[str, float]:
         """:meth:`update` with given draws (tensors of this learner's dtype)."""
         if self._compiled_epoch:
-            return self._compiled_update(motor, codes, draws)
+            with torch_threads(UPDATE_THREADS):
+                return self._compiled_update(motor, codes, draws)
         n = motor.shape[0]
         bs = self.config.batch_size
         fw_x = motor.index_select(0, draws.forward_order).split(bs)
