@@ -6,6 +6,7 @@ and the promise that building an :class:`~pemj.loop.Experiment` does no hidden w
 
 import dataclasses
 
+import numpy as np
 import pytest
 
 from pemj.config import build_config
@@ -110,3 +111,16 @@ def test_autograd_gradients_run_end_to_end_and_are_recorded(fake_parts, tmp_path
     a, b = RunLog(tmp_path / "hand").read_metrics(), RunLog(tmp_path / "auto").read_metrics()
     assert a["forward_mse"][1:] == pytest.approx(b["forward_mse"][1:], rel=1e-3)
     assert RunLog(tmp_path / "auto").read_config()["models"]["gradients"] == "autograd"
+
+
+def test_run_json_counts_the_work_per_iteration(fake_parts, tmp_path):
+    config, inputs = fake_parts
+    info = _run(config, inputs, tmp_path / "run")
+    work = info["work_per_iteration"]
+    metrics = RunLog(tmp_path / "run").read_metrics()
+    assert work["iterations_counted"] == ITERATIONS
+    assert work["move_samples"] == pytest.approx(np.mean(metrics["samples"]), abs=0.01)
+    recent = config.models.recent_samples
+    assert min(recent, min(metrics["samples"])) <= work["frames_rendered"] <= work["move_samples"]
+    memory = np.asarray(metrics["memory_size"], dtype=float)
+    assert memory.mean() < work["training_samples"] <= recent + memory.max()
