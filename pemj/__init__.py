@@ -12,7 +12,7 @@ GYMNASIUM_ENV_ID = "pemj/GantryCamera-v0"
 installed (``pip install 'pemj[gym]'``), so that ``gymnasium.make(GYMNASIUM_ENV_ID)`` finds it."""
 
 API = ("make_config", "run_experiment", "resume_experiment", "load_metrics", "run_grid", "load_grid_metrics",
-       "build_report")
+       "build_report", "build_worlds_report")
 """The functions of :mod:`pemj.api`, also reachable as ``pemj.<name>`` (imported on first use)."""
 __all__ = ["GYMNASIUM_ENV_ID", *API]
 

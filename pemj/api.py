@@ -10,6 +10,7 @@
     pemj.run_grid(["configs/exp0.yaml", "configs/exp1.yaml"], "runs/grid", seeds=5)   # pemj grid
     table = pemj.load_grid_metrics("runs/grid")                 # every run's rows, one table
     pemj.build_report("runs/grid")                              # pemj report
+    pemj.build_worlds_report({"gantry": "runs/grid", "lookup": "runs/grid-lookup"}, "runs/worlds")  # --worlds
 
 Metrics come as a :class:`pandas.DataFrame` where pandas is installed (``pip install 'pemj[pandas]'``)
 and otherwise as a dict of numpy arrays, column name → (rows,) array; ``as_frame`` forces either.
@@ -31,7 +32,7 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable, Iterable
+from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
@@ -166,3 +167,14 @@ def build_report(grid_dir: str | Path) -> Path:
     from pemj.report import build_report as report
 
     return report(grid_dir)
+
+
+def build_worlds_report(worlds: Mapping[str, str | Path], out: str | Path, experiments: Iterable[str] | None = None,
+                        seeds: int | None = None) -> Path:
+    """Two worlds' grids side by side (``pemj report --worlds NAME=GRID_DIR NAME=GRID_DIR --out OUT``): ``worlds``
+    maps each world's name to its grid folder; ``experiments`` and ``seeds`` (seeds 0..seeds−1) choose the runs
+    (:mod:`pemj.worlds_report`). Returns report.md's path."""
+    from pemj.worlds_report import build_worlds_report as report
+
+    return report([f"{name}={folder}" for name, folder in worlds.items()], out,
+                  list(experiments) if experiments is not None else None, seeds)

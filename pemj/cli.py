@@ -162,10 +162,19 @@ def _parser() -> argparse.ArgumentParser:
                      "The output is a valid override file for --config.")
     _add_config_arguments(config)
 
-    report = command("report", "figures, tables, tests and a markdown report of a grid",
-                     "Finished runs only; the others are listed by name.")
-    report.add_argument("grid_dir", metavar="GRID_DIR",
+    report = command("report", "figures, tables, tests and a markdown report of a grid, or of two worlds' grids",
+                     "Finished runs only; the others are listed by name. With --worlds, the same experiments in two "
+                     "worlds side by side (docs/worlds.md): samples per move, memory fill, the path and timing of "
+                     "moves, MSE curves, world-against-world tests, the paper's claims in each world, time per run.")
+    report.add_argument("grid_dir", metavar="GRID_DIR", nargs="?",
                         help="a grid folder made by pemj grid (its --out); the report goes to GRID_DIR/report")
+    report.add_argument("--worlds", nargs="+", metavar="NAME=GRID_DIR",
+                        help="instead of GRID_DIR: two grid folders, one per world, e.g. gantry=results/grid "
+                             "lookup=results/worlds/lookup")
+    report.add_argument("--experiments", nargs="+", metavar="NAME",
+                        help="with --worlds: the experiments to compare (default: those both hold, which must agree)")
+    report.add_argument("--seeds", type=int, metavar="N", help="with --worlds: seeds 0..N-1 only (default: every seed)")
+    report.add_argument("--out", metavar="DIR", help="with --worlds: the report folder (new, or one it wrote)")
     return parser
 
 
@@ -685,9 +694,25 @@ def _iterations_of(spec) -> int:
 
 @_command("report")
 def _cmd_report(args: argparse.Namespace) -> int:
-    from pemj.report import build_report
+    if args.worlds is None:
+        if args.grid_dir is None:
+            raise PemjError("pass GRID_DIR (a grid's report) or --worlds NAME=GRID_DIR NAME=GRID_DIR (two worlds)")
+        extra = [flag for flag, value in (("--experiments", args.experiments), ("--seeds", args.seeds),
+                                          ("--out", args.out)) if value is not None]
+        if extra:
+            raise PemjError(f"{', '.join(extra)} go with --worlds; 'pemj report GRID_DIR' writes GRID_DIR/report")
+        from pemj.report import build_report
 
-    print(build_report(args.grid_dir))
+        print(build_report(args.grid_dir))
+        return 0
+    if args.grid_dir is not None:
+        raise PemjError("pass GRID_DIR or --worlds, not both")
+    if args.out is None:
+        raise PemjError("--worlds needs --out DIR, the folder the report goes to")
+    from pemj.worlds_report import build_worlds_report
+
+    print(build_worlds_report(args.worlds, args.out, args.experiments, args.seeds,
+                              progress=lambda line: print(f"pemj report: {line}", file=sys.stderr, flush=True)))
     return 0
 
 

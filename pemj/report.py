@@ -22,7 +22,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any
+from typing import Any, Collection, Sequence
 
 import numpy as np
 
@@ -60,6 +60,8 @@ class Experiment:
     (the MSEs at iteration 0); runs from before references were recorded have only the latter."""
     summaries: list[dict[str, float]] = field(default_factory=list)
     """Per seed: :func:`run_summary` (memory coverage, σ, B and goal switching)."""
+    folders: list[Path] = field(default_factory=list)
+    """Per seed: the run folder, for readers that need more of a run than these fields."""
     description: str = ""
     """What the experiment is, from its runs' configs (:func:`describe_config`), e.g. "moving goals, adaptive
     σ, 3 % greedy"; seeds whose configs disagree on it give each description, joined by " | "."""
@@ -95,14 +97,24 @@ def _sort_key(name: str) -> tuple[int, str]:
     return (int(digits) if digits else 10**6, name)
 
 
-def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
-    """Finished runs by experiment, and the names of runs left out (unfinished or damaged)."""
+def load_grid(grid_dir: str | Path, experiments: Collection[str] | None = None, seeds: Collection[int] | None = None,
+              columns: Sequence[str] = ()) -> tuple[dict[str, Experiment], list[str]]:
+    """Finished runs by experiment, and the names of runs left out (unfinished or damaged).
+
+    ``experiments``, ``seeds``: read only the folders ``<experiment>/seed<N>`` of these experiments and
+    seeds (default: every one); the others are neither read nor listed as left out. ``columns``: metrics
+    columns kept in :attr:`Experiment.curves` beside the MSEs, seeds × iterations each."""
     grid_dir = Path(grid_dir)
     if not grid_dir.is_dir():
         raise PemjError(f"{grid_dir} is not a folder; pass the --out folder of 'pemj grid'")
-    experiments: dict[str, Experiment] = {}
+    chosen = set(experiments) if experiments is not None else None
+    found: dict[str, Experiment] = {}
     left_out: list[str] = []
     for folder in run_folders(grid_dir):
+        if chosen is not None and folder.parent.name not in chosen:
+            continue
+        if seeds is not None and folder.name not in {f"seed{seed}" for seed in seeds}:
+            continue
         name = f"{folder.parent.name}/{folder.name}"
         log = RunLog(folder)
         try:
@@ -115,12 +127,13 @@ def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
         if info.get("status") != "finished" or metrics["iteration"].size != iterations:
             left_out.append(f"{name} ({info.get('status')}, {metrics['iteration'].size}/{iterations} iterations)")
             continue
-        experiment = experiments.setdefault(folder.parent.name, Experiment(folder.parent.name, [], {}))
+        experiment = found.setdefault(folder.parent.name, Experiment(folder.parent.name, [], {}))
         experiment.seeds.append(int(info.get("seed", -1)))
+        experiment.folders.append(folder)
         description = describe_config(log.read_config())
         if description not in experiment.description.split(" | "):
             experiment.description = " | ".join(filter(None, [experiment.description, description]))
-        for key, _ in MODELS:
+        for key in [key for key, _ in MODELS] + list(columns):
             experiment.curves.setdefault(key, []).append(metrics[key])
         aimed = metrics["random_command"] != 1  # a run that did not record it counts every move as aimed
         for window, part in (("whole_run", slice(None)), ("late", slice(-LATE_WINDOW, None))):
@@ -135,16 +148,17 @@ def load_grid(grid_dir: str | Path) -> tuple[dict[str, Experiment], list[str]]:
                          untrained_inverse=float(metrics["inverse_mse"][0]))
         experiment.references.append(reference)
         experiment.summaries.append(run_summary(metrics, log.read_config(), info))
-    for experiment in experiments.values():
+    for experiment in found.values():
         lengths = {len(curve) for curves in experiment.curves.values() for curve in curves}
         if len(lengths) != 1:
             raise PemjError(f"runs of {experiment.name} have different lengths {sorted(lengths)}; "
                             f"report runs of one --iterations only")
         experiment.curves = {key: np.stack(curves) for key, curves in experiment.curves.items()}
-    if not experiments:
-        raise PemjError(f"{grid_dir} holds no finished run (expected <experiment>/seed<N>/run.json); "
+    if not found:
+        selection = "" if chosen is None and seeds is None else " of the chosen experiments and seeds"
+        raise PemjError(f"{grid_dir} holds no finished run{selection} (expected <experiment>/seed<N>/run.json); "
                         f"run 'pemj grid' first")
-    return dict(sorted(experiments.items(), key=lambda item: _sort_key(item[0]))), left_out
+    return dict(sorted(found.items(), key=lambda item: _sort_key(item[0]))), left_out
 
 
 def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: dict[str, Any]) -> dict[str, float]:
@@ -625,24 +639,7 @@ def build_report(grid_dir: str | Path) -> Path:
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
              "Welch, because it does not assume equal variances, and the experiments' spreads differ widely "
              "(the CI columns)." + _rank_test_note(experiments), ""]
-    lines += ["## The paper's claims", ""]
-    for claim in claims:
-        lines.append(f"- **{claim['claim']}**: {claim['verdict']}.")
-        if "highest_final_forward" in claim:
-            lines.append(f"  Highest final forward MSE: {claim['highest_final_forward']}; exp3 final − initial "
-                         f"forward MSE {_fmt(claim['exp3_forward_final_minus_initial_mean'])} "
-                         f"({claim['exp3_runs_with_rising_forward_mse']} of {len(experiments['exp3'].seeds)} "
-                         "runs rise; "
-                         f"p(Holm) of the rise {_fmt(claim['exp3_rise_p_holm'], 3)}, see 'Change over a run').")
-        if "lowest_final" in claim:
-            lines.append(f"  Lowest final MSE: forward {claim['lowest_final']['forward_mse']}, "
-                         f"inverse {claim['lowest_final']['inverse_mse']}.")
-        for part in claim["details"]:
-            lines.append(f"  - {part['comparison']}: {_fmt(part['mean_a'])} vs {_fmt(part['mean_b'])} "
-                         f"(difference {_fmt(part['difference'], 3)}, Hedges' g {_fmt(part['hedges_g'], 2)}), "
-                         f"p(Holm) {_fmt(part['p_holm'], 3)}: {part['verdict']}")
-    if not claims:
-        lines.append("No claim can be judged: the grid lacks exp0/exp3/exp4/exp7.")
+    lines += ["## The paper's claims", ""] + claim_lines(claims, experiments)
     references = references_of(experiments)
     for key, label in MODELS:
         mean_key = REFERENCE_LINES[key][0][0]
@@ -687,6 +684,29 @@ def build_report(grid_dir: str | Path) -> Path:
                                                  "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
     swap_in_folder(final_out)
     return final_out / "report.md"
+
+
+def claim_lines(claims: list[dict[str, Any]], experiments: dict[str, Experiment]) -> list[str]:
+    """The markdown list of :func:`judge_claims`' ``claims``: each verdict, its numbers and its comparisons."""
+    lines = []
+    for claim in claims:
+        lines.append(f"- **{claim['claim']}**: {claim['verdict']}.")
+        if "highest_final_forward" in claim:
+            lines.append(f"  Highest final forward MSE: {claim['highest_final_forward']}; exp3 final − initial "
+                         f"forward MSE {_fmt(claim['exp3_forward_final_minus_initial_mean'])} "
+                         f"({claim['exp3_runs_with_rising_forward_mse']} of {len(experiments['exp3'].seeds)} "
+                         "runs rise; "
+                         f"p(Holm) of the rise {_fmt(claim['exp3_rise_p_holm'], 3)}, see 'Change over a run').")
+        if "lowest_final" in claim:
+            lines.append(f"  Lowest final MSE: forward {claim['lowest_final']['forward_mse']}, "
+                         f"inverse {claim['lowest_final']['inverse_mse']}.")
+        for part in claim["details"]:
+            lines.append(f"  - {part['comparison']}: {_fmt(part['mean_a'])} vs {_fmt(part['mean_b'])} "
+                         f"(difference {_fmt(part['difference'], 3)}, Hedges' g {_fmt(part['hedges_g'], 2)}), "
+                         f"p(Holm) {_fmt(part['p_holm'], 3)}: {part['verdict']}")
+    if not claims:
+        lines.append("No claim can be judged: the grid lacks exp0/exp3/exp4/exp7.")
+    return lines
 
 
 SUMMARY_COLUMNS = (

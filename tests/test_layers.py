@@ -16,8 +16,8 @@ LAYERS: dict[str, set[str]] = {
     "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
     "learning": {"models", "training", "epoch", "cae", "memory", "goals"},
     "motivation": {"monitor"},
-    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "tensorboard"},
-    "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "cli", "__main__", "api"},
+    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard"},
+    "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "worlds_report", "cli", "__main__", "api"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop", "bench_costs"},
 }
 """Each module of pemj/ in exactly one layer. ``pemj/__init__.py`` is in none: it is the package's front
