@@ -53,6 +53,20 @@ def _median_seconds(function: Callable[[], object], repeats: int, inner: int = 1
     return statistics.median(times), min(times)
 
 
+def _rotated_seconds(functions: list[Callable[[], object]], repeats: int) -> list[tuple[float, float]]:
+    """(median, minimum) seconds of each function, timed once per round in turn over ``repeats`` rounds
+    (after one warm-up call each), so that each round sees the machine at the same speed."""
+    for function in functions:
+        function()
+    times: list[list[float]] = [[] for _ in functions]
+    for _ in range(max(repeats, 1)):
+        for function, spent in zip(functions, times):
+            began = time.perf_counter()
+            function()
+            spent.append(time.perf_counter() - began)
+    return [(statistics.median(spent), min(spent)) for spent in times]
+
+
 def _naive_update(learner: OnlineLearner) -> Callable[[np.ndarray, np.ndarray], None]:
     """A plain torch loop (autograd, torch.optim.Adadelta, minibatch 16) over copies of F and I."""
     import copy
@@ -134,27 +148,31 @@ def main(args: argparse.Namespace) -> int:
             add(f"encode 1 frame, {architecture}, {precision}", one)
             add(f"encode 20 frames, {architecture}, {precision}", twenty, note)
 
-    # --- online update of F and I
+    # --- online update of F and I: the four paths timed in rotation, so that a drift of the machine's
+    # speed (a shared CPU) moves them all alike and the ratios hold
     motor, codes = rng.random((UPDATE_SAMPLES, 2)), rng.random((UPDATE_SAMPLES, 32)).astype(np.float32)
     fast = OnlineLearner(dataclasses.replace(config.models, compiled_epoch=True), seed=0)
-    fast_seconds = _median_seconds(lambda: fast.update(motor, codes), repeats)
+    ops_config = dataclasses.replace(config.models, compiled_epoch=False)
+    ops = OnlineLearner(ops_config, seed=0)
+    fallback = OnlineLearner(dataclasses.replace(ops_config, compiled_adadelta=False), seed=0)
+    naive = _naive_update(fast)
+
+    def naive_update() -> None:
+        with torch_threads(UPDATE_THREADS):
+            naive(motor, codes)
+
+    paths = [lambda: fast.update(motor, codes), lambda: ops.update(motor, codes),
+             lambda: fallback.update(motor, codes), naive_update]
+    fast_seconds, ops_seconds, fallback_seconds, naive_seconds = _rotated_seconds(paths, repeats)
+    kernel = "C Adadelta kernel" if adadelta_kernel() is not None else "no C compiler: torch ops"
     add(f"update F+I, {UPDATE_SAMPLES} samples, compiled epoch", fast_seconds,
         f"one numba call per epoch (models.compiled_epoch, numba {numba_version()})")
-    ops_config = dataclasses.replace(config.models, compiled_epoch=False)
-    kernel = "C Adadelta kernel" if adadelta_kernel() is not None else "no C compiler: torch ops"
-    ops = OnlineLearner(ops_config, seed=0)
-    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops + kernel", _median_seconds(lambda: ops.update(motor, codes),
-                                                                                    repeats),
+    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops + kernel", ops_seconds,
         f"compiled_epoch: false; {kernel}; {UPDATE_THREADS} torch thread(s)")
-    fallback = OnlineLearner(dataclasses.replace(ops_config, compiled_adadelta=False), seed=0)
-    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops only",
-        _median_seconds(lambda: fallback.update(motor, codes), repeats))
-    naive = _naive_update(fast)
-    with torch_threads(UPDATE_THREADS):
-        naive_seconds = _median_seconds(lambda: naive(motor, codes), max(repeats // 2, 1))
+    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops only", fallback_seconds)
     add(f"update F+I, {UPDATE_SAMPLES} samples, naive autograd loop", naive_seconds,
         f"{UPDATE_THREADS} torch thread(s), for comparison; compiled epoch "
-        f"{naive_seconds[0] / fast_seconds[0]:.1f}x faster (medians)")
+        f"{naive_seconds[0] / fast_seconds[0]:.1f}x faster (medians, timed in rotation)")
 
     # --- goal SOM, evaluation
     som = GoalSOM(GoalsConfig(), 32, 0)
