@@ -107,4 +107,4 @@ def test_cli_bench_learning_times_the_compiled_epoch_beside_the_reference_paths(
     out = capsys.readouterr().out
     for row in ("compiled epoch", "torch ops + kernel", "torch ops only", "naive autograd loop"):
         assert f"1016 samples, {row}" in out
-    assert "x faster (medians)" in out
+    assert "x faster (medians, timed in rotation)" in out
