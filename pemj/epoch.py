@@ -54,22 +54,17 @@ def _adadelta(param, acc_g, acc_d, grad, constants):
 @njit(**_JIT)
 def _adadelta_rank2(param, acc_g, acc_d, u, v, constants):
     """Adadelta on a (rows, cols) block (flat views) whose gradient is g[i, j] = Σₐ u[a, i] v[a, j], a < 2,
-    formed on the fly (the fused tail's ∂L/∂W3 = W4ᵀ (δᵀh)), in the C rank-2 kernel's order."""
-    rho, keep, eps, lr = constants[RHO], constants[KEEP], constants[EPS], constants[LR]
+    formed row by row (the fused tail's ∂L/∂W3 = W4ᵀ (δᵀh)) and stepped by :func:`_adadelta`, as the C
+    rank-2 kernel does."""
     rows, cols = u.shape[1], v.shape[1]
+    grad = np.empty(cols, param.dtype)
     for i in range(rows):
         x0 = u[0, i]
         x1 = u[1, i]
-        p = param[i * cols:(i + 1) * cols]
-        ag = acc_g[i * cols:(i + 1) * cols]
-        ad = acc_d[i * cols:(i + 1) * cols]
         for j in range(cols):
-            g = x0 * v[0, j] + x1 * v[1, j]
-            a = rho * ag[j] + keep * (g * g)
-            step = np.sqrt((ad[j] + eps) / (a + eps)) * g
-            ag[j] = a
-            ad[j] = rho * ad[j] + keep * (step * step)
-            p[j] -= lr * step
+            grad[j] = x0 * v[0, j] + x1 * v[1, j]
+        lo, hi = i * cols, (i + 1) * cols
+        _adadelta(param[lo:hi], acc_g[lo:hi], acc_d[lo:hi], grad, constants)
 
 
 @njit(**_JIT)
