@@ -18,9 +18,17 @@ differently, so 15 % of frames differ from single renders at 16 tiles (a few edg
 109 gray levels); drawing each pose at the origin and copying it into a tile on the GPU keeps the
 bytes but is no faster: on llvmpipe a frame's cost is drawing the geometry (above all the desk
 planes' render grids, ``size[2]`` = 10 mm), not the read-back.
+
+Hidden planes are not drawn (issue 13): a plane that lies wholly behind a nearer, opaque, finite plane
+which covers the whole view (the wide scene's margin under the desk, whenever the view is inside the
+desk) cannot change a pixel, so it is left out of the frame; the check is geometric, per pose
+(:func:`covers_view`), with :data:`OCCLUSION_GUARD_PIXELS` of slack, and the frames stay those of
+:class:`mujoco.Renderer`, byte for byte.
 """
 
 from __future__ import annotations
+
+import copy
 
 from pemj import gl
 
@@ -47,6 +55,11 @@ FONT_SCALE = mujoco.mjtFontScale.mjFONTSCALE_150
 """Font scale of the ``MjrContext`` (:class:`mujoco.Renderer`'s default; frames carry no text)."""
 MAX_GEOMS = 10000
 """Geoms an ``MjvScene`` can hold (:class:`mujoco.Renderer`'s default)."""
+OCCLUSION_GUARD_PIXELS = 2
+"""Pixels by which the view is widened on every side before asking whether a plane covers it
+(:func:`covers_view`): slack for the rasteriser's rounding at the view's edge."""
+PARALLEL_TOLERANCE = 1e-9
+"""Largest 1 − |n₁·n₂| for two plane normals to count as parallel."""
 DEPTH_MAP = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
 """The ``MjrContext``'s depth mapping, set as :class:`mujoco.Renderer` sets it so that the context is
 configured as that one is (on the shipped scene, the other mapping changes no frame either)."""
@@ -57,16 +70,134 @@ def to_gray(rgb: np.ndarray) -> np.ndarray:
     return np.rint(rgb.astype(np.float32) @ LUMA_WEIGHTS.astype(np.float32)).astype(np.uint8)
 
 
+def view_corner_rays(camera_rotation: np.ndarray, fovy_deg: float, size: int,
+                     guard_pixels: float = OCCLUSION_GUARD_PIXELS) -> np.ndarray:
+    """The four corner rays of a square perspective view widened by ``guard_pixels`` on each side, (4, 3).
+
+    ``camera_rotation`` (3, 3) is the camera's world-from-camera matrix (MuJoCo's ``cam_xmat``: the
+    camera looks along its −z, image up is its +y). Each ray is scaled to depth 1 along the view axis,
+    so that the ray parameter of a hit is its depth (m)."""
+    half = np.tan(np.radians(fovy_deg) / 2.0) * (size / 2.0 + guard_pixels) / (size / 2.0)
+    local = np.array([[sx * half, sy * half, -1.0] for sx in (-1.0, 1.0) for sy in (-1.0, 1.0)])
+    return local @ np.asarray(camera_rotation, dtype=np.float64).T
+
+
+def covers_view(camera_position: np.ndarray, rays: np.ndarray, plane_position: np.ndarray,
+                plane_rotation: np.ndarray, plane_half_size: np.ndarray, depth_range: tuple[float, float]) -> bool:
+    """Whether the finite plane (centre (3,) m, world-from-plane rotation (3, 3), half sizes (2,) m) is
+    hit by every corner ray (:func:`view_corner_rays`) from ``camera_position`` (3,) m, from its front
+    side, inside its rectangle and at a depth strictly within ``depth_range`` (near, far) m.
+
+    The view's footprint on a plane in front of the camera is the convex quadrilateral of the corner
+    hits, and depth is extreme at corners, so then the whole view sees the plane (or something nearer)
+    and nothing behind it."""
+    rotation = np.asarray(plane_rotation, dtype=np.float64)
+    normal = rotation[:, 2]
+    offset = np.asarray(camera_position, dtype=np.float64) - plane_position
+    height = float(normal @ offset)
+    approach = rays @ normal
+    if height <= 0.0 or np.any(approach >= 0.0):
+        return False
+    depth = height / -approach
+    if depth.min() <= depth_range[0] or depth.max() >= depth_range[1]:
+        return False
+    local = (offset + depth[:, None] * rays) @ rotation
+    return bool(np.all(np.abs(local[:, :2]) <= plane_half_size))
+
+
+class _HiddenPlanes:
+    """Which planes of a model can be left out of a frame because a nearer plane covers the whole view.
+
+    Covers are the finite, opaque (alpha 1, RGB texture or none), non-reflective planes in drawn groups;
+    a plane counts as hidden behind a cover when it is parallel to it, non-reflective, drawn, and farther
+    from the camera than the cover's plane. Only perspective cameras with a field of view (no sensor
+    size) are handled; otherwise nothing is ever hidden."""
+
+    def __init__(self, model: mujoco.MjModel, option: mujoco.MjvOption, camera_id: int, size: int) -> None:
+        self.pairs: list[tuple[int, list[int]]] = []
+        drawn = [bool(option.geomgroup[int(group)]) for group in model.geom_group]
+        hide_groups = [group for group in range(mujoco.mjNGROUP) if not option.geomgroup[group]]
+        perspective = (model.cam_projection[camera_id] == mujoco.mjtProjection.mjPROJ_PERSPECTIVE.value
+                       and not np.any(model.cam_sensorsize[camera_id]))
+        if not hide_groups or not perspective:
+            return
+        self.hide_group = hide_groups[0]
+        self.camera_id, self.size = camera_id, size
+        self.fovy_deg = float(model.cam_fovy[camera_id])
+        self.depth_range = (float(model.vis.map.znear * model.stat.extent),
+                            float(model.vis.map.zfar * model.stat.extent))
+        planes = [g for g in range(model.ngeom) if model.geom_type[g] == mujoco.mjtGeom.mjGEOM_PLANE and drawn[g]
+                  and self._matte(model, g)]
+        for cover in planes:
+            if np.all(model.geom_size[cover, :2] > 0.0) and self._opaque(model, cover):
+                behind = [g for g in planes if g != cover]
+                if behind:
+                    self.pairs.append((cover, behind))
+        self.half_sizes = {cover: model.geom_size[cover, :2].copy() for cover, _ in self.pairs}
+        self.candidates = sorted({geom for _, behind in self.pairs for geom in behind})
+        self.groups = model.geom_group.copy()
+
+    @staticmethod
+    def _matte(model: mujoco.MjModel, geom: int) -> bool:
+        material = model.geom_matid[geom]
+        return material < 0 or model.mat_reflectance[material] == 0.0
+
+    @staticmethod
+    def _opaque(model: mujoco.MjModel, geom: int) -> bool:
+        material = model.geom_matid[geom]
+        if model.geom_rgba[geom, 3] != 1.0:
+            return False
+        if material < 0:
+            return True
+        texture = model.mat_texid[material, mujoco.mjtTextureRole.mjTEXROLE_RGB.value]
+        return model.mat_rgba[material, 3] == 1.0 and (texture < 0 or model.tex_nchannel[texture] == 3)
+
+    def hidden(self, data: mujoco.MjData) -> set[int]:
+        """The geoms that ``data``'s current kinematics lets the frame leave out."""
+        if not self.pairs:
+            return set()
+        position = data.cam_xpos[self.camera_id]
+        rays = None
+        hidden: set[int] = set()
+        for cover, candidates in self.pairs:
+            rotation = data.geom_xmat[cover].reshape(3, 3)
+            normal = rotation[:, 2]
+            cover_height = float(normal @ (position - data.geom_xpos[cover]))
+            behind = [geom for geom in candidates
+                      if 1.0 - abs(float(normal @ data.geom_xmat[geom].reshape(3, 3)[:, 2])) <= PARALLEL_TOLERANCE
+                      and float(normal @ (position - data.geom_xpos[geom])) > cover_height]
+            if not behind:
+                continue
+            if rays is None:
+                rays = view_corner_rays(data.cam_xmat[self.camera_id].reshape(3, 3), self.fovy_deg, self.size)
+            if covers_view(position, rays, data.geom_xpos[cover], rotation, self.half_sizes[cover],
+                           self.depth_range):
+                hidden.update(behind)
+        return hidden
+
+    def apply(self, draw_model: mujoco.MjModel, data: mujoco.MjData) -> None:
+        """Move the planes hidden in ``data``'s view to a group the camera does not draw, the others
+        back to their own group, in ``draw_model`` (the camera's copy of the model)."""
+        if not self.pairs:
+            return
+        hidden = self.hidden(data)
+        for geom in self.candidates:
+            draw_model.geom_group[geom] = self.hide_group if geom in hidden else self.groups[geom]
+
+
 class Camera:
     """Offscreen renderer of one named camera at ``size`` × ``size`` pixels.
 
     Creating it creates the GL context (:func:`pemj.gl.ensure_backend` must find a backend,
     else a :class:`PemjError` names the packages to install). Call :meth:`close` when done,
     or use it as a context manager. The frames are those of :class:`mujoco.Renderer` with the
-    robot's geom group hidden, byte for byte (``tests/test_camera.py``).
+    robot's geom group hidden, byte for byte (``tests/test_camera.py``). With ``hide_occluded`` (the
+    default) planes wholly behind a plane that covers the view are left out (:class:`_HiddenPlanes`);
+    the camera draws from its own copy of ``model``, whose geom groups it changes for that.
     """
 
-    def __init__(self, model: mujoco.MjModel, name: str = CAMERA_NAME, size: int = FRAME_SIZE) -> None:
+    def __init__(self, model: mujoco.MjModel, name: str = CAMERA_NAME, size: int = FRAME_SIZE,
+                 hide_occluded: bool = True) -> None:
         self.backend = gl.ensure_backend()
         if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, name) < 0:
             raise PemjError(f"the scene has no camera named '{name}'; name the carriage camera '{name}'")
@@ -78,18 +209,20 @@ class Camera:
         self.model = model
         self._option = mujoco.MjvOption()
         self._option.geomgroup[GANTRY_GEOM_GROUP] = 0
+        self._draw_model = copy.copy(model) if hide_occluded else model
+        self._hidden = _HiddenPlanes(model, self._option, model.camera(name).id, size) if hide_occluded else None
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._camera.fixedcamid = model.camera(name).id
         self._rect = mujoco.MjrRect(0, 0, size, size)
         self._rgb = np.empty((size, size, 3), np.uint8)
         self.fovy_deg = float(model.cam_fovy[model.camera(name).id])
-        self._scene = mujoco.MjvScene(model, maxgeom=MAX_GEOMS)
+        self._scene = mujoco.MjvScene(self._draw_model, maxgeom=MAX_GEOMS)
         self._context = None
         self._gl = mujoco.GLContext(size, size)
         try:
             self._gl.make_current()
-            self._context = mujoco.MjrContext(model, FONT_SCALE.value)
+            self._context = mujoco.MjrContext(self._draw_model, FONT_SCALE.value)
             mujoco.mjr_setBuffer(mujoco.mjtFramebuffer.mjFB_OFFSCREEN.value, self._context)
             self._context.readDepthMap = DEPTH_MAP
         except BaseException:
@@ -98,7 +231,9 @@ class Camera:
 
     def _draw(self, data: mujoco.MjData, rgb: np.ndarray) -> None:
         """Draw ``data``'s current kinematics and read the pixels into ``rgb`` (size, size, 3), bottom row first."""
-        mujoco.mjv_updateScene(self.model, data, self._option, None, self._camera,
+        if self._hidden is not None:
+            self._hidden.apply(self._draw_model, data)
+        mujoco.mjv_updateScene(self._draw_model, data, self._option, None, self._camera,
                                mujoco.mjtCatBit.mjCAT_ALL.value, self._scene)
         mujoco.mjr_render(self._rect, self._scene, self._context)
         mujoco.mjr_readPixels(rgb, None, self._rect, self._context)

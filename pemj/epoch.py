@@ -27,9 +27,10 @@ from numba import njit
 
 ACTIVATIONS = {"linear": 0, "relu": 1, "tanh": 2}
 """Codes of I's hidden activation (``models.inverse_activation``); F's hidden layers are always ReLU."""
-RHO, KEEP, EPS, LR, ONE, ZERO = range(6)
+RHO, KEEP, EPS, LR, ONE, ZERO, KEEP_SCALE = range(7)
 """Indices into the ``constants`` array (the parameters' dtype, so that no arithmetic widens to double):
-ρ, 1 − ρ (rounded once, as the C kernel does), ε, the learning rate, 1 and 0."""
+ρ, 1 − ρ (rounded once, as the C kernel does), ε, the learning rate, 1, 0 and the dropout's
+1/(1 − rate) (rounded once, as the torch paths' masks hold it)."""
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 """numba options: cache the machine code on disk; numpy's error model (no Python division checks, which
@@ -162,15 +163,17 @@ def _forward_model_step(flat, acc_g, acc_d, layers, inputs, targets, diff, const
 
 
 @njit(**_JIT)
-def _inverse_model_step(flat, acc_g, acc_d, layers, inputs, targets, masks, mask_columns, activation, fuse_tail,
+def _inverse_model_step(flat, acc_g, acc_d, layers, inputs, targets, keeps, mask_columns, activation, fuse_tail,
                         diff, constants):
     """One minibatch step of I: ``inputs`` (rows, C) codes, ``targets`` (rows, 2) motor, hidden
-    ``activation``, dropout ``masks`` (rows, Σ widths) after hidden layer i < len(mask_columns) − 1 (its
-    columns mask_columns[i] … mask_columns[i + 1]), linear output; with ``fuse_tail`` the last two
+    ``activation``, inverted dropout after hidden layer i < len(mask_columns) − 1: ``keeps`` (rows, Σ widths)
+    bool, its columns mask_columns[i] … mask_columns[i + 1], a kept unit times 1/(1 − rate) (the
+    constants' KEEP_SCALE), a dropped one times 0; linear output; with ``fuse_tail`` the last two
     layers are contracted through W4 @ W3. ``diff`` (rows, 2) receives prediction − target."""
     n_layers = layers.shape[0]
     rows = inputs.shape[0]
     one = constants[ONE]
+    keep_scale = constants[KEEP_SCALE]
     n_masks = mask_columns.shape[0] - 1
     dense = n_layers - 2 if fuse_tail else n_layers - 1
     pre = []
@@ -186,7 +189,7 @@ def _inverse_model_step(flat, acc_g, acc_d, layers, inputs, targets, masks, mask
                 elif activation == 2:
                     value = np.tanh(value)
                 if i < n_masks:
-                    value *= masks[j, mask_columns[i] + o]
+                    value *= keep_scale if keeps[j, mask_columns[i] + o] else constants[ZERO]
                 out[j, o] = value
         pre.append(z)
         post.append(out)
@@ -250,7 +253,7 @@ def _inverse_model_step(flat, acc_g, acc_d, layers, inputs, targets, masks, mask
             for o in range(z.shape[1]):
                 value = back[j, o]
                 if i < n_masks:
-                    value *= masks[j, mask_columns[i] + o]
+                    value *= keep_scale if keeps[j, mask_columns[i] + o] else constants[ZERO]
                 if activation == 1 and not z[j, o] > 0.0:
                     value = value * constants[ZERO]
                 elif activation == 2:
@@ -265,7 +268,7 @@ def _inverse_model_step(flat, acc_g, acc_d, layers, inputs, targets, masks, mask
 
 @njit(**_JIT)
 def _epoch(flat, acc_g, acc_d, forward_layers, inverse_layers, motor, codes, forward_order, inverse_order,
-           masks, mask_columns, batch_size, activation, fuse_tail, forward_diff, inverse_diff, constants):
+           keeps, mask_columns, batch_size, activation, fuse_tail, forward_diff, inverse_diff, constants):
     """:func:`run_epoch`'s loop over the minibatches, F's step then I's."""
     n = motor.shape[0]
     for start in range(0, n, batch_size):
@@ -275,7 +278,7 @@ def _epoch(flat, acc_g, acc_d, forward_layers, inverse_layers, motor, codes, for
                             forward_diff[start:stop], constants)
         chosen = inverse_order[start:stop]
         _inverse_model_step(flat, acc_g, acc_d, inverse_layers, codes[chosen], motor[chosen],
-                            np.ascontiguousarray(masks[start:stop]), mask_columns, activation, fuse_tail,
+                            keeps[start:stop], mask_columns, activation, fuse_tail,
                             inverse_diff[start:stop], constants)
 
 
@@ -286,27 +289,29 @@ def numba_version() -> str:
 
 def run_epoch(flat: np.ndarray, acc_grad: np.ndarray, acc_delta: np.ndarray, forward_layers: np.ndarray,
               inverse_layers: np.ndarray, motor: np.ndarray, codes: np.ndarray, forward_order: np.ndarray,
-              inverse_order: np.ndarray, masks: list[np.ndarray], batch_size: int, activation: str,
-              fuse_tail: bool, rho: float, epsilon: float, learning_rate: float) -> tuple[np.ndarray, np.ndarray]:
+              inverse_order: np.ndarray, keeps: list[np.ndarray], keep_scale: float, batch_size: int,
+              activation: str, fuse_tail: bool, rho: float, epsilon: float,
+              learning_rate: float) -> tuple[np.ndarray, np.ndarray]:
     """One epoch of minibatch Adadelta for F (motor → codes) and I (codes → motor), batch by batch.
 
     ``flat``, ``acc_grad``, ``acc_delta``: (P,) float32 or float64 parameters and Adadelta accumulators,
     updated in place. ``forward_layers``/``inverse_layers``: (L, 4) int64 rows ``(weight offset, bias
     offset, outputs, inputs)``. ``motor`` (n, 2) and ``codes`` (n, C) of the same dtype; ``forward_order``
-    and ``inverse_order``: (n,) int64 permutations; ``masks``: (n, width) inverted-dropout masks of I's
-    hidden layers (row j for I's j-th sample). ``activation``: I's hidden activation (:data:`ACTIVATIONS`);
-    ``fuse_tail`` needs it linear. Returns (prediction − target) of F (n, C) and I (n, 2), rows in each
-    model's shuffled order.
+    and ``inverse_order``: (n,) int64 permutations; ``keeps``: (n, width) bool dropout draws of I's
+    hidden layers (row j for I's j-th sample; True: kept, times ``keep_scale`` = 1/(1 − rate)).
+    ``activation``: I's hidden activation (:data:`ACTIVATIONS`); ``fuse_tail`` needs it linear.
+    Returns (prediction − target) of F (n, C) and I (n, 2), rows in each model's shuffled order.
     """
     dtype = flat.dtype.type
     n, n_motor = motor.shape
-    constants = np.array([rho, dtype(1.0) - dtype(rho), epsilon, learning_rate, 1.0, 0.0], dtype=flat.dtype)
-    columns = np.cumsum([0] + [m.shape[1] for m in masks]).astype(np.int64)
-    mask_array = np.concatenate(masks, axis=1) if masks else np.zeros((n, 0), flat.dtype)
+    constants = np.array([rho, dtype(1.0) - dtype(rho), epsilon, learning_rate, 1.0, 0.0, keep_scale],
+                         dtype=flat.dtype)
+    columns = np.cumsum([0] + [keep.shape[1] for keep in keeps]).astype(np.int64)
+    keep_array = np.concatenate(keeps, axis=1) if keeps else np.zeros((n, 0), np.bool_)
     forward_diff = np.empty((n, codes.shape[1]), flat.dtype)
     inverse_diff = np.empty((n, n_motor), flat.dtype)
     _epoch(flat, acc_grad, acc_delta, forward_layers, inverse_layers, np.ascontiguousarray(motor),
            np.ascontiguousarray(codes), forward_order.astype(np.int64), inverse_order.astype(np.int64),
-           np.ascontiguousarray(mask_array, flat.dtype), columns, int(batch_size), ACTIVATIONS[activation],
+           np.ascontiguousarray(keep_array, np.bool_), columns, int(batch_size), ACTIVATIONS[activation],
            bool(fuse_tail), forward_diff, inverse_diff, constants)
     return forward_diff, inverse_diff

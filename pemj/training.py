@@ -198,13 +198,21 @@ class EpochDraws:
     """The random draws of one online epoch over n samples.
 
     ``forward_order`` and ``inverse_order``: (n,) int64 permutations (F's and I's shuffles).
-    ``masks``: one (n, width) float tensor per dropout layer of I, row j for the j-th sample in
-    I's shuffled order; entries are 0 (dropped) or 1/(1 − rate) (kept, inverted dropout).
+    ``keeps``: one (n, width) bool array per dropout layer of I, row j for the j-th sample in I's
+    shuffled order, True where the unit is kept; ``keep_scale``: 1/(1 − rate), the kept units' factor
+    (inverted dropout), in the learner's dtype. :attr:`masks` gives them as the torch paths use them.
     """
 
     forward_order: torch.Tensor
     inverse_order: torch.Tensor
-    masks: list[torch.Tensor]
+    keeps: list[np.ndarray]
+    keep_scale: float
+
+    @functools.cached_property
+    def masks(self) -> list[torch.Tensor]:
+        """One (n, width) tensor of the scale's dtype per dropout layer: 0 (dropped) or ``keep_scale``."""
+        dtype = torch.from_numpy(np.asarray(self.keep_scale)).dtype
+        return [torch.from_numpy(keep).to(dtype).mul_(float(self.keep_scale)) for keep in self.keeps]
 
 
 class OnlineLearner:
@@ -327,11 +335,9 @@ class OnlineLearner:
         inverse_order = torch.from_numpy(rng.permutation(n))
         rate = self.inverse.dropout_rate
         widths = [self._inv_w[i].shape[0] for i in range(len(self.inverse.dropouts))]
-        masks = []
-        for width in widths:
-            keep = rng.random((n, width), dtype=np.float32) >= rate
-            masks.append(torch.from_numpy(keep).to(self.dtype).mul_(1.0 / (1.0 - rate)))
-        return EpochDraws(forward_order, inverse_order, masks)
+        keeps = [rng.random((n, width), dtype=np.float32) >= rate for width in widths]
+        scale = np.asarray(1.0 / (1.0 - rate), dtype=torch.empty(0, dtype=self.dtype).numpy().dtype)[()]
+        return EpochDraws(forward_order, inverse_order, keeps, scale)
 
     # ----------------------------------------------------------------------------------- update
 
@@ -387,7 +393,7 @@ class OnlineLearner:
         fw_diff, inv_diff = run_epoch(
             self.flat.numpy(), self.acc_grad.numpy(), self.acc_delta.numpy(), *self._layer_tables,
             motor.contiguous().numpy(), codes.contiguous().numpy(), draws.forward_order.numpy(),
-            draws.inverse_order.numpy(), [m.numpy() for m in draws.masks], cfg.batch_size,
+            draws.inverse_order.numpy(), draws.keeps, draws.keep_scale, cfg.batch_size,
             self.inverse.hidden_activation, self._fuse_tail, cfg.rho, cfg.epsilon, cfg.learning_rate)
         batches = -(-motor.shape[0] // cfg.batch_size)
         return {"forward_loss": float(torch.from_numpy(fw_diff).square().mean()),

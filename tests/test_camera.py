@@ -159,3 +159,47 @@ def test_fake_camera_renders_poses(model):
     frames = camera.render_poses(data, poses)
     assert frames.shape == (3, 64, 64)
     assert np.array_equal(frames[1], camera.frame_at(np.array([200.0, 0.0])))
+
+
+def test_covers_view_is_the_footprint_inside_the_plane():
+    from pemj.camera import covers_view, view_corner_rays
+
+    down = np.eye(3)  # MuJoCo's camera frame: it looks along its −z, here world −z; image up = world +y
+    rays = view_corner_rays(down, fovy_deg=90.0, size=64, guard_pixels=0.0)
+    assert np.allclose(np.abs(rays), 1.0)
+    flat, origin = np.eye(3), np.zeros(3)
+    above = np.array([0.0, 0.0, 1.0])
+    assert covers_view(above, rays, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0))
+    assert not covers_view(above, rays, origin, flat, np.array([0.99, 5.0]), (0.01, 10.0)), "too narrow"
+    assert not covers_view(above + [0.05, 0, 0], rays, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0))
+    assert not covers_view(-above, rays, origin, flat, np.array([5.0, 5.0]), (0.01, 10.0)), "camera behind"
+    assert not covers_view(above, rays, origin, flat, np.array([5.0, 5.0]), (0.01, 0.5)), "beyond far"
+    widened = view_corner_rays(down, fovy_deg=90.0, size=64, guard_pixels=2.0)
+    assert not covers_view(above, widened, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0)), "guard"
+
+
+@pytest.mark.gl
+def test_hiding_the_margin_under_the_desk_keeps_every_byte(wide):
+    gantry, poses = wide
+    model, data = gantry.model, gantry.data
+    half_view_mm = 600.0 * np.tan(np.radians(53.0 / 2))
+    first_inside_mm = -207.5 + half_view_mm  # the desk's −x edge (scene.xml) plus half the view
+    edge_mm = first_inside_mm + np.linspace(-15.0, 15.0, 31)
+    edges = np.tile(poses[0], (2 * len(edge_mm), 1))
+    edges[:len(edge_mm), model_axis(model, "x")] = edge_mm / 1000.0
+    edges[:len(edge_mm), model_axis(model, "y")] = 0.4
+    edges[len(edge_mm):, model_axis(model, "x")] = 0.4
+    edges[len(edge_mm):, model_axis(model, "y")] = (785.0 - edge_mm) / 1000.0
+    every = np.concatenate([poses, edges])
+    hidden = []
+    for row in every:
+        data.qpos[:] = row
+        mujoco.mj_kinematics(model, data)
+        mujoco.mj_camlight(model, data)
+        hidden.append(gantry.camera._hidden.hidden(data))
+    margin = model.geom("desk_margin").id
+    assert {frozenset(h) for h in hidden} == {frozenset(), frozenset({margin})}
+    assert 20 < sum(map(bool, hidden)) < len(every) - 20, "both cases are exercised"
+    with Camera(model, hide_occluded=False) as plain:
+        assert np.array_equal(gantry.camera.render_poses(data, every), plain.render_poses(data, every))
+    assert model.geom_group[margin] == 0, "the world's model is left as it was"
