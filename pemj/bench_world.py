@@ -39,6 +39,7 @@ def measure(config: Config, repeats: int = 5, quick: bool = False) -> dict[str, 
     import numpy as np
 
     from pemj import dataset as ds
+    from pemj.camera import Camera
     from pemj.sim import Gantry
 
     results: dict[str, Any] = {"repeats": repeats}
@@ -48,16 +49,30 @@ def measure(config: Config, repeats: int = 5, quick: bool = False) -> dict[str, 
         qadr = [int(model.joint(axis).qposadr[0]) for axis in ("x", "y")]
         act = [int(model.actuator(axis).id) for axis in ("x", "y")]
         xs = np.linspace(0.0, 0.785, RENDER_FRAMES)
-        durations = []
-        for _ in range(repeats):
+
+        def render_line(camera: Any) -> float:
             start = time.perf_counter()
             for x in xs:
                 data.qpos[qadr] = (x, 0.785 - x)
                 mujoco.mj_kinematics(model, data)
                 mujoco.mj_camlight(model, data)
-                gantry.camera.render(data)
-            durations.append(time.perf_counter() - start)
+                camera.render(data)
+            return time.perf_counter() - start
+
+        durations, unculled = [], []
+        with Camera(model, gantry.camera.name, hide_occluded=False) as every_plane:
+            for _ in range(repeats):  # in rotation, so that a drift of the machine's speed moves both alike
+                durations.append(render_line(gantry.camera))
+                unculled.append(render_line(every_plane))
+        hidden = 0
+        for x in xs:
+            data.qpos[qadr] = (x, 0.785 - x)
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_camlight(model, data)
+            hidden += bool(gantry.camera.hidden_planes(data))
         results["render_frames_per_s"] = _median_rate(RENDER_FRAMES, durations)
+        results["render_every_plane_frames_per_s"] = _median_rate(RENDER_FRAMES, unculled)
+        results["render_share_hiding_a_plane"] = hidden / RENDER_FRAMES
 
         durations = []
         for _ in range(repeats):
@@ -112,7 +127,9 @@ def report(results: dict[str, Any]) -> list[str]:
         f"pemj bench world: GL {r['gl_backend']}, mujoco {mujoco.__version__}, "
         f"{platform.processor() or platform.machine()}, "
         f"{cores} core(s) usable, LP_NUM_THREADS {threads}",
-        f"render 64x64      {r['render_frames_per_s']:9,.0f} frames/s  (median of {r['repeats']} x {RENDER_FRAMES})",
+        f"render 64x64      {r['render_frames_per_s']:9,.0f} frames/s  (median of {r['repeats']} x {RENDER_FRAMES} "
+        f"along a diagonal; {r['render_every_plane_frames_per_s']:,.0f} frames/s drawing every plane, in rotation; "
+        f"{r['render_share_hiding_a_plane']:.0%} of the poses leave a hidden plane out)",
         f"physics           {r['physics_steps_per_s']:9,.0f} steps/s   "
         f"(median of {r['repeats']} x {PHYSICS_STEPS:,} mj_step)",
         f"typical move      {r['move_wall_ms']:9.1f} ms wall   ({r['move_simulated_s']:.2f} s simulated, "

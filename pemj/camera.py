@@ -243,6 +243,11 @@ class Camera:
             raise PemjError("this camera was closed; create a new Camera to render")
         self._gl.make_current()
 
+    def hidden_planes(self, data: mujoco.MjData) -> set[int]:
+        """Ids of the planes a frame of ``data``'s current kinematics leaves out (none with ``hide_occluded``
+        off): wholly behind a nearer plane that covers the view."""
+        return self._hidden.hidden(data) if self._hidden is not None else set()
+
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """The frame seen in ``data``'s current kinematics, (size, size) uint8 grayscale.
 
@@ -334,6 +339,10 @@ class FakeCamera:
         value = (np.sin(k * x_mm) * np.cos(0.7 * k * y_mm)
                  + 0.5 * np.sin(0.31 * k * (x_mm + 2 * y_mm)) + 0.25 * np.cos(0.13 * k * (x_mm - y_mm)))
         return np.clip(np.rint(128 + 70 * value), 0, 255).astype(np.uint8)
+
+    def hidden_planes(self, data: mujoco.MjData) -> set[int]:
+        """None: the synthetic frame draws no geometry."""
+        return set()
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """The synthetic frame at ``data``'s carriage position, (size, size) uint8."""

@@ -196,10 +196,23 @@ def test_hiding_the_margin_under_the_desk_keeps_every_byte(wide):
         data.qpos[:] = row
         mujoco.mj_kinematics(model, data)
         mujoco.mj_camlight(model, data)
-        hidden.append(gantry.camera._hidden.hidden(data))
+        hidden.append(gantry.camera.hidden_planes(data))
     margin = model.geom("desk_margin").id
     assert {frozenset(h) for h in hidden} == {frozenset(), frozenset({margin})}
     assert 20 < sum(map(bool, hidden)) < len(every) - 20, "both cases are exercised"
     with Camera(model, hide_occluded=False) as plain:
         assert np.array_equal(gantry.camera.render_poses(data, every), plain.render_poses(data, every))
     assert model.geom_group[margin] == 0, "the world's model is left as it was"
+
+
+@pytest.mark.gl
+def test_pemj_bench_world_reports_rendering_with_and_without_hidden_planes(capsys):
+    from pemj.cli import main
+
+    tiny = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
+    assert main(["bench", "world", "--config", tiny, "--repeats", "1", "--quick"]) == 0
+    out = capsys.readouterr().out
+    assert "frames/s drawing every plane, in rotation" in out
+    share = float(out.split("of the poses leave a hidden plane out")[0].rsplit(";", 1)[1].strip().rstrip("%"))
+    assert 10 < share < 90, "the diagonal runs from outside the desk's cover through it and out again"
+    assert "full scan" in out and "extrapolated" in out
