@@ -1,6 +1,6 @@
 """``python -m pemj`` is the same as the ``pemj`` console script."""
 
-from pemj.cli import main
+from pemj.cli import run_console
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_console()

@@ -8,11 +8,12 @@ shows a traceback for it.
 from __future__ import annotations
 
 import argparse
+import os
 import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
-from pemj.errors import EXIT_USAGE, PemjError
+from pemj.errors import EXIT_INTERRUPTED, EXIT_USAGE, PemjError
 
 Handler = Callable[[argparse.Namespace], int]
 _HANDLERS: dict[str, Handler] = {}
@@ -901,8 +902,25 @@ def main(argv: Sequence[str] | None = None) -> int:
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("pemj: interrupted", file=sys.stderr)
-        return 130
+        return EXIT_INTERRUPTED
+
+
+def run_console() -> None:
+    """The ``pemj`` console script and ``python -m pemj``: exit with :func:`main`'s status.
+
+    After an interrupt that :func:`main` handled, the process ends at once with
+    :data:`EXIT_INTERRUPTED` (the output flushed, the run's files already closed): CPython would
+    otherwise end it by SIGINT instead whenever the KeyboardInterrupt had passed through an ``exec``
+    of a string (a lazy import that builds a dataclass does one), whose flag for an unhandled
+    interrupt outlives the handling.
+    """
+    status = main()
+    if status == EXIT_INTERRUPTED:
+        sys.stdout.flush()
+        sys.stderr.flush()
+        os._exit(status)
+    raise SystemExit(status)
 
 
 if __name__ == "__main__":
-    raise SystemExit(main())
+    run_console()

@@ -7,6 +7,8 @@ and exits with :data:`EXIT_USAGE`; it never shows a traceback for these.
 
 EXIT_USAGE = 2
 """Exit status for bad input, as argparse uses for usage errors."""
+EXIT_INTERRUPTED = 130
+"""Exit status after Ctrl-C (SIGINT), 128 + 2 as shells report a process ended by it."""
 
 
 class PemjError(Exception):

@@ -370,3 +370,24 @@ def test_the_camera_gif_has_a_frame_delay(tmp_path):
     with Image.open(path) as gif:
         gif.seek(1)
         assert gif.info["duration"] == GIF_FRAME_SECONDS * 1000
+
+
+def test_an_interrupt_that_passed_through_an_exec_still_exits_130(tmp_path):
+    """CPython ends a ``python -m`` process by SIGINT, whatever it returns, once a KeyboardInterrupt has
+    passed through an ``exec`` of a string (a lazy import that builds a dataclass does one), even if the
+    program handled it (``raise SystemExit(main())`` exits by SIGINT here); ``pemj`` exits with 130 all
+    the same and says it was interrupted."""
+    (tmp_path / "interrupted_pemj.py").write_text(
+        "import pemj.cli as cli\n"
+        "def interrupted(args):\n"
+        "    exec('raise KeyboardInterrupt')\n"
+        "cli._HANDLERS['config'] = interrupted\n"
+        "if __name__ == '__main__':\n"
+        "    cli.run_console()\n")
+    done = subprocess.run([sys.executable, "-m", "interrupted_pemj", "config"], capture_output=True, text=True,
+                          timeout=120, cwd=tmp_path)
+    assert done.returncode == 130, done.stderr
+    assert done.stderr.strip().endswith("pemj: interrupted") and "Traceback" not in done.stderr
+    plain = subprocess.run([sys.executable, "-m", "pemj", "config", "--help"], capture_output=True, text=True,
+                           timeout=120)
+    assert plain.returncode == 0 and "usage: pemj config" in plain.stdout
