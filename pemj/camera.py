@@ -28,7 +28,9 @@ desk) cannot change a pixel, so it is left out of the frame; the check is geomet
 
 from __future__ import annotations
 
+import atexit
 import copy
+import weakref
 
 from pemj import gl
 
@@ -63,6 +65,18 @@ PARALLEL_TOLERANCE = 1e-9
 DEPTH_MAP = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
 """The ``MjrContext``'s depth mapping, set as :class:`mujoco.Renderer` sets it so that the context is
 configured as that one is (on the shipped scene, the other mapping changes no frame either)."""
+
+
+_OPEN_CAMERAS: "weakref.WeakSet[Camera]" = weakref.WeakSet()
+"""The cameras not closed yet, closed at interpreter exit (:func:`_close_open_cameras`)."""
+
+
+@atexit.register
+def _close_open_cameras() -> None:
+    """Close the cameras a program left open while GL can still be called: left to the garbage collector
+    at interpreter shutdown, OSMesa's free fails and prints a traceback."""
+    for camera in list(_OPEN_CAMERAS):
+        camera.close()
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
@@ -228,6 +242,7 @@ class Camera:
         except BaseException:
             self.close()
             raise
+        _OPEN_CAMERAS.add(self)
 
     def _draw(self, data: mujoco.MjData, rgb: np.ndarray) -> None:
         """Draw ``data``'s current kinematics and read the pixels into ``rgb`` (size, size, 3), bottom row first."""
@@ -283,6 +298,7 @@ class Camera:
 
     def close(self) -> None:
         """Free the GL context (idempotent)."""
+        _OPEN_CAMERAS.discard(self)
         if self._gl is None:
             return
         if self._context is not None:

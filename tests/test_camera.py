@@ -216,3 +216,18 @@ def test_pemj_bench_world_reports_rendering_with_and_without_hidden_planes(capsy
     share = float(out.split("of the poses leave a hidden plane out")[0].rsplit(";", 1)[1].strip().rstrip("%"))
     assert 10 < share < 90, "the diagonal runs from outside the desk's cover through it and out again"
     assert "full scan" in out and "extrapolated" in out
+
+
+@pytest.mark.gl
+def test_a_camera_left_open_at_exit_is_closed_quietly():
+    import subprocess
+    import sys
+
+    script = ("import mujoco\n"
+              "from pemj.assets import scene_path\n"
+              "from pemj.camera import Camera\n"
+              "camera = Camera(mujoco.MjModel.from_xml_path(str(scene_path('scene.xml'))))\n"
+              "print(camera.backend)\n")
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
+    assert done.returncode == 0 and done.stdout.strip() in ("egl", "osmesa")
+    assert done.stderr == "", "no traceback from freeing GL at interpreter shutdown"
