@@ -25,6 +25,8 @@ The simulator, the learning stack and the monitor meet only here.
 from __future__ import annotations
 
 import shutil
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -339,6 +341,43 @@ def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
                     memory_far_share=experiment.memory_far_share())
 
 
+class InterruptAtIterationEnd:
+    """Ctrl-C (SIGINT) during a run's iterations stops the run at the end of the current iteration.
+
+    While entered, in the main thread and only where SIGINT has Python's default handler (not where it
+    is ignored, as in a background job, nor where a program installed its own), the handler just
+    records the request; :meth:`check`, called between iterations, then raises KeyboardInterrupt from
+    pemj's own code. So the interrupt is never raised inside a library's C code, which may swallow it
+    (numba, torch and MuJoCo call back into Python) and let the run go on. A second Ctrl-C raises at
+    once, for a step that does not end.
+    """
+
+    def __init__(self) -> None:
+        self.requested = False
+        self._previous: Any = None
+
+    def __enter__(self) -> "InterruptAtIterationEnd":
+        if (threading.current_thread() is threading.main_thread()
+                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
+            self._previous = signal.signal(signal.SIGINT, self._handle)
+        return self
+
+    def _handle(self, signum: int, frame: Any) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+        self.requested = True
+
+    def check(self) -> None:
+        """Raise KeyboardInterrupt if a Ctrl-C came since entering."""
+        if self.requested:
+            raise KeyboardInterrupt
+
+    def __exit__(self, *exc: object) -> None:
+        if self._previous is not None:
+            signal.signal(signal.SIGINT, self._previous)
+            self._previous = None
+
+
 def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | None = None,
                    resuming: bool = False, on_checkpoint: CheckpointListener | None = None) -> dict[str, Any]:
     """Run ``experiment`` to ``run.iterations``, writing into ``log``; returns run.json's content.
@@ -362,18 +401,21 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
-    if resuming:
-        log.update_info(resumed=log.read_info().get("resumed", 0) + 1)
+    interrupt = InterruptAtIterationEnd()
     started = time.perf_counter()
     already = experiment.timings.seconds.copy()
     scalars = None
-    if experiment.config.run.tensorboard:
-        from pemj.tensorboard import ScalarWriter
-
-        scalars = ScalarWriter(log.folder)
-        progress, on_checkpoint = _chain(scalars.progress, progress), _chain(scalars.on_checkpoint, on_checkpoint)
     try:
-        _loop(experiment, log, progress, on_checkpoint)
+        with interrupt:
+            if resuming:
+                log.update_info(resumed=log.read_info().get("resumed", 0) + 1)
+            if experiment.config.run.tensorboard:
+                from pemj.tensorboard import ScalarWriter
+
+                scalars = ScalarWriter(log.folder)
+                progress = _chain(scalars.progress, progress)
+                on_checkpoint = _chain(scalars.on_checkpoint, on_checkpoint)
+            _loop(experiment, log, progress, on_checkpoint, interrupt)
     except KeyboardInterrupt:
         log.close()
         log.update_info(status="interrupted", error="interrupted (SIGINT); continue it with pemj run --resume")
@@ -446,11 +488,13 @@ def _note_update_path_change(log: RunLog, before: dict | None, experiment: Exper
 
 
 def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
-          on_checkpoint: CheckpointListener | None) -> None:
+          on_checkpoint: CheckpointListener | None, interrupt: InterruptAtIterationEnd) -> None:
     """Iterate to ``run.iterations``, logging every row and checkpointing every ``run.checkpoint_every``;
-    after each iteration ``progress``, then, after a checkpoint, ``on_checkpoint`` (both timed as logging)."""
+    after each iteration ``progress``, then, after a checkpoint, ``on_checkpoint`` (both timed as logging);
+    before each iteration, a Ctrl-C that came is raised (:class:`InterruptAtIterationEnd`)."""
     config = experiment.config
     while experiment.iteration < config.run.iterations:
+        interrupt.check()
         row = experiment.step()
         clock = time.perf_counter()
         log.append_metrics(row)

@@ -124,3 +124,69 @@ def test_run_json_counts_the_work_per_iteration(fake_parts, tmp_path):
     assert min(recent, min(metrics["samples"])) <= work["frames_rendered"] <= work["move_samples"]
     memory = np.asarray(metrics["memory_size"], dtype=float)
     assert memory.mean() < work["training_samples"] <= recent + memory.max()
+
+
+@pytest.fixture
+def ctrl_c_as_a_terminal_sends_it():
+    """SIGINT with Python's default handler for the test (a background pytest inherits it ignored)."""
+    import signal
+
+    previous = signal.signal(signal.SIGINT, signal.default_int_handler)
+    yield
+    signal.signal(signal.SIGINT, previous)
+
+
+def test_a_ctrl_c_is_recorded_and_raised_between_iterations(ctrl_c_as_a_terminal_sends_it):
+    import os
+    import signal
+
+    from pemj.loop import InterruptAtIterationEnd
+
+    with InterruptAtIterationEnd() as interrupt:
+        interrupt.check()
+        os.kill(os.getpid(), signal.SIGINT)  # the handler records it; nothing is raised here
+        assert interrupt.requested
+        with pytest.raises(KeyboardInterrupt):
+            interrupt.check()
+        with pytest.raises(KeyboardInterrupt):  # a second Ctrl-C interrupts at once
+            os.kill(os.getpid(), signal.SIGINT)
+            sum(range(1000))
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler, "the handler is put back"
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    with InterruptAtIterationEnd():
+        assert signal.getsignal(signal.SIGINT) is signal.SIG_IGN, "an ignored SIGINT stays ignored"
+
+
+def test_a_ctrl_c_that_a_library_swallows_still_stops_the_run(fake_parts, tmp_path, monkeypatch,
+                                                               ctrl_c_as_a_terminal_sends_it):
+    """The interrupt comes while a library runs that would catch KeyboardInterrupt and go on (C code that
+    calls back into Python and clears errors); the run stops at the end of that iteration all the same."""
+    import os
+    import signal
+
+    from pemj.loop import Experiment, resume_run
+
+    config, inputs = fake_parts
+    original = Experiment.step
+
+    def step_with_a_swallowing_library(self):
+        if self.iteration == INTERRUPT_AT + 3:
+            try:
+                os.kill(os.getpid(), signal.SIGINT)
+                sum(range(1000))  # bytecode runs: the default handler would raise here
+            except KeyboardInterrupt:
+                pass
+        return original(self)
+
+    monkeypatch.setattr(Experiment, "step", step_with_a_swallowing_library)
+    with pytest.raises(KeyboardInterrupt):
+        _run(config, inputs, tmp_path / "cut")
+    log = RunLog(tmp_path / "cut")
+    info = log.read_info()
+    assert info["status"] == "interrupted" and "pemj run --resume" in info["error"]
+    assert len((tmp_path / "cut" / "metrics.csv").read_text().splitlines()) == 1 + INTERRUPT_AT + 4, \
+        "the iteration under way when Ctrl-C came was finished and logged, no further one started"
+    monkeypatch.setattr(Experiment, "step", original)
+    _run(config, inputs, tmp_path / "whole")
+    assert resume_run(tmp_path / "cut", inputs=inputs, gantry=_gantry(config))["status"] == "finished"
+    assert (tmp_path / "cut" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
