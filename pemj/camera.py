@@ -62,6 +62,13 @@ OCCLUSION_GUARD_PIXELS = 2
 (:func:`covers_view`): slack for the rasteriser's rounding at the view's edge."""
 PARALLEL_TOLERANCE = 1e-9
 """Largest 1 − |n₁·n₂| for two plane normals to count as parallel."""
+DEPTH_BITS = 24
+"""Bits of MuJoCo's offscreen depth buffer (a 24-bit depth, 8-bit stencil renderbuffer)."""
+DEPTH_SEPARATION_STEPS = 100
+"""A plane is left out only if it lies at least this many depth-buffer steps behind its cover at the
+farthest corner of the view: closer planes could fight for pixels in a full render, and leaving one out
+would then change the frame. (The wide scene's margin, 1 mm under the desk seen from 600 mm, is about
+900 steps behind.)"""
 DEPTH_MAP = mujoco.mjtDepthMap.mjDEPTH_ZEROFAR
 """The ``MjrContext``'s depth mapping, set as :class:`mujoco.Renderer` sets it so that the context is
 configured as that one is (on the shipped scene, the other mapping changes no frame either)."""
@@ -184,9 +191,14 @@ class _HiddenPlanes:
                 continue
             if rays is None:
                 rays = view_corner_rays(data.cam_xmat[self.camera_id].reshape(3, 3), self.fovy_deg, self.size)
-            if covers_view(position, rays, data.geom_xpos[cover], rotation, self.half_sizes[cover],
-                           self.depth_range):
-                hidden.update(behind)
+            if not covers_view(position, rays, data.geom_xpos[cover], rotation, self.half_sizes[cover],
+                               self.depth_range):
+                continue
+            farthest = cover_height / float(np.min(-(rays @ normal)))
+            step = farthest ** 2 / (self.depth_range[0] * 2.0 ** DEPTH_BITS)
+            hidden.update(geom for geom in behind
+                          if float(normal @ (position - data.geom_xpos[geom])) - cover_height
+                          >= DEPTH_SEPARATION_STEPS * step)
         return hidden
 
     def apply(self, draw_model: mujoco.MjModel, data: mujoco.MjData) -> None:

@@ -231,3 +231,29 @@ def test_a_camera_left_open_at_exit_is_closed_quietly():
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)
     assert done.returncode == 0 and done.stdout.strip() in ("egl", "osmesa")
     assert done.stderr == "", "no traceback from freeing GL at interpreter shutdown"
+
+
+@pytest.mark.gl
+def test_a_plane_too_close_behind_its_cover_is_still_drawn():
+    """Planes closer than the depth buffer can tell apart could fight for pixels in a full render, so the
+    camera leaves out only a plane well behind its cover."""
+    def two_planes(gap_m):
+        return mujoco.MjModel.from_xml_string(f"""
+        <mujoco>
+          <visual><global offwidth="64" offheight="64"/><quality shadowsize="0"/></visual>
+          <worldbody>
+            <light directional="true" dir="0 0 -1"/>
+            <geom name="top" type="plane" size="1 1 0.1" rgba="0.6 0.6 0.6 1"/>
+            <geom name="under" type="plane" pos="0 0 {-gap_m}" size="2 2 0.1" rgba="0.2 0.2 0.2 1"/>
+            <camera name="down" pos="0 0 0.6" fovy="53"/>
+          </worldbody>
+        </mujoco>""")
+
+    for gap_m, expected in ((1e-3, {"under"}), (1e-6, set())):
+        model = two_planes(gap_m)
+        data = mujoco.MjData(model)
+        mujoco.mj_forward(model, data)
+        with Camera(model) as camera:
+            assert {model.geom(g).name for g in camera.hidden_planes(data)} == expected, gap_m
+            with Camera(model, hide_occluded=False) as plain:
+                assert np.array_equal(camera.render(data), plain.render(data))
