@@ -50,12 +50,15 @@ def measure(config: Config, repeats: int = 5, quick: bool = False) -> dict[str, 
         act = [int(model.actuator(axis).id) for axis in ("x", "y")]
         xs = np.linspace(0.0, 0.785, RENDER_FRAMES)
 
+        def pose(x: float) -> None:
+            data.qpos[qadr] = (x, 0.785 - x)
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_camlight(model, data)
+
         def render_line(camera: Any) -> float:
             start = time.perf_counter()
             for x in xs:
-                data.qpos[qadr] = (x, 0.785 - x)
-                mujoco.mj_kinematics(model, data)
-                mujoco.mj_camlight(model, data)
+                pose(x)
                 camera.render(data)
             return time.perf_counter() - start
 
@@ -66,9 +69,7 @@ def measure(config: Config, repeats: int = 5, quick: bool = False) -> dict[str, 
                 unculled.append(render_line(every_plane))
         hidden = 0
         for x in xs:
-            data.qpos[qadr] = (x, 0.785 - x)
-            mujoco.mj_kinematics(model, data)
-            mujoco.mj_camlight(model, data)
+            pose(x)
             hidden += bool(gantry.camera.hidden_planes(data))
         results["render_frames_per_s"] = _median_rate(RENDER_FRAMES, durations)
         results["render_every_plane_frames_per_s"] = _median_rate(RENDER_FRAMES, unculled)

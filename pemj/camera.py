@@ -22,7 +22,7 @@ planes' render grids, ``size[2]`` = 10 mm), not the read-back.
 Hidden planes are not drawn (issue 13): a plane that lies wholly behind a nearer, opaque, finite plane
 which covers the whole view (the wide scene's margin under the desk, whenever the view is inside the
 desk) cannot change a pixel, so it is left out of the frame; the check is geometric, per pose
-(:func:`covers_view`), with :data:`OCCLUSION_GUARD_PIXELS` of slack, and the frames stay those of
+(:func:`covering_depth`), with :data:`OCCLUSION_GUARD_PIXELS` of slack, and the frames stay those of
 :class:`mujoco.Renderer`, byte for byte.
 """
 
@@ -59,7 +59,7 @@ MAX_GEOMS = 10000
 """Geoms an ``MjvScene`` can hold (:class:`mujoco.Renderer`'s default)."""
 OCCLUSION_GUARD_PIXELS = 2
 """Pixels by which the view is widened on every side before asking whether a plane covers it
-(:func:`covers_view`): slack for the rasteriser's rounding at the view's edge."""
+(:func:`covering_depth`): slack for the rasteriser's rounding at the view's edge."""
 PARALLEL_TOLERANCE = 1e-9
 """Largest 1 − |n₁·n₂| for two plane normals to count as parallel."""
 DEPTH_BITS = 24
@@ -103,11 +103,13 @@ def view_corner_rays(camera_rotation: np.ndarray, fovy_deg: float, size: int,
     return local @ np.asarray(camera_rotation, dtype=np.float64).T
 
 
-def covers_view(camera_position: np.ndarray, rays: np.ndarray, plane_position: np.ndarray,
-                plane_rotation: np.ndarray, plane_half_size: np.ndarray, depth_range: tuple[float, float]) -> bool:
-    """Whether the finite plane (centre (3,) m, world-from-plane rotation (3, 3), half sizes (2,) m) is
-    hit by every corner ray (:func:`view_corner_rays`) from ``camera_position`` (3,) m, from its front
-    side, inside its rectangle and at a depth strictly within ``depth_range`` (near, far) m.
+def covering_depth(camera_position: np.ndarray, rays: np.ndarray, plane_position: np.ndarray,
+                   plane_rotation: np.ndarray, plane_half_size: np.ndarray,
+                   depth_range: tuple[float, float]) -> float | None:
+    """The farthest depth (m) at which the corner rays (:func:`view_corner_rays`) from ``camera_position``
+    (3,) m hit the finite plane (centre (3,) m, world-from-plane rotation (3, 3), half sizes (2,) m), if
+    every ray hits it from its front side, inside its rectangle and at a depth strictly within
+    ``depth_range`` (near, far) m; else None.
 
     The view's footprint on a plane in front of the camera is the convex quadrilateral of the corner
     hits, and depth is extreme at corners, so then the whole view sees the plane (or something nearer)
@@ -118,12 +120,12 @@ def covers_view(camera_position: np.ndarray, rays: np.ndarray, plane_position: n
     height = float(normal @ offset)
     approach = rays @ normal
     if height <= 0.0 or np.any(approach >= 0.0):
-        return False
+        return None
     depth = height / -approach
     if depth.min() <= depth_range[0] or depth.max() >= depth_range[1]:
-        return False
+        return None
     local = (offset + depth[:, None] * rays) @ rotation
-    return bool(np.all(np.abs(local[:, :2]) <= plane_half_size))
+    return float(depth.max()) if np.all(np.abs(local[:, :2]) <= plane_half_size) else None
 
 
 class _HiddenPlanes:
@@ -136,6 +138,8 @@ class _HiddenPlanes:
 
     def __init__(self, model: mujoco.MjModel, option: mujoco.MjvOption, camera_id: int, size: int) -> None:
         self.pairs: list[tuple[int, list[int]]] = []
+        self.candidates: list[int] = []
+        self.camera_id, self.size = camera_id, size
         drawn = [bool(option.geomgroup[int(group)]) for group in model.geom_group]
         hide_groups = [group for group in range(mujoco.mjNGROUP) if not option.geomgroup[group]]
         perspective = (model.cam_projection[camera_id] == mujoco.mjtProjection.mjPROJ_PERSPECTIVE.value
@@ -143,7 +147,6 @@ class _HiddenPlanes:
         if not hide_groups or not perspective:
             return
         self.hide_group = hide_groups[0]
-        self.camera_id, self.size = camera_id, size
         self.fovy_deg = float(model.cam_fovy[camera_id])
         self.depth_range = (float(model.vis.map.znear * model.stat.extent),
                             float(model.vis.map.zfar * model.stat.extent))
@@ -175,8 +178,6 @@ class _HiddenPlanes:
 
     def hidden(self, data: mujoco.MjData) -> set[int]:
         """The geoms that ``data``'s current kinematics lets the frame leave out."""
-        if not self.pairs:
-            return set()
         position = data.cam_xpos[self.camera_id]
         rays = None
         hidden: set[int] = set()
@@ -184,28 +185,24 @@ class _HiddenPlanes:
             rotation = data.geom_xmat[cover].reshape(3, 3)
             normal = rotation[:, 2]
             cover_height = float(normal @ (position - data.geom_xpos[cover]))
-            behind = [geom for geom in candidates
-                      if 1.0 - abs(float(normal @ data.geom_xmat[geom].reshape(3, 3)[:, 2])) <= PARALLEL_TOLERANCE
-                      and float(normal @ (position - data.geom_xpos[geom])) > cover_height]
-            if not behind:
+            gaps = {geom: float(normal @ (position - data.geom_xpos[geom])) - cover_height for geom in candidates
+                    if 1.0 - abs(float(normal @ data.geom_xmat[geom].reshape(3, 3)[:, 2])) <= PARALLEL_TOLERANCE}
+            gaps = {geom: gap for geom, gap in gaps.items() if gap > 0.0}
+            if not gaps:
                 continue
             if rays is None:
                 rays = view_corner_rays(data.cam_xmat[self.camera_id].reshape(3, 3), self.fovy_deg, self.size)
-            if not covers_view(position, rays, data.geom_xpos[cover], rotation, self.half_sizes[cover],
-                               self.depth_range):
+            farthest = covering_depth(position, rays, data.geom_xpos[cover], rotation, self.half_sizes[cover],
+                                      self.depth_range)
+            if farthest is None:
                 continue
-            farthest = cover_height / float(np.min(-(rays @ normal)))
             step = farthest ** 2 / (self.depth_range[0] * 2.0 ** DEPTH_BITS)
-            hidden.update(geom for geom in behind
-                          if float(normal @ (position - data.geom_xpos[geom])) - cover_height
-                          >= DEPTH_SEPARATION_STEPS * step)
+            hidden.update(geom for geom, gap in gaps.items() if gap >= DEPTH_SEPARATION_STEPS * step)
         return hidden
 
     def apply(self, draw_model: mujoco.MjModel, data: mujoco.MjData) -> None:
         """Move the planes hidden in ``data``'s view to a group the camera does not draw, the others
         back to their own group, in ``draw_model`` (the camera's copy of the model)."""
-        if not self.pairs:
-            return
         hidden = self.hidden(data)
         for geom in self.candidates:
             draw_model.geom_group[geom] = self.hide_group if geom in hidden else self.groups[geom]
@@ -219,7 +216,8 @@ class Camera:
     or use it as a context manager. The frames are those of :class:`mujoco.Renderer` with the
     robot's geom group hidden, byte for byte (``tests/test_camera.py``). With ``hide_occluded`` (the
     default) planes wholly behind a plane that covers the view are left out (:class:`_HiddenPlanes`);
-    the camera draws from its own copy of ``model``, whose geom groups it changes for that.
+    where the scene has such planes, the camera draws from its own copy of ``model``, whose geom groups it
+    changes for that.
     """
 
     def __init__(self, model: mujoco.MjModel, name: str = CAMERA_NAME, size: int = FRAME_SIZE,
@@ -235,8 +233,9 @@ class Camera:
         self.model = model
         self._option = mujoco.MjvOption()
         self._option.geomgroup[GANTRY_GEOM_GROUP] = 0
-        self._draw_model = copy.copy(model) if hide_occluded else model
-        self._hidden = _HiddenPlanes(model, self._option, model.camera(name).id, size) if hide_occluded else None
+        hidden = _HiddenPlanes(model, self._option, model.camera(name).id, size) if hide_occluded else None
+        self._hidden = hidden if hidden is not None and hidden.pairs else None
+        self._draw_model = copy.copy(model) if self._hidden is not None else model
         self._camera = mujoco.MjvCamera()
         self._camera.type = mujoco.mjtCamera.mjCAMERA_FIXED
         self._camera.fixedcamid = model.camera(name).id
@@ -367,10 +366,6 @@ class FakeCamera:
         value = (np.sin(k * x_mm) * np.cos(0.7 * k * y_mm)
                  + 0.5 * np.sin(0.31 * k * (x_mm + 2 * y_mm)) + 0.25 * np.cos(0.13 * k * (x_mm - y_mm)))
         return np.clip(np.rint(128 + 70 * value), 0, 255).astype(np.uint8)
-
-    def hidden_planes(self, data: mujoco.MjData) -> set[int]:
-        """None: the synthetic frame draws no geometry."""
-        return set()
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """The synthetic frame at ``data``'s carriage position, (size, size) uint8."""

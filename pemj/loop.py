@@ -401,12 +401,11 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
-    interrupt = InterruptAtIterationEnd()
     started = time.perf_counter()
     already = experiment.timings.seconds.copy()
     scalars = None
     try:
-        with interrupt:
+        with InterruptAtIterationEnd() as interrupt:
             if resuming:
                 log.update_info(resumed=log.read_info().get("resumed", 0) + 1)
             if experiment.config.run.tensorboard:

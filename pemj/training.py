@@ -206,13 +206,12 @@ class EpochDraws:
     forward_order: torch.Tensor
     inverse_order: torch.Tensor
     keeps: list[np.ndarray]
-    keep_scale: float
+    keep_scale: np.floating
 
     @functools.cached_property
     def masks(self) -> list[torch.Tensor]:
         """One (n, width) tensor of the scale's dtype per dropout layer: 0 (dropped) or ``keep_scale``."""
-        dtype = torch.from_numpy(np.asarray(self.keep_scale)).dtype
-        return [torch.from_numpy(keep).to(dtype).mul_(float(self.keep_scale)) for keep in self.keeps]
+        return [torch.from_numpy(keep * self.keep_scale) for keep in self.keeps]
 
 
 class OnlineLearner:
@@ -336,7 +335,7 @@ class OnlineLearner:
         rate = self.inverse.dropout_rate
         widths = [self._inv_w[i].shape[0] for i in range(len(self.inverse.dropouts))]
         keeps = [rng.random((n, width), dtype=np.float32) >= rate for width in widths]
-        scale = np.asarray(1.0 / (1.0 - rate), dtype=torch.empty(0, dtype=self.dtype).numpy().dtype)[()]
+        scale = self.flat.numpy().dtype.type(1.0 / (1.0 - rate))
         return EpochDraws(forward_order, inverse_order, keeps, scale)
 
     # ----------------------------------------------------------------------------------- update
@@ -353,7 +352,7 @@ class OnlineLearner:
         n = motor_t.shape[0]
         if n == 0:
             return {"forward_loss": float("nan"), "inverse_loss": float("nan"), "batches": 0}
-        with torch_threads(UPDATE_THREADS):  # the masks' conversion too: two threads cost 10-60x on a busy CPU
+        with torch_threads(UPDATE_THREADS):  # the torch path's gathers too: two threads cost 10-60x on a busy CPU
             draws = self.draw_epoch(n)
             return self.update_with(motor_t, codes_t, draws)
 

@@ -161,21 +161,23 @@ def test_fake_camera_renders_poses(model):
     assert np.array_equal(frames[1], camera.frame_at(np.array([200.0, 0.0])))
 
 
-def test_covers_view_is_the_footprint_inside_the_plane():
-    from pemj.camera import covers_view, view_corner_rays
+def test_covering_depth_is_the_footprint_inside_the_plane():
+    from pemj.camera import covering_depth, view_corner_rays
 
     down = np.eye(3)  # MuJoCo's camera frame: it looks along its −z, here world −z; image up = world +y
     rays = view_corner_rays(down, fovy_deg=90.0, size=64, guard_pixels=0.0)
     assert np.allclose(np.abs(rays), 1.0)
     flat, origin = np.eye(3), np.zeros(3)
     above = np.array([0.0, 0.0, 1.0])
-    assert covers_view(above, rays, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0))
-    assert not covers_view(above, rays, origin, flat, np.array([0.99, 5.0]), (0.01, 10.0)), "too narrow"
-    assert not covers_view(above + [0.05, 0, 0], rays, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0))
-    assert not covers_view(-above, rays, origin, flat, np.array([5.0, 5.0]), (0.01, 10.0)), "camera behind"
-    assert not covers_view(above, rays, origin, flat, np.array([5.0, 5.0]), (0.01, 0.5)), "beyond far"
+    assert covering_depth(above, rays, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0)) == pytest.approx(1.0)
+    assert covering_depth(above, rays, origin, flat, np.array([0.99, 5.0]), (0.01, 10.0)) is None, "too narrow"
+    assert covering_depth(above + [0.05, 0, 0], rays, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0)) is None
+    assert covering_depth(-above, rays, origin, flat, np.array([5.0, 5.0]), (0.01, 10.0)) is None, "camera behind"
+    assert covering_depth(above, rays, origin, flat, np.array([5.0, 5.0]), (0.01, 0.5)) is None, "beyond far"
+    tilted = np.array([[1.0, 0.0, 0.0], [0.0, np.cos(0.2), -np.sin(0.2)], [0.0, np.sin(0.2), np.cos(0.2)]])
+    assert covering_depth(above, rays, origin, tilted, np.array([5.0, 5.0]), (0.01, 10.0)) > 1.0, "farthest corner"
     widened = view_corner_rays(down, fovy_deg=90.0, size=64, guard_pixels=2.0)
-    assert not covers_view(above, widened, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0)), "guard"
+    assert covering_depth(above, widened, origin, flat, np.array([1.01, 1.01]), (0.01, 10.0)) is None, "guard"
 
 
 @pytest.mark.gl
