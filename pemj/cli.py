@@ -278,15 +278,16 @@ def _preparation(stage: str):
     return progress
 
 
-SCAN_FRAMES_PER_S = 480.0
-"""Frames a scan renders and settles per second: 24,964 in at most 52 s on the 2-core development machine
-(README, Speed); for the plan's time estimates only."""
+SCAN_FRAMES_PER_S = 300.0
+"""Frames a scan of the default (wide) scene renders and settles per second: 24,964 in 83 s on the 2-core
+development machine (README, Speed); for the plan's time estimates only."""
 CAE_S_PER_FRAME_EPOCH = 300.0 / (40 * 24_764)
 """CAE pretraining seconds per training frame and epoch: 40 epochs on 24,764 frames in about 5 min on that
 machine when idle, 12 min under load (README, Speed); for the plan's time estimates only."""
-OFFLINE_UPDATE_S = 0.0207
-"""Seconds of one update of F and I on 1,016 samples on that machine (README, Speed); for the plan only."""
-ITERATION_S = 0.0645
+OFFLINE_UPDATE_S = 0.011
+"""Seconds of one update of F and I on 1,016 samples on that machine, the compiled epoch (README, Speed); for
+the plan only."""
+ITERATION_S = 0.0595
 """Seconds an iteration of experiment 4 takes on that machine when quiet (README, Speed); for the plan only."""
 
 
