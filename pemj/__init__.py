@@ -5,6 +5,10 @@ Grounded on Multi-Level Prediction Error Dynamics" (ICDL-EpiRob 2020), in which 
 authors' dataset look-up simulator is replaced by a MuJoCo gantry with a top-down camera.
 """
 
+from pemj import numerics as _numerics
+
+_numerics.pin()  # before anything imports NumPy, SciPy, numba or torch (pemj.numerics)
+
 __version__ = "0.1.0"
 
 GYMNASIUM_ENV_ID = "pemj/GantryCamera-v0"

@@ -30,7 +30,7 @@ import copy
 import hashlib
 import time
 from pathlib import Path
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Iterator, Mapping
 
 import numpy as np
 import torch
@@ -38,6 +38,7 @@ from torch import nn
 
 from pemj.files import atomic_writer
 from pemj.config import CAEConfig, Config
+from pemj import numerics
 from pemj.errors import PemjError
 from pemj.training import torch_threads
 
@@ -204,6 +205,20 @@ def frames_to_tensor(frames: np.ndarray) -> torch.Tensor:
     return torch.from_numpy(np.ascontiguousarray(frames)).unsqueeze(1).float().div_(PIXEL_SCALE)
 
 
+@contextlib.contextmanager
+def _portable_convolutions() -> Iterator[None]:
+    """With portable numerics, convolutions on ATen's im2col + MKL (pinned to its COMPATIBLE branch)
+    instead of oneDNN, whose JIT kernels choose their blocking by CPU; otherwise nothing changes.
+    Measured: 16 frames of the light encoder 4.0 against 1.2-1.7 ms (2-core AMD EPYC)."""
+    previous = torch.backends.mkldnn.enabled
+    if numerics.portable():
+        torch.backends.mkldnn.enabled = False
+    try:
+        yield
+    finally:
+        torch.backends.mkldnn.enabled = previous
+
+
 class FrozenEncoder:
     """The frozen encoder on the hot path: uint8 frames → float32 codes in (0, 1).
 
@@ -237,7 +252,8 @@ class FrozenEncoder:
         if frames.ndim == 2:
             frames = frames[None]
         out = np.empty((len(frames), self.code_size), dtype=np.float32)
-        with torch.inference_mode(), torch_threads(ENCODE_THREADS), _deterministic_gpu(self.device):
+        with torch.inference_mode(), torch_threads(ENCODE_THREADS), _deterministic_gpu(self.device), \
+                _portable_convolutions():
             for start in range(0, len(frames), ENCODE_BATCH):
                 x = frames_to_tensor(frames[start:start + ENCODE_BATCH]).to(self.device)
                 out[start:start + len(x)] = self._encode_tensor(x).float().cpu().numpy()

@@ -1,4 +1,4 @@
-"""The pemj command line: run, plot, grid, report, dataset, train-cae, diagnose, config, bench.
+"""The pemj command line: run, plot, grid, report, verify, dataset, train-cae, diagnose, config, bench.
 
 Each sub-command is one small handler that turns arguments into library calls. Bad input
 raises :class:`~pemj.errors.PemjError`; :func:`main` prints it as one line, exits 2, and never
@@ -159,6 +159,13 @@ def _parser() -> argparse.ArgumentParser:
                                "(default runs/diagnose/<config>)")
     diagnose.add_argument("--title", help="figure and table title (default: the scene or folder)")
 
+    verify = command("verify", "rerun the first iterations of a run with its own settings and compare the metrics",
+                     "Into a temporary folder, removed afterwards. Prints 'identical: N rows' (exit 0) or the first "
+                     "differing row and column with both values and the largest relative difference, and both "
+                     "runs' numerics side by side (exit 1).")
+    verify.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (made by pemj run or pemj grid, or committed)")
+    verify.add_argument("--iterations", type=int, default=200,
+                        help="how many of its first iterations to rerun (default 200; at most the rows it holds)")
     config = command("config", "print the resolved configuration as YAML, every key with its documentation",
                      "The output is a valid override file for --config.")
     _add_config_arguments(config)
@@ -376,11 +383,25 @@ def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | No
                        f"{_about((total - start) * ITERATION_S)} at experiment 4's pace on a quiet machine)")
     figures_line = (f"{folder / 'figures'}" if plots else "not drawn (--no-plots); 'pemj plot' draws them")
     return [f"pemj: plan (cache folder {cache}):",
+            f"pemj:   numerics    {_numerics_line()}",
             f"pemj:   dataset     {dataset_line}",
             f"pemj:   CAE         {cae_line}",
             f"pemj:   references  {reference_line}",
             f"pemj:   iterations  {iterations_line}",
             f"pemj:   figures     {figures_line}"]
+
+
+def _numerics_line() -> str:
+    """The plan's line on the arithmetic: pinned to the portable kernels, or why not (pemj.numerics)."""
+    from pemj import numerics
+
+    pinned = numerics.state()
+    if pinned.applied:
+        late = f"; {', '.join(pinned.loaded_before)} loaded before pemj (run.json says which kernels ran)" \
+            if pinned.loaded_before else ""
+        return ("portable: the same bits on any x86-64 CPU with AVX2 and FMA, for the same library versions "
+                f"({numerics.MODE_VARIABLE}=native for this CPU's own kernels){late}")
+    return f"this CPU's own kernels ({pinned.reason}): the same bits only on this CPU kind"
 
 
 def _training_note(config) -> str:
@@ -692,6 +713,37 @@ class _GridProgress:
 
 def _iterations_of(spec) -> int:
     return spec.config().run.iterations
+
+
+@_command("verify")
+def _cmd_verify(args: argparse.Namespace) -> int:
+    from pemj.gl import ensure_backend
+
+    ensure_backend(required=False)
+    from pemj.runlog import RunLog
+    from pemj.verify import numerics_side_by_side, rows_to_verify, verify_run, version_differences
+
+    folder = Path(args.run_dir)
+    recorded = RunLog(folder).read_info()
+    rows = rows_to_verify(folder, args.iterations)
+    for change in version_differences(recorded):
+        print(f"pemj: warning: {change} since the run was made; its bits may differ for that alone "
+              "(install the run's versions with pip install -c constraints.txt, README)", file=sys.stderr)
+    print(f"pemj: verify: rerunning the first {rows} iterations of {folder} with its own settings "
+          f"(numerics here: {_numerics_line()})", file=sys.stderr, flush=True)
+    close, update = _progress_bar(rows, 0, RunLog(folder).read_config().get("sim", {}).get("world", "gantry"))
+    try:
+        result = verify_run(folder, rows, update, _preparation)
+    finally:
+        close()
+    if result.identical:
+        print(f"identical: {result.rows} rows")
+        return 0
+    row, column, ours, theirs = result.first
+    print(f"differs: row {row} (iteration {row}), column {column}: the run has {ours}, the rerun {theirs}; "
+          f"largest relative difference over the {result.rows} rows: {result.largest_relative:.3g}")
+    print("\n".join(numerics_side_by_side(result.recorded, result.rerun)))
+    return 1
 
 
 @_command("report")

@@ -32,6 +32,7 @@ from typing import Any, Callable, Iterable, Iterator
 
 import yaml
 
+from pemj import numerics
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError
 from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
@@ -435,7 +436,8 @@ def ray_connection(address: str | None) -> Iterator[None]:
     if address not in (None, "auto"):
         _probe_ray_address(address)
     try:
-        ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False)
+        ray.init(address=address, include_dashboard=False, logging_level="ERROR", log_to_driver=False,
+                 runtime_env={"env_vars": numerics.worker_environment()})
     except Exception as error:
         message = f"{type(error).__name__}: {error}".splitlines()[0]
         raise PemjError(f"cannot join the Ray cluster at {address or 'a new local Ray'} ({message}); "

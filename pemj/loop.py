@@ -34,6 +34,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from pemj import numerics
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError
 from pemj.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
@@ -397,6 +398,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                             f"{str(error).splitlines()[0] if str(error) else 'damaged'}); delete checkpoint.npz "
                             "to restart the run from iteration 0") from None
         _note_update_path_change(log, checkpoint.get("update_path"), experiment)
+        _note_numerics_change(log, experiment)
         _note_encode_device_change(log, experiment)
     else:
         experiment.record_goals()
@@ -447,6 +449,30 @@ def _chain(first: Callable[..., None], then: Callable[..., None] | None) -> Call
         then(*args)
 
     return both
+
+
+def numerics_record() -> dict[str, Any]:
+    """This process's numeric environment for run.json's ``numerics`` (:func:`pemj.numerics.record`, with
+    torch's read-back)."""
+    from pemj.training import torch_kernels
+
+    return numerics.record(torch_kernels())
+
+
+def _note_numerics_change(log: RunLog, experiment: Experiment) -> None:
+    """Record in run.json's ``numerics_changes`` a resume on other numerics than the run started on (portable
+    against native, or native on another CPU kind): the metrics are then no longer bit-exact with an
+    uninterrupted run. Runs from before the record carry none."""
+    info = log.read_info()
+    before = info.get("numerics")
+    if before is None:
+        return
+    now = numerics_record()
+    if numerics.signature(before) == numerics.signature(now):
+        return
+    changes = info.get("numerics_changes", [])
+    log.update_info(numerics_changes=[*changes, {"at_iteration": experiment.iteration,
+                                                 "from": numerics.signature(before), "to": numerics.signature(now)}])
 
 
 def _note_encode_device_change(log: RunLog, experiment: Experiment) -> None:
@@ -594,6 +620,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
                 "update_path": experiment.learner.update_path,
+                "numerics": numerics_record(),
                 "cae": {**{key: experiment.encoder.metadata.get(key)
                            for key in ("cae_file", "cae_source", "dataset_fingerprint", "scene_hash", "epochs", "seed",
                                        "train_device", "encode_device")}, "device": config.cae.device},

@@ -37,8 +37,10 @@ import functools
 import hashlib
 import os
 import platform
+import re
 import shutil
 import subprocess
+import sys
 import tempfile
 from dataclasses import dataclass
 from pathlib import Path
@@ -47,6 +49,7 @@ from typing import Any, Callable, Iterator
 import numpy as np
 import torch
 
+from pemj import numerics
 from pemj.config import ModelsConfig
 from pemj.epoch import numba_version, run_epoch
 from pemj.models import MOTOR_SIZE, build_models
@@ -178,6 +181,45 @@ def _cpu_model() -> str:
     except OSError:
         pass
     return platform.processor() or platform.machine()
+
+
+def _captured_stdout(action: Callable[[], Any]) -> str:
+    """What C code writes to file descriptor 1 while ``action`` runs (MKL prints its verbose lines there)."""
+    sys.stdout.flush()
+    with tempfile.TemporaryFile() as sink:
+        saved = os.dup(1)
+        os.dup2(sink.fileno(), 1)
+        try:
+            action()
+        finally:
+            os.dup2(saved, 1)
+            os.close(saved)
+        sink.seek(0)
+        return sink.read().decode(errors="replace")
+
+
+@functools.lru_cache(maxsize=1)
+def torch_kernels() -> dict[str, Any]:
+    """Which kernels torch runs here, read back from torch itself: ``capability`` (ATen's vectorised
+    kernels: DEFAULT, AVX2, AVX512…), ``mkl_cnr`` and ``mkl_path`` (MKL's reproducibility branch and
+    code path, from its verbose line for one small product) and ``encoder_convolutions``."""
+    found: dict[str, Any] = {"capability": torch.backends.cpu.get_cpu_capability(), "mkl_cnr": "n/a",
+                             "mkl_path": "n/a"}
+    if torch.backends.mkl.is_available():
+        a, b = torch.ones(4, 8), torch.ones(8, 4)
+
+        def product() -> None:
+            with torch.backends.mkl.verbose(torch.backends.mkl.VERBOSE_ON), torch_threads(UPDATE_THREADS):
+                torch.mm(a, b)
+
+        text = _captured_stdout(product)
+        cnr = re.search(r"CNR:(\S+)", text)
+        path = re.search(r"for Intel\(R\) 64 architecture (.*?) processors", text)
+        found["mkl_cnr"] = cnr.group(1) if cnr else "unreported"
+        found["mkl_path"] = path.group(1).strip() if path else "unreported"
+    onednn = torch.backends.mkldnn.is_available() and not numerics.portable()
+    found["encoder_convolutions"] = "oneDNN" if onednn else "ATen im2col + BLAS"
+    return found
 
 
 @contextlib.contextmanager

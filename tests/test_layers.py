@@ -12,11 +12,11 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 
 LAYERS: dict[str, set[str]] = {
-    "common": {"config", "errors", "seeding", "cache", "files"},
+    "common": {"config", "errors", "seeding", "cache", "files", "numerics"},
     "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
     "learning": {"models", "training", "epoch", "cae", "memory", "goals"},
     "motivation": {"monitor"},
-    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard"},
+    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard", "verify"},
     "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "worlds_report", "cli", "__main__", "api"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop", "bench_costs"},
 }

@@ -1,0 +1,182 @@
+"""``pemj verify``: rerun the first iterations of a run with its own settings and compare the metrics row by row.
+
+A run folder (committed, finished, or still going) holds its resolved ``config.yaml``; :func:`verify_run`
+reruns its first ``iterations`` iterations from that config into a temporary folder, which it removes
+afterwards, and compares metrics.csv (or metrics.csv.gz) as text, cell by cell: each cell holds the
+shortest repr that round-trips its float, so equal text is equal bits. A difference is reported as
+the first differing row and column with both values, and the largest relative difference over every
+numeric cell compared. Runs made on other library versions, or on other numerics (:mod:`pemj.numerics`),
+are expected to differ; :func:`version_differences` and the two runs' ``numerics`` records say where.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import gzip
+import math
+import shutil
+import tempfile
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Callable
+
+from pemj import numerics
+from pemj.errors import PemjError
+
+DEFAULT_ITERATIONS = 200
+"""Iterations :func:`verify_run` reruns unless told (a few minutes on a laptop CPU)."""
+
+
+@dataclass
+class Verification:
+    """The outcome of :func:`verify_run`.
+
+    ``rows``: metrics rows compared; ``identical``: every one equal as text. When not, ``first`` is
+    ``(row, column, run's value, rerun's value)`` of the first differing cell (row = its iteration) and
+    ``largest_relative`` the largest |a − b| / max(|a|, |b|) over every numeric cell compared.
+    ``recorded`` and ``rerun``: the two runs' run.json (``numerics``, ``versions``…)."""
+
+    folder: Path
+    rows: int
+    identical: bool
+    first: tuple[int, str, str, str] | None
+    largest_relative: float
+    recorded: dict[str, Any]
+    rerun: dict[str, Any]
+
+
+def _metrics_text(folder: Path) -> tuple[list[str], list[list[str]]]:
+    """(header, complete rows) of a run folder's metrics.csv or metrics.csv.gz, as text cells."""
+    path = folder / "metrics.csv"
+    if not path.is_file() and (folder / "metrics.csv.gz").is_file():
+        path = folder / "metrics.csv.gz"
+    if not path.is_file():
+        raise PemjError(f"{folder} holds no metrics.csv or metrics.csv.gz; there is nothing to verify")
+    opener = gzip.open if path.suffix == ".gz" else open
+    try:
+        with opener(path, "rt", newline="") as handle:
+            rows = list(csv.reader(handle))
+    except (OSError, EOFError, UnicodeDecodeError) as error:
+        raise PemjError(f"{path} cannot be read ({type(error).__name__}); it is damaged") from None
+    if not rows:
+        raise PemjError(f"{path} is empty; it is damaged")
+    header, body = rows[0], rows[1:]
+    return header, [row for row in body if len(row) == len(header)]
+
+
+def _relative(a: str, b: str) -> float:
+    """|a − b| / max(|a|, |b|) of two cells (0 for equal text; inf where only one is a number or empty)."""
+    if a == b:
+        return 0.0
+    try:
+        x, y = float(a), float(b)
+    except ValueError:
+        return math.inf
+    if math.isnan(x) or math.isnan(y):
+        return math.inf
+    scale = max(abs(x), abs(y))
+    return abs(x - y) / scale if scale else 0.0
+
+
+def compare_metrics(recorded: Path, rerun: Path, rows: int) -> tuple[bool, tuple[int, str, str, str] | None, float]:
+    """Compare the first ``rows`` metrics rows of two run folders: (identical, first difference, largest
+    relative difference); see :class:`Verification`."""
+    header, ours = _metrics_text(recorded)
+    other_header, theirs = _metrics_text(rerun)
+    if header != other_header:
+        raise PemjError(f"the rerun's metrics columns differ from {recorded}'s; it was written by another pemj version")
+    first, largest = None, 0.0
+    for index in range(rows):
+        for column, a, b in zip(header, ours[index], theirs[index]):
+            if a != b:
+                first = first or (index, column, a, b)
+                largest = max(largest, _relative(a, b))
+    return first is None, first, largest
+
+
+def version_differences(recorded: dict[str, Any]) -> list[str]:
+    """``"mujoco 4.0.1 -> 4.1.0"`` for each library whose version here differs from the run's record."""
+    then = {**(recorded.get("versions") or {}), **((recorded.get("numerics") or {}).get("versions") or {})}
+    now = numerics.library_versions()
+    return [f"{name} {then[name]} -> {now[name]}" for name in sorted(set(then) & set(now)) if then[name] != now[name]]
+
+
+def rows_to_verify(folder: str | Path, iterations: int = DEFAULT_ITERATIONS) -> int:
+    """How many rows :func:`verify_run` compares: ``iterations``, at most the complete rows ``folder`` holds
+    and its run's iterations; refuses a run with nothing to compare."""
+    from pemj.config import config_from_dict
+    from pemj.runlog import RunLog
+
+    folder = Path(folder)
+    if iterations < 1:
+        raise PemjError(f"--iterations must be at least 1, not {iterations}")
+    config = config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml"))
+    _, rows = _metrics_text(folder)
+    if not rows:
+        raise PemjError(f"{folder} has no complete metrics row yet; there is nothing to verify")
+    return min(int(iterations), len(rows), config.run.iterations)
+
+
+def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
+               progress: Callable[[int, dict], None] | None = None, preparation: Any | None = None,
+               workdir: str | Path | None = None) -> Verification:
+    """Rerun the first ``iterations`` iterations of the run in ``folder`` (at most as many as it holds rows)
+    with its own settings, in a temporary folder under ``workdir`` (default: the system's), and compare the
+    metrics row by row. ``progress`` and ``preparation`` are :func:`pemj.loop.start_run`'s."""
+    from pemj.config import config_from_dict
+    from pemj.loop import start_run
+    from pemj.runlog import RunLog
+
+    folder = Path(folder)
+    log = RunLog(folder)
+    recorded = log.read_info()
+    if recorded.get("goal_selector"):
+        raise PemjError(f"{folder} was run with the Python goal selector {recorded['goal_selector']}; "
+                        "verify it from Python with that rule")
+    count = rows_to_verify(folder, iterations)
+    config = config_from_dict(log.read_config(), str(folder / "config.yaml"))
+    config = dataclasses.replace(config, run=dataclasses.replace(config.run, iterations=count, tensorboard=False))
+    scratch = Path(tempfile.mkdtemp(prefix="pemj-verify-", dir=workdir))
+    try:
+        rerun = start_run(config, scratch / "run", progress, preparation)
+        identical, first, largest = compare_metrics(folder, scratch / "run", count)
+    finally:
+        shutil.rmtree(scratch, ignore_errors=True)
+    return Verification(folder, count, identical, first, largest, recorded, rerun)
+
+
+def numerics_side_by_side(recorded: dict[str, Any], rerun: dict[str, Any]) -> list[str]:
+    """Lines of a two-column table: what each run's ``numerics`` and versions say (run | rerun)."""
+    def facts(info: dict[str, Any]) -> dict[str, str]:
+        record = info.get("numerics")
+        found = {f"version {k}": str(v) for k, v in (info.get("versions") or {}).items() if k != "platform"}
+        if not record:
+            found["numerics"] = "not recorded (made before pemj recorded its numerics)"
+            cpu = (info.get("update_path") or {}).get("cpu")
+            if cpu:
+                found["cpu"] = cpu
+            return found
+        problems = "; ".join(record.get("problems", []))
+        found["numerics"] = "portable" if record.get("pinned") else f"not portable: {problems}"
+        found["cpu"] = f"{record['cpu'].get('model')} ({', '.join(record['cpu'].get('isa', []))})"
+        kernels = record.get("kernels", {})
+        for blas in kernels.get("openblas", []):
+            found[f"openblas {blas.get('version')}"] = f"{blas.get('family')}, {blas.get('threads')} thread(s)"
+        found["numpy simd"] = ", ".join(kernels.get("numpy_simd", [])) or "baseline"
+        found["numba target"] = str((kernels.get("numba") or {}).get("cpu"))
+        torch_kernels = kernels.get("torch") or {}
+        found["torch capability"] = str(torch_kernels.get("capability"))
+        found["mkl"] = f"{torch_kernels.get('mkl_path')}, CNR {torch_kernels.get('mkl_cnr')}"
+        found.update({f"version {k}": str(v) for k, v in (record.get("versions") or {}).items()})
+        return found
+
+    ours, theirs = facts(recorded), facts(rerun)
+    keys = list(dict.fromkeys([*ours, *theirs]))
+    width = max(len(key) for key in keys)
+    left = max(len(ours.get(key, "-")) for key in keys)
+    lines = [f"  {'':{width}}  {'the run':{left}}  this machine's rerun"]
+    for key in keys:
+        a, b = ours.get(key, "-"), theirs.get(key, "-")
+        lines.append(f"  {key:{width}}  {a:{left}}  {b}{'' if a == b else '   <- differs'}")
+    return lines
