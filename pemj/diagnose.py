@@ -286,14 +286,19 @@ def run_references(world: World, models_config: ModelsConfig, memory_size: int, 
 
 def references_path(models_config: ModelsConfig, memory_size: int, updates: int, key: str) -> Path:
     """Where :func:`cached_run_references` keeps the references of world ``key`` with these settings:
-    ``$PEMJ_CACHE/references/<key>-<settings hash>.json``."""
+    ``$PEMJ_CACHE/references/<key>-<settings hash>.json``; the hash includes the arithmetic (portable, or
+    this CPU's own kernels: :mod:`pemj.numerics`), which rounds the offline training."""
     import dataclasses
     import hashlib
     import json
 
     from pemj.cache import cache_dir
 
-    settings = json.dumps([dataclasses.asdict(models_config), memory_size, updates], sort_keys=True, default=str)
+    from pemj import numerics
+
+    arithmetic = "portable" if numerics.portable() else f"native:{numerics.cpu_info()['model']}"
+    settings = json.dumps([dataclasses.asdict(models_config), memory_size, updates, arithmetic], sort_keys=True,
+                          default=str)
     return cache_dir() / "references" / f"{key}-{hashlib.sha256(settings.encode()).hexdigest()[:12]}.json"
 
 

@@ -163,7 +163,7 @@ def pin() -> PinState:
     os.environ.update(PORTABLE_ENVIRONMENT)
     _STATE = PinState(mode, True, replaced, loaded)
     if loaded:
-        warnings.warn(f"pemj: {', '.join(loaded)} loaded before pemj, so its kernels could not be pinned "
+        warnings.warn(f"pemj: {', '.join(loaded)} loaded before pemj, so their kernels could not be pinned "
                       "(import pemj first for results that reproduce on other CPUs; run.json's numerics "
                       "records what ran)", stacklevel=2)
     return _STATE

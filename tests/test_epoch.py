@@ -1,6 +1,7 @@
 """The compiled epoch (``models.compiled_epoch``) against the torch-ops reference path, on the same draws."""
 
 import dataclasses
+import math
 
 import numpy as np
 import pytest
@@ -9,12 +10,25 @@ import torch
 from pemj.config import ModelsConfig, config_from_dict, config_to_dict, Config
 from pemj.training import OnlineLearner
 
-FLOAT32_AGREEMENT = 1e-5
-"""Largest |compiled − torch ops| difference of the parameters and Adadelta accumulators after 3 epochs in
-float32, relative to the largest value: the paths round the matrix products' sums in different orders
-(measured up to 3.4e-6, in the accumulators of squared steps after small batches)."""
-FLOAT64_AGREEMENT = 1e-13
-"""The same in float64 (measured up to 1.2e-14, in the accumulators)."""
+UNIT_ROUNDOFF = {torch.float32: 2.0 ** -24, torch.float64: 2.0 ** -53}
+"""u of each dtype: a rounded operation's relative error is at most u (IEEE 754, round to nearest)."""
+LONGEST_SUM = 320
+"""Terms in the longest sum of either path: the widest layer's fan-in (``inverse_hidden`` 320); the batch
+sums of the weight gradients (16 rows) and the code inputs (32) are shorter."""
+
+
+def agreement(dtype: torch.dtype, sizes, batch_size: int = 16, longest_sum: int = LONGEST_SUM) -> float:
+    """The bound on max |compiled − torch ops| / max |torch ops| after epochs over ``sizes`` samples.
+
+    The paths differ only in the order they sum products; for a sum of K products two orders round apart by at
+    most 2γ_K of Σ|x·y|, γ_K = Ku/(1 − Ku) (Higham, Accuracy and Stability of Numerical Algorithms, §3.1).
+    """
+    u, k = UNIT_ROUNDOFF[dtype], longest_sum
+    gamma = k * u / (1 - k * u)
+    steps = sum(math.ceil(n / batch_size) for n in sizes)
+    # each minibatch step reads a parameter through one such sum forward and one backward (2 × 2γ_K), Adadelta's
+    # step moves at most in proportion to its gradient, and the S sequential steps add their differences linearly
+    return 4 * gamma * steps
 
 
 def _data(n, seed=0):
@@ -42,9 +56,12 @@ def _epochs(learners, sizes, dtype):
 
 
 @pytest.mark.parametrize("activation", ["linear", "relu", "tanh"])
-@pytest.mark.parametrize("dtype,agreement", [(torch.float32, FLOAT32_AGREEMENT), (torch.float64, FLOAT64_AGREEMENT)])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
 @pytest.mark.parametrize("sizes", [(1016, 41, 1016), (5, 16, 33)], ids=["full memory", "small and partial batches"])
-def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, agreement, sizes):
+def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, sizes):
+    """In float64 the bound (about 2e-11 for the full memory) lies far below any change of the maths, so the
+    maths is checked there; in float32 the bound checks that the rounding stays within its worst case."""
+    bound = agreement(dtype, sizes)
     compiled, reference = _pair(dtype=dtype, inverse_activation=activation)
     losses = _epochs([compiled, reference], sizes, dtype)
     moved = (compiled.flat - OnlineLearner(ModelsConfig(), seed=3, dtype=dtype).flat).abs().max().item()
@@ -53,12 +70,12 @@ def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, agreem
     for name in ("flat", "acc_grad", "acc_delta"):
         a, b = getattr(compiled, name), getattr(reference, name)
         relative = (a - b).abs().max().item() / b.abs().max().item()
-        assert relative < agreement, f"{name}: max |compiled - torch ops| / max |torch ops| = {relative:.2g}"
-    assert (compiled.flat - reference.flat).abs().max().item() / scale < agreement
+        assert relative < bound, f"{name}: max |compiled - torch ops| / max |torch ops| = {relative:.2g} > {bound:.2g}"
+    assert (compiled.flat - reference.flat).abs().max().item() / scale < bound
     for fast, slow in losses:
         assert fast["batches"] == slow["batches"]
-        assert fast["forward_loss"] == pytest.approx(slow["forward_loss"], rel=1e-5)
-        assert fast["inverse_loss"] == pytest.approx(slow["inverse_loss"], rel=1e-5)
+        assert fast["forward_loss"] == pytest.approx(slow["forward_loss"], rel=bound)
+        assert fast["inverse_loss"] == pytest.approx(slow["inverse_loss"], rel=bound)
 
 
 def test_compiled_epoch_is_bit_reproducible_and_resumes_bit_identically():
@@ -85,7 +102,7 @@ def test_compiled_epoch_handles_other_widths_and_batch_sizes():
         compiled, reference = _pair(inverse_activation=activation, **config)
         _epochs([compiled, reference], (30, 50), torch.float32)
         relative = (compiled.flat - reference.flat).abs().max().item() / reference.flat.abs().max().item()
-        assert relative < FLOAT32_AGREEMENT
+        assert relative < agreement(torch.float32, (30, 50), batch_size=7, longest_sum=32)  # 32 code inputs
 
 
 def test_the_update_path_names_the_compiled_epoch_and_old_runs_keep_the_torch_path():
