@@ -28,7 +28,9 @@ import torch
 
 from pemj.cae import (ENCODE_THREADS, PRECISIONS, FrozenEncoder, build_cae, describe_device, frames_to_tensor,
                       resolve_device)
+from pemj import numerics
 from pemj.config import Config, GoalsConfig, build_config
+from pemj.errors import PemjError
 from pemj.goals import GoalSOM
 from pemj.epoch import numba_version
 from pemj.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel, torch_threads
@@ -110,8 +112,53 @@ def _real_frames_and_cae(config: Config):
         return None, None
 
 
+NUMERICS_ROUNDS = 3
+"""Child processes per numerics mode with ``--numerics both``, run in turn (portable, native, portable…)."""
+
+
+def _rows_in_child(mode: str, args: argparse.Namespace) -> list[list[str]]:
+    """The benchmark's rows measured in a child process whose numerics are ``mode`` (``portable``/``native``)."""
+    import json
+    import os
+    import subprocess
+    import sys
+
+    command = [sys.executable, "-m", "pemj", "bench", "learning", "--repeats", str(getattr(args, "repeats", 5)),
+               "--json"]
+    for path in getattr(args, "config", []) or []:
+        command += ["--config", str(path)]
+    for assignment in getattr(args, "sets", []) or []:
+        command += ["--set", assignment]
+    env = {name: value for name, value in os.environ.items() if name not in numerics.PORTABLE_ENVIRONMENT}
+    env[numerics.MODE_VARIABLE] = mode
+    done = subprocess.run(command, capture_output=True, text=True, env=env)
+    if done.returncode != 0:
+        raise PemjError(f"the {mode} benchmark process failed: {(done.stderr.strip().splitlines() or ['?'])[-1]}")
+    return json.loads(done.stdout.strip().splitlines()[-1])["rows"]
+
+
+def _compare_numerics(args: argparse.Namespace) -> int:
+    """Print each row's median under the portable and the native numerics, children run in turn."""
+    seconds: dict[str, dict[str, list[float]]] = {}
+    for _ in range(NUMERICS_ROUNDS):
+        for mode in ("portable", "native"):
+            for name, median, _best, _note in _rows_in_child(mode, args):
+                seconds.setdefault(name, {}).setdefault(mode, []).append(float(median.split()[0]))
+    print(f"pemj bench learning --numerics both — {numerics.cpu_info()['model']}: medians of "
+          f"{NUMERICS_ROUNDS} child processes per mode, run in turn, each the median of "
+          f"{getattr(args, 'repeats', 5)} repeats; portable = pinned kernels (pemj.numerics), native = this CPU's own")
+    width = max(len(name) for name in seconds)
+    print(f"{'':<{width}}  {'portable':>11}  {'native':>11}  portable / native")
+    for name, modes in seconds.items():
+        pinned, native = statistics.median(modes["portable"]), statistics.median(modes["native"])
+        print(f"{name:<{width}}  {pinned:>8.2f} ms  {native:>8.2f} ms  {pinned / native:.2f}")
+    return 0
+
+
 def main(args: argparse.Namespace) -> int:
-    """Print the benchmark table; returns 0."""
+    """Print the benchmark table (or, with ``--numerics both``, the portable against the native one); returns 0."""
+    if getattr(args, "numerics", "this") == "both":
+        return _compare_numerics(args)
     repeats = int(getattr(args, "repeats", 5))
     config = build_config(getattr(args, "config", []) or [], getattr(args, "sets", []) or [])
     device = resolve_device(config.cae.device)
@@ -202,10 +249,16 @@ def main(args: argparse.Namespace) -> int:
         add(f"CAE train step, batch 32, {architecture}", seconds,
             f"≈ {epochs_40:.0f} min for 40 epochs of 24,764 frames; {config.cae.train_threads or 'default'} thread(s)")
 
+    if getattr(args, "json", False):
+        import json
+
+        print(json.dumps({"numerics": "portable" if numerics.portable() else "native", "rows": rows}))
+        return 0
     print(f"pemj bench learning — {platform.processor() or platform.machine()}, torch {torch.__version__}, "
           f"{torch.get_num_threads()} torch threads by default (encode: {ENCODE_THREADS}, update: {UPDATE_THREADS}, "
           f"CAE training: {config.cae.train_threads or 'default'}), medians of {repeats}; CAE encoding and "
-          f"training on {describe_device(device)}, online updates on the CPU")
+          f"training on {describe_device(device)}, online updates on the CPU; numerics "
+          f"{'portable' if numerics.portable() else 'native'} (pemj.numerics)")
     width = max(len(r[0]) for r in rows)
     print(f"{'':<{width}}  {'median':>11}  {'min':>11}")
     for name, median, best, note in rows:

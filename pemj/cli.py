@@ -97,6 +97,10 @@ def _parser() -> argparse.ArgumentParser:
                        help="which benchmark (default: world)")
     bench.add_argument("--repeats", type=int, default=5, help="repetitions; medians are reported (default 5)")
     bench.add_argument("--iterations", type=int, help="loop benchmark: iterations per repeat (default 200)")
+    bench.add_argument("--numerics", choices=("this", "both"), default="this",
+                       help="learning: time this process's numerics (default), or both the portable and the "
+                            "native numerics (pemj.numerics) in child processes, in turn, side by side")
+    bench.add_argument("--json", action="store_true", help="learning: print the rows as JSON instead of a table")
     bench.add_argument("--quick", action="store_true",
                        help="world: scan a 31x31 corner and extrapolate instead of the full scan")
     _add_device_argument(bench)

@@ -1,6 +1,7 @@
 """The compiled epoch (``models.compiled_epoch``) against the torch-ops reference path, on the same draws."""
 
 import dataclasses
+import json
 import math
 
 import numpy as np
@@ -125,3 +126,32 @@ def test_cli_bench_learning_times_the_compiled_epoch_beside_the_reference_paths(
     for row in ("compiled epoch", "torch ops + kernel", "torch ops only", "naive autograd loop"):
         assert f"1016 samples, {row}" in out
     assert "x faster (medians, timed in rotation)" in out
+
+
+def test_cli_bench_learning_compares_the_portable_and_the_native_numerics(capsys, monkeypatch):
+    """--numerics both runs the benchmark in child processes, in turn, and prints the two medians side by side
+    (the children are stood in for here: each full benchmark takes tens of seconds)."""
+    from pemj import bench_learning
+    from pemj.cli import main
+
+    calls = []
+
+    def child(mode, args):
+        calls.append(mode)
+        median = {"portable": "12.00 ms", "native": "10.00 ms"}[mode]
+        return [["update F+I, 1016 samples, compiled epoch", median, "9.00 ms", ""]]
+
+    monkeypatch.setattr(bench_learning, "_rows_in_child", child)
+    assert main(["bench", "learning", "--numerics", "both", "--repeats", "1"]) == 0
+    out = capsys.readouterr().out
+    assert calls == ["portable", "native"] * bench_learning.NUMERICS_ROUNDS
+    assert "update F+I, 1016 samples, compiled epoch     12.00 ms     10.00 ms  1.20" in out
+
+
+def test_cli_bench_learning_json_rows_name_the_numerics(capsys):
+    from pemj.cli import main
+
+    assert main(["bench", "learning", "--repeats", "1", "--json"]) == 0
+    printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert printed["numerics"] in ("portable", "native")
+    assert any(row[0].endswith("compiled epoch") for row in printed["rows"])
