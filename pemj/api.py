@@ -117,11 +117,14 @@ def _finished(folder: Path, info: dict[str, Any], plots: bool, as_frame: bool | 
     return Run(folder, info, load_metrics(folder, as_frame))
 
 
-def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int = 5, iterations: int | None = None,
+def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str | Iterable[int] = 5,
+             iterations: int | None = None,
              overrides: Overrides | None = None, workers: int | None = None, backend: str = "local",
              address: str | None = None, compress: bool = False,
              on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
-    """Every config × seeds 0..seeds−1 into ``out`` (``pemj grid``); returns grid.json's content.
+    """Every config × seeds into ``out`` (``pemj grid``); returns grid.json's content. ``seeds``: a count N
+    (seeds 0..N−1), the seeds themselves (a list of ints) or a string of seeds and ranges (``"1000-1002,2000"``);
+    a ``run.seed`` among ``overrides`` is refused (:func:`pemj.grid.parse_seeds`).
 
     Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
     reports ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped`` and ``failed``.

@@ -124,7 +124,7 @@ def _rows_in_child(mode: str, args: argparse.Namespace) -> list[list[str]]:
     import sys
 
     command = [sys.executable, "-m", "pemj", "bench", "learning", "--repeats", str(getattr(args, "repeats", 5)),
-               "--json"]
+               "--json", *(["--quick"] if getattr(args, "quick", False) else [])]
     for path in getattr(args, "config", []) or []:
         command += ["--config", str(path)]
     for assignment in getattr(args, "sets", []) or []:
@@ -174,7 +174,8 @@ def main(args: argparse.Namespace) -> int:
     check_frames = real_frames if real_frames is not None else frames
     source = "trained CAE, real test frames" if trained is not None else "untrained CAE, synthetic frames"
     reference_codes = None
-    for architecture in ("light", "paper"):
+    quick = getattr(args, "quick", False)
+    for architecture in ("light",) if quick else ("light", "paper"):
         for precision in PRECISIONS:
             if trained is not None and architecture == trained.architecture:
                 model = build_cae(architecture)
@@ -231,7 +232,7 @@ def main(args: argparse.Namespace) -> int:
 
     # --- CAE training steps
     batch = frames_to_tensor(frames[:32]).to(device)
-    for architecture, steps in (("light", repeats), ("paper", 1 if device.type == "cpu" else repeats)):
+    for architecture, steps in () if quick else (("light", repeats), ("paper", 1 if device.type == "cpu" else repeats)):
         model = build_cae(architecture).to(device).train()
         optimizer = torch.optim.Adam(model.parameters(), lr=1e-3)
 

@@ -13,6 +13,7 @@ import os
 import platform
 import statistics
 import time
+from pathlib import Path
 from typing import Any
 
 from pemj.config import Config
@@ -25,6 +26,8 @@ QUICK_GRID_MAX_MM = 150.0
 """``--quick`` scans 0..150 mm (31 × 31 = 961 points) and extrapolates."""
 MOVE_SEED = 2020
 """Seed of the benchmark's random move targets."""
+PREVIOUS_WORLD_SCENE = "scene_wide.xml"
+"""World v2's scene, drawn in rotation beside the configured one when they differ (the v3 speed-up)."""
 FRAMES_PER_MOVE = 20
 """Frames rendered after the fact per move, about what the loop uses."""
 
@@ -55,6 +58,17 @@ def measure(config: Config, repeats: int = 5, quick: bool = False) -> dict[str, 
             mujoco.mj_kinematics(model, data)
             mujoco.mj_camlight(model, data)
 
+        def render_line_of(world: Any) -> float:
+            """The same diagonal drawn in another scene's gantry (its own model, data and camera)."""
+            adr = [int(world.model.joint(axis).qposadr[0]) for axis in ("x", "y")]
+            start = time.perf_counter()
+            for x in xs:
+                world.data.qpos[adr] = (x, 0.785 - x)
+                mujoco.mj_kinematics(world.model, world.data)
+                mujoco.mj_camlight(world.model, world.data)
+                world.camera.render(world.data)
+            return time.perf_counter() - start
+
         def render_line(camera: Any) -> float:
             start = time.perf_counter()
             for x in xs:
@@ -62,11 +76,22 @@ def measure(config: Config, repeats: int = 5, quick: bool = False) -> dict[str, 
                 camera.render(data)
             return time.perf_counter() - start
 
-        durations, unculled = [], []
-        with Camera(model, gantry.camera.name, hide_occluded=False) as every_plane:
-            for _ in range(repeats):  # in rotation, so that a drift of the machine's speed moves both alike
-                durations.append(render_line(gantry.camera))
-                unculled.append(render_line(every_plane))
+        durations, unculled, previous_world = [], [], []
+        other = None
+        if Path(config.sim.scene).name != PREVIOUS_WORLD_SCENE:
+            other = Gantry(dataclasses.replace(config.sim, scene=PREVIOUS_WORLD_SCENE))
+        try:
+            with Camera(model, gantry.camera.name, hide_occluded=False) as every_plane:
+                for _ in range(repeats):  # in rotation, so that a drift of the machine's speed moves all alike
+                    durations.append(render_line(gantry.camera))
+                    unculled.append(render_line(every_plane))
+                    if other is not None:
+                        previous_world.append(render_line_of(other))
+        finally:
+            if other is not None:
+                other.close()
+        if previous_world:
+            results["render_previous_world_frames_per_s"] = _median_rate(RENDER_FRAMES, previous_world)
         hidden = 0
         for x in xs:
             pose(x)
@@ -131,6 +156,10 @@ def report(results: dict[str, Any]) -> list[str]:
         f"render 64x64      {r['render_frames_per_s']:9,.0f} frames/s  (median of {r['repeats']} x {RENDER_FRAMES} "
         f"along a diagonal; {r['render_every_plane_frames_per_s']:,.0f} frames/s drawing every plane, in rotation; "
         f"{r['render_share_hiding_a_plane']:.0%} of the poses leave a hidden plane out)",
+        *([f"render, world v2  {r['render_previous_world_frames_per_s']:9,.0f} frames/s  ({PREVIOUS_WORLD_SCENE}, the "
+           f"same poses in rotation: this scene's frame costs "
+           f"{r['render_previous_world_frames_per_s'] / r['render_frames_per_s']:.2f} x v2's)"]
+          if "render_previous_world_frames_per_s" in r else []),
         f"physics           {r['physics_steps_per_s']:9,.0f} steps/s   "
         f"(median of {r['repeats']} x {PHYSICS_STEPS:,} mj_step)",
         f"typical move      {r['move_wall_ms']:9.1f} ms wall   ({r['move_simulated_s']:.2f} s simulated, "

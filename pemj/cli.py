@@ -102,7 +102,8 @@ def _parser() -> argparse.ArgumentParser:
                             "native numerics (pemj.numerics) in child processes, in turn, side by side")
     bench.add_argument("--json", action="store_true", help="learning: print the rows as JSON instead of a table")
     bench.add_argument("--quick", action="store_true",
-                       help="world: scan a 31x31 corner and extrapolate instead of the full scan")
+                       help="world: scan a 31x31 corner and extrapolate instead of the full scan; learning: the "
+                            "light CAE only, without the CAE training steps")
     _add_device_argument(bench)
     train_cae = command("train-cae", "pretrain the CAE on the dataset minus the test set (resumable)",
                         "pemj run does this by itself when no cached or shipped CAE matches the dataset.")
@@ -136,7 +137,9 @@ def _parser() -> argparse.ArgumentParser:
     grid = command("grid", "run experiments x seeds in parallel (locally or on Ray), resumable",
                    "Run the same command again to resume; finished runs are skipped.")
     grid.add_argument("--configs", nargs="+", required=True, metavar="YAML", help="one config per experiment")
-    grid.add_argument("--seeds", type=int, default=5, help="seeds 0..N-1 per experiment (default 5)")
+    grid.add_argument("--seeds", default="5", metavar="N|SEEDS",
+                      help="a count N: seeds 0..N-1 per experiment (default 5); or the seeds themselves, as "
+                           "seeds and ranges, e.g. 1000-1002,2000 (7-7 for seed 7 alone)")
     grid.add_argument("--iterations", type=int, help="iterations per run (default: the configs')")
     grid.add_argument("--set", action="append", default=[], metavar="KEY=VALUE", dest="sets",
                       help="an override for every run")

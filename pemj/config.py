@@ -31,10 +31,11 @@ from pemj.errors import PemjError
 class SimConfig:
     """The gantry world and how a move is sampled."""
 
-    scene: str = "scene_wide.xml"
-    """MJCF scene: a file name in the shipped ``mjcf/`` folder, or a path. ``scene_wide.xml`` (598 mm view)
-    is the world calibrated for learnability; ``scene.xml`` (218 mm view) is the first version's, hard, world
-    (docs/world.md)."""
+    scene: str = "scene_v3.xml"
+    """MJCF scene: a file name in the shipped ``mjcf/`` folder, or a path. ``scene_v3.xml`` (world v3, the
+    default) is ``scene_wide.xml``'s world (598 mm view, calibrated for learnability) with the desk drawn in
+    few triangles; ``scene_wide.xml`` (v2) keeps the committed v2 results' world; ``scene.xml`` (218 mm view)
+    is the first version's, hard, world (docs/world.md)."""
     motor_range_mm: float = 750.0
     """Commands in [0, 1] map linearly to [0, motor_range_mm] mm on both axes (AC §2.2)."""
     sample_spacing_mm: float = 1.0

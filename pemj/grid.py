@@ -1,7 +1,7 @@
 """The experiment grid: every (experiment config, seed) pair as its own run folder.
 
-``pemj grid --configs configs/exp*.yaml --seeds 5`` lays out ``GRID_DIR/<experiment>/seed<N>/``
-(each a normal run folder, see :mod:`pemj.runlog`) and runs them
+``pemj grid --configs configs/exp*.yaml --seeds 5`` (or ``--seeds 1000-1002,2000``) lays out
+``GRID_DIR/<experiment>/seed<N>/`` (each a normal run folder, see :mod:`pemj.runlog`) and runs them
 
 * locally (default): one process per run, started with ``spawn`` so that each has its own
   GL context and nothing is shared by fork; at most ``--workers`` at a time (default: the
@@ -82,26 +82,80 @@ def run_folders(grid_dir: str | Path) -> list[Path]:
     return sorted(path.parent for path in Path(grid_dir).glob(f"*/seed*/{RUN_FILE}"))
 
 
-def plan_grid(config_files: Iterable[str], seeds: int, iterations: int | None = None,
+MAX_GRID_SEED = 2 ** 32 - 1
+"""The largest seed a grid accepts (run seeds are unsigned 32-bit, as NumPy's SeedSequence entropy)."""
+
+
+MAX_GRID_SEEDS = 10_000
+"""The most seeds a grid takes per experiment (a count beyond it is a typo, not a grid that could finish)."""
+
+
+def parse_seeds(seeds: int | str | Iterable[int]) -> list[int]:
+    """The seeds a grid runs, in order and without repeats.
+
+    An int N, or a string of one number, means seeds 0..N−1 (the first N); a string with ranges and lists,
+    ``"1000-1002,2000"``, names the seeds themselves (``"7-7"`` is seed 7 alone); an iterable of ints names
+    them too. Refuses an empty choice, negative or too large seeds, and malformed strings, in one line.
+    """
+    if isinstance(seeds, bool):
+        raise PemjError(f"--seeds must be a count or a list of seeds, not {seeds!r}")
+    if isinstance(seeds, int) or (isinstance(seeds, str) and seeds.strip().isdigit()):
+        count = int(seeds)
+        if not 1 <= count <= MAX_GRID_SEEDS:
+            raise PemjError(f"--seeds must be a count from 1 to {MAX_GRID_SEEDS:,} (or seeds like 1000-1002), "
+                            f"not {count}")
+        return list(range(count))
+    if isinstance(seeds, str):
+        chosen: list[int] = []
+        for part in seeds.replace(" ", "").split(","):
+            low, dash, high = part.partition("-")
+            if not low.isdigit() or (dash and not high.isdigit()):
+                raise PemjError(f"--seeds {seeds!r}: {part!r} is neither a seed nor a range like 1000-1002 "
+                                "(give a count, e.g. 5, or seeds and ranges, e.g. 1000-1002,2000)")
+            first, last = int(low), int(high) if dash else int(low)
+            if last < first:
+                raise PemjError(f"--seeds {seeds!r}: the range {part} runs backwards; write {last}-{first}")
+            if last - first >= MAX_GRID_SEEDS:
+                raise PemjError(f"--seeds {seeds!r}: the range {part} holds more than {MAX_GRID_SEEDS:,} seeds")
+            chosen.extend(range(first, last + 1))
+    else:
+        try:
+            chosen = [int(seed) for seed in seeds]
+        except (TypeError, ValueError):
+            raise PemjError(f"seeds must be a count, a string like '1000-1002,2000' or a list of ints, not "
+                            f"{seeds!r}") from None
+    if not chosen:
+        raise PemjError("--seeds chose no seed; give a count, e.g. 5, or seeds, e.g. 1000-1002,2000")
+    outside = [seed for seed in chosen if not 0 <= seed <= MAX_GRID_SEED]
+    if outside:
+        raise PemjError(f"--seeds must lie in 0..{MAX_GRID_SEED}, not {outside[0]}")
+    return list(dict.fromkeys(chosen))
+
+
+def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], iterations: int | None = None,
               sets: Iterable[str] = (), compress: bool = False) -> list[RunSpec]:
     """The runs of a grid, validated up front so that a bad config fails before anything runs.
 
-    Seed-major order (every experiment's seed 0, then every seed 1, ...), so that a grid cut
-    short still covers every experiment.
+    ``seeds``: :func:`parse_seeds`' count or choice. Seed-major order (every experiment's first seed, then
+    every second one, ...), so that a grid cut short still covers every experiment. A ``run.seed`` among
+    ``sets`` is refused: the grid sets each run's seed.
     """
     config_files = [str(Path(path)) for path in config_files]
     if not config_files:
         raise PemjError("--configs matched no file; pass e.g. --configs configs/exp*.yaml")
-    if seeds < 1:
-        raise PemjError(f"--seeds must be at least 1, not {seeds}")
-    extra = list(sets) + ([f"run.iterations={iterations}"] if iterations is not None else [])
+    chosen = parse_seeds(seeds)
+    sets = list(sets)
+    if any(assignment.replace(" ", "").startswith("run.seed=") for assignment in sets):
+        raise PemjError("a grid sets each run's seed itself; choose the seeds with --seeds (a count, or seeds "
+                        "like 1000-1002,2000), not --set run.seed")
+    extra = sets + ([f"run.iterations={iterations}"] if iterations is not None else [])
     stems = [Path(path).stem for path in config_files]
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
     from pemj.loop import check_world
 
     specs = []
-    for seed in range(seeds):
+    for seed in chosen:
         for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])
             config = build_config([path], list(sets_of_run))

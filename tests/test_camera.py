@@ -72,13 +72,14 @@ def test_fake_camera_is_smooth_and_deterministic(model):
 
 @pytest.fixture(scope="module")
 def wide():
-    """The default (wide) scene's gantry and poses to render: samples of real moves and random places."""
+    """The wide scene's (v2, scene_wide.xml: its margin is a plane under the desk plane) gantry and poses to
+    render: samples of real moves and random places."""
     from pemj.config import SimConfig
     from pemj.sim import Gantry
 
     if not gl.backend():
         pytest.skip("no GL")
-    with Gantry(SimConfig()) as gantry:
+    with Gantry(SimConfig(scene="scene_wide.xml")) as gantry:
         rng = np.random.default_rng(13)
         samples = [gantry.move(rng.random(2)).qpos for _ in range(4)]
         poses = np.concatenate([q[np.linspace(0, len(q) - 1, 12).astype(int)] for q in samples])
@@ -209,15 +210,28 @@ def test_hiding_the_margin_under_the_desk_keeps_every_byte(wide):
 
 @pytest.mark.gl
 def test_pemj_bench_world_reports_rendering_with_and_without_hidden_planes(capsys):
+    """In world v2 (scene_wide.xml, whose margin plane the desk plane can cover), beside no other world."""
     from pemj.cli import main
 
     tiny = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
-    assert main(["bench", "world", "--config", tiny, "--repeats", "1", "--quick"]) == 0
+    assert main(["bench", "world", "--config", tiny, "--set", "sim.scene=scene_wide.xml", "--repeats", "1",
+                 "--quick"]) == 0
     out = capsys.readouterr().out
     assert "frames/s drawing every plane, in rotation" in out
     share = float(out.split("of the poses leave a hidden plane out")[0].rsplit(";", 1)[1].strip().rstrip("%"))
     assert 10 < share < 90, "the diagonal runs from outside the desk's cover through it and out again"
-    assert "full scan" in out and "extrapolated" in out
+    assert "full scan" in out and "extrapolated" in out and "world v2" not in out
+
+
+@pytest.mark.gl
+def test_pemj_bench_world_times_world_v2_beside_the_default_world_in_rotation(capsys):
+    from pemj.cli import main
+
+    tiny = str(__import__("pathlib").Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
+    assert main(["bench", "world", "--config", tiny, "--repeats", "1", "--quick"]) == 0
+    line = next(line for line in capsys.readouterr().out.splitlines() if line.startswith("render, world v2"))
+    ratio = float(line.split("frame costs ")[1].split(" x")[0])
+    assert 0 < ratio < 1.5 and "scene_wide.xml" in line
 
 
 @pytest.mark.gl

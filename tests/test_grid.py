@@ -33,6 +33,40 @@ def test_plan_validates_before_running(tmp_path):
     assert [spec.folder for spec in specs] == ["tiny/seed0", "tiny/seed1", "tiny/seed2"]
 
 
+def test_seeds_are_a_count_or_chosen_seeds_and_run_seed_is_refused(tmp_path):
+    from pemj.grid import parse_seeds
+
+    assert parse_seeds(3) == parse_seeds("3") == [0, 1, 2]
+    assert parse_seeds("1000-1002,2000") == [1000, 1001, 1002, 2000]
+    assert parse_seeds("7-7") == [7] and parse_seeds([5, 2, 5]) == [5, 2]
+    for bad, words in (("0", "count from 1"), ("99999999999", "count from 1"), ("10-8", "runs backwards"),
+                       ("1000-", "neither a seed nor a range"), ("a,b", "neither a seed nor a range"),
+                       ([], "chose no seed"), ("0-99999", "more than"), ("99999999999-99999999999", "must lie in")):
+        with pytest.raises(PemjError, match=words):
+            parse_seeds(bad)
+    specs = plan_grid([TINY], "1000-1001", iterations=5)
+    assert [spec.folder for spec in specs] == ["tiny/seed1000", "tiny/seed1001"]
+    assert [spec.config().run.seed for spec in specs] == [1000, 1001]
+    with pytest.raises(PemjError, match="not --set run.seed"):
+        plan_grid([TINY], 2, sets=["run.seed=1000"])
+
+
+def test_pemj_grid_runs_exactly_the_chosen_seeds_and_refuses_a_set_run_seed(tmp_path, tiny_cache, capsys):
+    from pemj.cli import main
+
+    grid = tmp_path / "grid"
+    assert main(["grid", "--configs", TINY, "--seeds", "1000-1001", "--iterations", "3", "--workers", "2",
+                 "--out", str(grid)]) == 0
+    assert sorted(path.name for path in (grid / "tiny").iterdir()) == ["seed1000", "seed1001"]
+    assert [RunLog(grid / "tiny" / name).read_info()["seed"] for name in ("seed1000", "seed1001")] == [1000, 1001]
+    capsys.readouterr()
+    assert main(["grid", "--configs", TINY, "--seeds", "2", "--set", "run.seed=1000", "--out",
+                 str(tmp_path / "other")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "--seeds" in err[0] and "not --set run.seed" in err[0]
+    assert not (tmp_path / "other").exists()
+
+
 def test_local_grid_runs_resumes_and_reports(tmp_path, tiny_cache):
     specs = plan_grid([TINY], 2, iterations=ITERATIONS)
     seen, on_event = _events()

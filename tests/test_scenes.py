@@ -16,8 +16,14 @@ NARROW_SCENE_HASH = "d1630c0a726ed0e7"
 were made from it, so adding another scene beside it must not change it."""
 
 
-def test_narrow_scene_hash_is_unchanged_by_other_scenes():
+WIDE_SCENE_HASH = "c4f5aa3d3ddda7da"
+"""scene_wide.xml's hash (world v2): the shipped v2 CAE and every run under results/grid-v2 were made from it."""
+
+
+def test_narrow_and_wide_scene_hashes_are_unchanged_by_other_scenes():
     assert scene_hash(SimConfig(scene="scene.xml")) == NARROW_SCENE_HASH
+    assert scene_hash(SimConfig(scene="scene_wide.xml")) == WIDE_SCENE_HASH
+    assert scene_hash(SimConfig()) not in (NARROW_SCENE_HASH, WIDE_SCENE_HASH)
     assert scene_hash(SimConfig(scene="scene_wide.xml")) != NARROW_SCENE_HASH
 
 
@@ -36,7 +42,8 @@ def test_editing_a_texture_changes_the_hash(tmp_path):
     assert scene_hash(SimConfig(scene=str(copy / "scene_wide.xml"))) != before
 
 
-@pytest.mark.parametrize("scene, height_mm, fovy_deg", [("scene.xml", 300.0, 40.0), ("scene_wide.xml", 600.0, 53.0)])
+@pytest.mark.parametrize("scene, height_mm, fovy_deg", [("scene.xml", 300.0, 40.0), ("scene_wide.xml", 600.0, 53.0),
+                                                       ("scene_v3.xml", 600.0, 53.0)])
 def test_camera_geometry_comes_from_the_scene(scene, height_mm, fovy_deg):
     import mujoco
 
@@ -93,3 +100,29 @@ def test_the_wide_camera_sees_the_desk_not_the_carriage():
             frames.append(gantry.render().astype(float))
     centre = [frame[24:40, 24:40] for frame in frames]
     assert np.abs(centre[0] - centre[1]).mean() > 5 and np.abs(centre[1] - centre[2]).mean() > 5
+
+
+@pytest.mark.gl
+def test_v3_frames_differ_from_v2_by_at_most_one_gray_level_across_the_desk_and_its_border():
+    """World v3 draws the desk and its margin as boxes instead of plane grids: the same poses, inside the
+    desk and along the travel's border (where the view reaches past the desk onto the margin), give frames
+    within 1 gray level of scene_wide.xml's."""
+    from pemj.sim import Gantry
+
+    rng = np.random.default_rng(3)
+    along = np.linspace(0.0, 0.785, 12)
+    edge = np.concatenate([np.stack([along, np.zeros(12)], 1), np.stack([np.full(12, 0.785), along], 1)])
+    poses = np.concatenate([rng.uniform(0.0, 0.785, (40, 2)), edge])
+    frames = []
+    for scene in ("scene_wide.xml", "scene_v3.xml"):
+        with Gantry(SimConfig(scene=scene)) as gantry:
+            qpos = np.tile(gantry.data.qpos, (len(poses), 1))
+            qpos[:, gantry._qadr] = poses
+            frames.append(gantry.camera.render_poses(gantry.data, qpos).astype(int))
+    difference = np.abs(frames[0] - frames[1])
+    assert difference.max() <= 1
+    half_view_m = 0.6 * np.tan(np.radians(53.0 / 2))
+    desk_low, desk_high = 0.3925 - 0.6, 0.3925 + 0.6
+    sees_margin = ((poses - half_view_m < desk_low) | (poses + half_view_m > desk_high)).any(axis=1)
+    assert sees_margin.any() and (~sees_margin).any(), "both the desk alone and its border are in the poses"
+    assert np.abs(frames[1][sees_margin] - frames[1][~sees_margin][:1]).mean() > 1, "the poses see different views"
