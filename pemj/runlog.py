@@ -21,6 +21,7 @@ uninterrupted one.
 from __future__ import annotations
 
 import csv
+import fcntl
 import gzip
 import io
 import json
@@ -28,6 +29,7 @@ import os
 import platform
 import shlex
 import sys
+import time
 import zipfile
 import zlib
 from datetime import datetime, timezone
@@ -194,76 +196,88 @@ LOCK_FILE = ".lock"
 """Present while a process writes the run folder: JSON with its pid, host and start time."""
 
 
-def _process_alive(pid: int) -> bool:
-    """Whether a process with this pid runs on this machine (a zombie, killed but not yet reaped, does not)."""
-    if pid <= 0:
-        return False
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    try:
-        stat = Path(f"/proc/{pid}/stat").read_text()
-    except OSError:
-        return True
-    return stat[stat.rindex(")") + 2:].split()[0] not in ("Z", "X")
-
-
 class RunLock:
-    """One writer per run folder: an exclusively created :data:`LOCK_FILE`.
+    """One writer per run folder: an exclusive ``flock`` on :data:`LOCK_FILE`, held while the folder is written.
 
-    A lock left by a process that no longer exists (killed with SIGKILL, or its machine restarted)
-    is *stale*: it does not block, and :meth:`holder` reports it so that a dead run is not taken for
-    a live one. A lock from another host cannot be checked and blocks, with a message that says how
-    to clear it.
+    The kernel releases the lock when its holder dies (killed with SIGKILL, or its machine restarted), so a
+    leftover file of a dead run never blocks, and :meth:`holder` tells a live writer from a dead one exactly:
+    there is no window in which a freshly created, still-empty file reads as stale, and no two processes
+    can clear a stale lock and both take it. The file's content (pid, host, since) is only for messages.
+    On release the holder removes the file while it still holds the lock; a taker that locked a file
+    removed meanwhile notices (the path names another file) and tries again.
     """
+
+    ATTEMPTS = 5
+    """Tries of :meth:`acquire` against a lock that :meth:`holder` of another process probes just then."""
+    RETRY_S = 0.02
 
     def __init__(self, folder: Path) -> None:
         self.path = Path(folder) / LOCK_FILE
         self.held = False
+        self._fd: int | None = None
+
+    def _content(self) -> dict[str, Any]:
+        try:
+            return json.loads(self.path.read_text() or "{}")
+        except (OSError, ValueError):
+            return {}
 
     def holder(self) -> dict[str, Any] | None:
-        """The lock's content plus ``alive`` (True, False or None for another host); None if unlocked."""
+        """The lock's content plus ``alive`` (True while a process holds it); None when nobody holds it."""
+        if self.held:
+            return {**self._content(), "alive": True}
         try:
-            data = json.loads(self.path.read_text())
+            fd = os.open(self.path, os.O_RDONLY)
         except FileNotFoundError:
             return None
-        except (OSError, ValueError):
-            return {"pid": None, "host": None, "alive": False}
-        if data.get("host") != platform.node():
-            return {**data, "alive": None}
-        return {**data, "alive": _process_alive(int(data.get("pid") or 0))}
+        except OSError:
+            return {"pid": None, "host": None, "alive": None}
+        try:
+            fcntl.flock(fd, fcntl.LOCK_SH | fcntl.LOCK_NB)
+        except BlockingIOError:
+            return {**self._content(), "alive": True}
+        finally:
+            os.close(fd)
+        return None
 
     def acquire(self) -> None:
-        """Take the lock, replacing a stale one; a one-line :class:`PemjError` if a live writer holds it."""
-        content = json.dumps({"pid": os.getpid(), "host": platform.node(),
-                              "since": datetime.now(timezone.utc).isoformat(timespec="seconds")})
-        for _ in range(2):
+        """Take the lock; a one-line :class:`PemjError` if a live writer holds it."""
+        for attempt in range(self.ATTEMPTS):
             try:
-                handle = os.open(self.path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
-            except FileExistsError:
-                holder = self.holder()
-                if holder is None:
+                fd = os.open(self.path, os.O_CREAT | os.O_RDWR, 0o644)
+            except PermissionError:
+                raise PemjError(f"{self.path.parent} is not writable, so no run can be written there; "
+                                "choose another --out or make it writable") from None
+            try:
+                fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+            except BlockingIOError:
+                os.close(fd)
+                if attempt + 1 < self.ATTEMPTS:
+                    time.sleep(self.RETRY_S)
                     continue
-                if holder["alive"] is False:
-                    self.path.unlink(missing_ok=True)
-                    continue
-                where = "on this machine" if holder["alive"] else f"on host {holder.get('host')}"
-                raise PemjError(f"{self.path.parent} is being written by another pemj process (pid {holder.get('pid')} "
-                                f"{where}, since {holder.get('since')}); wait for it to end, or delete "
-                                f"{self.path} if that process is gone") from None
-            with os.fdopen(handle, "w") as stream:
-                stream.write(content)
-            self.held = True
+                holder = self._content()
+                raise PemjError(f"{self.path.parent} is being written by another pemj process (pid "
+                                f"{holder.get('pid')} on {holder.get('host', 'this machine')}, since "
+                                f"{holder.get('since')}); wait for it to end") from None
+            try:
+                same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
+            except FileNotFoundError:
+                same = False
+            if not same:  # the holder before us removed the file while we waited to lock it
+                os.close(fd)
+                continue
+            os.ftruncate(fd, 0)
+            os.write(fd, json.dumps({"pid": os.getpid(), "host": platform.node(),
+                                     "since": datetime.now(timezone.utc).isoformat(timespec="seconds")}).encode())
+            self._fd, self.held = fd, True
             return
-        raise PemjError(f"cannot take the lock {self.path}; another process keeps replacing it")
+        raise PemjError(f"cannot take the lock {self.path}; other processes keep replacing it")
 
     def release(self) -> None:
-        if self.held:
+        if self.held and self._fd is not None:
             self.path.unlink(missing_ok=True)
-            self.held = False
+            os.close(self._fd)
+            self._fd, self.held = None, False
 
     def __enter__(self) -> "RunLock":
         self.acquire()
