@@ -13,7 +13,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
-from pemj.errors import EXIT_INTERRUPTED, EXIT_USAGE, PemjError
+from pemj.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, PemjError, Terminated
 
 Handler = Callable[[argparse.Namespace], int]
 _HANDLERS: dict[str, Handler] = {}
@@ -960,6 +960,9 @@ def main(argv: Sequence[str] | None = None) -> int:
     except PemjError as error:
         print(f"pemj: error: {error}", file=sys.stderr)
         return EXIT_USAGE
+    except Terminated:
+        print("pemj: terminated (SIGTERM)", file=sys.stderr)
+        return EXIT_TERMINATED
     except KeyboardInterrupt:
         print("pemj: interrupted", file=sys.stderr)
         return EXIT_INTERRUPTED
@@ -975,7 +978,7 @@ def run_console() -> None:
     interrupt outlives the handling.
     """
     status = main()
-    if status == EXIT_INTERRUPTED:
+    if status in (EXIT_INTERRUPTED, EXIT_TERMINATED):
         sys.stdout.flush()
         sys.stderr.flush()
         os._exit(status)

@@ -9,6 +9,14 @@ EXIT_USAGE = 2
 """Exit status for bad input, as argparse uses for usage errors."""
 EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C (SIGINT), 128 + 2 as shells report a process ended by it."""
+EXIT_TERMINATED = 143
+"""Exit status after SIGTERM (kill, timeout, Slurm, systemd), 128 + 15."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where pemj's own code can stop cleanly: a KeyboardInterrupt, so that every path that
+    stops a run or a grid on Ctrl-C (the run marked interrupted and resumable, the grid's workers stopped)
+    does the same for it."""
 
 
 class PemjError(Exception):

@@ -34,7 +34,7 @@ import yaml
 
 from pemj import numerics
 from pemj.config import Config, build_config, config_from_dict, config_to_dict
-from pemj.errors import PemjError
+from pemj.errors import PemjError, Terminated
 from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
                         swap_in_folder)
 from pemj.runlog import RUN_FILE, RunLog
@@ -290,6 +290,32 @@ class GridRecord:
         atomic_write_text(self.path, json.dumps(self.data, indent=2) + "\n")
 
 
+WORKER_STOP_S = 30.0
+"""Seconds a stopped grid gives its workers to end their iteration and mark their runs before killing them."""
+
+
+@contextlib.contextmanager
+def _sigterm_raises() -> Iterator[None]:
+    """While the grid runs, SIGTERM (kill, timeout, Slurm, systemd) raises :class:`~pemj.errors.Terminated` in
+    the driver, as Ctrl-C raises KeyboardInterrupt, so that it stops its workers and records the session
+    instead of vanishing and leaving them running. Only in the main thread and over the default handler."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
+        yield
+        return
+
+    def handle(signum: int, frame: Any) -> None:
+        raise Terminated
+
+    previous = signal.signal(signal.SIGTERM, handle)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
               on_event: Callable[[str, str, Any], None]) -> None:
     """Run the specs as separate spawned processes, at most ``workers`` at once."""
@@ -301,10 +327,18 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
     try:
         _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished)
     except BaseException:
-        for process, _ in active.values():  # no run may go on writing once the driver is gone
-            process.terminate()
+        # No run may go on writing once the driver is gone: SIGTERM stops each worker's run at the end of its
+        # iteration, marked interrupted (pemj.loop.InterruptAtIterationEnd); one that does not end is killed.
         for process, _ in active.values():
-            process.join(timeout=30)
+            process.terminate()
+        deadline = time.monotonic() + WORKER_STOP_S
+        for name, (process, _) in active.items():
+            process.join(timeout=max(deadline - time.monotonic(), 0.0))
+            if process.is_alive():
+                process.kill()
+                process.join(timeout=5)
+            record.update(name, status="interrupted", error="the grid was stopped; run the same command again "
+                                                            "to continue it")
         raise
 
 
@@ -596,12 +630,13 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
                 on_event("skipped", spec.name, None)
         started = time.perf_counter()
         try:
-            if todo:
-                inputs = prepare_inputs(todo)
-                if backend == "local":
-                    run_local(todo, out, workers, record, on_event)
-                else:
-                    run_ray(todo, out, inputs, record, on_event)
+            with _sigterm_raises():
+                if todo:
+                    inputs = prepare_inputs(todo)
+                    if backend == "local":
+                        run_local(todo, out, workers, record, on_event)
+                    else:
+                        run_ray(todo, out, inputs, record, on_event)
         except BaseException:
             record.finish(time.perf_counter() - started, interrupted=True)
             raise

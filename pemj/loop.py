@@ -36,7 +36,7 @@ import numpy as np
 
 from pemj import numerics
 from pemj.config import Config, config_to_dict
-from pemj.errors import PemjError
+from pemj.errors import PemjError, Terminated
 from pemj.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
                           valence_scale)
 from pemj.preparation import Preparation, RunInputs, prepare
@@ -343,40 +343,48 @@ def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
 
 
 class InterruptAtIterationEnd:
-    """Ctrl-C (SIGINT) during a run's iterations stops the run at the end of the current iteration.
+    """Ctrl-C (SIGINT) or SIGTERM during a run's iterations stops the run at the end of the current iteration.
 
-    While entered, in the main thread and only where SIGINT has Python's default handler (not where it
-    is ignored, as in a background job, nor where a program installed its own), the handler just
-    records the request; :meth:`check`, called between iterations, then raises KeyboardInterrupt from
-    pemj's own code. So the interrupt is never raised inside a library's C code, which may swallow it
-    (numba, torch and MuJoCo call back into Python) and let the run go on. A second Ctrl-C raises at
-    once, for a step that does not end.
+    While entered, in the main thread and only for a signal whose handler is Python's default (SIGINT not
+    ignored, as in a background job, and no program's own handler), the handler just records the request;
+    :meth:`check`, called between iterations, then raises KeyboardInterrupt (SIGINT) or
+    :class:`~pemj.errors.Terminated` (SIGTERM) from pemj's own code. So the interrupt is never raised inside
+    a library's C code, which may swallow it (numba, torch and MuJoCo call back into Python) and let the run
+    go on. A second signal raises at once, for a step that does not end.
     """
 
+    DEFAULTS = {signal.SIGINT: signal.default_int_handler, signal.SIGTERM: signal.SIG_DFL}
+    """The handlers this replaces: Python's own for SIGINT, the system's (end the process) for SIGTERM."""
+
     def __init__(self) -> None:
-        self.requested = False
-        self._previous: Any = None
+        self.requested: int | None = None
+        self._previous: dict[int, Any] = {}
 
     def __enter__(self) -> "InterruptAtIterationEnd":
-        if (threading.current_thread() is threading.main_thread()
-                and signal.getsignal(signal.SIGINT) is signal.default_int_handler):
-            self._previous = signal.signal(signal.SIGINT, self._handle)
+        if threading.current_thread() is threading.main_thread():
+            for number, default in self.DEFAULTS.items():
+                if signal.getsignal(number) is default:
+                    self._previous[number] = signal.signal(number, self._handle)
         return self
 
     def _handle(self, signum: int, frame: Any) -> None:
-        if self.requested:
-            raise KeyboardInterrupt
-        self.requested = True
+        if self.requested is not None:
+            self._raise(signum)
+        self.requested = signum
+
+    @staticmethod
+    def _raise(signum: int) -> None:
+        raise Terminated if signum == signal.SIGTERM else KeyboardInterrupt
 
     def check(self) -> None:
-        """Raise KeyboardInterrupt if a Ctrl-C came since entering."""
-        if self.requested:
-            raise KeyboardInterrupt
+        """Raise KeyboardInterrupt (or Terminated) if a Ctrl-C (or SIGTERM) came since entering."""
+        if self.requested is not None:
+            self._raise(self.requested)
 
     def __exit__(self, *exc: object) -> None:
-        if self._previous is not None:
-            signal.signal(signal.SIGINT, self._previous)
-            self._previous = None
+        for number, previous in self._previous.items():
+            signal.signal(number, previous)
+        self._previous = {}
 
 
 def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | None = None,
@@ -417,9 +425,10 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
                 progress = _chain(scalars.progress, progress)
                 on_checkpoint = _chain(scalars.on_checkpoint, on_checkpoint)
             _loop(experiment, log, progress, on_checkpoint, interrupt)
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as stop:
         log.close()
-        log.update_info(status="interrupted", error="interrupted (SIGINT); continue it with pemj run --resume")
+        cause = "SIGTERM" if isinstance(stop, Terminated) else "SIGINT"
+        log.update_info(status="interrupted", error=f"interrupted ({cause}); continue it with pemj run --resume")
         raise
     except Exception as error:
         log.close()

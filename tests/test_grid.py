@@ -258,6 +258,48 @@ def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path,
     assert history and history[-1]["interrupted"] is True
 
 
+def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_same_bytes(tmp_path, tiny_cache):
+    """kill, timeout, Slurm and systemd send SIGTERM: the driver stops every worker (each ends its iteration
+    and marks its run interrupted), records the session, exits with 143 and leaves no process behind; the
+    same command then finishes the runs with the bytes of an uninterrupted grid."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out, reference = tmp_path / "grid", tmp_path / "reference"
+    base = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "2", "--iterations", "150",
+            "--workers", "2"]
+    process = subprocess.Popen([*base, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                               start_new_session=True, text=True)
+    folders = [out / "tiny" / f"seed{seed}" for seed in (0, 1)]
+    deadline = time.monotonic() + 300
+    while time.monotonic() < deadline:
+        infos = [folder / "run.json" for folder in folders]
+        if all(info.is_file() and json.loads(info.read_text()).get("iterations_done", 0) >= 10 for info in infos):
+            break
+        time.sleep(0.05)
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=90) == 143, process.stderr.read()[-2000:]
+    time.sleep(3)
+    with pytest.raises(ProcessLookupError):
+        os.killpg(process.pid, 0)  # no worker of the grid's process group is left
+    grid = json.loads((out / "grid.json").read_text())
+    assert grid["session_history"][-1]["interrupted"] is True
+    for folder in folders:
+        info = RunLog(folder).read_info()
+        assert info["status"] == "interrupted" and "SIGTERM" in info["error"], info
+        assert grid["runs"][f"tiny/{folder.name}"]["status"] == "interrupted"
+        assert RunLog(folder).phase() == "partial"
+    done = subprocess.run([*base, "--out", str(out)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    done = subprocess.run([*base, "--out", str(reference)], capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    for folder in folders:
+        assert (folder / "metrics.csv").read_bytes() == (reference / "tiny" / folder.name / "metrics.csv").read_bytes()
+
+
 def test_a_grid_continued_with_other_settings_is_refused_before_anything_runs(tmp_path, tiny_cache, capsys):
     from pemj.cli import main
 
