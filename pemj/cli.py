@@ -610,7 +610,7 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     print(f"pemj: grid {args.out}: {len(specs) - len(failed)} of {len(specs)} runs finished "
           f"(wall {data['wall_s']:.0f} s, sum of this session's run times {data['run_wall_s_sum']:.0f} s)")
     for name, run in failed.items():
-        print(f"  failed: {name}: {run.get('error')}")
+        print(f"  {'not run' if run.get('status') == 'busy' else 'failed'}: {name}: {run.get('error')}")
     return 1 if failed else 0
 
 
@@ -691,7 +691,8 @@ class _GridProgress:
         self.bar.last_print_n += amount
 
     def on_event(self, kind: str, name: str, payload) -> None:
-        """The grid's event callback: ``kind`` is start, progress, finished, skipped or failed."""
+        """The grid's event callback: ``kind`` is start, progress, finished, skipped, failed or busy (another
+        process writes the run's folder)."""
         if kind == "skipped":
             self._count_as_initial(self._iterations[name])
             self._reached[name] = self._iterations[name]
@@ -704,9 +705,10 @@ class _GridProgress:
         elif kind == "finished":
             self._advance(name, self._iterations[name])
             self._outcome["finished"] += 1
-        elif kind == "failed":
+        elif kind in ("failed", "busy"):
             self._outcome["failed"] += 1
-            self._tqdm.write(f"pemj: run {name} failed: {payload['error']}", file=sys.stderr)
+            self._tqdm.write(f"pemj: run {name} {'failed' if kind == 'failed' else 'not run'}: {payload['error']}",
+                             file=sys.stderr)
         self.bar.set_postfix(done=self._outcome["finished"] + self._outcome["skipped"],
                              failed=self._outcome["failed"], refresh=False)
         self._log_line()

@@ -37,7 +37,7 @@ from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError, Terminated
 from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
                         swap_in_folder)
-from pemj.runlog import RUN_FILE, RunLog
+from pemj.runlog import RUN_FILE, Locked, RunLock, RunLog
 
 GRID_FILE = "grid.json"
 PROGRESS_EVERY = 10
@@ -193,6 +193,8 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
             RunLog(folder).compress_metrics()
         return {"status": "finished", "error": None, "wall_s": time.perf_counter() - started,
                 "iterations": info.get("iterations_done")}
+    except Locked as error:  # another process writes the folder: it is not this run's to mark
+        return {"status": "busy", "error": str(error), "wall_s": time.perf_counter() - started, "iterations": None}
     except Exception as error:  # one failing run must never stop the grid
         message = f"{type(error).__name__}: {error}".splitlines()[0]
         RunLog(folder).mark_failed(message)
@@ -288,6 +290,19 @@ class GridRecord:
 
     def write(self) -> None:
         atomic_write_text(self.path, json.dumps(self.data, indent=2) + "\n")
+
+
+GRID_LOCK_FILE = ".grid.lock"
+"""The grid folder's lock (a :class:`~pemj.runlog.RunLock` of its own name): one driver per grid folder."""
+
+
+@contextlib.contextmanager
+def _grid_lock(out: Path) -> Iterator[None]:
+    """Make the grid folder and hold its lock while the grid runs: a second grid on the same folder is refused
+    in one line before it writes anything (grid.json is one driver's)."""
+    prepare_folder(out, "--out")
+    with RunLock(out, GRID_LOCK_FILE, "another pemj grid"):
+        yield
 
 
 WORKER_STOP_S = 30.0
@@ -621,8 +636,7 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
         for spec in todo:
             check_requirements(spec.config())
     connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
-    with connection:
-        prepare_folder(out, "--out")
+    with connection, _grid_lock(out):
         record = GridRecord(out, specs, backend, workers)
         for spec in specs:
             if spec.name in finished:

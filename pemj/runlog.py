@@ -196,6 +196,10 @@ LOCK_FILE = ".lock"
 """Present while a process writes the run folder: JSON with its pid, host and start time."""
 
 
+class Locked(PemjError):
+    """:meth:`RunLock.acquire` found the folder held by a live writer (the folder is not this process's)."""
+
+
 class RunLock:
     """One writer per run folder: an exclusive ``flock`` on :data:`LOCK_FILE`, held while the folder is written.
 
@@ -211,8 +215,9 @@ class RunLock:
     """Tries of :meth:`acquire` against a lock that :meth:`holder` of another process probes just then."""
     RETRY_S = 0.02
 
-    def __init__(self, folder: Path) -> None:
-        self.path = Path(folder) / LOCK_FILE
+    def __init__(self, folder: Path, name: str = LOCK_FILE, holder_is: str = "another pemj process") -> None:
+        self.path = Path(folder) / name
+        self.holder_is = holder_is
         self.held = False
         self._fd: int | None = None
 
@@ -256,9 +261,9 @@ class RunLock:
                     time.sleep(self.RETRY_S)
                     continue
                 holder = self._content()
-                raise PemjError(f"{self.path.parent} is being written by another pemj process (pid "
-                                f"{holder.get('pid')} on {holder.get('host', 'this machine')}, since "
-                                f"{holder.get('since')}); wait for it to end") from None
+                raise Locked(f"{self.path.parent} is being written by {self.holder_is} (pid "
+                             f"{holder.get('pid')} on {holder.get('host', 'this machine')}, since "
+                             f"{holder.get('since')}); wait for it to end") from None
             try:
                 same = os.fstat(fd).st_ino == os.stat(self.path).st_ino
             except FileNotFoundError:

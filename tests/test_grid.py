@@ -300,6 +300,43 @@ def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_sa
         assert (folder / "metrics.csv").read_bytes() == (reference / "tiny" / folder.name / "metrics.csv").read_bytes()
 
 
+def test_two_grids_on_one_folder_give_one_grid_and_one_refusal_that_touches_nothing(tmp_path, tiny_cache):
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "grid"
+    command = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "1", "--iterations", "40",
+               "--workers", "1", "--out", str(out)]
+    first = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    deadline = time.monotonic() + 120
+    while not (out / "grid.json").is_file() and time.monotonic() < deadline:
+        time.sleep(0.05)
+    second = subprocess.run(command, capture_output=True, text=True, timeout=120)
+    assert second.returncode == 2, second.stderr[-2000:]
+    assert second.stderr.strip().count("\n") == 0 and "being written by another pemj grid" in second.stderr
+    out_first, err_first = first.communicate(timeout=300)
+    assert first.returncode == 0, err_first[-2000:]
+    grid = json.loads((out / "grid.json").read_text())
+    assert grid["sessions"] == 1 and len(grid["session_history"]) == 1, "the refused grid wrote nothing"
+    info = RunLog(out / "tiny" / "seed0").read_info()
+    assert info["status"] == "finished" and info["iterations_done"] == 40
+
+
+def test_a_grid_worker_never_marks_a_run_folder_another_process_holds(tmp_path, tiny_cache):
+    from pemj.grid import execute_run
+    from pemj.runlog import RunLock
+
+    spec = plan_grid([TINY], 1, iterations=5)[0]
+    folder = tmp_path / spec.folder
+    folder.mkdir(parents=True)
+    (folder / "run.json").write_text(json.dumps({"status": "running", "iterations_done": 0}))
+    with RunLock(folder):
+        result = execute_run(spec, folder)
+    assert result["status"] == "busy" and "being written by another pemj process" in result["error"]
+    assert json.loads((folder / "run.json").read_text()) == {"status": "running", "iterations_done": 0}
+
+
 def test_a_grid_continued_with_other_settings_is_refused_before_anything_runs(tmp_path, tiny_cache, capsys):
     from pemj.cli import main
 
