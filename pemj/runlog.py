@@ -23,6 +23,7 @@ from __future__ import annotations
 import csv
 import fcntl
 import gzip
+import hashlib
 import io
 import json
 import os
@@ -490,7 +491,8 @@ class RunLog:
         scalars, strings, None) atomically as :data:`CHECKPOINT_FILE`; :meth:`load_checkpoint` returns it
         with the same types and bits."""
         arrays: dict[str, np.ndarray] = {}
-        tree = _encode({"format": CHECKPOINT_FORMAT, **state}, arrays)
+        identity = self.identity(int(state["iteration"])) if "iteration" in state else None
+        tree = _encode({"format": CHECKPOINT_FORMAT, "run_identity": identity, **state}, arrays)
         buffer = io.BytesIO()
         np.savez(buffer, **arrays, **{_TREE_KEY: np.array(json.dumps(tree))})
         atomic_write_bytes(self.folder / CHECKPOINT_FILE, buffer.getvalue())
@@ -516,7 +518,52 @@ class RunLog:
             found = payload.get("format") if isinstance(payload, dict) else None
             raise PemjError(f"{path} has checkpoint format {found}, this pemj reads {CHECKPOINT_FORMAT}; "
                             "delete it to restart the run from iteration 0")
+        identity = payload.pop("run_identity", None)
+        if identity is not None:  # checkpoints written before the identity existed carry none
+            mismatch = self._identity_mismatch(identity, payload.get("iteration"))
+            if mismatch:
+                raise PemjError(f"{path} does not belong to this run ({mismatch}); delete it to restart the run "
+                                "from iteration 0")
         return payload
+
+    def _metrics_digest(self, rows: int) -> str | None:
+        """sha256 of metrics.csv's header and first ``rows`` rows as written, or None if it holds fewer."""
+        digest, index = hashlib.sha256(), -1
+        try:
+            with open(self.folder / METRICS_FILE, "rb") as handle:
+                for index, line in enumerate(handle):
+                    if index > rows:
+                        break
+                    if not line.endswith(b"\n"):
+                        return None
+                    digest.update(line)
+                else:
+                    if index < rows:
+                        return None
+        except FileNotFoundError:
+            return None
+        return digest.hexdigest()
+
+    def identity(self, iteration: int) -> dict[str, Any]:
+        """What ties a checkpoint at ``iteration`` to this run folder: the hash of its config.yaml (the resolved
+        config, the seed included), the iteration, and the hash of the metrics rows written before it."""
+        config = (self.folder / CONFIG_FILE).read_bytes()
+        return {"config_sha256": hashlib.sha256(config).hexdigest(), "iteration": int(iteration),
+                "rows_sha256": self._metrics_digest(int(iteration))}
+
+    def _identity_mismatch(self, identity: Mapping[str, Any], iteration: Any) -> str | None:
+        """Why a checkpoint's ``identity`` does not fit this folder (its config, its iteration, its rows), or None."""
+        if identity.get("iteration") != iteration:
+            return f"it says iteration {iteration} but was written at iteration {identity.get('iteration')}"
+        try:
+            config = (self.folder / CONFIG_FILE).read_bytes()
+        except OSError:
+            return "the folder has no config.yaml"
+        if hashlib.sha256(config).hexdigest() != identity.get("config_sha256"):
+            return "it was written by a run with another config or seed"
+        if self._metrics_digest(int(iteration)) != identity.get("rows_sha256"):
+            return f"metrics.csv's first {iteration} rows are not the ones it was written after"
+        return None
 
     def save_arrays(self, name: str, arrays: Mapping[str, np.ndarray]) -> None:
         buffer = io.BytesIO()

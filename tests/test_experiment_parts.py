@@ -82,6 +82,53 @@ def test_checkpoint_events_and_a_resume_match_an_uninterrupted_run(fake_parts, t
     assert (tmp_path / "cut" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
 
 
+def _cut_at(config, inputs, folder):
+    """A run stopped after its checkpoint at :data:`INTERRUPT_AT` (as a kill would leave it)."""
+    def interrupt(iteration):
+        if iteration == INTERRUPT_AT:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        _run(config, inputs, folder, on_checkpoint=interrupt)
+
+
+def test_a_checkpoint_of_another_run_or_with_its_iteration_edited_is_refused_in_one_line(fake_parts, tmp_path):
+    from pemj.errors import PemjError
+    from pemj.loop import resume_run
+
+    config, inputs = fake_parts
+    other = dataclasses.replace(config, run=dataclasses.replace(config.run, seed=5))
+    _cut_at(config, inputs, tmp_path / "ours")
+    _cut_at(other, inputs, tmp_path / "theirs")
+    ours = (tmp_path / "ours" / "checkpoint.npz").read_bytes()
+    (tmp_path / "ours" / "checkpoint.npz").write_bytes((tmp_path / "theirs" / "checkpoint.npz").read_bytes())
+    with pytest.raises(PemjError, match="does not belong to this run .*another config or seed"):
+        resume_run(tmp_path / "ours", inputs=inputs, gantry=_gantry(config))
+    log = RunLog(tmp_path / "ours")
+    (tmp_path / "ours" / "checkpoint.npz").write_bytes(ours)
+    state = log.load_checkpoint()
+    state["iteration"] = INTERRUPT_AT - CHECKPOINT_EVERY  # a valid checkpoint whose iteration was edited
+    arrays = {}
+    from pemj import runlog
+
+    tree = runlog._encode({"format": runlog.CHECKPOINT_FORMAT,
+                           "run_identity": log.identity(INTERRUPT_AT), **state}, arrays)
+    import io
+
+    buffer = io.BytesIO()
+    np.savez(buffer, **arrays, **{runlog._TREE_KEY: np.array(__import__("json").dumps(tree))})
+    (tmp_path / "ours" / "checkpoint.npz").write_bytes(buffer.getvalue())
+    with pytest.raises(PemjError, match=f"says iteration {INTERRUPT_AT - CHECKPOINT_EVERY} but was written at "
+                                        f"iteration {INTERRUPT_AT}"):
+        resume_run(tmp_path / "ours", inputs=inputs, gantry=_gantry(config))
+    (tmp_path / "ours" / "checkpoint.npz").write_bytes(ours)
+    rows = (tmp_path / "ours" / "metrics.csv").read_text().splitlines(keepends=True)
+    rows[3] = rows[3].replace(",", ",1", 1)
+    (tmp_path / "ours" / "metrics.csv").write_text("".join(rows))
+    with pytest.raises(PemjError, match="first 20 rows are not the ones it was written after"):
+        resume_run(tmp_path / "ours", inputs=inputs, gantry=_gantry(config))
+
+
 def test_building_an_experiment_scans_and_trains_nothing(fake_parts, monkeypatch, pemj_cache):
     import pemj.cae
     import pemj.dataset
