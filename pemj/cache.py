@@ -16,9 +16,14 @@ DEFAULT_CACHE = Path("~/.cache/pemj")
 
 
 def cache_dir() -> Path:
-    """The cache folder, created if missing."""
+    """The cache folder, created if missing. ``$PEMJ_CACHE`` set but empty counts as unset. A folder that exists
+    but is read-only (a complete shared cache) is returned as it is: only a write into it fails, naming it."""
     from pemj.files import prepare_folder
 
-    folder = Path(os.environ.get(CACHE_ENV, str(DEFAULT_CACHE))).expanduser()
-    prepare_folder(folder, f"the cache folder (${CACHE_ENV})" if CACHE_ENV in os.environ else "the cache folder")
+    given = os.environ.get(CACHE_ENV, "").strip()
+    folder = Path(given or str(DEFAULT_CACHE)).expanduser()
+    what = f"the cache folder (${CACHE_ENV})" if given else "the cache folder"
+    if folder.is_dir():
+        return folder
+    prepare_folder(folder, what)
     return folder

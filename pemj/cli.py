@@ -8,6 +8,7 @@ shows a traceback for it.
 from __future__ import annotations
 
 import argparse
+import errno
 import os
 import sys
 from pathlib import Path
@@ -498,7 +499,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.resume:
         if (args.config or args.sets or args.seed is not None or args.iterations is not None or args.out
                 or _shortcut_sets(args)):
-            raise PemjError("--resume continues a run exactly as it was configured; drop the other options")
+            raise PemjError("--resume continues a run exactly as it was configured; drop the other options (to run "
+                            "longer, start a new run with the same --config and --seed, --iterations N and another "
+                            "--out: its first iterations equal this run's)")
         folder = Path(args.resume)
         info = RunLog(folder).read_info()
         config = config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml"))
@@ -517,6 +520,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
                             f"or pass another --out")
         check_world(config)
         info, start, finished_before = {}, 0, False
+    if finished_before:  # a finished run is left as it is: nothing is written, the figures are not redrawn
+        print(f"pemj: {folder} had already finished its {start} iterations; nothing was run (its figures are in "
+              f"{folder / 'figures'}; redraw them with 'pemj plot {folder}'; to run it longer, start a new run "
+              f"with --iterations N and another --out)")
+        print(_final_mse_line(folder, info))
+        return 0
     check_requirements(config)
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
     close, update = _progress_bar(config.run.iterations, start, config.sim.world)
@@ -546,21 +555,21 @@ def _cmd_run(args: argparse.Namespace) -> int:
               f"({change['from'].get('kind')} on {change['from'].get('cpu')} -> {change['to'].get('kind')} on "
               f"{change['to'].get('cpu')}); the metrics are no longer bit-exact with an uninterrupted run",
               file=sys.stderr)
+    total = info["iterations_done"]
+    if info.get("ran") is False:  # it finished while this call waited for its lock: another process ran it
+        print(f"pemj: {folder} finished its {total} iterations in another process while this one waited; "
+              "nothing was run here")
+        return 0
     if not args.no_plots:
         plot_run(folder)
     wall = time.monotonic() - began
-    total = info["iterations_done"]
-    if finished_before:
-        print(f"pemj: {folder} had already finished its {total} iterations; nothing was run"
-              + (f", the figures were redrawn ({_duration(wall)})" if not args.no_plots else ""))
-    else:
-        loop = float(info.get("wall_s_last_session", 0.0))
-        what = f"iterations {start} -> {total}" if start else f"{total} iterations"
-        print(f"pemj: {folder} finished: {what} in {_duration(wall)} all told (preparation "
-              f"{_duration(ran - loop)}, iterations {_duration(loop)}"
-              + (f", figures {_duration(wall - ran)}" if not args.no_plots else "") + ")"
-              + (f"; the iterations of all sessions took {_duration(sum(info.get('timings_s', {}).values()))}"
-                 if start else ""))
+    loop = float(info.get("wall_s_last_session", 0.0))
+    what = f"iterations {start} -> {total}" if start else f"{total} iterations"
+    print(f"pemj: {folder} finished: {what} in {_duration(wall)} all told (preparation "
+          f"{_duration(ran - loop)}, iterations {_duration(loop)}"
+          + (f", figures {_duration(wall - ran)}" if not args.no_plots else "") + ")"
+          + (f"; the iterations of all sessions took {_duration(sum(info.get('timings_s', {}).values()))}"
+             if start else ""))
     print(_final_mse_line(folder, info))
     if args.no_plots:
         print(f"pemj: no figures drawn (--no-plots); draw them with 'pemj plot {folder}'")
@@ -593,6 +602,9 @@ def _cmd_plot(args: argparse.Namespace) -> int:
     from pemj.runlog import RunLog
 
     state = RunLog(args.run_dir).state()
+    from pemj.files import check_can_create
+
+    check_can_create(Path(args.run_dir) / "figures", "the figures' folder")
     for path in plot_run(args.run_dir):
         print(path)
     print(f"pemj: {args.run_dir}: {state}", file=sys.stderr)
@@ -954,6 +966,27 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return module.main(args)
 
 
+_WRITE_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.EROFS}
+"""OS errors of a write that the machine, not pemj, refused: one line each (:func:`_write_error`)."""
+
+
+def _write_error(error: OSError) -> str:
+    """One line for a refused write: the file, why, and for a full disk the folder's free space. A run's files
+    are written atomically, so what was written before stays whole and a run resumes from its checkpoint."""
+    import shutil
+
+    name = Path(error.filename) if error.filename else None
+    where = f"{name}" if name else "a file"
+    if error.errno in (errno.ENOSPC, errno.EDQUOT):
+        folder = name.parent if name else Path.cwd()
+        while not folder.exists() and folder != folder.parent:
+            folder = folder.parent
+        free = shutil.disk_usage(folder).free
+        return (f"no space left to write {where} ({free / 1e6:,.1f} MB free in {folder}); free some space and run "
+                "the same command again (a run continues with 'pemj run --resume RUN_DIR'; nothing written is lost)")
+    return f"cannot write {where} ({error.strerror}); make it writable or choose another folder"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
     args = _parser().parse_args(argv)
@@ -961,6 +994,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         return _HANDLERS[args.command](args)
     except PemjError as error:
         print(f"pemj: error: {error}", file=sys.stderr)
+        return EXIT_USAGE
+    except OSError as error:
+        if error.errno not in _WRITE_ERRORS:
+            raise
+        print(f"pemj: error: {_write_error(error)}", file=sys.stderr)
         return EXIT_USAGE
     except Terminated:
         print("pemj: terminated (SIGTERM)", file=sys.stderr)

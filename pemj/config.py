@@ -335,6 +335,9 @@ _RANGE_TEST = {POSITIVE: lambda v: v > 0, NON_NEGATIVE: lambda v: v >= 0, PROBAB
 
 def _check_value(key: str, value: Any) -> None:
     """Choice and range checks that types alone cannot express (:data:`_CHOICES`, :data:`RANGES`)."""
+    if key == "run.iterations" and isinstance(value, int) and value > MAX_ITERATIONS:
+        raise PemjError(f"run.iterations {value:,} cannot finish (at 60 ms an iteration that is "
+                        f"{value * 0.06 / 86400 / 365:,.0f} years); at most {MAX_ITERATIONS:,}")
     if key in _CHOICES and value not in _CHOICES[key]:
         raise PemjError(f"{key} must be one of {', '.join(_CHOICES[key])}, not {value!r}")
     if key not in RANGES:
@@ -428,6 +431,15 @@ class _UniqueKeyLoader(yaml.SafeLoader):
     """YAML's safe loader, but a key given twice in one mapping is an error instead of the later
     silently replacing the earlier (a section written twice would otherwise lose its first half)."""
 
+    def compose_node(self, parent: Any, index: Any) -> Any:
+        """Refuse aliases (``*name``): a config file has no use for them, and a few nested ones expand to
+        gigabytes (the 'billion laughs'); anchors alone are harmless."""
+        if self.check_event(yaml.AliasEvent):
+            event = self.peek_event()
+            raise yaml.composer.ComposerError(None, None, "aliases (*name) are not allowed in a pemj config",
+                                              event.start_mark)
+        return super().compose_node(parent, index)
+
     def construct_mapping(self, node: yaml.MappingNode, deep: bool = False) -> dict:
         seen = set()
         for key_node, _ in node.value:
@@ -444,11 +456,22 @@ EXPONENT_FLOAT = re.compile(r"^[-+]?([0-9]+(\.[0-9]*)?|\.[0-9]+)[eE][-+]?[0-9]+$
 _UniqueKeyLoader.add_implicit_resolver("tag:yaml.org,2002:float", EXPONENT_FLOAT, list("-+0123456789."))
 
 
+MAX_CONFIG_BYTES = 1_000_000
+"""The largest config file read (the full resolved config is about 4 kB)."""
+MAX_ITERATIONS = 10_000_000
+"""The most iterations a run may ask for: about a week at 60 ms an iteration; a larger count cannot finish."""
+
+
 def load_yaml(path: str | Path) -> dict[str, Any]:
     """Read a YAML override file into a mapping (empty file → {})."""
     path = Path(path)
+    if path.exists() and not path.is_file():
+        raise PemjError(f"config file {path} is not a regular file; pass a YAML file such as configs/exp4.yaml")
     if not path.is_file():
         raise PemjError(f"config file {path} does not exist; pass an existing file, e.g. configs/exp4.yaml")
+    if path.stat().st_size > MAX_CONFIG_BYTES:
+        raise PemjError(f"config file {path} is {path.stat().st_size:,} bytes; a pemj config is a few kB "
+                        f"(at most {MAX_CONFIG_BYTES:,}): pass a YAML override file such as configs/exp4.yaml")
     try:
         data = yaml.load(path.read_text(), Loader=_UniqueKeyLoader)
     except UnicodeDecodeError:
@@ -457,7 +480,7 @@ def load_yaml(path: str | Path) -> dict[str, Any]:
         mark = getattr(exc, "problem_mark", None)
         where = f" at line {mark.line + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", "") or ""
-        detail = f" ({problem})" if "twice" in problem else ""
+        detail = f" ({problem})" if "twice" in problem or "aliases" in problem else ""
         raise PemjError(f"config file {path} is not valid YAML{where}{detail}; fix it") from None
     if data is None:
         return {}

@@ -666,10 +666,13 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
             raise PemjError(f"{folder} was started with the paper's goal selection; resume it without goal_selector")
         raise PemjError(f"{folder} was started with goal selector {started_with}; resume it from Python with "
                         "pemj.api.resume_experiment(folder, goal_selector=<that factory>)")
+    config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
+    if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
+        return {**info, "ran": False}  # a finished run is left as it is, and needs no write access
     with RunLock(Path(folder)):
-        config = config_from_dict(log.read_config(), str(Path(folder) / "config.yaml"))
+        info = log.read_info()
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
-            return info
+            return {**info, "ran": False}  # it finished while this call waited for its lock
         check_requirements(config)
         experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
         try:

@@ -332,6 +332,10 @@ class RunLog:
     def read_info(self) -> dict[str, Any]:
         path = self.folder / RUN_FILE
         if not path.is_file():
+            if self.folder.is_dir() and (self.folder / LOCK_FILE).exists():
+                raise PemjError(f"{self.folder} holds no run yet: its run was stopped while it prepared, before its "
+                                f"first iteration; run the command that started it again (the same --out) to start "
+                                "it from iteration 0")
             raise PemjError(f"{self.folder} is not a pemj run folder (no {RUN_FILE}); "
                             f"pass a folder made by 'pemj run'")
         try:

@@ -80,14 +80,18 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
     assert f"pemj: figures in {folder / 'figures'}; redraw them with 'pemj plot {folder}'" in out
     assert (folder / "figures" / "mse.png").stat().st_size > 5_000
 
-    before = (folder / "run.json").read_bytes(), (folder / "metrics.csv").read_bytes()
-    again = _pemj("run", "--resume", str(folder), "--no-plots", cwd=tmp_path)
+    def everything():
+        return {path.relative_to(folder): (path.read_bytes(), path.stat().st_mtime_ns)
+                for path in sorted(folder.rglob("*")) if path.is_file()}
+
+    before = everything()
+    again = _pemj("run", "--resume", str(folder), cwd=tmp_path)
     assert again.returncode == 0, again.stderr
     assert "pemj: plan" not in again.stderr and "ready after" not in again.stderr
-    assert again.stdout.startswith(f"pemj: {folder} had already finished its 12 iterations; nothing was run\n")
-    assert "preparation" not in again.stdout and " in " not in again.stdout.splitlines()[0]
+    assert again.stdout.startswith(f"pemj: {folder} had already finished its 12 iterations; nothing was run (")
+    assert "preparation" not in again.stdout and "to run it longer, start a new run" in again.stdout
     assert f"forward {metrics['forward_mse'][-1]:.4f} (" in again.stdout
-    assert ((folder / "run.json").read_bytes(), (folder / "metrics.csv").read_bytes()) == before
+    assert everything() == before, "a finished run is left byte for byte as it is, its figures included"
 
 
 @pytest.mark.gl
@@ -171,3 +175,48 @@ def test_the_fresh_clone_check_runs_the_readmes_set_up_commands():
     written = subprocess.run(["bash", ".ci/fresh-clone", "--dry-run", "--as-written"], cwd=ROOT, capture_output=True,
                              text=True, timeout=60)
     assert written.stdout.splitlines()[1].endswith("&& pemj run --config configs/exp4.yaml")
+
+
+def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_line(tmp_path, monkeypatch, capsys):
+    """--resume of a finished run takes no lock and writes nothing; a write the machine refuses (a read-only
+    folder, a full disk) ends in one line that names the file, and for a full disk the free space."""
+    import errno
+
+    import pemj.plots
+    import pemj.runlog
+    from pemj.cli import main
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    config = build_config([TINY], ["run.iterations=3"])
+    from pemj.config import config_to_dict
+
+    import yaml
+
+    (folder / "config.yaml").write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+    (folder / "run.json").write_text(json.dumps({"status": "finished", "iterations_done": 3,
+                                                 "reference": {"forward_mean": 1.0, "inverse_mean": 1.0}}))
+    (folder / "metrics.csv").write_text(",".join(pemj.runlog.metric_columns()) + "\n")
+
+    def no_lock(self):
+        raise PermissionError(errno.EACCES, "Permission denied", str(self.path))
+
+    monkeypatch.setattr(pemj.runlog.RunLock, "acquire", no_lock)
+    assert main(["run", "--resume", str(folder), "--no-plots"]) == 0
+    assert "had already finished its 3 iterations" in capsys.readouterr().out
+
+    def refused(run_dir):
+        raise PermissionError(errno.EROFS, "Read-only file system", str(Path(run_dir) / "figures" / "mse.png"))
+
+    monkeypatch.setattr(pemj.plots, "plot_run", refused)
+    assert main(["plot", str(folder)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"cannot write {folder / 'figures' / 'mse.png'} (Read-only file system)" in err[0]
+
+    def full(run_dir):
+        raise OSError(errno.ENOSPC, "No space left on device", str(Path(run_dir) / "figures" / "mse.png"))
+
+    monkeypatch.setattr(pemj.plots, "plot_run", full)
+    assert main(["plot", str(folder)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "no space left to write" in err[0] and "MB free in" in err[0]
