@@ -505,8 +505,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         folder = Path(args.resume)
         info = RunLog(folder).read_info()
         config = config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml"))
-        start = int(info.get("iterations_done", 0))
-        finished_before = info.get("status") == "finished" and start == config.run.iterations
+        done = int(info.get("iterations_done", 0))
+        finished_before = info.get("status") == "finished" and done == config.run.iterations
+        start = done if finished_before else RunLog(folder).checkpoint_iteration()
     else:
         sets = list(args.sets) + _shortcut_sets(args)
         if args.seed is not None:

@@ -670,6 +670,7 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
     if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
         return {**info, "ran": False}  # a finished run is left as it is, and needs no write access
     with RunLock(Path(folder)):
+        log.remove_stale_temporaries()
         info = log.read_info()
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return {**info, "ran": False}  # it finished while this call waited for its lock

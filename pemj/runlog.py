@@ -530,6 +530,28 @@ class RunLog:
                                 "from iteration 0")
         return payload
 
+    def checkpoint_iteration(self) -> int:
+        """The iteration a resume starts from: the checkpoint's (read from its JSON member alone), 0 without one.
+        run.json's ``iterations_done`` can lag one checkpoint behind it after a kill between the two writes."""
+        path = self.folder / CHECKPOINT_FILE
+        if not path.is_file():
+            return 0
+        try:
+            with np.load(path, allow_pickle=False) as archive:
+                tree = json.loads(str(archive[_TREE_KEY]))
+            return int(tree["iteration"])
+        except (OSError, ValueError, KeyError, TypeError, EOFError, zipfile.BadZipFile, zlib.error):
+            raise PemjError(f"{path} is damaged or not a pemj checkpoint; delete it to restart the run "
+                            "from iteration 0") from None
+
+    def remove_stale_temporaries(self) -> list[Path]:
+        """Remove the partial ``.<name>.*.tmp`` files a killed writer left in the folder (call with its lock held);
+        returns them."""
+        stale = sorted(self.folder.glob(".*.tmp"))
+        for path in stale:
+            path.unlink(missing_ok=True)
+        return stale
+
     def _metrics_digest(self, rows: int) -> str | None:
         """sha256 of metrics.csv's header and first ``rows`` rows as written, or None if it holds fewer."""
         digest, index = hashlib.sha256(), -1

@@ -129,6 +129,26 @@ def test_a_checkpoint_of_another_run_or_with_its_iteration_edited_is_refused_in_
         resume_run(tmp_path / "ours", inputs=inputs, gantry=_gantry(config))
 
 
+def test_a_resume_starts_from_the_checkpoint_even_when_run_json_lags_and_clears_stale_temporaries(fake_parts,
+                                                                                                     tmp_path):
+    """A kill between the checkpoint's rename and run.json's leaves run.json one checkpoint behind: the resume
+    (and what it says) starts from the checkpoint; partial .tmp files of a killed writer are removed."""
+    from pemj.loop import resume_run
+
+    config, inputs = fake_parts
+    _run(config, inputs, tmp_path / "whole")
+    folder = tmp_path / "cut"
+    _cut_at(config, inputs, folder)
+    log = RunLog(folder)
+    log.update_info(iterations_done=INTERRUPT_AT - CHECKPOINT_EVERY)
+    assert log.checkpoint_iteration() == INTERRUPT_AT
+    stale = folder / ".checkpoint.npz.x1y2.tmp"
+    stale.write_bytes(b"partial")
+    info = resume_run(folder, inputs=inputs, gantry=_gantry(config))
+    assert info["status"] == "finished" and not stale.exists()
+    assert (folder / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
+
+
 def test_building_an_experiment_scans_and_trains_nothing(fake_parts, monkeypatch, pemj_cache):
     import pemj.cae
     import pemj.dataset
