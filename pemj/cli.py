@@ -494,6 +494,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     from pemj.config import build_config, config_from_dict
     from pemj.loop import check_requirements, check_world, resume_run, start_run
     from pemj.plots import plot_run
+    from pemj.preparation import check_inputs
     from pemj.runlog import RunLog
 
     if args.resume:
@@ -528,6 +529,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
         print(_final_mse_line(folder, info))
         return 0
     check_requirements(config)
+    check_inputs(config)
+    if args.resume:
+        RunLog(folder).read_metrics()  # a damaged metrics file is refused before the plan
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
     close, update = _progress_bar(config.run.iterations, start, config.sim.world)
     prepared: list[float] = []

@@ -207,12 +207,27 @@ def save_dataset(dataset: Dataset, path: str | Path) -> Path:
     return path
 
 
+def check_dataset_file(path: str | Path, expected_scene_hash: str | None = None) -> dict[str, Any]:
+    """The manifest of a :func:`save_dataset` file, read without its frames: a one-line :class:`PemjError`
+    if the file is missing, truncated, not a pemj dataset, of another format version or another scene.
+    Cheap (the zip's directory and the manifest member), so that a run refuses such a file before its plan."""
+    return _read_dataset(Path(path).expanduser(), expected_scene_hash, arrays=False)[0]
+
+
 def load_dataset(path: str | Path, expected_scene_hash: str | None = None) -> Dataset:
     """Read a file written by :func:`save_dataset`; one-line :class:`PemjError` if it is unusable.
 
     ``expected_scene_hash``: refuse a file made from another scene (``manifest["scene_hash"]``).
     """
     path = Path(path).expanduser()
+    manifest, arrays = _read_dataset(path, expected_scene_hash, arrays=True)
+    return Dataset(frames=arrays["frames"], positions_mm=arrays["positions_mm"].astype(np.float64),
+                   grid_mm=arrays["grid_mm"].astype(np.float64),
+                   test_indices=arrays["test_indices"].astype(np.int64), manifest=manifest)
+
+
+def _read_dataset(path: Path, expected_scene_hash: str | None, arrays: bool) -> tuple[dict, dict[str, np.ndarray]]:
+    """(manifest, arrays) of a dataset file, checked (:func:`load_dataset`); no arrays unless ``arrays``."""
     fix = "regenerate it with `pemj dataset --force`"
     if not path.is_file():
         raise PemjError(f"dataset file {path} does not exist; create it with `pemj dataset --out {path}`")
@@ -225,7 +240,7 @@ def load_dataset(path: str | Path, expected_scene_hash: str | None = None) -> Da
             if missing:
                 raise PemjError(f"dataset file {path} is not a pemj dataset (missing {', '.join(missing)})")
             manifest = json.loads(str(archive["manifest"]))
-            arrays = {name: archive[name] for name in ARRAYS}
+            loaded = {name: archive[name] for name in ARRAYS} if arrays else {}
     except PemjError:
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as error:
@@ -236,13 +251,12 @@ def load_dataset(path: str | Path, expected_scene_hash: str | None = None) -> Da
     if manifest.get("format_version") != FORMAT_VERSION:
         raise PemjError(f"dataset file {path} has format version {manifest.get('format_version')}, "
                         f"this pemj reads {FORMAT_VERSION}; {fix}")
-    _check_shapes(path, arrays)
+    if arrays:
+        _check_shapes(path, loaded)
     if expected_scene_hash is not None and manifest.get("scene_hash") != expected_scene_hash:
         raise PemjError(f"dataset file {path} was made from another scene (hash {manifest.get('scene_hash')}, "
                         f"this scene {expected_scene_hash}); {fix}")
-    return Dataset(frames=arrays["frames"], positions_mm=arrays["positions_mm"].astype(np.float64),
-                   grid_mm=arrays["grid_mm"].astype(np.float64),
-                   test_indices=arrays["test_indices"].astype(np.int64), manifest=manifest)
+    return manifest, loaded
 
 
 def _looks_truncated(path: Path) -> bool:

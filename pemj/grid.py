@@ -633,8 +633,11 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
     if todo:
         from pemj.loop import check_requirements
 
+        from pemj.preparation import check_inputs
+
         for spec in todo:
             check_requirements(spec.config())
+            check_inputs(spec.config())
     connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
     with connection, _grid_lock(out):
         record = GridRecord(out, specs, backend, workers)

@@ -39,7 +39,7 @@ from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError, Terminated
 from pemj.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
                           valence_scale)
-from pemj.preparation import Preparation, RunInputs, prepare
+from pemj.preparation import Preparation, RunInputs, check_inputs, prepare
 from pemj.files import prepare_folder
 from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
 from pemj.seeding import Seeds
@@ -610,6 +610,8 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
     check_world(config)
     folder = Path(folder)
     check_requirements(config)
+    if inputs is None:
+        check_inputs(config)
     created = prepare_folder(folder)
     lock = RunLock(folder)
     lock.acquire()

@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any, Callable
 
 from pemj.config import Config
+from pemj.errors import PemjError
 
 Preparation = Callable[[str], Callable[[int, int], None] | None]
 """``preparation(stage)`` → a ``progress(done, total)`` callback for building the dataset or the
@@ -47,6 +48,36 @@ def world_key(dataset: Any, encoder: Any) -> str:
     for tensor in encoder.model.state_dict().values():
         digest.update(tensor.detach().to(torch.float32).contiguous().numpy().tobytes())
     return digest.hexdigest()[:16]
+
+
+def check_inputs(config: Config) -> None:
+    """Fail in one line, before a run's plan and before any work, on each input that can be checked without
+    building anything: the scene file (for the gantry world or a scan), the test set against the scan's size,
+    a given dataset file and CAE weights file (they exist and parse), and the cached scan when there is one."""
+    from pemj import dataset as ds
+    from pemj.assets import scene_path
+
+    d, c = config.dataset, config.cae
+    scanning = not d.path and not d.authors_folder
+    if config.sim.world == "gantry" or scanning:
+        scene = scene_path(config.sim.scene)
+        if not scene.is_file():
+            raise PemjError(f"scene file {scene} does not exist; set sim.scene to a file in mjcf/ (the default is "
+                            f"scene_v3.xml) or to a path")
+    if scanning:
+        points = len(ds.grid_axis(d)) ** 2
+        if d.test_size >= points:
+            raise PemjError(f"dataset.test_size {d.test_size:,} must be smaller than the scan's {points:,} frames "
+                            f"(a {d.grid_step_mm:g} mm grid up to {d.grid_max_mm:g} mm)")
+        cached = ds.cache_path(config)
+        if cached.is_file():
+            ds.check_dataset_file(cached, ds.scene_hash(config.sim))
+    if d.path:
+        ds.check_dataset_file(d.path)
+    if c.weights:
+        from pemj.cae import load_cae
+
+        load_cae(c.weights)
 
 
 def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs:

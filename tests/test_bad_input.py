@@ -104,6 +104,37 @@ def _files(work: Path) -> None:
         folder.mkdir()
         (folder / "run.json").write_text('{"status": "running", "iterations_done": 0}\n')
         (folder / "config.yaml").write_text(text)
+    (work / "bomb.yaml").write_text("a: &a [x, x, x, x, x, x, x, x, x]\nb: &b [*a, *a, *a, *a, *a, *a, *a, *a, *a]\n"
+                                    "c: &c [*b, *b, *b, *b, *b, *b, *b, *b, *b]\nrun: {iterations: 3}\n")
+    (work / "huge.yaml").write_text("# " + "x" * 1_100_000 + "\nrun: {iterations: 3}\n")
+    (work / "binary.pt").write_bytes(bytes(range(256)) * 4)
+    (work / "bad.npz").write_bytes(b"PK\x03\x04" + bytes(100))
+    _run_folders(work)
+
+
+def _run_folders(work: Path) -> None:
+    """Run folders damaged in each way a resume, verify or plot must refuse before any work."""
+    import yaml
+
+    from pemj.config import build_config, config_to_dict
+    from pemj.runlog import metric_columns
+
+    resolved = yaml.safe_dump(config_to_dict(build_config([TINY])), sort_keys=False)
+    header = ",".join(metric_columns()) + "\n"
+    for name, files in (
+            ("damaged_checkpoint", {"metrics.csv": header, "checkpoint.npz": "not a zip"}),
+            ("damaged_metrics", {"metrics.csv": header + "abc\n" + ",".join("1" for _ in metric_columns()) + "\n"
+                                 + ",".join("x" for _ in metric_columns()) + "\n"}),
+            ("no_metrics", {}),
+            ("no_rows", {"metrics.csv": header})):
+        folder = work / name
+        folder.mkdir()
+        (folder / "config.yaml").write_text(resolved)
+        (folder / "run.json").write_text('{"status": "interrupted", "iterations_done": 10}\n')
+        for file, text in files.items():
+            (folder / file).write_text(text)
+    (work / "preparing").mkdir()
+    (work / "preparing" / ".lock").write_text("")
 
 
 ARGUMENTS_AND_FILES = [
@@ -113,7 +144,7 @@ ARGUMENTS_AND_FILES = [
     (["bogus"], "invalid choice"),
     (["grid"], "the following arguments are required: --configs"),
     (["grid", "--configs", TINY, "--workers", "0", "--out", "g"], "--workers must be at least 1"),
-    (["grid", "--configs", TINY, "--seeds", "0", "--out", "g"], "--seeds must be at least 1"),
+    (["grid", "--configs", TINY, "--seeds", "0", "--out", "g"], "--seeds must be a count from 1"),
     (["diagnose", "--updates", "0", "--out", "d"], "--updates and --memory must be positive"),
     (["run", "--resume", "empty_config", "--seed", "1"], "drop the other options"),
     (["run", "--resume", "empty_config", "--tensorboard"], "drop the other options"),
@@ -139,6 +170,32 @@ ARGUMENTS_AND_FILES = [
     (["report", "a_folder"], "holds no finished run"),
     (["diagnose", "--config", TINY, "--dataset", "missing.npz", "--out", "d"], "does not exist"),
     (["diagnose", "--config", TINY, "--jpeg-folder", "jpegs", "--out", "d"], "is not named x{XXX}_y{YYY}.jpeg"),
+    (["run", "--config", "bomb.yaml"], "aliases (*name) are not allowed"),
+    (["config", "--config", "bomb.yaml"], "aliases (*name) are not allowed"),
+    (["run", "--config", "huge.yaml"], "a pemj config is a few kB"),
+    (["run", "--config", "/dev/zero"], "is not a regular file"),
+    (["run", "--config", "a_folder"], "is not a regular file"),
+    (["run", "--config", TINY, "--iterations", "20000000", "--out", "out"], "cannot finish"),
+    (["run", "--config", TINY, "--set", "sim.scene=no-such-scene.xml", "--out", "out"], "scene file"),
+    (["run", "--config", TINY, "--set", "dataset.test_size=100000", "--out", "out"], "must be smaller than the scan's"),
+    (["run", "--config", TINY, "--set", "cae.weights=missing.pt", "--out", "out"], "missing.pt does not exist"),
+    (["run", "--config", TINY, "--set", "cae.weights=binary.pt", "--out", "out"], "is corrupt or truncated"),
+    (["run", "--config", TINY, "--set", "dataset.path=bad.npz", "--out", "out"], "bad.npz is truncated or unreadable"),
+    (["run", "--config", TINY, "--set", "dataset.path=missing.npz", "--out", "out"], "missing.npz does not exist"),
+    (["run", "--resume", "damaged_checkpoint"], "checkpoint.npz is damaged or not a pemj checkpoint"),
+    (["run", "--resume", "damaged_metrics"], "holds a value that is not a number"),
+    (["run", "--resume", "preparing"], "stopped while it prepared"),
+    (["grid", "--configs", TINY, "--seeds", "10-8", "--out", "g"], "runs backwards"),
+    (["grid", "--configs", TINY, "--seeds", "a,b", "--out", "g"], "is neither a seed nor a range"),
+    (["grid", "--configs", TINY, "--seeds", "99999999999", "--out", "g"], "a count from 1 to 10,000"),
+    (["grid", "--configs", TINY, "--seeds", "0-99999", "--out", "g"], "holds more than 10,000 seeds"),
+    (["grid", "--configs", TINY, "--set", "run.seed=1000", "--out", "g"], "not --set run.seed"),
+    (["grid", "--configs", TINY, "--set", "sim.scene=no-such-scene.xml", "--out", "g"], "scene file"),
+    (["verify", "nowhere"], "is not a pemj run folder"),
+    (["verify", "no_metrics"], "holds no metrics.csv or metrics.csv.gz"),
+    (["verify", "no_rows"], "has no complete metrics row yet"),
+    (["verify", "no_rows", "--iterations", "0"], "--iterations must be at least 1"),
+    (["verify", "preparing"], "stopped while it prepared"),
 ]
 
 
@@ -391,3 +448,30 @@ def test_an_interrupt_that_passed_through_an_exec_still_exits_130(tmp_path):
     plain = subprocess.run([sys.executable, "-m", "pemj", "config", "--help"], capture_output=True, text=True,
                            timeout=120)
     assert plain.returncode == 0 and "usage: pemj config" in plain.stdout
+
+
+def test_a_corrupt_cached_scan_is_refused_before_the_plan(workdir, capsys):
+    from pemj import dataset as ds
+    from pemj.config import build_config
+
+    cached = ds.cache_path(build_config([TINY]))
+    cached.write_bytes(b"PK\x03\x04" + bytes(64))
+    before = _tree(workdir)
+    status, err = _run_cli(RUN, capsys)
+    _assert_refused(status, err, "is truncated or unreadable", workdir, before)
+
+
+def test_an_empty_pemj_cache_counts_as_unset_and_a_read_only_complete_cache_is_used(tmp_path, monkeypatch):
+    from pemj.cache import DEFAULT_CACHE, cache_dir
+
+    monkeypatch.setenv("HOME", str(tmp_path))
+    monkeypatch.setenv("PEMJ_CACHE", "")
+    assert cache_dir() == DEFAULT_CACHE.expanduser() and cache_dir().is_dir()
+    shared = tmp_path / "shared"
+    shared.mkdir()
+    shared.chmod(0o555)
+    monkeypatch.setenv("PEMJ_CACHE", str(shared))
+    try:
+        assert cache_dir() == shared, "a read-only cache that exists is used; only a write into it would fail"
+    finally:
+        shared.chmod(0o755)
