@@ -239,7 +239,8 @@ def test_a_camera_left_open_at_exit_is_closed_quietly():
     import subprocess
     import sys
 
-    script = ("import mujoco\n"
+    script = ("import pemj\n"  # first, as every entry point does (pemj.numerics)
+              "import mujoco\n"
               "from pemj.assets import scene_path\n"
               "from pemj.camera import Camera\n"
               "camera = Camera(mujoco.MjModel.from_xml_path(str(scene_path('scene.xml'))))\n"

@@ -54,7 +54,9 @@ def test_cuda_without_a_gpu_is_a_one_line_error(no_gpu):
 
 def test_an_encoder_on_the_cpu_gives_the_codes_of_before_the_switch():
     model = train_cae(CAEConfig(epochs=1, device="cpu"), FRAMES[:32], FRAMES[32:], seed=0)[0]
-    with torch.inference_mode(), torch_threads(1):
+    from pemj.cae import _portable_convolutions
+
+    with torch.inference_mode(), torch_threads(1), _portable_convolutions():  # the encoder's own arithmetic
         before = model.encoder(frames_to_tensor(FRAMES)).numpy()
     for device in ("cpu", torch.device("cpu")):
         encoder = FrozenEncoder(model, "float32", {"x": 1}, device)

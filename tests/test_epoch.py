@@ -22,7 +22,8 @@ def agreement(dtype: torch.dtype, sizes, batch_size: int = 16, longest_sum: int 
     """The bound on max |compiled − torch ops| / max |torch ops| after epochs over ``sizes`` samples.
 
     The paths differ only in the order they sum products; for a sum of K products two orders round apart by at
-    most 2γ_K of Σ|x·y|, γ_K = Ku/(1 − Ku) (Higham, Accuracy and Stability of Numerical Algorithms, §3.1).
+    most 2γ_K of Σ|x·y|, γ_K = Ku/(1 − Ku) (Higham, Accuracy and Stability of Numerical Algorithms, 2nd ed.,
+    section 3.1).
     """
     u, k = UNIT_ROUNDOFF[dtype], longest_sum
     gamma = k * u / (1 - k * u)
@@ -151,7 +152,7 @@ def test_cli_bench_learning_compares_the_portable_and_the_native_numerics(capsys
 def test_cli_bench_learning_json_rows_name_the_numerics(capsys):
     from pemj.cli import main
 
-    assert main(["bench", "learning", "--repeats", "1", "--json"]) == 0
+    assert main(["bench", "learning", "--repeats", "1", "--json", "--quick"]) == 0
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert printed["numerics"] in ("portable", "native")
     assert any(row[0].endswith("compiled epoch") for row in printed["rows"])
