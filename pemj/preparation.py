@@ -53,7 +53,8 @@ def world_key(dataset: Any, encoder: Any) -> str:
 def check_inputs(config: Config) -> None:
     """Fail in one line, before a run's plan and before any work, on each input that can be checked without
     building anything: the scene file (for the gantry world or a scan), the test set against the scan's size,
-    a given dataset file and CAE weights file (they exist and parse), and the cached scan when there is one."""
+    a given dataset file and CAE weights file (they exist and parse), the cached scan when there is one, and
+    the cached CAEs of this scene and these settings (one of them is the run's)."""
     from pemj import dataset as ds
     from pemj.assets import scene_path
 
@@ -72,12 +73,18 @@ def check_inputs(config: Config) -> None:
         cached = ds.cache_path(config)
         if cached.is_file():
             ds.check_dataset_file(cached, ds.scene_hash(config.sim))
+    from pemj.cae import load_cae
+
     if d.path:
         ds.check_dataset_file(d.path)
     if c.weights:
-        from pemj.cae import load_cae
-
         load_cae(c.weights)
+    elif scanning:
+        from pemj.cache import cache_dir
+
+        pattern = f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{ds.scene_hash(config.sim)}-*.pt"
+        for cached_cae in sorted((cache_dir() / "cae").glob(pattern)):  # the candidates the run may take
+            load_cae(cached_cae)
 
 
 def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs:

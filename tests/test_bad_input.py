@@ -475,3 +475,19 @@ def test_an_empty_pemj_cache_counts_as_unset_and_a_read_only_complete_cache_is_u
         assert cache_dir() == shared, "a read-only cache that exists is used; only a write into it would fail"
     finally:
         shared.chmod(0o755)
+
+
+def test_a_corrupt_cached_cae_is_refused_before_the_plan(workdir, capsys):
+    from pemj import dataset as ds
+    from pemj.cache import cache_dir
+    from pemj.config import build_config
+
+    config = build_config([TINY])
+    c = config.cae
+    folder = cache_dir() / "cae"
+    folder.mkdir(parents=True)
+    (folder / f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{ds.scene_hash(config.sim)}-0123456789abcdef.pt"
+     ).write_bytes(b"not a torch file")
+    before = _tree(workdir)
+    status, err = _run_cli(RUN, capsys)
+    _assert_refused(status, err, "is corrupt or truncated", workdir, before)

@@ -220,3 +220,27 @@ def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_
     assert main(["plot", str(folder)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "no space left to write" in err[0] and "MB free in" in err[0]
+
+
+def test_a_resume_that_finds_the_run_finished_by_another_process_says_it_ran_nothing(tmp_path, monkeypatch, capsys):
+    """--resume reads run.json (still running), then waits for the lock while the live run finishes: it must
+    not claim the other process's iterations as its own."""
+    import yaml
+
+    import pemj.runlog
+    from pemj.cli import main
+    from pemj.config import config_to_dict
+
+    folder = tmp_path / "run"
+    folder.mkdir()
+    config = build_config([TINY], ["run.iterations=3"])
+    (folder / "config.yaml").write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
+    (folder / "metrics.csv").write_text(",".join(pemj.runlog.metric_columns()) + "\n")
+    states = iter([{"status": "running", "iterations_done": 2}] * 2)
+    finished = {"status": "finished", "iterations_done": 3, "reference": {"forward_mean": 1.0, "inverse_mean": 1.0}}
+    (folder / "run.json").write_text(json.dumps(finished))
+    monkeypatch.setattr(pemj.runlog.RunLog, "read_info", lambda self: next(states, finished))
+    assert main(["run", "--resume", str(folder), "--no-plots"]) == 0
+    out = capsys.readouterr().out
+    assert "finished its 3 iterations in another process while this one waited; nothing was run here" in out
+    assert "iterations 2 -> 3" not in out
