@@ -176,6 +176,8 @@ ARGUMENTS_AND_FILES = [
     (["run", "--config", "/dev/zero"], "is not a regular file"),
     (["run", "--config", "a_folder"], "is not a regular file"),
     (["run", "--config", TINY, "--iterations", "20000000", "--out", "out"], "cannot finish"),
+    (["run", "--config", TINY, "--set", "run.iterations=1e20", "--out", "out"], "must be an integer"),
+    (["config", "--set", "run.iterations=100000000000"], "cannot finish"),
     (["run", "--config", TINY, "--set", "sim.scene=no-such-scene.xml", "--out", "out"], "scene file"),
     (["run", "--config", TINY, "--set", "dataset.test_size=100000", "--out", "out"], "must be smaller than the scan's"),
     (["run", "--config", TINY, "--set", "cae.weights=missing.pt", "--out", "out"], "missing.pt does not exist"),
