@@ -548,6 +548,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
             info = resume_run(folder, first_then_update, preparation)
         else:
             info = start_run(config, folder, first_then_update, preparation)
+    except KeyboardInterrupt as stop:
+        close()
+        raise type(stop)(_interrupted_line(folder, isinstance(stop, Terminated))) from None
     finally:
         close()
     ran = time.monotonic() - began
@@ -566,7 +569,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "nothing was run here")
         return 0
     if not args.no_plots:
+        drawing = time.monotonic()
         plot_run(folder)
+        RunLog(folder).update_info(figures_s=round(time.monotonic() - drawing, 3))
     wall = time.monotonic() - began
     loop = float(info.get("wall_s_last_session", 0.0))
     what = f"iterations {start} -> {total}" if start else f"{total} iterations"
@@ -581,6 +586,26 @@ def _cmd_run(args: argparse.Namespace) -> int:
     else:
         print(f"pemj: figures in {folder / 'figures'}; redraw them with 'pemj plot {folder}'")
     return 0
+
+
+def _interrupted_line(folder: Path, terminated: bool) -> str:
+    """What a stopped run says: where it stopped, what it keeps, and the command that continues it."""
+    from pemj.runlog import RunLog
+
+    how = "terminated (SIGTERM)" if terminated else "interrupted"
+    log = RunLog(folder)
+    if not (folder / "run.json").is_file():
+        return f"{how} before the run's first iteration; nothing was kept: run the same command again to start it"
+    kept = log.checkpoint_iteration()
+    try:
+        reached = len(log.read_metrics()["iteration"])
+    except PemjError:
+        reached = kept
+    dropped = max(reached - kept, 0)
+    return (f"{how} at iteration {reached}; the run keeps its last checkpoint, iteration {kept}"
+            + (f" (the {dropped} iterations after it are dropped and recomputed, to the same bits, when it resumes)"
+               if dropped else "")
+            + f": continue it with 'pemj run --resume {folder}'")
 
 
 def _ready_line(folder: Path, preparation: _RunPreparation, seconds: float, start: int, total: int,
@@ -1005,11 +1030,11 @@ def main(argv: Sequence[str] | None = None) -> int:
             raise
         print(f"pemj: error: {_write_error(error)}", file=sys.stderr)
         return EXIT_USAGE
-    except Terminated:
-        print("pemj: terminated (SIGTERM)", file=sys.stderr)
+    except Terminated as stop:
+        print(f"pemj: {stop or 'terminated (SIGTERM)'}", file=sys.stderr)
         return EXIT_TERMINATED
-    except KeyboardInterrupt:
-        print("pemj: interrupted", file=sys.stderr)
+    except KeyboardInterrupt as stop:
+        print(f"pemj: {stop or 'interrupted'}", file=sys.stderr)
         return EXIT_INTERRUPTED
 
 

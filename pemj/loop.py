@@ -157,6 +157,8 @@ class Experiment:
         self.window = RecentWindow(config.models.recent_samples, config.cae.code_size)
         self.previous_command = self.gantry.mm_to_normalised(self.gantry.position_mm)
         self.iteration = 0
+        self.stage_seconds = dict(inputs.stage_seconds)
+        """Seconds the preparation of ``inputs`` took per stage (:class:`~pemj.preparation.RunInputs`)."""
         self.timings = Timings()
         self.work = WorkCounts()
         self.video_iterations: list[int] = []
@@ -605,8 +607,11 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
     one folder at once give one run and one refusal. If the run cannot start, a folder this call
     created is removed again: bad input leaves nothing behind.
     """
+    from datetime import datetime, timezone
+
     from pemj.gl import backend
 
+    created = datetime.now(timezone.utc).isoformat(timespec="seconds")
     check_world(config)
     folder = Path(folder)
     check_requirements(config)
@@ -625,6 +630,8 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         try:
             log = RunLog(folder)
             log.create(config_to_dict(config), {
+                "created": created,
+                "stage_times_s": dict(experiment.stage_seconds),
                 "seed": config.run.seed,
                 "world": config.sim.world,
                 "gl_backend": backend(),
@@ -678,6 +685,7 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
             return {**info, "ran": False}  # it finished while this call waited for its lock
         check_requirements(config)
         experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
+        log.update_info(stage_times_s_last_session=dict(experiment.stage_seconds))
         try:
             return run_experiment(experiment, log, progress, resuming=True, on_checkpoint=on_checkpoint)
         finally:

@@ -9,7 +9,8 @@ work of its own, so that tests can hand it a small dataset and a gantry with a f
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+import time
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
 
@@ -29,13 +30,16 @@ class RunInputs:
     ``encoder``: :class:`pemj.cae.FrozenEncoder` (frames → codes (N, code_size) float32);
     ``reference``: :func:`pemj.diagnose.run_references` of this world (MSE units of the run);
     ``files``: the cache files these came from (dataset, CAE, references), those that exist, for
-    shipping to workers on other machines.
+    shipping to workers on other machines; ``stage_seconds``: wall seconds :func:`prepare` spent on each
+    stage (``dataset``: loading or scanning, ``cae``: finding, loading or training, ``references``: loading or
+    computing), empty for inputs given from outside.
     """
 
     dataset: Any
     encoder: Any
     reference: dict[str, Any]
     files: tuple[Path, ...] = ()
+    stage_seconds: dict[str, float] = field(default_factory=dict)
 
 
 def world_key(dataset: Any, encoder: Any) -> str:
@@ -99,16 +103,22 @@ def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs
     from pemj.diagnose import World, cached_run_references, references_path
 
     stage = preparation or (lambda name: None)
+    seconds: dict[str, float] = {}
+    began = time.perf_counter()
     dataset = ensure_dataset(config, stage("dataset"))
+    seconds["dataset"] = time.perf_counter() - began
     encoder = ensure_cae(config, dataset, stage("cae"))
     key = world_key(dataset, encoder)
+    seconds["cae"] = time.perf_counter() - began - seconds["dataset"]
     settings = (config.models, config.memory.capacity, config.run.reference_updates)
 
     def world() -> World:
         return World.of(dataset, encoder.encode, config.sim.motor_range_mm)
 
     reference = cached_run_references(world, *settings, key)
+    seconds["references"] = time.perf_counter() - began - seconds["dataset"] - seconds["cae"]
     scanned = not (config.dataset.path or config.dataset.authors_folder)
     candidates = ((cache_path(config),) if scanned else ()) + (
         Path(encoder.metadata.get("cae_file") or cae_cache_path(config, dataset)), references_path(*settings, key))
-    return RunInputs(dataset, encoder, reference, tuple(path for path in candidates if path.is_file()))
+    return RunInputs(dataset, encoder, reference, tuple(path for path in candidates if path.is_file()),
+                     {name: round(value, 3) for name, value in seconds.items()})

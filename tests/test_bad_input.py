@@ -321,11 +321,19 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
     deadline = time.time() + 120
     while time.time() < deadline and json.loads((folder / "run.json").read_text()).get("resumed", 0) < 1:
         time.sleep(0.2)
+    time.sleep(1.0)  # a few iterations past the checkpoint it resumed from
     resumed.send_signal(signal.SIGINT)
     assert resumed.wait(timeout=60) == 130
     info = json.loads((folder / "run.json").read_text())
     assert info["status"] == "interrupted" and "pemj run --resume" in info["error"]
     assert RunLog(folder).state().startswith("interrupted")
+    last = resumed.stderr.read().strip().splitlines()[-1]
+    kept = RunLog(folder).checkpoint_iteration()
+    assert last.startswith("pemj: interrupted at iteration ") and f"its last checkpoint, iteration {kept}" in last
+    reached = len(RunLog(folder).read_metrics()["iteration"])
+    assert f"interrupted at iteration {reached};" in last
+    assert ("dropped and recomputed, to the same bits, when it resumes" in last) == (reached > kept)
+    assert last.endswith(f"continue it with 'pemj run --resume {folder}'")
 
 
 def test_a_checkpoint_round_trips_every_type_bit_for_bit(tmp_path):
