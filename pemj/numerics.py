@@ -65,10 +65,27 @@ NUMPY_ABOVE_AVX2 = ("X86_V4", "AVX512_ICL", "AVX512_SPR", "AVX512F", "AVX512CD",
 """NumPy's dispatch targets beyond AVX2 + FMA (NumPy 2.4 names them X86_V4, AVX512_ICL, AVX512_SPR;
 older NumPy AVX512F, AVX512_SKX, …); disabling a target the CPU lacks is a no-op."""
 
+
+
+def _numpy_targets_above_avx2() -> str:
+    """The names of NumPy's dispatch targets beyond AVX2 + FMA in the installed NumPy, found without importing it
+    (NumPy 2.4 groups them as X86_V4, AVX512_ICL, AVX512_SPR; older NumPy names each AVX-512 set). A name NumPy
+    does not dispatch only draws an ImportWarning, hidden by default, so the older list may hold extra names."""
+    import importlib.metadata as metadata
+
+    try:
+        major, minor = (int(part) for part in metadata.version("numpy").split(".")[:2])
+    except (metadata.PackageNotFoundError, ValueError):
+        return " ".join(NUMPY_ABOVE_AVX2)
+    if (major, minor) >= (2, 4):
+        return "X86_V4 AVX512_ICL AVX512_SPR"
+    return "AVX512F AVX512CD AVX512_KNL AVX512_KNM AVX512_SKX AVX512_CLX AVX512_CNL AVX512_ICL AVX512_SPR"
+
+
 PORTABLE_ENVIRONMENT: dict[str, str] = {
     "OPENBLAS_CORETYPE": OPENBLAS_FAMILY,
     "OPENBLAS_NUM_THREADS": "1",
-    "NPY_DISABLE_CPU_FEATURES": " ".join(NUMPY_ABOVE_AVX2),
+    "NPY_DISABLE_CPU_FEATURES": _numpy_targets_above_avx2(),
     "MKL_CBWR": f"{MKL_BRANCH},STRICT",
     "ATEN_CPU_CAPABILITY": TORCH_CAPABILITY.lower(),
     "ONEDNN_MAX_CPU_ISA": "AVX2",
