@@ -128,11 +128,58 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
 
     Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
     reports ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped`` and ``failed``.
+
+    The local backend starts each worker with ``spawn``, which imports the calling script again in the worker:
+    in a script, call this under ``if __name__ == "__main__":`` (a call outside it is refused in one line).
     """
     from pemj.grid import plan_grid, run_grid as grid_run
 
+    if backend == "local":
+        _check_main_guard()
     specs = plan_grid([str(path) for path in configs], seeds, iterations, override_sets(overrides), compress)
     return grid_run(specs, out, workers, backend, address, on_event)
+
+
+def _check_main_guard() -> None:
+    """Refuse a :func:`run_grid` called from a script's top level outside ``if __name__ == "__main__":`` (each
+    spawned worker would run the script, and the grid, again), or from inside a worker doing just that."""
+    import ast
+    import inspect
+    import multiprocessing
+    import sys
+
+    if multiprocessing.parent_process() is not None and getattr(sys.modules.get("__mp_main__"), "__file__", None):
+        raise PemjError("pemj.run_grid was called in a grid worker re-running the script: put the call under "
+                        'if __name__ == "__main__":')
+    script = getattr(sys.modules.get("__main__"), "__file__", None)
+    if not script:
+        return  # an interactive session or a notebook: nothing is re-run
+    script = str(Path(script).resolve())
+    frame = inspect.currentframe()
+    line = None
+    while frame is not None:
+        code = frame.f_code
+        if code.co_name == "<module>" and str(Path(code.co_filename).resolve()) == script:
+            line = frame.f_lineno
+        frame = frame.f_back
+    if line is None:
+        return
+    try:
+        tree = ast.parse(Path(script).read_text())
+    except (OSError, SyntaxError, ValueError):
+        return
+
+    def guards(node: ast.AST) -> bool:
+        if not isinstance(node, ast.If) or not isinstance(node.test, ast.Compare):
+            return False
+        sides = [node.test.left, *node.test.comparators]
+        names = {side.id for side in sides if isinstance(side, ast.Name)}
+        texts = {side.value for side in sides if isinstance(side, ast.Constant)}
+        return names == {"__name__"} and texts == {"__main__"}
+
+    if not any(guards(node) and node.lineno <= line <= (node.end_lineno or node.lineno) for node in tree.body):
+        raise PemjError(f"pemj.run_grid starts each worker with spawn, which runs {Path(script).name} again in the "
+                        f"worker; put the code that calls it (line {line}) under if __name__ == \"__main__\":")
 
 
 def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finished_only: bool = True) -> Metrics:

@@ -462,13 +462,35 @@ MAX_ITERATIONS = 10_000_000
 """The most iterations a run may ask for: about a week at 60 ms an iteration; a larger count cannot finish."""
 
 
-def load_yaml(path: str | Path) -> dict[str, Any]:
-    """Read a YAML override file into a mapping (empty file → {})."""
+def shipped_configs() -> dict[str, Path]:
+    """The configs that ship with pemj (package ``pemj.configs``: the repository's ``configs/``), by name."""
+    import importlib.resources
+
+    try:
+        folder = importlib.resources.files("pemj.configs")
+    except ModuleNotFoundError:
+        return {}
+    return {Path(str(entry)).stem: Path(str(entry)) for entry in folder.iterdir() if str(entry).endswith(".yaml")}
+
+
+def resolve_config_file(path: str | Path) -> Path:
+    """``path`` itself when it exists; else, for a bare name (``exp4`` or ``exp4.yaml``), the shipped config of
+    that name (:func:`shipped_configs`), so that configs are found by name outside a checkout; else ``path``."""
     path = Path(path)
+    if path.exists() or len(path.parts) != 1:
+        return path
+    return shipped_configs().get(path.stem if path.suffix in (".yaml", ".yml") else path.name, path)
+
+
+def load_yaml(path: str | Path) -> dict[str, Any]:
+    """Read a YAML override file into a mapping (empty file → {}); a bare name is a shipped config
+    (:func:`resolve_config_file`)."""
+    path = resolve_config_file(path)
     if path.exists() and not path.is_file():
         raise PemjError(f"config file {path} is not a regular file; pass a YAML file such as configs/exp4.yaml")
     if not path.is_file():
-        raise PemjError(f"config file {path} does not exist; pass an existing file, e.g. configs/exp4.yaml")
+        raise PemjError(f"config file {path} does not exist; pass an existing file, e.g. configs/exp4.yaml, or the "
+                        f"name of a shipped config ({', '.join(sorted(shipped_configs())) or 'none found'})")
     if path.stat().st_size > MAX_CONFIG_BYTES:
         raise PemjError(f"config file {path} is {path.stat().st_size:,} bytes; a pemj config is a few kB "
                         f"(at most {MAX_CONFIG_BYTES:,}): pass a YAML override file such as configs/exp4.yaml")

@@ -163,3 +163,50 @@ def test_run_grid_then_its_table_and_report(tmp_path, tiny_cache):
     assert len(table["iteration"]) == 2 * ITERATIONS and set(table["seed"]) == {0, 1}
     report = api.build_report(tmp_path)
     assert report == tmp_path / "report" / "report.md" and "| 1 | tiny | 2 |" in report.read_text()
+
+
+@pytest.mark.slow
+def test_configs_load_by_name_from_an_installed_wheel_outside_the_repository(tmp_path):
+    """The wheel carries the configs (pemj.configs): make_config("exp4") works in a folder that is no checkout."""
+    import subprocess
+    import sys
+
+    root = Path(__file__).resolve().parents[1]
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+                            str(tmp_path / "dist"), str(root)], capture_output=True, text=True, timeout=300)
+    assert built.returncode == 0, built.stderr[-2000:]
+    wheel = next((tmp_path / "dist").glob("pemj-*.whl"))
+    target = tmp_path / "site"
+    installed = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
+                                str(wheel)], capture_output=True, text=True, timeout=300)
+    assert installed.returncode == 0, installed.stderr[-2000:]
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    code = ("import pemj; assert pemj.__file__.startswith(%r), pemj.__file__; c = pemj.make_config('exp4'); "
+            "t = pemj.make_config('tiny.yaml'); print(c.goals.fixed, c.run.greedy_probability, t.run.iterations)"
+            % str(target))
+    done = subprocess.run([sys.executable, "-c", code], cwd=elsewhere, capture_output=True, text=True, timeout=120,
+                          env={**__import__("os").environ, "PYTHONPATH": str(target)})
+    assert done.returncode == 0, done.stderr[-2000:]
+    expected = api.make_config(str(root / "configs" / "exp4.yaml"))
+    assert done.stdout.split() == [str(expected.goals.fixed), str(expected.run.greedy_probability), "40"]
+
+
+def test_run_grid_outside_a_main_guard_is_refused_in_one_line_and_inside_one_it_is_not(tmp_path):
+    import subprocess
+    import sys
+
+    unguarded = tmp_path / "unguarded.py"
+    unguarded.write_text("import pemj\n\npemj.run_grid(['tiny'], 'grid', seeds=1, iterations=2)\n")
+    done = subprocess.run([sys.executable, str(unguarded)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert done.returncode != 0
+    assert "put the code that calls it (line 3) under if __name__ == \"__main__\":" in done.stderr
+    assert not (tmp_path / "grid").exists(), "refused before anything ran"
+    wrapped = tmp_path / "wrapped.py"
+    wrapped.write_text("import pemj\n\n\ndef main():\n    pemj.run_grid(['tiny'], 'grid', seeds=1, iterations=2)\n\n\n"
+                       "main()\n")
+    done = subprocess.run([sys.executable, str(wrapped)], cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    assert "(line 8) under if __name__" in done.stderr, "a call through a function is found at its top-level line"
+    from pemj.api import _check_main_guard
+
+    _check_main_guard()  # pytest's own __main__ calls it from no top level of a script: nothing to refuse
