@@ -1,19 +1,26 @@
-"""The gantry world as a Gymnasium environment: ``pemj/GantryCamera-v0`` (:data:`pemj.GYMNASIUM_ENV_ID`).
+"""pemj's worlds as a Gymnasium environment: ``pemj/GantryCamera-v0`` (:data:`pemj.GYMNASIUM_ENV_ID`).
 
 An action is a target position p ∈ [0, 1]² (normalised motor units, p = mm / ``sim.motor_range_mm``);
-a step is one move of the gantry with the true dynamics, :meth:`pemj.sim.Gantry.move`, exactly as
-pemj's own loop makes it (:meth:`pemj.loop.Experiment.step`), and its frames come from
-:meth:`pemj.sim.Gantry.render_states`, as the loop's do. Nothing about the move is re-implemented here.
+a step is one move, exactly as pemj's own loop makes it (:meth:`pemj.loop.Experiment.step`): in the
+``gantry`` world (default) :meth:`pemj.sim.Gantry.move` with the true dynamics and frames from
+:meth:`pemj.sim.Gantry.render_states`; in the ``lookup`` world (the authors' simulator, no GL)
+:meth:`pemj.lookup.LookupWorld.move`, frames looked up in the scan. Nothing about a move is re-implemented here.
 
-* Observation: ``{"frame": (64, 64) uint8, "position": (2,) float32}``: the settled grayscale
-  frame of the carriage camera and the measured carriage position, normalised. Commands reach
-  [0, 1]²; the position space spans the joint range (−5..790 mm), since a settled carriage sits
-  within ``sim.settle_position_mm`` of its target and may end a hair below 0.
-* ``info`` of a step: ``positions`` (n, 2) float64, the move's path samples (start, one per
-  ``sim.sample_spacing_mm`` of path, end), normalised; ``times_s`` (n,) their simulated times, s;
-  ``duration_s`` the simulated duration of the move, s; ``settled`` whether it settled before
-  ``sim.move_timeout_s``; ``target`` (2,) the clamped command; with ``path_frames=True`` also
-  ``frames`` (n, 64, 64) uint8, the frame at every sample.
+* The action space is [0, 1]², pemj's own command units (the paper's normalised motor space), not the
+  [−1, 1]² that stable-baselines3 recommends: a policy that wants [−1, 1] wraps the environment in
+  ``gymnasium.wrappers.RescaleAction(env, -1, 1)``.
+* Observation: ``{"frame": (64, 64, 1) uint8, "position": (2,) float32}``: the settled grayscale frame of
+  the carriage camera, channels last as image libraries expect (``frame_channel_axis=False`` gives the bare
+  (64, 64) frame), and the measured carriage position, normalised. Commands reach [0, 1]²; in the gantry
+  world the position space spans the joint range (−5..790 mm), since a settled carriage sits within
+  ``sim.settle_position_mm`` of its target and may end a hair below 0; in the look-up world it is [0, 1]².
+* ``info`` of a step has a fixed size, so that vector environments stack it: ``samples`` (the move's number
+  of path samples), ``settled``, ``target`` (2,) the clamped command, and in the gantry world ``duration_s``,
+  the simulated duration of the move, s. With ``path_info=True`` it also holds the path: ``positions`` (n, 2)
+  float64 (start, one per ``sim.sample_spacing_mm`` of path, end; normalised) and, in the gantry world,
+  ``times_s`` (n,) their simulated times; with ``path_frames=True`` (which implies ``path_info``) also
+  ``frames`` (n, 64, 64) uint8, every sample's frame. Path entries vary in length: a vector environment
+  cannot stack them.
 * Reward: 0.0 (the motivation is intrinsic), or ``reward(observation, action, info) -> float``.
 * Episodes never end by themselves (``terminated`` and ``truncated`` are False): a run of the
   paper is one long episode of 5000 moves. Pass ``max_episode_steps`` to :func:`gymnasium.make`
@@ -22,14 +29,17 @@ pemj's own loop makes it (:meth:`pemj.loop.Experiment.step`), and its frames com
   uniformly in [0, 1]²; ``reset(options={"position": (x, y)})`` starts at a given one.
 * ``render_mode="rgb_array"``: :meth:`render` returns the carriage camera's view in colour,
   ``render_size`` × ``render_size`` × 3 uint8 (a second renderer; the scene's offscreen buffer
-  must be at least that large, 256 px in the shipped scenes).
+  must be at least that large, 256 px in the shipped scenes); in the look-up world, the frame enlarged.
+* GL is opened at the first reset or step, not when the environment is made: Gymnasium's vector
+  environments build one in the parent process and fork, which a live GL context does not survive.
 
 The world defaults to pemj's default scene (``sim.scene``); ``scene``, ``config_files`` and
-``overrides`` choose another, as ``pemj run --config/--set`` do. Worlds are looked up by name in
-:data:`WORLDS`; a second world (one that moves through ``move``/``render_states``/``reset`` as
-:class:`~pemj.sim.Gantry` does) is added there.
+``overrides`` choose another, as ``pemj run --config/--set`` do. ``world`` (or ``sim.world``) picks the
+world by name in :data:`WORLDS`. The environment reads the ``sim`` section (and ``dataset`` in the look-up
+world, whose frames come from the scan or ``dataset.authors_folder``); an override of any other key would be
+ignored, so it is refused in one line.
 
-Needs ``pip install 'pemj[gym]'`` and an offscreen GL backend (see :mod:`pemj.gl`).
+Needs ``pip install 'pemj[gym]'``, and an offscreen GL backend for the gantry world (see :mod:`pemj.gl`).
 """
 
 from __future__ import annotations
@@ -55,69 +65,120 @@ RENDER_SIZE = 256
 """Default side of the ``rgb_array`` view, pixels (the shipped scenes' offscreen buffer)."""
 RENDER_FPS = 1
 """``metadata["render_fps"]`` for video wrappers: one rendered frame per move."""
-WORLDS: dict[str, Callable[[Config], Gantry]] = {"gantry": lambda config: Gantry(config.sim, render=True)}
-"""The worlds a step can move in, by name: ``gantry``, the MuJoCo re-simulation of :mod:`pemj.sim`."""
+
+
+def _gantry_world(config: Config) -> Gantry:
+    """The MuJoCo re-simulation (:mod:`pemj.sim`), its GL camera opened later (module docstring)."""
+    return Gantry(config.sim, render=False)
+
+
+def _lookup_world(config: Config) -> Any:
+    """The authors' look-up world (:mod:`pemj.lookup`) over the scan of ``config`` (or its JPEG folder)."""
+    from pemj.dataset import ensure_dataset
+    from pemj.lookup import LookupWorld
+
+    return LookupWorld(config.sim, ensure_dataset(config), config.dataset.grid_step_mm)
+
+
+WORLDS: dict[str, Callable[[Config], Any]] = {"gantry": _gantry_world, "lookup": _lookup_world}
+"""The worlds a step can move in, by name (``sim.world``'s values)."""
+SECTIONS_READ = {"gantry": ("sim",), "lookup": ("sim", "dataset")}
+"""The config sections each world reads; an override elsewhere would be ignored, and is refused."""
 
 Reward = Callable[[dict, np.ndarray, dict], float]
 """``reward(observation, action, info) -> float`` of one step; the default reward is 0."""
 
 
+def _check_overrides(overrides: Sequence[str], world: str) -> None:
+    """Refuse an override the environment would not honour: a key outside :data:`SECTIONS_READ`, or the look-up
+    world's frames (``dataset.authors_folder``) asked of the gantry world."""
+    for assignment in overrides:
+        key = assignment.split("=", 1)[0].strip()
+        section = key.split(".", 1)[0]
+        if world == "gantry" and key == "dataset.authors_folder":
+            raise PemjError("dataset.authors_folder gives the look-up world's frames; the gantry world renders its "
+                            "own: add world='lookup' (or sim.world=lookup)")
+        if section not in SECTIONS_READ[world]:
+            raise PemjError(f"the environment ({world} world) reads only the {' and '.join(SECTIONS_READ[world])} "
+                            f"section{'s' if len(SECTIONS_READ[world]) > 1 else ''}; the override {key} would be "
+                            "ignored, leave it out")
+
+
 class GantryCameraEnv(gymnasium.Env):
-    """The 2-axis gantry with its top-down camera (module docstring: spaces, info, seeding).
+    """The 2-axis gantry with its top-down camera, in the gantry or the look-up world (module docstring).
 
     ``render_mode``: None or ``"rgb_array"``. ``config``: a full :class:`~pemj.config.Config`
-    (only its ``sim`` section is used); or ``config_files`` and ``overrides`` (dotted keys, e.g.
-    ``{"sim.scene": "scene.xml"}`` or ``["sim.scene=scene.xml"]``) applied over the defaults, as
-    :func:`pemj.api.make_config` does. ``scene``: a shortcut for ``sim.scene``. ``path_frames``:
-    also return every path sample's frame in ``info["frames"]``. ``reward``: see :data:`Reward`.
-    ``world``: a key of :data:`WORLDS`.
+    (only its ``sim`` section, and ``dataset`` in the look-up world, is used); or ``config_files`` and
+    ``overrides`` (dotted keys, e.g. ``{"sim.scene": "scene.xml"}`` or ``["sim.scene=scene.xml"]``) applied
+    over the defaults, as :func:`pemj.api.make_config` does. ``scene``: a shortcut for ``sim.scene``.
+    ``world``: a key of :data:`WORLDS` (default: the config's ``sim.world``). ``path_info`` / ``path_frames``:
+    the move's path / also every sample's frame in ``info``. ``frame_channel_axis``: the frame as (64, 64, 1)
+    (default) or (64, 64). ``reward``: see :data:`Reward`.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": RENDER_FPS}
 
     def __init__(self, render_mode: str | None = None, *, config: Config | None = None,
                  config_files: Sequence[str | Path] = (), overrides: Mapping[str, Any] | Sequence[str] = (),
-                 scene: str | None = None, path_frames: bool = False, reward: Reward | None = None,
-                 render_size: int = RENDER_SIZE, world: str = "gantry") -> None:
+                 scene: str | None = None, path_info: bool = False, path_frames: bool = False,
+                 reward: Reward | None = None, render_size: int = RENDER_SIZE, world: str | None = None,
+                 frame_channel_axis: bool = True) -> None:
         from pemj.config import build_config, override_sets
 
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
             raise PemjError(f"render_mode must be None or 'rgb_array', not {render_mode!r}")
-        if world not in WORLDS:
-            raise PemjError(f"world must be one of {', '.join(WORLDS)}, not {world!r}")
         if config is not None and (config_files or overrides):
             raise PemjError("give config, or config_files and overrides, not both")
         if reward is not None and not callable(reward):
             raise PemjError("reward must be a function reward(observation, action, info) -> float")
-        config = config if config is not None else build_config(list(config_files), override_sets(overrides))
+        sets = override_sets(overrides)
+        config = config if config is not None else build_config(list(config_files), sets)
         if scene is not None:
             config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, scene=scene))
+        chosen = config.sim.world != type(config.sim)().world  # sim.world set by a file or an override
+        if world is not None and chosen and world != config.sim.world:
+            raise PemjError(f"world={world!r} and sim.world={config.sim.world!r} disagree; give one of them")
+        world = world if world is not None else config.sim.world
+        if world not in WORLDS:
+            raise PemjError(f"world must be one of {', '.join(WORLDS)}, not {world!r}")
+        _check_overrides(sets, world)
+        config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, world=world))
         self.config = config
         self.render_mode = render_mode
         self.path_frames = bool(path_frames)
+        self.path_info = bool(path_info) or self.path_frames
+        self.frame_channel_axis = bool(frame_channel_axis)
         self.reward_function = reward
         self.world = world
+        self.render_size = int(render_size)
         self.gantry = WORLDS[world](config)
         self._view: Camera | None = None
-        try:
-            if render_mode == "rgb_array":
-                self._view = Camera(self.gantry.model, CAMERA_NAME, size=int(render_size))
-        except BaseException:
-            self.gantry.close()
-            raise
-        model = self.gantry.model
-        joints = [model.joint(axis).id for axis in AXES]
-        reach = (model.jnt_range[joints] * MM_PER_M / config.sim.motor_range_mm).astype(np.float32)
+        if world == "gantry":
+            model = self.gantry.model
+            joints = [model.joint(axis).id for axis in AXES]
+            reach = (model.jnt_range[joints] * MM_PER_M / config.sim.motor_range_mm).astype(np.float32)
+        else:
+            reach = np.array([[0.0, 1.0], [0.0, 1.0]], dtype=np.float32)
+        frame_shape = (FRAME_SIZE, FRAME_SIZE, 1) if self.frame_channel_axis else (FRAME_SIZE, FRAME_SIZE)
         self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
         self.observation_space = spaces.Dict({
-            "frame": spaces.Box(0, 255, shape=(FRAME_SIZE, FRAME_SIZE), dtype=np.uint8),
+            "frame": spaces.Box(0, 255, shape=frame_shape, dtype=np.uint8),
             "position": spaces.Box(reach[:, 0], reach[:, 1], shape=(2,), dtype=np.float32),
         })
+
+    def _open_gl(self) -> None:
+        """The gantry world's cameras, opened on first use (module docstring)."""
+        if self.world != "gantry":
+            return
+        self.gantry.open_camera()
+        if self.render_mode == "rgb_array" and self._view is None:
+            self._view = Camera(self.gantry.model, CAMERA_NAME, size=self.render_size)
 
     def _observation(self, frame: np.ndarray) -> dict[str, np.ndarray]:
         position = self.gantry.mm_to_normalised(self.gantry.position_mm).astype(np.float32)
         space = self.observation_space["position"]
-        return {"frame": frame, "position": np.clip(position, space.low, space.high)}
+        frame = frame[:, :, None] if self.frame_channel_axis else frame
+        return {"frame": np.ascontiguousarray(frame), "position": np.clip(position, space.low, space.high)}
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         """Seed (when ``seed`` is given), put the carriage at rest at the start and return (observation, {})."""
@@ -129,6 +190,7 @@ class GantryCameraEnv(gymnasium.Env):
                 raise PemjError(f"options['position'] must be two numbers in [0, 1], not {options['position']!r}")
         else:
             start = self.np_random.uniform(0.0, 1.0, size=2)
+        self._open_gl()
         self.gantry.reset(self.gantry.normalised_to_mm(start))
         return self._observation(self.gantry.render()), {}
 
@@ -137,13 +199,19 @@ class GantryCameraEnv(gymnasium.Env):
         command = np.asarray(action, dtype=np.float64)
         if command.shape != (2,) or not np.all(np.isfinite(command)):
             raise PemjError(f"an action is two finite numbers in [0, 1], not {np.asarray(action).tolist()!r}")
+        self._open_gl()
         move = self.gantry.move(command)
         samples = np.arange(len(move)) if self.path_frames else np.array([len(move) - 1])
         frames = self.gantry.render_states(move, samples)
         observation = self._observation(frames[-1].copy())
-        info: dict[str, Any] = {"positions": move.positions, "times_s": move.times_s,
-                                "duration_s": move.duration_s, "settled": move.settled,
+        info: dict[str, Any] = {"samples": len(move), "settled": bool(move.settled),
                                 "target": self.gantry.mm_to_normalised(move.target_mm)}
+        if self.world == "gantry":
+            info["duration_s"] = move.duration_s
+        if self.path_info:
+            info["positions"] = move.positions
+            if self.world == "gantry":
+                info["times_s"] = move.times_s
         if self.path_frames:
             info["frames"] = frames
         reward = 0.0 if self.reward_function is None else float(self.reward_function(observation, command, info))
@@ -151,8 +219,13 @@ class GantryCameraEnv(gymnasium.Env):
 
     def render(self) -> np.ndarray | None:
         """The carriage camera's current view, (render_size, render_size, 3) uint8; None without a render mode."""
-        if self._view is None:
+        if self.render_mode is None:
             return None
+        if self.world != "gantry":
+            frame = self.gantry.render()
+            scale = max(self.render_size // FRAME_SIZE, 1)
+            return np.repeat(np.repeat(frame, scale, axis=0), scale, axis=1)[:, :, None].repeat(3, axis=2)
+        self._open_gl()
         return self._view.render_rgb(self.gantry.data)
 
     def close(self) -> None:
@@ -161,4 +234,3 @@ class GantryCameraEnv(gymnasium.Env):
             self._view.close()
             self._view = None
         self.gantry.close()
-

@@ -190,6 +190,12 @@ class LookupWorld:
         return LookupMove(points_mm=points, positions_mm=positions_mm, positions=self.mm_to_normalised(positions_mm),
                           dataset_indices=indices, target_mm=target_mm)
 
+    def render(self) -> np.ndarray:
+        """The frame at the current position, (64, 64) uint8: the frame of its grid point, as a move's last
+        sample there would be (truncated to whole mm, rounded to the grid)."""
+        cell = np.rint(round_to_grid(truncate_mm(self._previous_mm), self.grid_step_mm) / self.grid_step_mm)
+        return self.frames[self.table[int(cell[0]), int(cell[1])]].copy()
+
     def render_states(self, move: LookupMove, indices: Sequence[int] | np.ndarray) -> np.ndarray:
         """The frames of the chosen samples of ``move``, (k, 64, 64) uint8: the dataset's frames, copied."""
         chosen = np.asarray(indices, dtype=np.int64).reshape(-1)

@@ -278,6 +278,14 @@ class Gantry:
         mujoco.mj_forward(model, data)
         return settled
 
+    def open_camera(self) -> None:
+        """Open the GL camera of a Gantry made with ``render=False``, where it is first needed (a Gymnasium
+        environment does so lazily, so that a process may build one and fork before any GL context exists)."""
+        if self.camera is None:
+            from pemj.camera import Camera
+
+            self.camera = Camera(self.model, CAMERA_NAME)
+
     def render(self) -> np.ndarray:
         """The camera frame at the current state, (64, 64) uint8."""
         if self.camera is None:

@@ -39,7 +39,7 @@ def test_gymnasium_env_checker_passes_without_warnings(gym):
 @pytest.mark.gl
 def test_the_same_seed_gives_the_same_observations_and_another_seed_others(gym):
     def episode(seed):
-        env = _make(gym)
+        env = _make(gym, path_info=True)
         try:
             env.action_space.seed(seed)
             observations = [env.reset(seed=seed)[0]]
@@ -76,7 +76,7 @@ def test_a_step_ends_on_the_frame_of_the_same_move_made_with_pemjs_world(gym):
     with Gantry(SimConfig()) as gantry:
         gantry.reset(gantry.normalised_to_mm(start))
         move = gantry.move(action.astype(np.float32).astype(np.float64), frames=True)
-    assert np.array_equal(observation["frame"], move.frames[-1])
+    assert observation["frame"].shape == (64, 64, 1) and np.array_equal(observation["frame"][:, :, 0], move.frames[-1])
     assert np.array_equal(info["frames"], move.frames)
     assert np.array_equal(info["positions"], move.positions) and np.array_equal(info["times_s"], move.times_s)
     assert info["duration_s"] == move.duration_s > 0 and info["settled"] == move.settled
@@ -93,13 +93,14 @@ def test_frames_come_on_request_only_and_a_reward_function_is_used(gym):
         calls.append((observation, action, info))
         return float(np.mean(observation["frame"])) / 255.0
 
-    env = _make(gym, reward=reward)
+    env = _make(gym, reward=reward, path_info=True)
     try:
         env.reset(seed=0)
         observation, value, _, _, info = env.step(np.array([0.4, 0.4], np.float32))
     finally:
         env.close()
     assert "frames" not in info and info["positions"].shape[1] == 2 and len(info["positions"]) >= 2
+    assert info["samples"] == len(info["positions"])
     assert len(calls) == 1 and calls[0][0] is observation and calls[0][2] is info
     assert value == pytest.approx(float(np.mean(observation["frame"])) / 255.0) and value > 0
 
@@ -138,7 +139,11 @@ def test_another_scene_gives_another_world(gym):
 @pytest.mark.gl
 @pytest.mark.parametrize("kwargs, message", [
     ({"render_mode": "ansi"}, "render_mode must be None or 'rgb_array'"),
-    ({"world": "lookup"}, "world must be one of gantry"),
+    ({"world": "moon"}, "world must be one of gantry, lookup"),
+    ({"overrides": {"goals.fixed": True}}, "the override goals.fixed would be ignored"),
+    ({"overrides": {"run.iterations": 10}}, "reads only the sim section"),
+    ({"overrides": {"dataset.authors_folder": "photos"}}, "gives the look-up world's frames"),
+    ({"world": "gantry", "overrides": {"sim.world": "lookup"}}, "disagree"),
     ({"scene": "no-such-scene.xml"}, "does not exist"),
     ({"overrides": {"sim.no_such_key": 1}}, "unknown key 'sim.no_such_key'"),
     ({"reward": 3}, "reward must be a function"),
@@ -171,3 +176,93 @@ def test_pemj_imports_without_gymnasium_and_the_env_module_names_the_extra():
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "pip install 'pemj[gym]'" in result.stdout
+
+
+@pytest.mark.gl
+def test_the_bare_frame_is_an_option_and_the_default_info_has_a_fixed_size(gym):
+    bare = _make(gym, frame_channel_axis=False)
+    channel = _make(gym)
+    try:
+        assert bare.observation_space["frame"].shape == (64, 64)
+        assert channel.observation_space["frame"].shape == (64, 64, 1)
+        a, b = bare.reset(seed=3)[0]["frame"], channel.reset(seed=3)[0]["frame"]
+        assert np.array_equal(a, b[:, :, 0])
+        info = channel.step(np.array([0.3, 0.6], np.float32))[4]
+    finally:
+        bare.close()
+        channel.close()
+    assert set(info) == {"samples", "settled", "target", "duration_s"}
+
+
+VECTOR_SCRIPT = """
+import sys, numpy as np, gymnasium as gym, pemj
+mode = sys.argv[1]
+envs = gym.make_vec(pemj.GYMNASIUM_ENV_ID, 2, vectorization_mode=mode, **({{}} if len(sys.argv) < 3 else
+                    {{"config_files": [sys.argv[2]], "world": "lookup"}}))
+observations, infos = envs.reset(seed=0)
+for _ in range(3):
+    observations, rewards, terminated, truncated, infos = envs.step(envs.action_space.sample())
+envs.close()
+print(observations["frame"].shape, infos["samples"].shape, infos["target"].shape)
+"""
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+@pytest.mark.parametrize("mode", ["sync", "async"])
+def test_make_vec_with_defaults_steps_two_environments_in_both_modes(gym, mode, tmp_path):
+    """Async's default start method on Linux is fork: the environment opens no GL until its first reset, so
+    the forked children open their own (a context made in the parent would hang them)."""
+    script = tmp_path / "vector.py"
+    script.write_text(VECTOR_SCRIPT.format())
+    done = subprocess.run([sys.executable, str(script), mode], capture_output=True, text=True, timeout=240)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip() == "(2, 64, 64, 1) (2,) (2, 2)"
+
+
+@pytest.mark.gl
+def test_the_look_up_world_through_gym_make(gym, tiny_cache):
+    from pathlib import Path
+
+    tiny = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
+    env = _make(gym, config_files=[tiny], world="lookup", render_mode="rgb_array", path_info=True)
+    try:
+        assert env.unwrapped.gantry.__class__.__name__ == "LookupWorld"
+        observation, _ = env.reset(options={"position": (0.0, 0.0)})
+        observation, _, _, _, info = env.step(np.array([0.5, 0.5], np.float32))
+        view = env.render()
+    finally:
+        env.close()
+    assert observation["frame"].shape == (64, 64, 1) and "duration_s" not in info
+    assert info["positions"][0].tolist() == [0.0, 0.0] and np.allclose(info["positions"][-1], [0.5, 0.5], atol=0.04)
+    assert view.shape == (256, 256, 3)
+    from gymnasium.utils.env_checker import check_env
+
+    checked = _make(gym, config_files=[tiny], world="lookup")
+    try:
+        check_env(checked.unwrapped)
+    finally:
+        checked.close()
+
+
+@pytest.mark.gl
+def test_stable_baselines3_sees_an_image_and_its_checker_passes(gym):
+    """SB3 takes a Box of uint8 in [0, 255] with the channel last (1, 3 or 4 channels) for an image, which its
+    CNN policies scale by 255; its checker passes, with only its advice to use [-1, 1] actions (the README says
+    why the space is [0, 1]²)."""
+    env = _make(gym)
+    try:
+        frame = env.observation_space["frame"]
+        assert frame.dtype == np.uint8 and frame.shape[-1] in (1, 3, 4) and len(frame.shape) == 3
+        assert np.all(frame.low == 0) and np.all(frame.high == 255)
+        env_checker = pytest.importorskip("stable_baselines3.common.env_checker")
+        from stable_baselines3.common.preprocessing import is_image_space
+
+        assert is_image_space(frame)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            env_checker.check_env(env.unwrapped, warn=True)
+    finally:
+        env.close()
+    messages = [str(w.message) for w in caught]
+    assert all("symmetric and normalized Box action space" in message for message in messages), messages
