@@ -23,7 +23,8 @@ seed would draw, as its first target, the very start position the environment dr
 
 def babble(steps: int, seed: int, scene: str | None) -> dict[str, np.ndarray]:
     """``steps`` random moves from a seeded start; every settled position and frame, and each move's duration."""
-    env = gym.make(pemj.GYMNASIUM_ENV_ID, **({"scene": scene} if scene else {}))
+    env = gym.make(pemj.GYMNASIUM_ENV_ID, frame_channel_axis=False,  # (64, 64) frames, as pemj's scans hold them
+                   **({"scene": scene} if scene else {}))
     try:
         env.action_space.seed(int(np.random.SeedSequence([seed, TARGET_STREAM]).generate_state(1)[0]))
         observation, _ = env.reset(seed=seed)
