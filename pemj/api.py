@@ -72,11 +72,56 @@ def _frame_or_dict(columns: dict[str, np.ndarray], as_frame: bool | None) -> Met
     return pandas.DataFrame(columns)
 
 
-def load_metrics(run_dir: str | Path, as_frame: bool | None = None) -> Metrics:
-    """The metrics of the run in ``run_dir`` (finished or not: the rows written so far)."""
+INTEGER_COLUMNS = ("iteration", "goal", "buffer_size", "samples", "memory_size")
+"""metrics.csv columns that hold counts and indices: int64 in :func:`load_metrics`."""
+BOOLEAN_COLUMNS = ("random_command", "mse_updated", "settled")
+"""metrics.csv columns that hold flags (0 or 1): bool in :func:`load_metrics`."""
+PER_GOAL_PREFIXES = ("slope_goal_", "buffer_goal_")
+"""The per-goal columns (one per goal of the SOM), which :func:`load_metrics` can give in long form."""
+
+
+def typed_metrics(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """``columns`` (float64, as :meth:`pemj.runlog.RunLog.read_metrics` reads them) with counts as int64 and flags
+    as bool (:data:`INTEGER_COLUMNS`, :data:`BOOLEAN_COLUMNS`); the per-goal buffer lengths are counts too."""
+    typed = dict(columns)
+    for name, values in columns.items():
+        if np.isnan(values).any():  # a column a file left empty stays float64 (NaN)
+            continue
+        if name in INTEGER_COLUMNS or name.startswith("buffer_goal_"):
+            typed[name] = values.astype(np.int64)
+        elif name in BOOLEAN_COLUMNS:
+            typed[name] = values.astype(bool)
+    return typed
+
+
+def long_per_goal(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The per-goal columns in long form: one row per (iteration, goal), columns ``iteration``, ``goal``,
+    ``slope`` and ``buffer`` (the goal's error slope and buffer length), iteration-major."""
+    goals = sorted(int(name[len("slope_goal_"):]) for name in columns if name.startswith("slope_goal_"))
+    iterations = np.asarray(columns["iteration"]).astype(np.int64)
+    buffers = np.stack([columns[f"buffer_goal_{g}"] for g in goals], axis=1).reshape(-1)
+    return {"iteration": np.repeat(iterations, len(goals)),
+            "goal": np.tile(np.array(goals, dtype=np.int64), len(iterations)),
+            "slope": np.stack([columns[f"slope_goal_{g}"] for g in goals], axis=1).reshape(-1),
+            "buffer": buffers if np.isnan(buffers).any() else buffers.astype(np.int64)}
+
+
+def load_metrics(run_dir: str | Path, as_frame: bool | None = None, per_goal: str = "wide") -> Metrics:
+    """The metrics of the run in ``run_dir`` (finished or not: the rows written so far).
+
+    Counts and indices are int64, flags bool, the rest float64 (empty cells, such as ``goal_error`` on random
+    commands, NaN); a DataFrame is indexed by ``iteration``. ``per_goal="long"`` gives instead the per-goal
+    columns in long form (:func:`long_per_goal`: one row per iteration and goal, indexed by both)."""
     from pemj.runlog import RunLog
 
-    return _frame_or_dict(RunLog(run_dir).read_metrics(), as_frame)
+    if per_goal not in ("wide", "long"):
+        raise PemjError(f"per_goal must be 'wide' or 'long', not {per_goal!r}")
+    columns = RunLog(run_dir).read_metrics()
+    table = long_per_goal(columns) if per_goal == "long" else typed_metrics(columns)
+    frame = _frame_or_dict(table, as_frame)
+    if isinstance(frame, dict):
+        return frame
+    return frame.set_index(["iteration", "goal"] if per_goal == "long" else "iteration")
 
 
 def run_experiment(config: Config, out: str | Path, *, goal_selector: GoalSelectorFactory | None = None,

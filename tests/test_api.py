@@ -10,7 +10,7 @@ import pytest
 
 import pemj
 from pemj import api
-from pemj.config import build_config
+from pemj.config import Config, build_config, config_to_dict
 from pemj.errors import PemjError
 from pemj.monitor import GoalSelector
 from pemj.runlog import METRIC_COLUMNS, RunLog
@@ -91,8 +91,38 @@ def test_load_metrics_gives_a_dataframe_where_pandas_is_installed_and_arrays_oth
     monkeypatch.undo()
     pandas = pytest.importorskip("pandas")
     frame = api.load_metrics(folder)
-    assert isinstance(frame, pandas.DataFrame) and list(frame.columns) == list(METRIC_COLUMNS)
-    assert frame["goal"].tolist() == [0.0, 1.0]
+    assert isinstance(frame, pandas.DataFrame) and list(frame.columns) == list(METRIC_COLUMNS[1:])
+    assert frame.index.name == "iteration" and frame.index.tolist() == [0, 1]
+    assert frame["goal"].tolist() == [0, 1]
+
+
+def test_load_metrics_gives_counts_as_ints_flags_as_bools_and_the_per_goal_columns_in_long_form(tmp_path):
+    pandas = pytest.importorskip("pandas")
+    folder = tmp_path / "run"
+    log = RunLog(folder)
+    log.create(config_to_dict(Config()), {})
+    log.open_metrics(keep_rows=0)
+    row = {name: 0.5 for name in METRIC_COLUMNS}
+    for t in range(3):
+        log.append_metrics({**row, "iteration": t, "goal": t % 2, "random_command": t == 1, "settled": 1,
+                            "mse_updated": 0, "samples": 80 + t, "memory_size": 10 * t, "buffer_size": 10,
+                            "goal_error": None if t == 1 else 0.25,
+                            **{f"buffer_goal_{g}": g for g in range(9)},
+                            **{f"slope_goal_{g}": g / 10 for g in range(9)}})
+    log.close()
+    frame = api.load_metrics(folder)
+    for name in ("goal", "samples", "memory_size", "buffer_size", "buffer_goal_3"):
+        assert frame[name].dtype == np.int64, name
+    for name in ("random_command", "settled", "mse_updated"):
+        assert frame[name].dtype == bool, name
+    assert frame["random_command"].tolist() == [False, True, False] and np.isnan(frame["goal_error"][1])
+    assert frame["forward_mse"].dtype == np.float64 and frame.index.tolist() == [0, 1, 2]
+    long = api.load_metrics(folder, per_goal="long")
+    assert list(long.index.names) == ["iteration", "goal"] and len(long) == 3 * 9
+    assert long.loc[(2, 3), "buffer"] == 3 and long.loc[(2, 3), "slope"] == pytest.approx(0.3)
+    assert isinstance(long, pandas.DataFrame) and long["buffer"].dtype == np.int64
+    with pytest.raises(PemjError, match="per_goal must be 'wide' or 'long'"):
+        api.load_metrics(folder, per_goal="tall")
 
 
 def test_load_grid_metrics_stacks_the_finished_runs_and_names_an_empty_grid(tmp_path):
@@ -118,7 +148,7 @@ def test_run_experiment_with_the_default_rule_equals_the_cli_run(tmp_path, tiny_
     start_run(config, tmp_path / "loop")
     assert (tmp_path / "api" / "metrics.csv").read_bytes() == (tmp_path / "loop" / "metrics.csv").read_bytes()
     assert "goal_selector" not in run.info and run.info["status"] == "finished"
-    assert run.folder == tmp_path / "api" and len(run.metrics["iteration"]) == ITERATIONS
+    assert run.folder == tmp_path / "api" and len(run.metrics["forward_mse"]) == ITERATIONS
     assert not (tmp_path / "api" / "figures").exists()
 
 
