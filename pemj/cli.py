@@ -1017,8 +1017,16 @@ def _write_error(error: OSError) -> str:
     return f"cannot write {where} ({error.strerror}); make it writable or choose another folder"
 
 
+def _one_line_warning(message, category, filename, lineno, file=None, line=None) -> str:
+    """How the command line shows a warning: one line, ``pemj: warning: …`` (no source line)."""
+    return f"pemj: warning: {message}\n"
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the console script; returns the exit status."""
+    import warnings
+
+    warnings.formatwarning = _one_line_warning
     args = _parser().parse_args(argv)
     try:
         return _HANDLERS[args.command](args)

@@ -28,6 +28,7 @@ import json
 import os
 import re
 import time
+import warnings
 import zipfile
 import zlib
 from dataclasses import dataclass, field
@@ -53,6 +54,8 @@ ARRAYS = ("frames", "positions_mm", "grid_mm", "test_indices")
 """The arrays of a dataset file besides the manifest."""
 JPEG_NAME = re.compile(r"^x(-?\d+(?:\.\d+)?)_y(-?\d+(?:\.\d+)?)\.jpe?g$", re.IGNORECASE)
 """File names of the authors' layout: ``x{XXX}_y{YYY}.jpeg``, mm (AC §2.1)."""
+FRAME_LIKE_NAME = re.compile(r"^x(-?\d+(?:\.\d+)?)_y(-?\d+(?:\.\d+)?)\.(png|bmp|gif|tiff?|webp)$", re.IGNORECASE)
+"""Images named like the authors' frames but in another format: never read, so refused rather than skipped."""
 LUMA_WEIGHTS = np.array([0.299, 0.587, 0.114])
 """ITU-R BT.601 R, G, B weights (OpenCV's BGR2GRAY, AC §2.1)."""
 JPEG_QUALITY = 95
@@ -324,13 +327,11 @@ def resize_bilinear(image: np.ndarray, size: int = FRAME_SIZE) -> np.ndarray:
     return rows[:, c0] * (1 - fc)[None, :] + rows[:, c1] * fc[None, :]
 
 
-def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Dataset:
-    """Read the authors' layout: every ``x{XXX}_y{YYY}.jpeg`` in ``folder``, sorted by (x, y).
-
-    Each image is converted to gray and resized to 64×64 as the authors did (module doc);
-    positions and grid points are the coordinates in the names, mm. The test set is drawn as
-    for a scan, from the files found.
-    """
+def check_jpeg_folder(folder: str | Path) -> list[tuple[float, float, Path]]:
+    """The frames of a folder in the authors' layout, ``(x mm, y mm, path)`` sorted by (x, y), checked from the
+    names and the images' headers alone: a one-line :class:`PemjError` for a missing or empty folder, a JPEG
+    named otherwise, an image named like a frame in another format (it would be left out), or images of more
+    than one size; a warning when they are not square (each is squashed to 64×64, as the authors' code does)."""
     folder = Path(folder).expanduser()
     if not folder.is_dir():
         raise PemjError(f"JPEG folder {folder} does not exist; point dataset.authors_folder at the "
@@ -343,9 +344,42 @@ def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Datas
         elif path.suffix.lower() in (".jpg", ".jpeg"):
             raise PemjError(f"JPEG file {path} is not named x{{XXX}}_y{{YYY}}.jpeg (positions in mm), so its "
                             "position is unknown; rename or remove it")
+        elif FRAME_LIKE_NAME.match(path.name):
+            raise PemjError(f"{path} is named like a frame of the authors' layout but is not a JPEG, so it would be "
+                            "left out; convert it to .jpeg or remove it")
     if not entries:
         raise PemjError(f"JPEG folder {folder} holds no x{{XXX}}_y{{YYY}}.jpeg files")
     entries.sort(key=lambda entry: (entry[0], entry[1]))
+    first: tuple[tuple[int, ...], Path] | None = None
+    for _, _, path in entries:
+        try:
+            shape = tuple(iio.improps(path, plugin="pillow").shape[:2])
+        except Exception as error:
+            raise PemjError(f"JPEG file {path} cannot be read ({type(error).__name__}); "
+                            "remove or replace it") from None
+        if first is None:
+            first = (shape, path)
+        elif shape != first[0]:
+            (h0, w0), (h, w) = first[0], shape
+            raise PemjError(f"JPEG folder {folder} mixes image sizes: {first[1].name} is {w0}x{h0}, {path.name} is "
+                            f"{w}x{h}; a dataset's frames are all one size: remove or resize the odd ones")
+    (height, width), sample = first
+    if height != width:
+        warnings.warn(f"the JPEGs of {folder} are {width}x{height}, not square (e.g. {sample.name}): each is squashed "
+                      f"to {FRAME_SIZE}x{FRAME_SIZE}, as the authors' code does", stacklevel=2)
+    return entries
+
+
+def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Dataset:
+    """Read the authors' layout: every ``x{XXX}_y{YYY}.jpeg`` in ``folder``, sorted by (x, y), checked by
+    :func:`check_jpeg_folder` first.
+
+    Each image is converted to gray and resized to 64×64 as the authors did (module doc);
+    positions and grid points are the coordinates in the names, mm. The test set is drawn as
+    for a scan, from the files found.
+    """
+    folder = Path(folder).expanduser()
+    entries = check_jpeg_folder(folder)
     frames = np.empty((len(entries), FRAME_SIZE, FRAME_SIZE), np.uint8)
     for k, (_, _, path) in enumerate(entries):
         try:
@@ -354,12 +388,13 @@ def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Datas
             raise PemjError(f"JPEG file {path} cannot be read ({type(error).__name__}); "
                             "remove or replace it") from None
         gray = to_gray(image)
+        source_size = [int(gray.shape[1]), int(gray.shape[0])]
         if gray.shape != (FRAME_SIZE, FRAME_SIZE):
             gray = resize_bilinear(gray)
         frames[k] = np.clip(np.rint(gray), 0, 255).astype(np.uint8)
     grid = np.array([(x, y) for x, y, _ in entries], dtype=np.float64)
     manifest = {"format": FORMAT, "format_version": FORMAT_VERSION, "source": "jpeg-folder",
-                "folder": str(folder), "scene_hash": None, "versions": _versions(),
+                "folder": str(folder), "scene_hash": None, "versions": _versions(), "source_size": source_size,
                 "test": {"seed": dataset_config.test_seed, "size": dataset_config.test_size,
                          "with_replacement": dataset_config.test_with_replacement},
                 "created": time.strftime("%Y-%m-%dT%H:%M:%S%z")}

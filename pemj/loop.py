@@ -634,7 +634,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "stage_times_s": dict(experiment.stage_seconds),
                 "seed": config.run.seed,
                 "world": config.sim.world,
-                "gl_backend": backend(),
+                "gl_backend": backend() if needs_gl(config) else None,
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
                 "update_path": experiment.learner.update_path,

@@ -81,6 +81,12 @@ def check_inputs(config: Config) -> None:
 
     if d.path:
         ds.check_dataset_file(d.path)
+    elif d.authors_folder:
+        import warnings
+
+        with warnings.catch_warnings():  # the read says it again, once, when the frames are loaded
+            warnings.simplefilter("ignore")
+            ds.check_jpeg_folder(d.authors_folder)
     if c.weights:
         load_cae(c.weights)
     elif scanning:

@@ -573,20 +573,22 @@ class RunLog:
     def identity(self, iteration: int) -> dict[str, Any]:
         """What ties a checkpoint at ``iteration`` to this run folder: the hash of its config.yaml (the resolved
         config, the seed included), the iteration, and the hash of the metrics rows written before it."""
-        config = (self.folder / CONFIG_FILE).read_bytes()
-        return {"config_sha256": hashlib.sha256(config).hexdigest(), "iteration": int(iteration),
+        path = self.folder / CONFIG_FILE
+        config = hashlib.sha256(path.read_bytes()).hexdigest() if path.is_file() else None
+        return {"config_sha256": config, "iteration": int(iteration),
                 "rows_sha256": self._metrics_digest(int(iteration))}
 
     def _identity_mismatch(self, identity: Mapping[str, Any], iteration: Any) -> str | None:
         """Why a checkpoint's ``identity`` does not fit this folder (its config, its iteration, its rows), or None."""
         if identity.get("iteration") != iteration:
             return f"it says iteration {iteration} but was written at iteration {identity.get('iteration')}"
-        try:
-            config = (self.folder / CONFIG_FILE).read_bytes()
-        except OSError:
-            return "the folder has no config.yaml"
-        if hashlib.sha256(config).hexdigest() != identity.get("config_sha256"):
-            return "it was written by a run with another config or seed"
+        if identity.get("config_sha256") is not None:
+            try:
+                config = (self.folder / CONFIG_FILE).read_bytes()
+            except OSError:
+                return "the folder has no config.yaml"
+            if hashlib.sha256(config).hexdigest() != identity["config_sha256"]:
+                return "it was written by a run with another config or seed"
         if self._metrics_digest(int(iteration)) != identity.get("rows_sha256"):
             return f"metrics.csv's first {iteration} rows are not the ones it was written after"
         return None

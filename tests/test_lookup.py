@@ -367,3 +367,38 @@ def test_old_run_folders_read_as_the_gantry_world():
     old = RunLog(ROOT / "results" / "exp4-seed0").read_config()
     assert "world" not in old["sim"], "this folder predates sim.world"
     assert config_from_dict(old).sim.world == "gantry"
+
+
+def _photos(folder: Path, sizes: dict[str, tuple[int, int]]) -> Path:
+    """JPEGs named x{XXX}_y{YYY}.jpeg of the given (width, height), in colour, in ``folder``."""
+    import imageio.v3 as iio
+
+    folder.mkdir()
+    rng = np.random.default_rng(0)
+    for name, (width, height) in sizes.items():
+        iio.imwrite(folder / name, rng.integers(0, 256, (height, width, 3), dtype=np.uint8), extension=".jpeg")
+    return folder
+
+
+@pytest.mark.parametrize("files, extra, message", [
+    ({"x000_y000.jpeg": (128, 96), "x000_y050.jpeg": (128, 96), "x050_y000.jpeg": (32, 20)}, None,
+     "mixes image sizes: x000_y000.jpeg is 128x96, x050_y000.jpeg is 32x20"),
+    ({"x000_y000.jpeg": (64, 64)}, "x000_y050.png", "x000_y050.png is named like a frame of the authors' layout but "
+                                                     "is not a JPEG"),
+])
+def test_a_photo_folder_that_should_not_run_is_refused_in_one_line(tmp_path, files, extra, message):
+    folder = _photos(tmp_path / "photos", files)
+    if extra:
+        (folder / extra).write_bytes(b"\x89PNG")
+    done = _pemj("run", "--config", TINY, "--set", "sim.world=lookup", "--set", f"dataset.authors_folder={folder}",
+                 "--out", str(tmp_path / "run"), "--no-plots", cwd=tmp_path)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and message in lines[0], done.stderr
+    assert not (tmp_path / "run").exists()
+
+
+def test_non_square_photos_are_squashed_with_a_one_line_warning(tmp_path):
+    folder = _photos(tmp_path / "photos", {f"x{x:03d}_y{y:03d}.jpeg": (128, 96) for x in (0, 50) for y in (0, 50)})
+    done = _pemj("diagnose", "--config", TINY, "--jpeg-folder", str(folder), "--out", str(tmp_path / "d"), cwd=tmp_path)
+    warnings = [line for line in done.stderr.splitlines() if line.startswith("pemj: warning:")]
+    assert len(warnings) == 1 and "are 128x96, not square" in warnings[0] and "squashed to 64x64" in warnings[0]
