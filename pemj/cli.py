@@ -44,7 +44,7 @@ def _add_device_argument(parser: argparse.ArgumentParser) -> None:
 
 def _add_tensorboard_argument(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--tensorboard", action="store_true",
-                        help="write live TensorBoard scalars into each run folder's tensorboard/ "
+                        help="write live TensorBoard scalars, config and images into each run folder "
                              "(run.tensorboard=true; needs pip install 'pemj[tensorboard]')")
 
 

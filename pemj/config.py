@@ -265,7 +265,7 @@ class RunConfig:
     run.json records beside predict-the-mean; computed once per world and cached (0: skip)."""
     tensorboard: bool = False
     """Also write the run's scalars (MSEs, σ, B, MSE slope, valence, goal) as TensorBoard events into
-    ``RUN_DIR/tensorboard/`` while it runs (needs ``pip install 'pemj[tensorboard]'``); the metrics are the
+    ``RUN_DIR`` while it runs (needs ``pip install 'pemj[tensorboard]'``); the metrics are the
     same with and without."""
 
 

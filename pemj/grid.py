@@ -613,7 +613,7 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
     Bad arguments, a run this machine cannot do (:func:`pemj.loop.check_requirements`: ``cae.device``
     cuda without a GPU, ``run.tensorboard`` without the package) and an unreachable Ray cluster fail
     before anything is written. With ``run.tensorboard``, each run writes its events into its own folder
-    (``GRID_DIR/<experiment>/seed<N>/tensorboard/``), so ``tensorboard --logdir GRID_DIR`` shows them all.
+    (``GRID_DIR/<experiment>/seed<N>/``), so ``tensorboard --logdir GRID_DIR`` shows them all.
     """
     out = Path(out)
     on_event = on_event or (lambda kind, name, payload: None)

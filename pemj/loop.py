@@ -397,7 +397,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     are discarded and recomputed, so the final metrics equal those of an uninterrupted run.
     ``on_checkpoint(iteration)`` is called after every checkpoint written (the last one included).
     With ``run.tensorboard``, a :class:`pemj.tensorboard.ScalarWriter` listens to the same two events
-    before them and writes the scalars into ``RUN_DIR/tensorboard/``.
+    before them and writes the scalars into ``RUN_DIR``.
     """
     checkpoint = log.load_checkpoint()
     if checkpoint is not None:

@@ -2,9 +2,12 @@
 
 :class:`ScalarWriter` listens to the loop's two events (:mod:`pemj.loop`: ``progress(iteration, row)``
 after each iteration, ``on_checkpoint(iteration)`` after each checkpoint). It reads the metrics rows
-and nothing else, so a run's metrics are the same, byte for byte, with and without it. The events go
-into ``RUN_DIR/tensorboard/``: ``tensorboard --logdir RUN_DIR`` shows one run, and ``tensorboard
---logdir GRID_DIR`` every run of a grid side by side (``exp1/seed0/tensorboard``, ...).
+and nothing else (and, at a checkpoint, the camera frames the run folder already holds), so a run's metrics
+are the same, byte for byte, with and without it. The events go into the run folder itself:
+``tensorboard --logdir RUN_DIR`` shows one run, and ``tensorboard --logdir GRID_DIR`` every run of a grid
+side by side, each named by its experiment and seed (``exp1/seed0``). Besides the scalars: the resolved
+config as text and its settings as hyperparameters (the HParams tab compares a grid's runs by the final
+MSEs), at every checkpoint the camera's latest frame and a map of where the moves ended.
 
 The step of every scalar is the metrics row's ``iteration`` (0-based, as in metrics.csv). A resumed run
 starts again at its last checkpoint and recomputes the rows after it, as metrics.csv does; when it
@@ -30,8 +33,9 @@ from typing import Any
 from pemj.errors import PemjError
 from pemj.files import atomic_writer
 
-FOLDER = "tensorboard"
-"""The run folder's sub-folder that holds the event files."""
+FOLDER = "."
+"""Where in the run folder the event files go: the run folder itself, so that ``tensorboard --logdir GRID_DIR``
+names each run by its experiment and seed (``exp1/seed0``)."""
 INSTALL = "pip install 'pemj[tensorboard]'"
 """The install line of the optional extra."""
 FLUSH_SECONDS = 5.0
@@ -48,14 +52,37 @@ SCALARS: dict[str, str] = {
     "valence/goal": "valence_goal",
     "goal/current": "goal",
     "goal/error": "goal_error",
+    "memory/size": "memory_size",
+    "exploration/amplitude_mm": "amplitude_mm",
 }
 """TensorBoard tag → the metrics column it plots (docs of the columns: :mod:`pemj.runlog`). ``monitor/B`` is
 the goal-error buffer size B; ``monitor/mse_slope_scaled`` the MSE slope in ``monitor.threshold_units`` (what σ
-and the system valence read); ``goal/error`` is missing on the iterations of a random command."""
+and the system valence read); ``goal/error`` is missing on the iterations of a random command. Each goal's
+error slope is ``goal_slope/g<g>`` besides (:func:`scalar_tags`)."""
+HPARAM_METRICS = ("mse/forward", "mse/inverse")
+"""The scalars the HParams tab compares the runs of a grid by."""
+VISIT_CELLS = 32
+"""Cells per axis of the ``exploration/visits`` image: where the carriage ended its moves so far."""
 EVENT_FILE_MARK = "tfevents"
 """TensorBoard reads every file whose name holds this as an event file."""
 _REWRITE_PREFIX = ".tensorboard-rewrite."
 """Name start of a rewrite's temporary file: without :data:`EVENT_FILE_MARK`, so TensorBoard never reads one."""
+
+
+def scalar_tags(row: dict[str, Any]) -> dict[str, str]:
+    """TensorBoard tag → metrics column for a row: :data:`SCALARS` and one ``goal_slope/g<g>`` per goal."""
+    goals = sorted(int(name[len("slope_goal_"):]) for name in row if name.startswith("slope_goal_"))
+    return {**SCALARS, **{f"goal_slope/g{g}": f"slope_goal_{g}" for g in goals}}
+
+
+def hyperparameters(resolved: dict[str, Any], experiment: str) -> dict[str, Any]:
+    """Every setting of a resolved config as one flat ``section.key`` mapping of bools, numbers and strings (lists
+    as text), with the experiment's name: what the HParams tab lays a grid's runs out by."""
+    flat: dict[str, Any] = {"experiment": experiment}
+    for section, values in resolved.items():
+        for key, value in (values or {}).items():
+            flat[f"{section}.{key}"] = value if isinstance(value, (bool, int, float, str)) else str(value)
+    return flat
 
 
 def require_tensorboard() -> None:
@@ -109,7 +136,7 @@ def _creation_second(path: Path) -> int:
 
 
 class ScalarWriter:
-    """Writes each metrics row's :data:`SCALARS` as TensorBoard scalars into ``run_folder/tensorboard/``.
+    """Writes each metrics row's :func:`scalar_tags` as TensorBoard scalars into ``run_folder`` (module docstring).
 
     Use its :meth:`progress` and :meth:`on_checkpoint` as the loop's listeners and :meth:`close` it at
     the end (:func:`pemj.loop.run_experiment` does this when ``run.tensorboard`` is on). Nothing is
@@ -118,24 +145,51 @@ class ScalarWriter:
 
     def __init__(self, run_folder: str | Path, flush_seconds: float = FLUSH_SECONDS) -> None:
         require_tensorboard()
-        self.folder = Path(run_folder) / FOLDER
+        import numpy as np
+
+        self.run_folder = Path(run_folder)
+        self.folder = self.run_folder / FOLDER
         self.flush_seconds = flush_seconds
         self._writer: Any = None
+        self._visits = np.zeros((VISIT_CELLS, VISIT_CELLS), dtype=np.int64)
+        self._step = 0
 
     def progress(self, iteration: int, row: dict[str, Any]) -> None:
         """The loop's ``progress`` event: write ``row``'s scalars at step ``row["iteration"]``."""
         step = int(row["iteration"])
         if self._writer is None:
             self._open(step)
-        for tag, column in SCALARS.items():
+        for tag, column in scalar_tags(row).items():
             value = row.get(column)
             if value is not None:
                 self._writer.add_scalar(tag, float(value), step)
+        self._visit(row.get("position_x"), row.get("position_y"))
+        self._step = step
 
     def on_checkpoint(self, iteration: int) -> None:
-        """The loop's ``on_checkpoint`` event: flush, so the events on disk reach the checkpoint."""
-        if self._writer is not None:
-            self._writer.flush()
+        """The loop's ``on_checkpoint`` event: the camera's latest frame and the map of visits as images, then
+        flush, so the events on disk reach the checkpoint."""
+        if self._writer is None:
+            return
+        import numpy as np
+
+        video = self.run_folder / "video.npz"
+        if video.is_file():
+            with np.load(video, allow_pickle=False) as arrays:
+                if len(arrays["frames"]):
+                    self._writer.add_image("camera/latest", arrays["frames"][-1], self._step, dataformats="HW")
+        if self._visits.any():
+            shade = np.log1p(self._visits.astype(np.float64))
+            image = (255 * shade / shade.max()).astype(np.uint8)[::-1]  # y up, as the exploration figure
+            self._writer.add_image("exploration/visits", image, self._step, dataformats="HW")
+        self._writer.flush()
+
+    def _visit(self, x: Any, y: Any) -> None:
+        """Count a move's end in the visits map (positions in [0, 1]², clipped)."""
+        if x is None or y is None:
+            return
+        cells = [min(max(int(float(value) * VISIT_CELLS), 0), VISIT_CELLS - 1) for value in (y, x)]
+        self._visits[cells[0], cells[1]] += 1
 
     def close(self) -> None:
         """Flush and close the event file (a no-op if nothing was written)."""
@@ -154,3 +208,34 @@ class ScalarWriter:
         while int(time.time()) <= latest:
             time.sleep(latest + 1 - time.time())
         self._writer = SummaryWriter(str(self.folder), purge_step=first_step, flush_secs=self.flush_seconds)
+        if first_step == 0:
+            self._describe_run()
+        else:
+            self._count_earlier_visits(first_step)
+
+    def _describe_run(self) -> None:
+        """At a run's first step: its resolved config as text, and its settings as hyperparameters."""
+        import yaml
+        from torch.utils.tensorboard.summary import hparams
+
+        config_file = self.run_folder / "config.yaml"
+        if not config_file.is_file():
+            return
+        text = config_file.read_text()
+        self._writer.add_text("config", "```yaml\n" + text + "\n```", 0)
+        experiment = self.run_folder.parent.name if self.run_folder.name.startswith("seed") else self.run_folder.name
+        for summary in hparams(hyperparameters(yaml.safe_load(text) or {}, experiment),
+                               {tag: 0.0 for tag in HPARAM_METRICS}):
+            self._writer.file_writer.add_summary(summary)
+
+    def _count_earlier_visits(self, first_step: int) -> None:
+        """A resumed run's visits map starts with the moves before its checkpoint (read from metrics.csv)."""
+        import csv
+
+        metrics = self.run_folder / "metrics.csv"
+        if not metrics.is_file():
+            return
+        with open(metrics, newline="") as handle:
+            for row in csv.DictReader(handle):
+                if row.get("iteration", "").isdigit() and int(row["iteration"]) < first_step:
+                    self._visit(row.get("position_x") or None, row.get("position_y") or None)

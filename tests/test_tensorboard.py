@@ -23,7 +23,7 @@ from tensorboard.backend.event_processing.event_file_loader import EventFileLoad
 import test_experiment_parts as parts  # noqa: E402
 
 from pemj.runlog import RunLog  # noqa: E402
-from pemj.tensorboard import FOLDER, SCALARS, ScalarWriter, event_files  # noqa: E402
+from pemj.tensorboard import FOLDER, SCALARS, ScalarWriter, event_files, scalar_tags  # noqa: E402
 
 fake_parts = parts.fake_parts
 """The fake-camera dataset, CAE and references of test_experiment_parts (a fixture: no GL)."""
@@ -66,8 +66,9 @@ def _raw_steps(folder: Path) -> list[tuple[str, int]]:
 
 def _assert_scalars_are_the_metrics(scalars, run_folder: Path, iterations: int):
     metrics = RunLog(run_folder).read_metrics()
-    assert set(scalars) == set(SCALARS)
-    for tag, column in SCALARS.items():
+    tags = scalar_tags(metrics)
+    assert set(scalars) == set(tags) and set(SCALARS) < set(tags) and "goal_slope/g8" in tags
+    for tag, column in tags.items():
         values = metrics[column].astype(np.float64)
         steps = [step for step, _ in scalars[tag]]
         if tag == "goal/error":
@@ -86,7 +87,7 @@ def test_events_hold_every_scalar_of_every_row_and_leave_the_metrics_alone(fake_
     info = _run(_with_tensorboard(config), inputs, tmp_path / "live")
     assert info["status"] == "finished"
     assert (tmp_path / "live" / "metrics.csv").read_bytes() == (tmp_path / "plain" / "metrics.csv").read_bytes()
-    assert not (tmp_path / "plain" / FOLDER).exists()
+    assert not event_files(tmp_path / "plain" / FOLDER)
     assert len(event_files(tmp_path / "live" / FOLDER)) == 1
     _assert_scalars_are_the_metrics(_scalars(tmp_path / "live" / FOLDER), tmp_path / "live", ITERATIONS)
 
@@ -205,6 +206,31 @@ def test_cli_grid_with_tensorboard_writes_one_run_per_folder(tmp_path, tiny_cach
     multiplexer.AddRunsFromDirectory(str(out))
     multiplexer.Reload()
     runs = {run: multiplexer.GetAccumulator(run) for run in multiplexer.Runs()}
-    assert set(runs) == {f"tiny/seed{seed}/{FOLDER}" for seed in (0, 1)}
+    assert set(runs) == {f"tiny/seed{seed}" for seed in (0, 1)}, "runs named by experiment and seed"
     for run, accumulator in runs.items():
         assert [event.step for event in accumulator.Scalars("mse/forward")] == [0, 1, 2, 3], run
+
+
+def test_the_config_hyperparameters_and_images_reach_tensorboard(fake_parts, tmp_path):
+    from tensorboard.backend.event_processing.plugin_event_multiplexer import EventMultiplexer
+    from tensorboard.plugins.hparams import plugin_data_pb2
+
+    config, inputs = _with_tensorboard(fake_parts[0]), fake_parts[1]
+    _run(config, inputs, tmp_path / "exp9" / "seed0")
+    folder = tmp_path / "exp9" / "seed0"
+    accumulator = EventAccumulator(str(folder), size_guidance={"tensors": 0, "images": 0})
+    accumulator.Reload()
+    text = accumulator.Tensors("config/text_summary")[0].tensor_proto.string_val[0].decode()
+    assert text.startswith("```yaml") and "threshold_units" in text
+    images = accumulator.Tags()["images"]
+    assert "camera/latest" in images and "exploration/visits" in images
+    assert [event.step for event in accumulator.Images("exploration/visits")] == [9, 19, 29]
+    multiplexer = EventMultiplexer()
+    multiplexer.AddRunsFromDirectory(str(tmp_path))
+    multiplexer.Reload()
+    content = multiplexer.PluginRunToTagToContent("hparams")
+    run = "exp9/seed0"
+    data = plugin_data_pb2.HParamsPluginData.FromString(content[run]["_hparams_/session_start_info"])
+    hparams = data.session_start_info.hparams
+    assert hparams["experiment"].string_value == "exp9" and hparams["run.seed"].number_value == 0
+    assert hparams["goals.fixed"].bool_value is False
