@@ -126,32 +126,65 @@ def load_metrics(run_dir: str | Path, as_frame: bool | None = None, per_goal: st
 
 def run_experiment(config: Config, out: str | Path, *, goal_selector: GoalSelectorFactory | None = None,
                    progress: Callable[[int, dict[str, Any]], None] | None = None, plots: bool = True,
-                   as_frame: bool | None = None) -> Run:
+                   as_frame: bool | None = None, show_progress: bool | None = None) -> Run:
     """Run one experiment into the new folder ``out`` (``pemj run --out``); returns the finished run.
 
     ``progress(iteration, row)`` is called after every iteration; ``plots`` makes the figures
-    (``pemj plot``); ``goal_selector`` replaces the goal-selection rule (module docstring).
+    (``pemj plot``); ``goal_selector`` replaces the goal-selection rule (module docstring). ``show_progress``:
+    a bar over the iterations (``tqdm.auto``: a widget in a notebook); None (default) shows one when the caller
+    is interactive (a notebook or a terminal).
     """
     from pemj.gl import ensure_backend
 
     ensure_backend(required=False)  # a world that renders requires it (pemj.loop); the look-up world does not
     from pemj.loop import start_run
 
-    info = start_run(config, out, progress, goal_selector=goal_selector)
+    listen, close = _bar(config.run.iterations, 0, progress, show_progress)
+    try:
+        info = start_run(config, out, listen, goal_selector=goal_selector)
+    finally:
+        close()
     return _finished(Path(out), info, plots, as_frame)
 
 
 def resume_experiment(run_dir: str | Path, *, goal_selector: GoalSelectorFactory | None = None,
                       progress: Callable[[int, dict[str, Any]], None] | None = None, plots: bool = True,
-                      as_frame: bool | None = None) -> Run:
-    """Continue a killed run from its last checkpoint (``pemj run --resume``), with the rule it started with."""
+                      as_frame: bool | None = None, show_progress: bool | None = None) -> Run:
+    """Continue a killed run from its last checkpoint (``pemj run --resume``), with the rule it started with;
+    ``show_progress`` as for :func:`run_experiment`."""
     from pemj.gl import ensure_backend
 
     ensure_backend(required=False)  # a world that renders requires it (pemj.loop); the look-up world does not
+    from pemj.config import config_from_dict
     from pemj.loop import resume_run
+    from pemj.runlog import RunLog
 
-    info = resume_run(run_dir, progress, goal_selector=goal_selector)
+    log = RunLog(run_dir)
+    total = config_from_dict(log.read_config(), str(Path(run_dir) / "config.yaml")).run.iterations
+    listen, close = _bar(total, log.checkpoint_iteration(), progress, show_progress)
+    try:
+        info = resume_run(run_dir, listen, goal_selector=goal_selector)
+    finally:
+        close()
     return _finished(Path(run_dir), info, plots, as_frame)
+
+
+def _bar(total: int, initial: int, progress: Callable[[int, dict[str, Any]], None] | None,
+         show_progress: bool | None) -> tuple[Callable[[int, dict[str, Any]], None] | None, Callable[[], None]]:
+    """(the loop's progress listener, a close function): ``progress`` as given, with a ``tqdm.auto`` bar over the
+    iterations in front of it where :func:`_wants_progress` says so."""
+    if not _wants_progress(show_progress):
+        return progress, lambda: None
+    from tqdm.auto import tqdm
+
+    bar = tqdm(total=total, initial=initial, unit="it", desc="pemj run")
+
+    def listen(iteration: int, row: dict[str, Any]) -> None:
+        bar.update(iteration - bar.n)
+        if progress is not None:
+            progress(iteration, row)
+
+    return listen, bar.close
 
 
 def _finished(folder: Path, info: dict[str, Any], plots: bool, as_frame: bool | None) -> Run:
@@ -166,13 +199,17 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
              iterations: int | None = None,
              overrides: Overrides | None = None, workers: int | None = None, backend: str = "local",
              address: str | None = None, compress: bool = False,
-             on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
+             on_event: Callable[[str, str, Any], None] | None = None, stream_rows: bool = False,
+             show_progress: bool | None = None) -> dict[str, Any]:
     """Every config × seeds into ``out`` (``pemj grid``); returns grid.json's content. ``seeds``: a count N
     (seeds 0..N−1), the seeds themselves (a list of ints) or a string of seeds and ranges (``"1000-1002,2000"``);
     a ``run.seed`` among ``overrides`` is refused (:func:`pemj.grid.parse_seeds`).
 
     Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
-    reports ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped`` and ``failed``.
+    reports ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped`` and ``failed``; with
+    ``stream_rows`` also ``row`` after every iteration of every run, the payload that iteration's metrics row
+    (:func:`pemj.grid.run_grid`). ``show_progress``: a bar over the grid's iterations (``tqdm.auto``, a widget in
+    a notebook); None (default) shows one when the caller is interactive (a notebook or a terminal).
 
     The local backend starts each worker with ``spawn``, which imports the calling script again in the worker:
     in a script, call this under ``if __name__ == "__main__":`` (a call outside it is refused in one line).
@@ -182,7 +219,34 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
     if backend == "local":
         _check_main_guard()
     specs = plan_grid([str(path) for path in configs], seeds, iterations, override_sets(overrides), compress)
-    return grid_run(specs, out, workers, backend, address, on_event)
+    if not _wants_progress(show_progress):
+        return grid_run(specs, out, workers, backend, address, on_event, stream_rows)
+    from tqdm.auto import tqdm
+
+    lengths = {spec.name: spec.config().run.iterations for spec in specs}
+    reached: dict[str, int] = {}
+    with tqdm(total=sum(lengths.values()), unit="it", desc="pemj grid") as bar:
+        def listen(kind: str, name: str, payload: Any) -> None:
+            if kind in ("progress", "finished", "skipped"):
+                done = payload if kind == "progress" else lengths[name]
+                bar.update(max(done - reached.get(name, 0), 0))
+                reached[name] = max(done, reached.get(name, 0))
+            if on_event is not None:
+                on_event(kind, name, payload)
+
+        return grid_run(specs, out, workers, backend, address, listen, stream_rows)
+
+
+def _wants_progress(progress: bool | None) -> bool:
+    """Whether a long API call shows a bar: as asked, or by default when the caller is interactive (a notebook's
+    kernel, or an interactive interpreter on a terminal)."""
+    if progress is not None:
+        return bool(progress)
+    import sys
+
+    if "ipykernel" in sys.modules:
+        return True
+    return bool(getattr(sys, "ps1", None)) and sys.stderr.isatty()
 
 
 def _check_main_guard() -> None:

@@ -201,10 +201,13 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
         return {"status": "failed", "error": message, "wall_s": time.perf_counter() - started, "iterations": None}
 
 
-def _local_worker(spec: RunSpec, folder: str, messages: Any) -> None:
-    """Body of one local worker process: runs the spec and reports through ``messages``."""
+def _local_worker(spec: RunSpec, folder: str, messages: Any, stream_rows: bool = False) -> None:
+    """Body of one local worker process: runs the spec and reports through ``messages`` (with ``stream_rows``,
+    every metrics row too)."""
 
     def progress(iteration: int, row: dict) -> None:
+        if stream_rows:
+            messages.put(("row", spec.name, dict(row)))
         if iteration % PROGRESS_EVERY == 0:
             messages.put(("progress", spec.name, iteration))
 
@@ -332,7 +335,7 @@ def _sigterm_raises() -> Iterator[None]:
 
 
 def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
-              on_event: Callable[[str, str, Any], None]) -> None:
+              on_event: Callable[[str, str, Any], None], stream_rows: bool = False) -> None:
     """Run the specs as separate spawned processes, at most ``workers`` at once."""
     context = multiprocessing.get_context("spawn")
     messages = context.Queue()
@@ -340,7 +343,8 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
     active: dict[str, tuple[Any, float]] = {}
     finished: set[str] = set()
     try:
-        _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished)
+        _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished,
+                        stream_rows)
     except BaseException:
         # No run may go on writing once the driver is gone: SIGTERM stops each worker's run at the end of its
         # iteration, marked interrupted (pemj.loop.InterruptAtIterationEnd); one that does not end is killed.
@@ -357,12 +361,13 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
         raise
 
 
-def _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished) -> None:
+def _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished,
+                    stream_rows=False) -> None:
     """The body of :func:`run_local`: start workers, relay their events, detect the ones that died."""
     while pending or active:
         while pending and len(active) < workers:
             spec = pending.pop(0)
-            process = context.Process(target=_local_worker, args=(spec, str(out / spec.folder), messages),
+            process = context.Process(target=_local_worker, args=(spec, str(out / spec.folder), messages, stream_rows),
                                       name=f"pemj-{spec.name}", daemon=False)
             process.start()
             active[spec.name] = (process, time.perf_counter())
@@ -370,8 +375,8 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
             on_event("start", spec.name, None)
         try:
             kind, name, payload = messages.get(timeout=POLL_SECONDS)
-            if kind == "progress":
-                on_event("progress", name, payload)
+            if kind in ("progress", "row"):
+                on_event(kind, name, payload)
             else:
                 finished.add(name)
                 record.update(name, **payload)
@@ -427,7 +432,7 @@ def _replace_folder(data: bytes, folder: Path) -> None:
 
 
 def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
-              messages: Any) -> tuple[dict[str, Any], bytes]:
+              messages: Any, stream_rows: bool = False) -> tuple[dict[str, Any], bytes]:
     """Body of one Ray task: rebuild the folder and the cache locally, run, return the folder.
 
     ``inputs`` maps cache-relative paths to object-store references of the files' bytes.
@@ -456,6 +461,8 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
             folder.rmdir()
 
         def progress(iteration: int, row: dict) -> None:
+            if stream_rows:
+                messages.put(("row", spec.name, dict(row)))
             if iteration % PROGRESS_EVERY == 0:
                 messages.put(("progress", spec.name, iteration))
 
@@ -467,7 +474,7 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
 
 
 def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: GridRecord,
-            on_event: Callable[[str, str, Any], None]) -> None:
+            on_event: Callable[[str, str, Any], None], stream_rows: bool = False) -> None:
     """Run the specs as Ray tasks on the cluster joined by :func:`ray_connection`.
 
     Emits the same events as :func:`run_local`, plus ("checkpoint", name, iteration) each time a
@@ -482,7 +489,7 @@ def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: Gr
     futures = {}
     for spec in specs:
         archive = _tar_folder(out / spec.folder)
-        futures[task.remote(spec, archive, shared, messages)] = spec
+        futures[task.remote(spec, archive, shared, messages, stream_rows)] = spec
         record.update(spec.name, status="running", ran_this_session=True)
         on_event("start", spec.name, None)
     finished: set[str] = set()
@@ -495,8 +502,8 @@ def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: Gr
                 return
             if name in finished:
                 continue
-            if kind == "progress":
-                on_event("progress", name, payload)
+            if kind in ("progress", "row"):
+                on_event(kind, name, payload)
             else:
                 iteration, archive = payload
                 _replace_folder(archive, out / name)
@@ -607,8 +614,15 @@ def _yaml_value(value: Any) -> str:
 
 
 def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, backend: str = "local",
-             address: str | None = None, on_event: Callable[[str, str, Any], None] | None = None) -> dict[str, Any]:
+             address: str | None = None, on_event: Callable[[str, str, Any], None] | None = None,
+             stream_rows: bool = False) -> dict[str, Any]:
     """Run every spec not yet finished; returns grid.json's content.
+
+    ``on_event(kind, run_name, payload)`` hears ``start``, ``progress`` (the iteration, every
+    :data:`PROGRESS_EVERY`), ``checkpoint`` (Ray), ``finished``, ``failed``, ``busy`` and ``skipped``; with
+    ``stream_rows``, also ``row`` after every iteration of every run, its payload the metrics row (a dict: the
+    columns of metrics.csv, ``goal_error`` None on a random command), for a logger such as
+    ``wandb.log(row, step=row["iteration"])``.
 
     Bad arguments, a run this machine cannot do (:func:`pemj.loop.check_requirements`: ``cae.device``
     cuda without a GPU, ``run.tensorboard`` without the package) and an unreachable Ray cluster fail
@@ -651,9 +665,9 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
                 if todo:
                     inputs = prepare_inputs(todo)
                     if backend == "local":
-                        run_local(todo, out, workers, record, on_event)
+                        run_local(todo, out, workers, record, on_event, stream_rows)
                     else:
-                        run_ray(todo, out, inputs, record, on_event)
+                        run_ray(todo, out, inputs, record, on_event, stream_rows)
         except BaseException:
             record.finish(time.perf_counter() - started, interrupted=True)
             raise

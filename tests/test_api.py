@@ -240,3 +240,29 @@ def test_run_grid_outside_a_main_guard_is_refused_in_one_line_and_inside_one_it_
     from pemj.api import _check_main_guard
 
     _check_main_guard()  # pytest's own __main__ calls it from no top level of a script: nothing to refuse
+
+
+@pytest.mark.gl
+def test_a_grid_streams_every_row_to_a_listener_and_shows_a_bar_when_asked(tmp_path, tiny_cache, capsys):
+    rows = []
+
+    def listen(kind, name, payload):
+        if kind == "row":
+            rows.append((name, payload))
+
+    api.run_grid([TINY], tmp_path / "grid", seeds=2, iterations=3, workers=2, on_event=listen, stream_rows=True,
+                 show_progress=True)
+    assert sorted((name, row["iteration"]) for name, row in rows) == [
+        (f"tiny/seed{seed}", t) for seed in (0, 1) for t in range(3)]
+    written = api.load_metrics(tmp_path / "grid" / "tiny" / "seed1", as_frame=False)
+    streamed = [row for name, row in rows if name == "tiny/seed1"]
+    assert [row["forward_mse"] for row in sorted(streamed, key=lambda r: r["iteration"])] == list(
+        written["forward_mse"])
+    assert "pemj grid" in capsys.readouterr().err, "the bar asked for"
+
+
+def test_the_api_shows_a_bar_only_where_the_caller_is_interactive(monkeypatch):
+    assert api._wants_progress(True) and not api._wants_progress(False)
+    assert not api._wants_progress(None), "pytest is no interactive session"
+    monkeypatch.setitem(sys.modules, "ipykernel", object())
+    assert api._wants_progress(None), "a notebook gets the widget"
