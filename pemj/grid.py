@@ -550,8 +550,11 @@ def ray_connection(address: str | None) -> Iterator[None]:
                  runtime_env={"env_vars": numerics.worker_environment()})
     except Exception as error:
         message = f"{type(error).__name__}: {error}".splitlines()[0]
-        raise PemjError(f"cannot join the Ray cluster at {address or 'a new local Ray'} ({message}); "
-                        f"start it with 'ray start --head' or fix --address") from None
+        token = (" (Ray's token authentication: generate the token once with 'ray get-auth-token --generate' and "
+                 "give every node and this driver the same one)") if "token" in message.lower() else ""
+        raise PemjError(f"cannot join the Ray cluster at {address or 'a new local Ray'} ({message}){token}; "
+                        f"start it with 'ray start --head' (after 'ray get-auth-token --generate' on Ray with token "
+                        f"authentication) or fix --address") from None
     try:
         yield
     finally:
@@ -568,7 +571,8 @@ def _probe_ray_address(address: str) -> None:
         socket.create_connection((host.strip("[]"), int(port)), timeout=RAY_CONNECT_TIMEOUT_S).close()
     except OSError as error:
         raise PemjError(f"nothing answers at {address} ({error.strerror or error}); start the cluster with "
-                        f"'ray start --head' on its head node, or fix --address") from None
+                        f"'ray start --head' on its head node (on Ray with token authentication, after 'ray "
+                        f"get-auth-token --generate', the token copied to every node), or fix --address") from None
 
 
 def _flat_settings(resolved: dict[str, Any]) -> dict[str, Any]:

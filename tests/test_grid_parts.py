@@ -101,7 +101,7 @@ def test_an_unreachable_ray_cluster_is_a_quick_one_line_error(tmp_path):
     specs = plan_grid([TINY], 1, iterations=10)
     out = tmp_path / "grid"
     began = time.perf_counter()
-    with pytest.raises(PemjError, match=f"nothing answers at ray://127.0.0.1:{free_port}"):
+    with pytest.raises(PemjError, match=f"nothing answers at ray://127.0.0.1:{free_port}.*ray get-auth-token"):
         run_grid(specs, out, backend="ray", address=f"ray://127.0.0.1:{free_port}")
     assert time.perf_counter() - began < 10
     assert not out.exists()
