@@ -434,10 +434,17 @@ class _RunPreparation:
     :func:`_preparation`'s bars or log lines, a note before a CAE is trained, and the stages that did work,
     with their seconds."""
 
+    STAGES = {"dataset": "loading the dataset (or scanning it)",
+              "cae": "finding the CAE by the dataset's fingerprint (or training one)",
+              "references": "the reference levels (from the cache, or encoding the frames and training F offline)"}
+    """What each preparation stage does, for the heartbeat lines."""
+
     def __init__(self, config, plan: list[str]) -> None:
         self.config = config
         self.plan = plan
         self.worked: dict[str, float] = {}
+        self.doing = "checking the inputs"
+        """What the preparation does now, for :class:`_Heartbeat`."""
 
     def __call__(self, stage: str):
         import time
@@ -445,6 +452,7 @@ class _RunPreparation:
         if self.plan:
             print("\n".join(self.plan), file=sys.stderr, flush=True)
             self.plan = []
+        self.doing = self.STAGES.get(stage, stage)
         progress = _preparation(stage)
         began: list[float] = []
 
@@ -457,6 +465,34 @@ class _RunPreparation:
             progress(done, total)
 
         return tracked
+
+
+class _Heartbeat:
+    """While a run prepares, into a log file (stderr not a terminal): a line every :data:`LOG_LINE_SECONDS` that
+    says what the preparation does and how long it has taken, so that a log never goes quiet for longer."""
+
+    def __init__(self, preparation: _RunPreparation) -> None:
+        import threading
+        import time
+
+        self.preparation = preparation
+        self.began = time.monotonic()
+        self.stopped = threading.Event()
+        self.thread = threading.Thread(target=self._beat, name="pemj-heartbeat", daemon=True)
+        if not sys.stderr.isatty():
+            self.thread.start()
+
+    def _beat(self) -> None:
+        import time
+
+        while not self.stopped.wait(LOG_LINE_SECONDS):
+            print(f"pemj: preparing: {self.preparation.doing} ({_duration(time.monotonic() - self.began)} so far)",
+                  file=sys.stderr, flush=True)
+
+    def stop(self) -> None:
+        self.stopped.set()
+        if self.thread.is_alive():
+            self.thread.join(timeout=5)
 
 
 def _final_mse_line(folder: Path, info: dict) -> str:
@@ -536,8 +572,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
     close, update = _progress_bar(config.run.iterations, start, config.sim.world)
     prepared: list[float] = []
 
+    heartbeat = _Heartbeat(preparation)
+
     def first_then_update(iteration: int, row: dict) -> None:
         if not prepared:
+            heartbeat.stop()
             prepared.append(time.monotonic() - began)
             print(_ready_line(folder, preparation, prepared[0], start, config.run.iterations, bool(args.resume)),
                   file=sys.stderr, flush=True)
@@ -549,9 +588,11 @@ def _cmd_run(args: argparse.Namespace) -> int:
         else:
             info = start_run(config, folder, first_then_update, preparation)
     except KeyboardInterrupt as stop:
+        heartbeat.stop()
         close()
         raise type(stop)(_interrupted_line(folder, isinstance(stop, Terminated))) from None
     finally:
+        heartbeat.stop()
         close()
     ran = time.monotonic() - began
     path = info.get("update_path", {})

@@ -121,6 +121,7 @@ def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs
     def world() -> World:
         return World.of(dataset, encoder.encode, config.sim.motor_range_mm)
 
+    stage("references")
     reference = cached_run_references(world, *settings, key)
     seconds["references"] = time.perf_counter() - began - seconds["dataset"] - seconds["cae"]
     scanned = not (config.dataset.path or config.dataset.authors_folder)

@@ -244,3 +244,29 @@ def test_a_resume_that_finds_the_run_finished_by_another_process_says_it_ran_not
     out = capsys.readouterr().out
     assert "finished its 3 iterations in another process while this one waited; nothing was run here" in out
     assert "iterations 2 -> 3" not in out
+
+
+@pytest.mark.gl
+def test_a_run_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tmp_path, monkeypatch, capsys):
+    """stderr is no terminal here (captured): while a (slowed) preparation stage runs, a line comes at least every
+    LOG_LINE_SECONDS (shortened for the test), naming what the preparation does."""
+    import time
+
+    import pemj.cli
+    import pemj.diagnose
+
+    real = pemj.diagnose.cached_run_references
+
+    def slow(*args, **kwargs):
+        time.sleep(1.5)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pemj.cli, "LOG_LINE_SECONDS", 0.25)
+    monkeypatch.setattr(pemj.diagnose, "cached_run_references", slow)
+    assert main(["run", "--config", TINY, "--iterations", "3", "--out", str(tmp_path / "run"), "--no-plots"]) == 0
+    err = capsys.readouterr().err.splitlines()
+    beats = [line for line in err if line.startswith("pemj: preparing: ")]
+    assert len(beats) >= 4, err
+    assert any("the reference levels" in line for line in beats)
+    ready = next(index for index, line in enumerate(err) if "ready after" in line)
+    assert all(err.index(line) < ready for line in beats), "no heartbeat after the first iteration"
