@@ -372,10 +372,14 @@ def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | No
                 f"quiet 2-core machine) and cached in {cache / 'cae'}")
     candidates = [f"{_fingerprint_of(path)} (cached)" for path in _caes_in(cache / "cae", config)]
     candidates += [f"{_fingerprint_of(path)} (shipped with pemj)" for path in _shipped_caes(config)]
+    given = c.weights or d.path or d.authors_folder
+    known_cae, known_references = (None, None) if given else _known_inputs(config)
     if c.weights:
         cae_line = f"given: {c.weights} (cae.weights)"
     elif previous_cae and previous_cae.get("cae_file") and Path(previous_cae["cae_file"]).is_file():
         cae_line = f"the run's own, {previous_cae['cae_file']} ({previous_cae.get('cae_source')} when it started)"
+    elif known_cae is not None:
+        cae_line = f"{known_cae[1]}: {known_cae[0]} (made from this dataset: its fingerprint matches)"
     elif candidates:
         cae_line = (f"the one made from this dataset, found by the dataset's fingerprint among "
                     f"{', '.join(candidates)}; if none matches, {training}")
@@ -384,8 +388,9 @@ def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | No
     updates = config.run.reference_updates
     reference_line = ("predict-the-mean and the code-pair distance only (run.reference_updates is 0)" if updates == 0
                       else f"predict-the-mean, and F and I after {updates} offline updates on a uniform memory: "
-                           "from the cache if this dataset and CAE were seen before, else computed now "
-                           f"({_about(updates * OFFLINE_UPDATE_S)})")
+                           + (f"cached: {known_references}" if known_references is not None else
+                              "from the cache if this dataset and CAE were seen before, else computed now "
+                              f"({_about(updates * OFFLINE_UPDATE_S)})"))
     total = config.run.iterations
     iterations_line = (f"{start} -> {total} into {folder} (checkpoint every {config.run.checkpoint_every}; "
                        f"{_about((total - start) * ITERATION_S)} at experiment 4's pace on a quiet machine)")
@@ -397,6 +402,37 @@ def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | No
             f"pemj:   references  {reference_line}",
             f"pemj:   iterations  {iterations_line}",
             f"pemj:   figures     {figures_line}"]
+
+
+def _known_inputs(config) -> tuple[tuple[Path, str] | None, Path | None]:
+    """((the CAE file, "cached" or "shipped with pemj"), the reference levels' cache file) that a run of
+    ``config`` will take, where its scan is cached and they are there (else None each): what lets the plan
+    say "cached" instead of "if none matches". Reads the cached scan's frames for their fingerprint."""
+    from pemj import dataset as ds
+    from pemj.cae import SHIPPED_DIR, FrozenEncoder, cae_cache_path, dataset_fingerprint, load_cae
+    from pemj.diagnose import references_path
+    from pemj.preparation import world_key
+
+    scan = ds.cache_path(config)
+    if not scan.is_file():
+        return None, None
+    try:
+        dataset = ds.load_dataset(scan, ds.scene_hash(config.sim))
+    except PemjError:
+        return None, None  # the run's own check names the problem
+    fingerprint = dataset_fingerprint(dataset)
+    cached = cae_cache_path(config, dataset, fingerprint)
+    shipped = SHIPPED_DIR / cached.name
+    found = (cached, "cached") if cached.is_file() else (shipped, "shipped with pemj") if shipped.is_file() else None
+    if found is None:
+        return None, None
+    try:
+        encoder = FrozenEncoder(load_cae(found[0])[0])
+    except PemjError:
+        return found, None
+    settings = (config.models, config.memory.capacity, config.run.reference_updates)
+    references = references_path(*settings, world_key(dataset, encoder))
+    return found, references if references.is_file() else None
 
 
 def _numerics_line() -> str:

@@ -60,12 +60,21 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
     MSEs beside run.json's predict-the-mean references, and the figures' folder. A resume of the finished
     run runs nothing, says so, and changes nothing."""
     folder = tmp_path / "run"
+    from pemj.cli import _known_inputs
+
+    known_references = _known_inputs(build_config([TINY], ["run.iterations=12"]))[1]
     result = _pemj("run", "--config", TINY, "--iterations", "12", "--out", str(folder), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     err, out = result.stderr, result.stdout
     assert f"pemj: plan (cache folder {tiny_cache}):" in err
     assert "pemj:   dataset     cached: " in err and "pemj:   iterations  0 -> 12 into" in err
-    assert "(cached)" in err.split("pemj:   CAE ")[1].splitlines()[0], "the cached CAE is among the candidates"
+    assert "pemj:   CAE         cached: " in err and "its fingerprint matches" in err, "everything cached says so"
+    assert "if none matches" not in err
+    references = err.split("pemj:   references  ")[1].splitlines()[0]
+    if known_references is not None:
+        assert f"on a uniform memory: cached: {known_references}" in references
+    else:
+        assert "from the cache if this dataset and CAE were seen before, else computed now" in references
     assert f"pemj:   figures     {folder / 'figures'}" in err
     assert err.index("pemj: plan") < err.index("pemj: ready after") < err.index("pemj: iteration 12/12")
     assert "dataset loaded, CAE cached (" in err
