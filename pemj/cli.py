@@ -1116,10 +1116,10 @@ def main(argv: Sequence[str] | None = None) -> int:
         print(f"pemj: error: {_write_error(error)}", file=sys.stderr)
         return EXIT_USAGE
     except Terminated as stop:
-        print(f"pemj: {stop or 'terminated (SIGTERM)'}", file=sys.stderr)
+        print(f"pemj: {str(stop) or 'terminated (SIGTERM)'}", file=sys.stderr)
         return EXIT_TERMINATED
     except KeyboardInterrupt as stop:
-        print(f"pemj: {stop or 'interrupted'}", file=sys.stderr)
+        print(f"pemj: {str(stop) or 'interrupted'}", file=sys.stderr)
         return EXIT_INTERRUPTED
 
 
