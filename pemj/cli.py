@@ -531,6 +531,23 @@ class _Heartbeat:
             self.thread.join(timeout=5)
 
 
+SMOKE_TEST_MAX_EPOCHS = 10
+"""A CAE of fewer epochs than this (the paper's is 40) makes a smoke-test world, as configs/tiny.yaml's 2."""
+
+
+def _smoke_test_note(config) -> str | None:
+    """A note for a run in a smoke-test world (a coarser scan grid than the default 5 mm, or a CAE of a few
+    epochs, as configs/tiny.yaml): its MSEs and reference levels carry no meaning; None for a real world."""
+    from pemj.config import DatasetConfig
+
+    d, c = config.dataset, config.cae
+    coarse = d.grid_step_mm > DatasetConfig().grid_step_mm and not (d.path or d.authors_folder)
+    if not coarse and c.epochs >= SMOKE_TEST_MAX_EPOCHS:
+        return None
+    return (f"pemj: note: this is a smoke-test world (a {d.grid_step_mm:g} mm scan grid, a {c.epochs}-epoch CAE): "
+            "its MSEs and reference levels carry no meaning; it shows that the pipeline runs, nothing more")
+
+
 def _final_mse_line(folder: Path, info: dict) -> str:
     """The last metrics row's test-set MSEs beside the run's reference levels (run.json's ``reference``)."""
     from pemj.runlog import RunLog
@@ -658,6 +675,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
           + (f"; the iterations of all sessions took {_duration(sum(info.get('timings_s', {}).values()))}"
              if start else ""))
     print(_final_mse_line(folder, info))
+    smoke = _smoke_test_note(config)
+    if smoke:
+        print(smoke)
     if args.no_plots:
         print(f"pemj: no figures drawn (--no-plots); draw them with 'pemj plot {folder}'")
     else:

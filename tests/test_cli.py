@@ -87,6 +87,10 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
     assert (f"inverse {metrics['inverse_mse'][-1]:.4f} ({metrics['inverse_mse'][-1] / reference['inverse_mean']:.2f}"
             f" x predicting the mean position, {reference['inverse_mean']:.4f})") in out
     assert f"pemj: figures in {folder / 'figures'}; redraw them with 'pemj plot {folder}'" in out
+    assert "pemj: note: this is a smoke-test world (a 50 mm scan grid, a 2-epoch CAE)" in out
+    from pemj.cli import _smoke_test_note
+
+    assert _smoke_test_note(build_config([])) is None, "the default world is a real one"
     assert (folder / "figures" / "mse.png").stat().st_size > 5_000
 
     def everything():
