@@ -92,7 +92,10 @@ def _parser() -> argparse.ArgumentParser:
     dataset.add_argument("--frame", metavar="PNG",
                          help="also write the centre frame enlarged 8x (nearest) to look at")
 
-    bench = command("bench", "benchmarks: rendering, physics, scan, learning, loop, costs")
+    bench = command("bench", "benchmarks: rendering, physics, scan, learning, loop, costs",
+                    "Each takes minutes on a 2-core machine: world about 2-3 min with its full scan (--quick: under "
+                    "a minute), learning about 2-3 min (--quick: under a minute; --numerics both: six times that), "
+                    "loop its preparation plus about 0.1 s an iteration per repeat, costs a few minutes.")
     _add_config_arguments(bench)
     bench.add_argument("part", nargs="?", default="world", choices=("world", "learning", "loop", "costs"),
                        help="which benchmark (default: world)")
@@ -920,10 +923,11 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 @_command("config")
 def _cmd_config(args: argparse.Namespace) -> int:
-    from pemj.config import build_config, describe_config
+    from pemj.config import build_config, describe_config, value_origins
 
     config = build_config(args.config, args.sets)
-    print(describe_config(config, [*args.config, *(f"--set {item}" for item in args.sets)]), end="")
+    print(describe_config(config, [*args.config, *(f"--set {item}" for item in args.sets)],
+                          value_origins(args.config, args.sets)), end="")
     return 0
 
 

@@ -231,9 +231,12 @@ class MonitorConfig:
     valence_t_scale: float = 2.0
     """slope_noise: valence = tanh(−t / scale); = switch_t, as valence_scale = switch_threshold."""
     fraction_at_sigma_min: float = -6.8e-4
-    """initial_mse: MSE slope per entry / first MSE mapped to ``sigma_min``: −1e-3 / 1.47, pemj's first forward MSE."""
+    """initial_mse: MSE slope per entry / first MSE mapped to ``sigma_min``: −1e-3 / 1.47, pemj's first forward MSE
+    in the first version's narrow world (``scene.xml``); in worlds v2 and v3 the first forward MSE is 3.4–3.5, so
+    there this fraction stands for a slope about 2.4 × the authors' −1e-3 (kept as set: not tuned to a world)."""
     fraction_at_sigma_max: float = 6.8e-5
-    """initial_mse: likewise for ``sigma_max``: 1e-4 / 1.47, so a flat MSE gives σ ≈ 0.137 as the authors' map."""
+    """initial_mse: likewise for ``sigma_max``: 1e-4 / 1.47 (the narrow world's first MSE, as above), so a flat
+    MSE gives σ ≈ 0.137 as the authors' map."""
     switch_fraction: float = 6.0e-4
     """initial_mse: a goal is kept while slope / the first goal error < −switch_fraction: 1e-3 / 1.7 (moving goals)."""
     valence_fraction_scale: float = 6.0e-4
@@ -623,11 +626,30 @@ def field_docs() -> dict[str, str]:
     return docs
 
 
-def describe_config(config: Config, sources: list[str]) -> str:
+def value_origins(files: list[str | Path] = (), sets: list[str] = ()) -> dict[str, str]:
+    """``"section.key"`` → the override file or ``--set`` that last changed it from the defaults, for every key
+    the files and assignments change (applied in order, as :func:`build_config` does)."""
+    origins: dict[str, str] = {}
+    previous = config_to_dict(Config())
+    steps = [([*files[:i + 1]], [], str(path)) for i, path in enumerate(files)]
+    steps += [(list(files), list(sets[:i + 1]), f"--set {item}") for i, item in enumerate(sets)]
+    for step_files, step_sets, source in steps:
+        current = config_to_dict(build_config(step_files, step_sets))
+        for section, values in current.items():
+            for key, value in values.items():
+                if previous.get(section, {}).get(key) != value:
+                    origins[f"{section}.{key}"] = source
+        previous = current
+    return origins
+
+
+def describe_config(config: Config, sources: list[str], origins: Mapping[str, str] | None = None) -> str:
     """The resolved ``config`` as YAML, every key under its documentation as a comment; it reads back
-    with :func:`load_yaml` as an override file that changes nothing."""
+    with :func:`load_yaml` as an override file that changes nothing. ``origins`` (:func:`value_origins`):
+    each value an override set is marked with its source, ``# from configs/exp4.yaml``."""
     docs = field_docs()
     data = config_to_dict(config)
+    origins = origins or {}
     lines = [f"# pemj configuration: the defaults{''.join(', then ' + source for source in sources)}.",
              "# Every key with its documentation; a YAML file of overrides holds only the keys it changes."]
     for section, values in data.items():
@@ -636,8 +658,16 @@ def describe_config(config: Config, sources: list[str]) -> str:
             for chunk in _wrap(docs.get(f"{section}.{key}", ""), 100):
                 lines.append(f"  # {chunk}")
             dumped = yaml.safe_dump({key: value}, default_flow_style=True, width=1000).strip()
-            lines.append(f"  {dumped[1:-1] if dumped.startswith('{') else dumped}")
+            origin = origins.get(f"{section}.{key}")
+            lines.append(f"  {dumped[1:-1] if dumped.startswith('{') else dumped}"
+                         + (f"  # from {origin} (default: {_default_text(section, key)})" if origin else ""))
     return "\n".join(lines) + "\n"
+
+
+def _default_text(section: str, key: str) -> str:
+    """The default of ``section.key`` as YAML flow text."""
+    value = config_to_dict(Config())[section][key]
+    return yaml.safe_dump(value, default_flow_style=True, width=1000).strip().removesuffix("\n...").strip()
 
 
 def _wrap(text: str, width: int) -> list[str]:

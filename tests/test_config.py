@@ -127,3 +127,20 @@ def test_exponent_floats_without_a_dot_are_numbers_in_files_and_sets(tmp_path):
     assert config.models.epsilon == 1e-7 and config.models.learning_rate == 0.5
     assert config.monitor.sigma_min == 0.025
     assert build_config([], ["models.epsilon=1e-08"]).models.epsilon == 1e-8
+
+
+def test_pemj_config_marks_each_value_an_override_set_with_its_source(tmp_path, capsys):
+    from pathlib import Path
+
+    from pemj.cli import main
+    from pemj.config import build_config, load_yaml
+
+    exp4 = str(Path(__file__).resolve().parents[1] / "configs" / "exp4.yaml")
+    assert main(["config", "--config", exp4, "--set", "run.seed=3"]) == 0
+    out = capsys.readouterr().out
+    assert f"greedy_probability: 0.03  # from {exp4} (default: 0.0)" in out
+    assert "seed: 3  # from --set run.seed=3 (default: 0)" in out
+    assert sum("# from " in line for line in out.splitlines()) == 2, "the defaults carry no mark"
+    (tmp_path / "resolved.yaml").write_text(out)
+    load_yaml(tmp_path / "resolved.yaml")
+    assert build_config([tmp_path / "resolved.yaml"]) == build_config([exp4], ["run.seed=3"])
