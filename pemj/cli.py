@@ -208,19 +208,53 @@ LOG_LINE_SECONDS = 30.0
 """Seconds between progress lines when stderr is not a terminal (a log file, a pipe)."""
 
 
-def _log_lines(total: int, initial: int, world: str):
+def remaining_seconds(durations: list[float], memory: list[float], total_left: int, capacity: int) -> float:
+    """Seconds the ``total_left`` iterations still to come will take, from the cost model of an iteration
+    (docs/learning.md: the update's cost grows with the samples it trains on, the memory's fill): an affine fit
+    ``seconds = a + b · memory`` over the iterations so far (``durations`` s, ``memory`` their memory sizes),
+    the memory projected to grow at its recent rate until ``capacity``. Falls back to the mean pace where the
+    memory has not varied yet or the fit is not increasing."""
+    mean = sum(durations) / len(durations)
+    if total_left <= 0:
+        return 0.0
+    if len(durations) < 10 or max(memory) - min(memory) < 1:
+        return total_left * mean
+    count = len(memory)
+    m_mean = sum(memory) / count
+    slope_num = sum((m - m_mean) * (d - mean) for m, d in zip(memory, durations))
+    slope_den = sum((m - m_mean) ** 2 for m in memory)
+    slope = slope_num / slope_den
+    if slope <= 0:
+        return total_left * mean
+    intercept = mean - slope * m_mean
+    recent = memory[-min(count, 50):]
+    rate = max((recent[-1] - recent[0]) / max(len(recent) - 1, 1), 0.0)
+    now = memory[-1]
+    filling = min(total_left, int((capacity - now) / rate) if rate > 0 and now < capacity else 0)
+    # iterations while the memory fills (an arithmetic series), then at capacity
+    filled_sum = filling * now + rate * filling * (filling + 1) / 2
+    full = min(capacity, now + rate * filling)
+    seconds = total_left * intercept + slope * (filled_sum + (total_left - filling) * full)
+    return max(seconds, 0.0)
+
+
+def _log_lines(total: int, initial: int, world: str, capacity: int = 1000):
     """Progress as plain lines on stderr, one every :data:`LOG_LINE_SECONDS` and one at the end: what a
     log file can show instead of a bar's carriage returns; each names the run's world (``sim.world``). The
     clock starts at the first iteration, so the preparation (scan, CAE) counts in neither the rate nor the
-    time left."""
+    time left; the time left comes from the cost model (:func:`remaining_seconds`), not the mean so far."""
     import time
 
-    state = {"from": initial}
+    state: dict = {"from": initial, "durations": [], "memory": []}
 
     def update(iteration: int, row: dict) -> None:
         now = time.monotonic()
         if "since" not in state:
-            state.update(since=now, last=now, **{"from": iteration})
+            state.update(since=now, last=now, previous=now, **{"from": iteration})
+        else:
+            state["durations"].append(now - state["previous"])
+            state["memory"].append(float(row.get("memory_size") or 0))
+            state["previous"] = now
         if now - state["last"] < LOG_LINE_SECONDS and iteration != total:
             return
         state["last"] = now
@@ -229,8 +263,9 @@ def _log_lines(total: int, initial: int, world: str):
         if done > 0:
             per_iteration = (now - state["since"]) / done
             pace = f", {per_iteration * 1000:.0f} ms/iteration"
-            if iteration < total:
-                pace += f", about {(total - iteration) * per_iteration / 60.0:.1f} min left"
+            if iteration < total and state["durations"]:
+                left = remaining_seconds(state["durations"], state["memory"], total - iteration, capacity)
+                pace += f", about {left / 60.0:.1f} min left"
         print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}) in the {world} world, "
               f"forward MSE {row['forward_mse']:.4f}, "
               f"goal {row['goal']}, sigma {row['sigma']:.3f}{pace}", file=sys.stderr, flush=True)
@@ -238,13 +273,14 @@ def _log_lines(total: int, initial: int, world: str):
     return (lambda: None), update
 
 
-def _progress_bar(total: int, initial: int, world: str):
+def _progress_bar(total: int, initial: int, world: str, capacity: int = 1000):
     """A tqdm bar, labelled with the run's world, that appears at the first iteration (after any
-    preparation bars); plain lines every 30 s instead when stderr is not a terminal."""
+    preparation bars); plain lines every 30 s instead when stderr is not a terminal (``capacity``: the
+    memory's, for their time-left estimate)."""
     from tqdm import tqdm
 
     if not sys.stderr.isatty():
-        return _log_lines(total, initial, world)
+        return _log_lines(total, initial, world, capacity)
     holder: dict = {}
 
     def update(iteration: int, row: dict) -> None:
@@ -625,7 +661,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.resume:
         RunLog(folder).read_metrics()  # a damaged metrics file is refused before the plan
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
-    close, update = _progress_bar(config.run.iterations, start, config.sim.world)
+    close, update = _progress_bar(config.run.iterations, start, config.sim.world, config.memory.capacity)
     prepared: list[float] = []
 
     heartbeat = _Heartbeat(preparation)

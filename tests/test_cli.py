@@ -283,3 +283,19 @@ def test_a_run_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tm
     assert any("the reference levels" in line for line in beats)
     ready = next(index for index, line in enumerate(err) if "ready after" in line)
     assert all(err.index(line) < ready for line in beats), "no heartbeat after the first iteration"
+
+
+def test_the_time_left_follows_the_cost_model_not_the_mean_so_far():
+    """An iteration costs more as the memory fills: 100 ms at memory 0 rising by 0.06 ms a sample (the 115 ->
+    166 ms of a run at 5 %); the estimate projects the fill to the capacity instead of extending the mean."""
+    from pemj.cli import remaining_seconds
+
+    memory = [2.0 * t for t in range(250)]  # 2 samples an iteration into a 1000-slot memory
+    durations = [0.100 + 0.00006 * m for m in memory]
+    left = remaining_seconds(durations, memory, 4750, 1000)
+    fill = (1000 - memory[-1]) / 2
+    exact = sum(0.100 + 0.00006 * min(1000, memory[-1] + 2 * k) for k in range(1, 4751))
+    assert left == pytest.approx(exact, rel=0.01)
+    naive = 4750 * sum(durations) / len(durations)
+    assert left > 1.3 * naive and fill > 0
+    assert remaining_seconds([0.1] * 20, [5.0] * 20, 100, 1000) == pytest.approx(10.0), "no fill seen: the mean"
