@@ -942,9 +942,13 @@ def _cmd_report(args: argparse.Namespace) -> int:
                                           ("--out", args.out)) if value is not None]
         if extra:
             raise PemjError(f"{', '.join(extra)} go with --worlds; 'pemj report GRID_DIR' writes GRID_DIR/report")
-        from pemj.report import build_report
+        from pemj.report import build_report, verdict_summary
 
-        print(build_report(args.grid_dir))
+        path = build_report(args.grid_dir, progress=lambda line: print(f"pemj report: {line}", file=sys.stderr,
+                                                                        flush=True))
+        for line in verdict_summary(path.parent):
+            print(f"pemj report: {line}", file=sys.stderr)
+        print(path)
         return 0
     if args.grid_dir is not None:
         raise PemjError("pass GRID_DIR or --worlds, not both")

@@ -22,7 +22,7 @@ import json
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Collection, Sequence
+from typing import Any, Callable, Collection, Sequence
 
 import numpy as np
 
@@ -608,16 +608,35 @@ def _fmt(value: float, digits: int = 4) -> str:
     return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}g}"
 
 
-def build_report(grid_dir: str | Path) -> Path:
-    """Write GRID_DIR/report/{report.md, report.json, *.png}; returns the markdown path."""
+VERDICT_RULE = (
+    "How a verdict is reached. Each claim is a set of pairwise comparisons of final MSE (Welch's t-test, "
+    f"Holm-corrected over all pairs of the grid, α = {ALPHA}). A comparison **holds** when the difference has "
+    "the claimed sign and p(Holm) < α; it is **direction only** when the sign is the claimed one but p(Holm) ≥ α "
+    "(the data do not rule out no difference: more seeds, or a larger effect, would be needed); it **does not "
+    "hold** when the sign is the other one. A claim **holds** when every one of its comparisons holds (and, for "
+    "'learns best' or 'learns slowest', the experiment is also the one with the lowest, or highest, final MSE); "
+    "it is **direction only** when its direction is right (every comparison in the claimed direction, or the "
+    "named experiment at the extreme) but not every comparison holds; otherwise it does not hold. Each claim "
+    "below lists its comparisons, so which ones hold and which fail significance can be read there.")
+"""The rule that turns the pairwise tests into the claims' verdicts (:func:`judge_claims`), for the report."""
+
+
+def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = None) -> Path:
+    """Write GRID_DIR/report/{report.md, report.json, *.png}; returns the markdown path. ``progress(line)``
+    hears each stage (reading the runs, the figures, the tests, writing)."""
+    say = progress or (lambda line: None)
     grid_dir = Path(grid_dir)
+    say(f"reading the finished runs of {grid_dir}")
     experiments, left_out = load_grid(grid_dir)
+    say(f"{sum(len(e.seeds) for e in experiments.values())} runs in {len(experiments)} experiments"
+        + (f" ({len(left_out)} left out: not finished)" if left_out else "") + "; drawing the figures")
     final_out = grid_dir / "report"
     recover_folder_swap(final_out)
     out = staging_folder(final_out)
     out.mkdir()
     figures = [plot_all_experiments(experiments, key, label, out / f"mse_{label}.png") for key, label in MODELS]
     figures += [plot_experiment(e, out / f"{name}.png") for name, e in experiments.items()]
+    say("testing the experiments pairwise and judging the paper's claims")
     tests = {key: pairwise_tests(experiments, key) for key, _ in MODELS}
     changes = {key: change_tests(experiments, key) for key, _ in MODELS}
     claims = judge_claims(experiments, tests, changes["forward_mse"])
@@ -639,7 +658,7 @@ def build_report(grid_dir: str | Path) -> Path:
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
              "Welch, because it does not assume equal variances, and the experiments' spreads differ widely "
              "(the CI columns)." + _rank_test_note(experiments), ""]
-    lines += ["## The paper's claims", ""] + claim_lines(claims, experiments)
+    lines += ["## The paper's claims", "", VERDICT_RULE, ""] + claim_lines(claims, experiments)
     references = references_of(experiments)
     for key, label in MODELS:
         mean_key = REFERENCE_LINES[key][0][0]
@@ -682,8 +701,24 @@ def build_report(grid_dir: str | Path) -> Path:
                                                  "summaries": {name: e.summaries for name, e in experiments.items()},
                                                  "final_window": FINAL_WINDOW,
                                                  "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
+    say(f"writing {final_out}")
     swap_in_folder(final_out)
     return final_out / "report.md"
+
+
+def verdict_summary(report_dir: str | Path) -> list[str]:
+    """One line per claim of a written report (its report.json): the verdict, and how many of its comparisons
+    hold, are direction only, or do not hold."""
+    claims = json.loads((Path(report_dir) / "report.json").read_text()).get("claims", [])
+    lines = []
+    for claim in claims:
+        counts = {verdict: 0 for verdict in ("holds", "direction only (not significant)", "does not hold")}
+        for part in claim["details"]:
+            counts[part["verdict"]] = counts.get(part["verdict"], 0) + 1
+        lines.append(f"{claim['claim']}: {claim['verdict']} ({counts['holds']} of {len(claim['details'])} "
+                     f"comparisons hold, {counts['direction only (not significant)']} direction only, "
+                     f"{counts['does not hold']} do not)")
+    return lines or ["no claim could be judged (the grid lacks exp0, exp3, exp4 or exp7)"]
 
 
 def claim_lines(claims: list[dict[str, Any]], experiments: dict[str, Experiment]) -> list[str]:

@@ -224,3 +224,20 @@ def test_report_figures_say_what_each_experiment_is(tmp_path, monkeypatch):
     assert per_experiment.get_suptitle().startswith("exp7: fixed goals, fixed σ = 0.05, 3 % greedy")
     last = per_experiment.axes[1]
     assert last.get_xlim()[0] > ITERATIONS - report.FINAL_WINDOW - 10, "the right panel zooms on the final window"
+
+
+def test_pemj_report_prints_its_stages_and_the_verdicts_and_says_what_direction_only_means(grid, capsys):
+    from pemj.cli import main
+
+    assert main(["report", str(grid)]) == 0
+    captured = capsys.readouterr()
+    assert captured.out.strip() == str(grid / "report" / "report.md")
+    err = captured.err.splitlines()
+    stages = [line for line in err if line.startswith("pemj report: ")]
+    assert stages[0] == f"pemj report: reading the finished runs of {grid}"
+    assert any("16 runs in 4 experiments; drawing the figures" in line for line in stages)
+    assert any("testing the experiments pairwise" in line for line in stages)
+    verdicts = [line for line in stages if "comparisons hold" in line]
+    assert len(verdicts) == 3 and any("learns best: holds (" in line for line in verdicts)
+    text = (grid / "report" / "report.md").read_text()
+    assert "**direction only** when the sign is the claimed one but p(Holm) ≥ α" in text
