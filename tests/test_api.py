@@ -250,8 +250,8 @@ def test_a_grid_streams_every_row_to_a_listener_and_shows_a_bar_when_asked(tmp_p
         if kind == "row":
             rows.append((name, payload))
 
-    api.run_grid([TINY], tmp_path / "grid", seeds=2, iterations=3, workers=2, on_event=listen, stream_rows=True,
-                 show_progress=True)
+    api.run_grid([TINY], tmp_path / "grid", seeds="0-1", iterations=3, workers=2, on_event=listen,
+                 stream_rows=True, show_progress=True)
     assert sorted((name, row["iteration"]) for name, row in rows) == [
         (f"tiny/seed{seed}", t) for seed in (0, 1) for t in range(3)]
     written = api.load_metrics(tmp_path / "grid" / "tiny" / "seed1", as_frame=False)

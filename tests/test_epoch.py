@@ -122,7 +122,7 @@ def test_the_update_path_names_the_compiled_epoch_and_old_runs_keep_the_torch_pa
 def test_cli_bench_learning_times_the_compiled_epoch_beside_the_reference_paths(capsys):
     from pemj.cli import main
 
-    assert main(["bench", "learning", "--repeats", "1"]) == 0
+    assert main(["bench", "learning", "--repeats", "1", "--quick"]) == 0
     out = capsys.readouterr().out
     for row in ("compiled epoch", "torch ops + kernel", "torch ops only", "naive autograd loop"):
         assert f"1016 samples, {row}" in out

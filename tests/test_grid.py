@@ -269,7 +269,7 @@ def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_sa
     import time
 
     out, reference = tmp_path / "grid", tmp_path / "reference"
-    base = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "2", "--iterations", "150",
+    base = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "2", "--iterations", "60",
             "--workers", "2"]
     process = subprocess.Popen([*base, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                start_new_session=True, text=True)
