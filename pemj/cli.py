@@ -14,6 +14,7 @@ import sys
 from pathlib import Path
 from typing import Callable, Sequence
 
+from pemj import speed_figures
 from pemj.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, PemjError, Terminated
 
 Handler = Callable[[argparse.Namespace], int]
@@ -332,17 +333,14 @@ def _preparation(stage: str):
     return progress
 
 
-SCAN_FRAMES_PER_S = 300.0
-"""Frames a scan of the default (wide) scene renders and settles per second: 24,964 in 83 s on the 2-core
-development machine (README, Speed); for the plan's time estimates only."""
-CAE_S_PER_FRAME_EPOCH = 300.0 / (40 * 24_764)
-"""CAE pretraining seconds per training frame and epoch: 40 epochs on 24,764 frames in about 5 min on that
-machine when idle, 12 min under load (README, Speed); for the plan's time estimates only."""
-OFFLINE_UPDATE_S = 0.011
-"""Seconds of one update of F and I on 1,016 samples on that machine, the compiled epoch (README, Speed); for
-the plan only."""
-ITERATION_S = 0.0595
-"""Seconds an iteration of experiment 4 takes on that machine when quiet (README, Speed); for the plan only."""
+SCAN_FRAMES_PER_S = speed_figures.SCAN_FRAMES / speed_figures.SCAN_S
+"""Frames a scan of the default scene renders and settles per second (:mod:`pemj.speed_figures`); for the plan."""
+CAE_S_PER_FRAME_EPOCH = speed_figures.CAE_IDLE_S / (40 * (speed_figures.SCAN_FRAMES - 200))
+"""CAE pretraining seconds per training frame and epoch, idle (:mod:`pemj.speed_figures`); for the plan."""
+OFFLINE_UPDATE_S = speed_figures.OFFLINE_UPDATE_S
+"""Seconds of one update of F and I on 1,016 samples (:mod:`pemj.speed_figures`); for the plan."""
+ITERATION_S = speed_figures.ITERATION_S
+"""Seconds of an iteration of experiment 4 (:mod:`pemj.speed_figures`); for the plan."""
 
 
 def _duration(seconds: float) -> str:

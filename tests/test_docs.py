@@ -148,3 +148,20 @@ def test_every_citation_names_a_section_of_authors_code():
         problems += [f"{path.relative_to(REPO)}: {problem}" for problem in citation_problems(text, sections, internal)]
     assert not problems, "\n".join(problems)
     assert citations > 100, f"only {citations} citations found: is the scan looking in the right place?"
+
+
+def test_the_readmes_time_figures_are_those_of_their_single_source():
+    """The README's first-run paragraph quotes pemj/speed_figures.py, which the plan reads too: each phrase is
+    there, and none of the figures it once contradicted itself with."""
+    from pemj import speed_figures
+    from pemj.cli import ITERATION_S, OFFLINE_UPDATE_S, SCAN_FRAMES_PER_S
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    paragraph = " ".join(readme.split("**What the first run does, and how long it takes.**")[1]
+                         .split("**A smoke test.**")[0].split())
+    for what, phrase in speed_figures.readme_phrases().items():
+        assert phrase in paragraph, f"the README's {what} figure is not {phrase!r}"
+    for stale in ("35–52 s", "5.4 min", "half a minute", "4 min 57 s", "1 min 23 s"):
+        assert stale not in paragraph
+    assert SCAN_FRAMES_PER_S == speed_figures.SCAN_FRAMES / speed_figures.SCAN_S
+    assert (ITERATION_S, OFFLINE_UPDATE_S) == (speed_figures.ITERATION_S, speed_figures.OFFLINE_UPDATE_S)

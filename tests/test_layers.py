@@ -12,7 +12,7 @@ import pytest
 PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 
 LAYERS: dict[str, set[str]] = {
-    "common": {"config", "errors", "seeding", "cache", "files", "numerics"},
+    "common": {"config", "errors", "seeding", "cache", "files", "numerics", "speed_figures"},
     "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
     "learning": {"models", "training", "epoch", "cae", "memory", "goals"},
     "motivation": {"monitor"},
