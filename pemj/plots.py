@@ -49,7 +49,8 @@ def _pyplot():
 
 
 def _save(figure, path: Path) -> Path:
-    figure.tight_layout()
+    if figure.get_layout_engine() is None:
+        figure.tight_layout()
     figure.savefig(path, dpi=FIGURE_DPI)
     _pyplot().close(figure)
     return path
@@ -73,7 +74,7 @@ def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str, reference: 
     F, the 2 motor axes for I, in normalised command units of ``motor_range_mm``), averaged over the
     ``test_size`` test views (:meth:`pemj.training.OnlineLearner.evaluate`)."""
     plt = _pyplot()
-    figure, axes = plt.subplots(2, 1, figsize=(8, 6.4), sharex=True)
+    figure, axes = plt.subplots(2, 1, figsize=(10, 6.4), sharex=True, layout="constrained")
     t = metrics["iteration"]
     reference = reference or {}
     units = {"forward_mse": f"code units², summed\nover the {code_size} code dimensions",
@@ -88,11 +89,16 @@ def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str, reference: 
                 levels.append(float(reference[name]))
         after_start = values[40:] if values.size > 80 else values
         finite = after_start[np.isfinite(after_start)]
-        axis.set_ylim(0.0, 1.1 * max([float(finite.max()) if finite.size else 1.0] + levels))
+        top = 1.1 * max([float(finite.max()) if finite.size else 1.0] + levels)
+        axis.set_ylim(0.0, top)
+        off = _draw_off_axis(axis, t, values, 0.0, top, "C0")
+        if off:
+            peak = float(np.nanmax(values))
+            axis.text(0.99, 0.96, f"{off} early iterations lie above the axis (▲), up to {peak:.3g}",
+                      transform=axis.transAxes, va="top", ha="right", fontsize=8, color="C0")
         axis.set_ylabel(f"test-set MSE\n({units[key]})")
         axis.grid(alpha=0.3)
-        if levels:
-            axis.legend(fontsize=8, loc="upper right")
+        axis.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0), borderaxespad=0.0)
     views = f"the {test_size} test views" if test_size else "the test views"
     axes[0].set_title(f"{title}\nhow well F (position → code) and I (code → position) predict {views}, "
                       f"per iteration", fontsize=10)
@@ -479,18 +485,21 @@ def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray
     """Where each move ended (colour: iteration), and where I sends each goal at each goals.npz
     checkpoint (a path per goal, the last one marked and labelled, labels kept apart by :func:`spread_labels`)."""
     plt = _pyplot()
-    figure, axis = plt.subplots(figsize=(6.8, 6.4))
+    figure, axis = plt.subplots(figsize=(7.4, 7.6), layout="constrained")
     t = metrics["iteration"]
-    points = axis.scatter(metrics["position_x"], metrics["position_y"], c=t, s=3, cmap="viridis", lw=0)
-    figure.colorbar(points, ax=axis, label="iteration", shrink=0.85)
+    points = axis.scatter(metrics["position_x"], metrics["position_y"], c=t, s=3, cmap="viridis", lw=0,
+                          label="where a move ended (colour: its iteration)")
+    figure.colorbar(points, ax=axis, label="iteration", shrink=0.8)
     if goals is not None:
         commands = goals["commands"]
         n_checkpoints, n_goals = commands.shape[:2]
         for g in range(n_goals):
             axis.plot(commands[:, g, 0], commands[:, g, 1], "-", color="tab:red", lw=0.6, alpha=0.5,
                       label=f"goal paths: I(goal) at {n_checkpoints} checkpoints" if g == 0 else None)
-        axis.plot(commands[0, :, 0], commands[0, :, 1], "x", color="tab:red", ms=4, mew=0.8,
-                  label=f"I(goal), first checkpoint (iteration {int(goals['iterations'][0])})")
+        clamped = bool(np.any((commands[0] <= 0.0) | (commands[0] >= 1.0)))
+        axis.plot(commands[0, :, 0], commands[0, :, 1], "x", color="tab:red", ms=4, mew=0.8, clip_on=False,
+                  label=f"I(goal), first checkpoint (iteration {int(goals['iterations'][0])})"
+                        + ("; on the edge: clamped to [0, 1]²" if clamped else ""))
         axis.plot(commands[-1, :, 0], commands[-1, :, 1], "o", color="tab:red", ms=6,
                   label=f"I(goal), last checkpoint (iteration {int(goals['iterations'][-1])})")
         for g, place in enumerate(spread_labels(commands[-1])):
@@ -498,12 +507,15 @@ def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray
                           ha="center", va="center", zorder=5,
                           bbox={"boxstyle": "round,pad=0.1", "facecolor": "white", "alpha": 0.85, "lw": 0},
                           arrowprops={"arrowstyle": "-", "color": "darkred", "lw": 0.7, "shrinkA": 4, "shrinkB": 0})
-        axis.legend(loc="upper right", fontsize=7, framealpha=0.9)
+    figure.legend(*axis.get_legend_handles_labels(), loc="outside lower center", ncol=2, fontsize=7, frameon=False)
     axis.set_xlim(-0.05, 1.05)
     axis.set_ylim(-0.05, 1.05)
     axis.set_aspect("equal")
     axis.set_xlabel(f"x, normalised command units (1 = {motor_range_mm:g} mm)")
     axis.set_ylabel("y, normalised command units")
+    to_mm = (lambda p: p * motor_range_mm, lambda mm: mm / motor_range_mm)
+    axis.secondary_xaxis("top", functions=to_mm).set_xlabel("x, mm", fontsize=8)
+    axis.secondary_yaxis("right", functions=to_mm).set_ylabel("y, mm", fontsize=8)
     axis.set_title(f"{title}\nwhere each move ended, and where the inverse model I sends each goal", fontsize=10)
     return _save(figure, path)
 
