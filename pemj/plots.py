@@ -240,53 +240,69 @@ def goal_scaled_slopes(metrics: dict[str, np.ndarray], monitor) -> np.ndarray:
 
 
 def plot_goals(metrics: dict[str, np.ndarray], path: Path, title: str, monitor, n_goals: int = 9) -> Path:
-    """The selected goal over time, and each goal's slope in ``monitor.threshold_units`` (what the selector
-    reads, :func:`goal_scaled_slopes`) against −the switch threshold, on one y-scale for every goal.
+    """The selected goal over time (every goal ticked), the selected goal's error slope in
+    ``monitor.threshold_units`` (what the selector reads, :func:`goal_scaled_slopes`) against −the switch
+    threshold, and a small panel per goal with its slope, selected or not.
 
-    The slope axis spans :data:`ROBUST_PERCENTILES` of the selected goals' slopes (of buffers long enough
-    to have one), widened to show the threshold and 0; selected slopes beyond it are marked at its edge and
-    counted.
+    The slope axes are symmetric-logarithmic, linear within ± the threshold and logarithmic beyond it, so every
+    slope is drawn (none is clipped) and the keep-or-switch band near the threshold stays readable.
     """
     from pemj.monitor import switch_threshold
 
     plt = _pyplot()
-    figure, axes = plt.subplots(n_goals + 1, 1, figsize=(8, 1.1 * (n_goals + 1) + 1.4), sharex=True)
+    columns = int(np.ceil(np.sqrt(n_goals)))
+    rows = int(np.ceil(n_goals / columns))
+    figure = plt.figure(figsize=(11, 4.2 + 2.0 * rows), layout="constrained")
+    grid = figure.add_gridspec(2 + rows, columns, height_ratios=[1.2, 1.6] + [1.0] * rows)
     t = metrics["iteration"]
     threshold = switch_threshold(monitor)
     slopes = goal_scaled_slopes(metrics, monitor)
     has_slope = np.stack([metrics[f"buffer_goal_{g}"] >= monitor.min_errors_for_slope for g in range(n_goals)],
                          axis=1)
     shown = np.where(has_slope, slopes, np.nan)
-    own = shown[np.arange(t.size), np.clip(np.nan_to_num(metrics["goal"]).astype(int), 0, n_goals - 1)]
-    bottom, top = robust_range(own, (-threshold, 0.0))
-    axes[0].plot(t, metrics["goal"], ".", ms=1.5)
-    axes[0].set_ylim(-0.5, n_goals - 0.5)
-    axes[0].set_ylabel("selected\ngoal", fontsize=8)
+    goal = np.clip(np.nan_to_num(metrics["goal"]).astype(int), 0, n_goals - 1)
+    own = shown[np.arange(t.size), goal]
+    finite = shown[np.isfinite(shown)]
+    reach = max(float(np.abs(finite).max()) if finite.size else 1.0, 2 * threshold)
     goal_unit = SLOPE_UNITS[monitor.threshold_units][1]
-    axes[0].set_title(f"{title}\nthe selected goal, and each goal's error slope ({goal_unit})"
-                      f"\nagainst the switch threshold: a goal is kept while its slope is below "
-                      f"−{threshold:.3g}", fontsize=9, pad=16)
-    off = 0
-    for g in range(n_goals):
-        axis = axes[g + 1]
-        selected = metrics["goal"] == g
-        axis.axhspan(bottom, -threshold, color="tab:green", alpha=0.08, lw=0)
-        axis.axhline(-threshold, color="tab:red", ls="--", lw=0.8,
-                     label=f"−switch threshold ({-threshold:.3g}): below it the goal is kept")
+
+    def slope_axis(axis) -> None:
+        axis.set_yscale("symlog", linthresh=threshold)
+        axis.set_ylim(-1.1 * reach, 1.1 * reach)
+        axis.axhspan(-1.1 * reach, -threshold, color="tab:green", alpha=0.08, lw=0)
+        axis.axhline(-threshold, color="tab:red", ls="--", lw=0.8)
         axis.axhline(0.0, color="k", lw=0.4)
-        axis.plot(t, np.clip(shown[:, g], bottom, top), lw=0.6, color="0.5", label="slope, goal not selected")
-        axis.plot(t[selected], np.clip(shown[selected, g], bottom, top), ".", ms=1.5, color="tab:blue",
-                  label="slope while the goal is selected")
-        off += _draw_off_axis(axis, t[selected], shown[selected, g], bottom, top, "tab:blue")
-        axis.set_ylim(bottom, top)
-        axis.set_ylabel(f"goal {g}", fontsize=7)
-        axis.tick_params(labelsize=6)
-    handles, labels = axes[1].get_legend_handles_labels()
-    axes[0].legend(handles, labels, loc="lower center", bbox_to_anchor=(0.5, 1.0), ncol=3, fontsize=6, frameon=False)
-    note = _off_axis_note(off, int(np.isfinite(own).sum()), own, "selected goals' slopes")
-    axes[-1].set_xlabel("iteration (blue: the goal is selected; a slope needs "
-                        f"{monitor.min_errors_for_slope} errors in its buffer)" + (f"\n{note}" if note else ""),
-                        fontsize=8)
+        axis.grid(alpha=0.25)
+
+    selected_axis = figure.add_subplot(grid[0, :])
+    selected_axis.plot(t, metrics["goal"], ".", ms=1.5)
+    selected_axis.set_ylim(-0.5, n_goals - 0.5)
+    selected_axis.set_yticks(range(n_goals))
+    selected_axis.tick_params(axis="y", labelsize=7)
+    selected_axis.set_ylabel("selected goal")
+    selected_axis.set_title(f"{title}\nthe selected goal, and the goals' error slopes ({goal_unit})\nagainst the "
+                            f"switch threshold: a goal is kept while its slope is below −{threshold:.3g} (green band)",
+                            fontsize=10)
+    own_axis = figure.add_subplot(grid[1, :], sharex=selected_axis)
+    slope_axis(own_axis)
+    own_axis.plot(t, own, ".", ms=1.5, color="tab:blue", label="the selected goal's slope")
+    own_axis.plot([], [], color="tab:red", ls="--", lw=0.8, label=f"−switch threshold ({-threshold:.3g})")
+    own_axis.set_ylabel("selected goal's\nslope (symlog)")
+    own_axis.legend(loc="upper right", fontsize=8)
+    for g in range(n_goals):
+        axis = figure.add_subplot(grid[2 + g // columns, g % columns], sharex=selected_axis)
+        slope_axis(axis)
+        selected = goal == g
+        axis.plot(t, shown[:, g], lw=0.5, color="0.55")
+        axis.plot(t[selected], shown[selected, g], ".", ms=1.2, color="tab:blue")
+        axis.set_title(f"goal {g}: selected {selected.mean():.0%} of the time", fontsize=8)
+        axis.tick_params(labelsize=7)
+        if g // columns == rows - 1:
+            axis.set_xlabel("iteration", fontsize=8)
+    low, high = (float(finite.min()), float(finite.max())) if finite.size else (0.0, 0.0)
+    figure.supxlabel(f"grey: a goal's slope while another is selected; blue: while it is selected; a slope "
+                     f"needs {monitor.min_errors_for_slope} errors in its buffer. Slopes range over [{low:.3g}, "
+                     f"{high:.3g}]: none is cut off.", fontsize=8)
     return _save(figure, path)
 
 

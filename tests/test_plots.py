@@ -130,7 +130,7 @@ def test_dynamics_slope_axis_shows_the_sigma_window_and_the_sign_line(tmp_path, 
 def test_goals_share_one_slope_scale_with_the_switch_threshold(tmp_path, figures):
     metrics, monitor, _ = _simulated_run("slope_noise", n=1500)
     plot_goals(metrics, tmp_path / "goals.png", "test", monitor, N_GOALS)
-    panels = [axis for axis in figures[-1].axes if axis.get_ylabel().startswith("goal ")]
+    panels = [axis for axis in figures[-1].axes if axis.get_title().startswith("goal ")]
     assert len(panels) == N_GOALS
     limits = {axis.get_ylim() for axis in panels}
     assert len(limits) == 1, "one y-scale across the goals"
@@ -138,7 +138,14 @@ def test_goals_share_one_slope_scale_with_the_switch_threshold(tmp_path, figures
     threshold = switch_threshold(monitor)
     assert bottom < -threshold < 0.0 < top
     assert all(_horizontal_lines_at(axis, -threshold) for axis in panels)
-    assert "switch threshold" in " ".join(text.get_text() for text in figures[-1].axes[0].get_legend().get_texts())
+    assert all(axis.get_yscale() == "symlog" for axis in panels)
+    slopes = plots.goal_scaled_slopes(metrics, monitor)
+    finite = slopes[np.isfinite(slopes)]
+    assert bottom <= finite.min() and finite.max() <= top, "no slope is cut off"
+    selected_axis = figures[-1].axes[0]
+    assert [int(tick) for tick in selected_axis.get_yticks()] == list(range(N_GOALS)), "every goal ticked"
+    legend = figures[-1].axes[1].get_legend()
+    assert "switch threshold" in " ".join(text.get_text() for text in legend.get_texts())
 
 
 def test_spread_labels_keeps_labels_apart_and_off_the_markers():
@@ -170,8 +177,8 @@ def test_exploration_labels_do_not_overlap_and_goal_paths_are_in_the_legend(tmp_
     assert len(boxes) == N_GOALS
     for a, b in itertools.combinations(boxes, 2):
         assert not a.overlaps(b), "goal labels overlap"
-    legend = " ".join(text.get_text() for text in axis.get_legend().get_texts())
-    assert "goal paths" in legend and "5 checkpoints" in legend
+    legend = " ".join(text.get_text() for text in figure.legends[0].get_texts())
+    assert "goal paths" in legend and "5 checkpoints" in legend and "where a move ended" in legend
     assert "750 mm" in axis.get_xlabel()
 
 
