@@ -384,7 +384,7 @@ def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: 
     mse_unit, goal_unit = SLOPE_UNITS[units]
     low, high = sigma_window(monitor)
     threshold = switch_threshold(monitor)
-    figure, axes = plt.subplots(3, 1, figsize=(8, 10))
+    figure, axes = plt.subplots(3, 1, figsize=(8.5, 11.5), layout="constrained")
 
     updates = np.flatnonzero(metrics["mse_updated"] == 1)[1:]
     slope, sigma = metrics["mse_slope_scaled"][updates], metrics["sigma"][updates]
@@ -393,7 +393,8 @@ def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: 
     axis = axes[0]
     if finite.any():
         axis.hist(slope[finite], bins=_symlog_bins(slope[finite], high - low, 40), color="tab:blue", alpha=0.8)
-    axis.set_xscale("symlog", linthresh=high - low)
+    window_scale = 2.0 * (high - low)  # the σ window and as much again on either side are linear
+    axis.set_xscale("symlog", linthresh=window_scale)
     for value, style, label in ((low, "--", f"σ window ends ({low:.3g}, {high:.3g})"), (high, "--", None),
                                 (0.0, "-", "0")):
         axis.axvline(value, color="tab:red" if style == "--" else "k", ls=style, lw=1, label=label)
@@ -401,9 +402,8 @@ def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: 
     note = f"strictly inside the σ window: {100 * inside:.1f} % of {slope.size} MSE updates"
     if (~finite).any():
         note += f"\n{int((~finite).sum())} at ±inf (exact line), not drawn"
-    axis.text(0.02, 0.95, note, transform=axis.transAxes, va="top", fontsize=8,
-              bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
-    axis.set_xlabel(f"MSE-buffer slope at MSE updates, {mse_unit} (symlog)")
+    axis.set_xlabel(f"MSE-buffer slope at MSE updates, {mse_unit} (symlog: linear within ±{window_scale:.3g})"
+                    f"\n{note}")
     axis.set_ylabel("MSE updates")
     axis.legend(loc="upper right", fontsize=7)
     axis.set_title(f"{title}\nthe monitor's slopes against its thresholds ({units} units)", fontsize=10)
@@ -421,19 +421,21 @@ def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: 
         axis.hist(values[np.isfinite(values)], bins=_symlog_bins(values[np.isfinite(values)], goal_width, 60),
                   color="tab:green", alpha=0.8)
     axis.set_xscale("symlog", linthresh=goal_width)
-    axis.axvline(-threshold, color="tab:red", ls="--", lw=1, label=f"± switch threshold ({threshold:.3g})")
-    axis.axvline(threshold, color="tab:red", ls="--", lw=1)
+    axis.axvline(-threshold, color="tab:red", ls="--", lw=1,
+                 label=f"−switch threshold ({-threshold:.3g}): left of it the goal is kept")
+    axis.axvspan(axis.get_xlim()[0], -threshold, color="tab:green", alpha=0.08, lw=0)
     axis.axvline(0.0, color="k", lw=1)
     visits = goal_visits(goal, goal_slope, threshold, monitor.min_dwell)
     below = float(np.mean(values < -threshold)) if values.size else np.nan
-    axis.text(0.02, 0.95,
-              f"below −threshold (goal kept): {100 * below:.1f} % of {values.size} iterations\n"
-              f"{int(visits['visits'])} complete goal visits: {100 * visits['at_min_dwell']:.0f} % end at the minimum "
-              f"dwell ({monitor.min_dwell + 1} it.),\n{100 * visits['extended']:.0f} % held longer by the slope rule, "
-              f"{100 * visits['cut_short']:.0f} % cut short by a random goal\n"
-              f"staying iterations held by the slope rule: {100 * visits['held_by_slope']:.1f} %",
-              transform=axis.transAxes, va="top", fontsize=8, bbox={"facecolor": "white", "alpha": 0.8, "lw": 0})
-    axis.set_xlabel(f"selected goal's slope, {goal_unit} (symlog)")
+    import textwrap
+
+    axis.set_xlabel(f"selected goal's slope, {goal_unit} (symlog: linear within ±{goal_width:.3g})\n" + textwrap.fill(
+        f"below −threshold (goal kept): {100 * below:.1f} % of {values.size} iterations; "
+        f"{int(visits['visits'])} complete goal visits: {100 * visits['at_min_dwell']:.0f} % end at the minimum dwell "
+        f"({monitor.min_dwell + 1} iterations: the one that chose the goal and min_dwell = {monitor.min_dwell} more), "
+        f"{100 * visits['extended']:.0f} % held longer by the slope rule, {100 * visits['cut_short']:.0f} % cut short "
+        f"by a random goal; staying iterations held by the slope rule: {100 * visits['held_by_slope']:.1f} %", 110),
+        fontsize=8)
     axis.set_ylabel("goal-directed iterations")
     axis.legend(loc="upper right", fontsize=7)
 
@@ -447,8 +449,8 @@ def plot_thresholds(metrics: dict[str, np.ndarray], monitor, path: Path, title: 
     axis.plot(grid, [adaptive_sigma(x, monitor) for x in grid], color="tab:red", lw=1, label=in_force)
     axis.scatter(drawn, sigma[finite], s=10, color="tab:blue", label="σ after each MSE update", zorder=3)
     axis.axvspan(low, high, color="tab:red", alpha=0.12)
-    axis.set_xscale("symlog", linthresh=span)
-    axis.set_xlabel(f"MSE-buffer slope, {mse_unit} (symlog)")
+    axis.set_xscale("symlog", linthresh=2.0 * span)
+    axis.set_xlabel(f"MSE-buffer slope, {mse_unit} (symlog: linear within ±{2.0 * span:.3g})")
     axis.set_ylabel(f"exploration σ, normalised\ncommand units (× {motor_range_mm:g} mm)")
     axis.legend(loc="lower right", fontsize=7)
     for axis in axes:
