@@ -153,7 +153,11 @@ def plot_dynamics(metrics: dict[str, np.ndarray], path: Path, title: str, monito
     figure, axes = plt.subplots(4, 1, figsize=(8, 10), sharex=True)
     t = metrics["iteration"]
     directed = metrics["random_command"] == 0
-    axes[0].plot(t[directed], metrics["amplitude_mm"][directed], lw=0.5, label="goal-directed")
+    amplitude = np.where(directed, metrics["amplitude_mm"], np.nan)
+    low, median, high = running_quantiles(amplitude)
+    axes[0].fill_between(t, low, high, color="tab:blue", alpha=0.2, lw=0,
+                         label=f"goal-directed: 10-90 % of the last {RUNNING_WINDOW} iterations")
+    axes[0].plot(t, median, lw=0.9, color="tab:blue", label=f"goal-directed: running median ({RUNNING_WINDOW})")
     axes[0].plot(t[~directed], metrics["amplitude_mm"][~directed], ".", ms=2, color="tab:orange",
                  label="random command")
     axes[0].set_ylabel("movement amplitude, mm\n(command to command)")
@@ -306,21 +310,56 @@ def plot_goals(metrics: dict[str, np.ndarray], path: Path, title: str, monitor, 
     return _save(figure, path)
 
 
+RUNNING_WINDOW = 100
+"""Iterations of the running median (and 10-90 % band) that the valence and dynamics figures draw."""
+
+
+def running_quantiles(values: np.ndarray, window: int = RUNNING_WINDOW,
+                      quantiles: tuple[float, ...] = (0.1, 0.5, 0.9)) -> np.ndarray:
+    """(len(quantiles), n) quantiles of the trailing ``window`` finite values at each iteration (fewer at the
+    start; NaN where none is finite)."""
+    values = np.asarray(values, dtype=np.float64)
+    padded = np.r_[np.full(window - 1, np.nan), values]
+    windows = np.lib.stride_tricks.sliding_window_view(padded, window)
+    out = np.full((len(quantiles), values.size), np.nan)
+    has = np.isfinite(windows).any(axis=1)
+    if has.any():
+        out[:, has] = np.nanquantile(windows[has], quantiles, axis=1)
+    return out
+
+
 def plot_valence(metrics: dict[str, np.ndarray], path: Path, title: str, monitor=None) -> Path:
     """System valence (from the MSE-buffer slope) and the selected goal's (from its buffer's slope), unitless
-    in (−1, 1): tanh(−slope / scale), the slope and ``monitor``'s valence scale in its threshold units."""
+    in (−1, 1): tanh(−slope / scale), the slope and ``monitor``'s valence scale in its threshold units.
+
+    The system valence changes only when the MSE buffer does, so it is drawn as steps; the selected goal's
+    changes every iteration, so it is drawn as its running median over :data:`RUNNING_WINDOW` iterations with
+    the 10-90 % band, and the goal switches are ticked along the top."""
     from pemj.monitor import valence_scale
 
     plt = _pyplot()
-    figure, axes = plt.subplots(2, 1, figsize=(8, 4.8), sharex=True)
+    figure, axes = plt.subplots(2, 1, figsize=(9, 5.4), sharex=True, layout="constrained")
     t = metrics["iteration"]
-    for axis, key, label in ((axes[0], "valence_system", "system valence\n(MSE slope)"),
-                             (axes[1], "valence_goal", "selected goal's\nvalence (its slope)")):
-        values = metrics[key]
-        axis.fill_between(t, 0, values, where=values >= 0, color="tab:green", lw=0, alpha=0.6)
-        axis.fill_between(t, 0, values, where=values < 0, color="tab:red", lw=0, alpha=0.6)
+    system = metrics["valence_system"]
+    axes[0].fill_between(t, 0, system, where=system >= 0, color="tab:green", lw=0, alpha=0.6, step="post")
+    axes[0].fill_between(t, 0, system, where=system < 0, color="tab:red", lw=0, alpha=0.6, step="post")
+    axes[0].set_ylabel("system valence\n(MSE slope)")
+    goal_valence = metrics["valence_goal"]
+    low, median, high = running_quantiles(goal_valence)
+    axes[1].fill_between(t, low, high, color="0.6", alpha=0.35, lw=0,
+                         label=f"10-90 % of the last {RUNNING_WINDOW} iterations")
+    axes[1].plot(t, median, color="k", lw=0.9, label=f"running median ({RUNNING_WINDOW} iterations)")
+    axes[1].fill_between(t, 0, median, where=median >= 0, color="tab:green", lw=0, alpha=0.4)
+    axes[1].fill_between(t, 0, median, where=median < 0, color="tab:red", lw=0, alpha=0.4)
+    goal = np.nan_to_num(metrics["goal"])
+    switches = t[1:][np.diff(goal) != 0]
+    if switches.size:
+        axes[1].plot(switches, np.full(switches.size, 1.0), "|", ms=6, color="tab:purple", clip_on=False,
+                     label=f"goal switches ({switches.size})")
+    axes[1].set_ylabel("selected goal's\nvalence (its slope)")
+    axes[1].legend(loc="lower right", fontsize=7, ncol=3)
+    for axis in axes:
         axis.set_ylim(-1.05, 1.05)
-        axis.set_ylabel(label)
         axis.grid(alpha=0.3)
     scale = f"; tanh(−slope / {valence_scale(monitor):.3g}), slope in {monitor.threshold_units} units" \
         if monitor is not None else ""
