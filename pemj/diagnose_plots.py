@@ -63,11 +63,14 @@ def plot_learnability(result: Mapping[str, Any], path: str | Path, title: str) -
     axis.plot(offline["updates"], offline["forward_mse"], marker=".", label="offline F (uniform memory)")
     axis.axhline(refs["forward_mean"], color="k", ls="--", lw=1,
                  label=f"predict the mean code ({refs['forward_mean']:.3f})")
-    axis.axhline(offline["untrained_forward"], color="0.5", ls=":", lw=1,
-                 label=f"untrained F ({offline['untrained_forward']:.3f})")
     axis.axhline(MAX_FORWARD_RATIO * refs["forward_mean"], color="C2", ls="-.", lw=1,
                  label=f"criterion: {MAX_FORWARD_RATIO} × predict-the-mean")
     top = max(np.nanmax(offline["forward_mse"][1:] or offline["forward_mse"]), refs["forward_mean"]) * 1.15
+    untrained = float(offline["untrained_forward"])
+    if untrained <= top:
+        axis.axhline(untrained, color="0.5", ls=":", lw=1, label=f"untrained F ({untrained:.3f})")
+    else:  # above the axis: say so instead of listing a line that is not drawn
+        axis.plot([], [], " ", label=f"untrained F: {untrained:.3f}, above the axis")
     axis.set_ylim(0.0, top)
     axis.set_xlabel(f"offline updates (one epoch over {offline['memory_size']} + 16 samples)")
     axis.set_ylabel("forward test MSE (summed over 32 dims)")

@@ -402,6 +402,11 @@ def _limit_y_after_start(axis: Any, series: list[np.ndarray], levels: list[float
     return f"; the first iterations reach {peak:.3g}, above the axis" if peak > 1.1 * top else ""
 
 
+MSE_UNITS = {"forward_mse": "code units², summed over the code dimensions",
+             "inverse_mse": "normalised command units² (× 750 mm)², summed over x, y"}
+"""The units of each MSE, for the report's y axes (as pemj plot's mse.png gives them)."""
+
+
 def _draw_references(axis: Any, references: dict[str, float], key: str) -> list[float]:
     """Horizontal lines at the reference levels of ``key``; returns the levels to keep in view (all but
     the untrained model's, which is the first iterations' spike that the y-limit cuts off)."""
@@ -470,7 +475,7 @@ def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: st
     references = references_of(experiments)
     levels = _draw_references(axes[0], references, key)
     axes[0].set_xlabel("iteration")
-    axes[0].set_ylabel(f"{label} MSE on the test set")
+    axes[0].set_ylabel(f"{label} MSE on the test set\n({MSE_UNITS[key]})", fontsize=8)
     cut = _limit_y_after_start(axes[0], shown, levels)
     axes[0].set_title(f"{label} model: test-set MSE, mean over seeds, 95 % confidence band (axis from 0{cut})",
                       fontsize=10)
@@ -503,7 +508,7 @@ def plot_all_experiments(experiments: dict[str, Experiment], key: str, label: st
                    f"{ZOOM_FACTOR:g}× the lowest final MSE" + (f"\n({', '.join(others)} lie above)" if others else ""),
                    fontsize=10)
     axis.set_xlabel("iteration")
-    axis.set_ylabel(f"{label} MSE on the test set")
+    axis.set_ylabel(f"{label} MSE on the test set\n({MSE_UNITS[key]})", fontsize=8)
     for axis in axes:
         axis.grid(alpha=0.3)
     return _save(figure, path)
@@ -530,7 +535,7 @@ def plot_experiment(experiment: Experiment, path: Path) -> Path:
                 axis.fill_between(t[part], (mean - half)[part], (mean + half)[part], color="k", alpha=0.12, lw=0)
             axis.grid(alpha=0.3)
         cut = _limit_y_after_start(axes[row, 0], list(curves), levels)
-        axes[row, 0].set_ylabel(f"{label} MSE on the test set", fontsize=9)
+        axes[row, 0].set_ylabel(f"{label} MSE on the test set\n({MSE_UNITS[key]})", fontsize=8)
         axes[row, 0].set_title(f"{label} model" + (f" (axis from 0{cut})" if cut else ""), fontsize=9)
         axes[row, 1].set_title(f"last {window} iterations (final MSE)", fontsize=9)
         axes[row, 1].set_ylim(*_fit(np.r_[curves[:, -window:].ravel(), mean[-window:]]))
