@@ -211,7 +211,10 @@ def _local_worker(spec: RunSpec, folder: str, messages: Any, stream_rows: bool =
         if iteration % PROGRESS_EVERY == 0:
             messages.put(("progress", spec.name, iteration))
 
-    result = execute_run(spec, Path(folder), progress)
+    try:
+        result = execute_run(spec, Path(folder), progress)
+    except KeyboardInterrupt:  # the driver stopped the grid: the run is marked interrupted; end quietly
+        return
     messages.put(("done", spec.name, result))
 
 
