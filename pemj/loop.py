@@ -611,7 +611,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
 
     from pemj.gl import backend
 
-    created = datetime.now(timezone.utc).isoformat(timespec="seconds")
+    created_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
     check_world(config)
     folder = Path(folder)
     check_requirements(config)
@@ -630,7 +630,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         try:
             log = RunLog(folder)
             log.create(config_to_dict(config), {
-                "created": created,
+                "created": created_at,
                 "stage_times_s": dict(experiment.stage_seconds),
                 "seed": config.run.seed,
                 "world": config.sim.world,

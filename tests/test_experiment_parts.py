@@ -257,3 +257,30 @@ def test_a_ctrl_c_that_a_library_swallows_still_stops_the_run(fake_parts, tmp_pa
     _run(config, inputs, tmp_path / "whole")
     assert resume_run(tmp_path / "cut", inputs=inputs, gantry=_gantry(config))["status"] == "finished"
     assert (tmp_path / "cut" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
+
+
+def test_run_json_records_the_preparation_stage_times_and_is_created_at_the_start(fake_parts, tmp_path,
+                                                                                   monkeypatch):
+    """run.json's ``stage_times_s`` has the dataset, CAE and reference stages' seconds (prepare's), ``created`` is
+    the call's start (before the preparation), and the CLI adds ``figures_s`` (tests/test_cli.py)."""
+    import datetime
+    import time
+
+    import pemj.preparation
+    from pemj.loop import start_run
+
+    config, inputs = fake_parts
+    real = pemj.preparation.prepare
+
+    def slow_prepare(config, preparation=None):
+        time.sleep(1.2)
+        return dataclasses.replace(inputs, stage_seconds={"dataset": 1.2, "cae": 0.0, "references": 0.0})
+
+    monkeypatch.setattr(pemj.preparation, "prepare", slow_prepare)
+    monkeypatch.setattr("pemj.loop.prepare", slow_prepare)
+    began = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
+    info = start_run(config, tmp_path / "run", gantry=_gantry(config))
+    assert info["stage_times_s"] == {"dataset": 1.2, "cae": 0.0, "references": 0.0}
+    created = datetime.datetime.fromisoformat(info["created"])
+    assert began <= created <= began + datetime.timedelta(seconds=1), "created when the call began, not after"
+    assert real is not slow_prepare
