@@ -155,7 +155,8 @@ def test_a_run_takes_the_shipped_cae_that_matches_and_says_why_it_trains_when_no
     argv = ["run", "--config", TINY, "--iterations", "3", "--no-plots", "--out"]
     assert main([*argv, str(tmp_path / "matching")]) == 0
     err = capsys.readouterr().err
-    assert f"{fingerprint} (shipped with pemj)" in err and "CAE shipped (" in err and "training" not in err
+    assert "pemj:   CAE         shipped with pemj: " in err and f"-{fingerprint}.pt (made from this dataset" in err
+    assert "CAE shipped (" in err and "training" not in err
     record = json.loads((tmp_path / "matching" / "run.json").read_text())["cae"]
     assert record["cae_source"] == "shipped" and record["cae_file"] == str(shipped / made.name)
     assert record["dataset_fingerprint"] == fingerprint

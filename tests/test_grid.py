@@ -328,9 +328,12 @@ def test_a_grid_worker_never_marks_a_run_folder_another_process_holds(tmp_path, 
     from pemj.grid import execute_run
     from pemj.runlog import RunLock
 
+    import yaml
+
     spec = plan_grid([TINY], 1, iterations=5)[0]
     folder = tmp_path / spec.folder
     folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text(yaml.safe_dump(spec.resolved, sort_keys=False))
     (folder / "run.json").write_text(json.dumps({"status": "running", "iterations_done": 0}))
     with RunLock(folder):
         result = execute_run(spec, folder)
