@@ -435,23 +435,33 @@ class RunLog:
             self._metrics_handle.close()
             self._metrics_handle = None
 
+    def metrics_path(self) -> Path:
+        """metrics.csv, or metrics.csv.gz when only the compressed file is there."""
+        path = self.folder / METRICS_FILE
+        if not path.is_file() and (self.folder / METRICS_GZ_FILE).is_file():
+            return self.folder / METRICS_GZ_FILE
+        return path
+
+    def metrics_rows(self) -> tuple[Path, list[list[str]]]:
+        """(the file, its rows as text cells, the header first) of :meth:`metrics_path`; a one-line
+        :class:`PemjError` when it is missing or unreadable."""
+        path = self.metrics_path()
+        if not path.is_file():
+            raise PemjError(f"{path} does not exist; run 'pemj run' first")
+        opener = gzip.open if path.suffix == ".gz" else open
+        try:
+            with opener(path, "rt", newline="") as handle:
+                return path, list(csv.reader(handle))
+        except (OSError, EOFError, UnicodeDecodeError) as error:
+            raise PemjError(f"{path} cannot be read ({type(error).__name__}); it is damaged") from None
+
     def read_metrics(self) -> dict[str, np.ndarray]:
         """metrics.csv as columns of float64 (empty cells are NaN), one column per :func:`metric_columns` name.
 
         A file with :data:`LEGACY_METRIC_COLUMNS` (absolute units) gets its scaled slopes from the
         raw ones: ``mse_slope_scaled`` = ``mse_slope``, ``goal_slope_scaled`` = the row's goal's slope.
         """
-        path = self.folder / METRICS_FILE
-        if not path.is_file() and (self.folder / METRICS_GZ_FILE).is_file():
-            path = self.folder / METRICS_GZ_FILE
-        if not path.is_file():
-            raise PemjError(f"{path} does not exist; run 'pemj run' first")
-        opener = gzip.open if path.suffix == ".gz" else open
-        try:
-            with opener(path, "rt", newline="") as handle:
-                rows = list(csv.reader(handle))
-        except (OSError, EOFError) as error:
-            raise PemjError(f"{path} cannot be read ({type(error).__name__}); it is damaged") from None
+        path, rows = self.metrics_rows()
         header = tuple(rows[0]) if rows else ()
         shape = parse_header(header)
         if shape is None:

@@ -11,9 +11,7 @@ are expected to differ; :func:`version_differences` and the two runs' ``numerics
 
 from __future__ import annotations
 
-import csv
 import dataclasses
-import gzip
 import math
 import shutil
 import tempfile
@@ -48,17 +46,12 @@ class Verification:
 
 def _metrics_text(folder: Path) -> tuple[list[str], list[list[str]]]:
     """(header, complete rows) of a run folder's metrics.csv or metrics.csv.gz, as text cells."""
-    path = folder / "metrics.csv"
-    if not path.is_file() and (folder / "metrics.csv.gz").is_file():
-        path = folder / "metrics.csv.gz"
-    if not path.is_file():
+    from pemj.runlog import RunLog
+
+    log = RunLog(folder)
+    if not log.metrics_path().is_file():
         raise PemjError(f"{folder} holds no metrics.csv or metrics.csv.gz; there is nothing to verify")
-    opener = gzip.open if path.suffix == ".gz" else open
-    try:
-        with opener(path, "rt", newline="") as handle:
-            rows = list(csv.reader(handle))
-    except (OSError, EOFError, UnicodeDecodeError) as error:
-        raise PemjError(f"{path} cannot be read ({type(error).__name__}); it is damaged") from None
+    path, rows = log.metrics_rows()
     if not rows:
         raise PemjError(f"{path} is empty; it is damaged")
     header, body = rows[0], rows[1:]
