@@ -631,10 +631,10 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
     hears each stage (reading the runs, the figures, the tests, writing)."""
     say = progress or (lambda line: None)
     grid_dir = Path(grid_dir)
-    say(f"reading the finished runs of {grid_dir}")
-    experiments, left_out = load_grid(grid_dir)
-    say(f"{sum(len(e.seeds) for e in experiments.values())} runs in {len(experiments)} experiments"
-        + (f" ({len(left_out)} left out: not finished)" if left_out else "") + "; drawing the figures")
+    experiments, left_out = load_grid(grid_dir)  # a grid with nothing to report is refused before any line
+    say(f"read the finished runs of {grid_dir}: {sum(len(e.seeds) for e in experiments.values())} runs in "
+        f"{len(experiments)} experiments" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
+        + "; drawing the figures")
     final_out = grid_dir / "report"
     recover_folder_swap(final_out)
     out = staging_folder(final_out)

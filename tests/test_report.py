@@ -234,8 +234,7 @@ def test_pemj_report_prints_its_stages_and_the_verdicts_and_says_what_direction_
     assert captured.out.strip() == str(grid / "report" / "report.md")
     err = captured.err.splitlines()
     stages = [line for line in err if line.startswith("pemj report: ")]
-    assert stages[0] == f"pemj report: reading the finished runs of {grid}"
-    assert any("16 runs in 4 experiments; drawing the figures" in line for line in stages)
+    assert stages[0] == f"pemj report: read the finished runs of {grid}: 16 runs in 4 experiments; drawing the figures"
     assert any("testing the experiments pairwise" in line for line in stages)
     verdicts = [line for line in stages if "comparisons hold" in line]
     assert len(verdicts) == 3 and any("learns best: holds (" in line for line in verdicts)
