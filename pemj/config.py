@@ -250,6 +250,29 @@ class MonitorConfig:
 
 
 @dataclass(frozen=True)
+class SelectionConfig:
+    """How a command is chosen: the paper's rules or the field's standard baselines (pemj.selection;
+    docs/baselines.md). Each baseline changes only this; world, CAE, models, memory and training stay."""
+
+    goal_rule: str = "paper"
+    """Which goal is pursued: ``paper`` (keep a goal while its error falls, paper §2.7), ``random`` (random goal
+    babbling: a uniform goal every monitor.min_dwell + 1 iterations), ``learning_progress`` (explauto's
+    discretised progress interest model, one cell per goal) or ``prediction_error`` (curiosity: the goal whose
+    current goal error is largest)."""
+    command_rule: str = "paper"
+    """How the command is made: ``paper`` (I(goal) plus the monitor's noise; run.greedy_probability of them
+    uniform) or ``random_motor`` (random motor babbling: every command uniform, no goal pursued)."""
+    progress_window: int = 15
+    """``learning_progress``: competences kept per goal, over which progress is measured (explauto's
+    discretised progress model, its ``low_card`` configuration for 8 cells: 15)."""
+    progress_temperature: float = 6.0
+    """``learning_progress``: softmax temperature on the progress |cov(t, competence)| (explauto ``low_card``: 6)."""
+    progress_epsilon: float = 0.1
+    """``learning_progress``: chance of a uniform goal at a switch (Laversanne-Finot, Péré & Oudeyer 2018's
+    discretised progress interest model: eps_random 0.1)."""
+
+
+@dataclass(frozen=True)
 class RunConfig:
     """One experiment run."""
 
@@ -283,8 +306,14 @@ class Config:
     memory: MemoryConfig = field(default_factory=MemoryConfig)
     goals: GoalsConfig = field(default_factory=GoalsConfig)
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
+    selection: SelectionConfig = field(default_factory=SelectionConfig)
     run: RunConfig = field(default_factory=RunConfig)
 
+
+GOAL_RULES = ("paper", "random", "learning_progress", "prediction_error")
+"""The values of ``selection.goal_rule`` (:mod:`pemj.selection`)."""
+COMMAND_RULES = ("paper", "random_motor")
+"""The values of ``selection.command_rule`` (:mod:`pemj.selection`)."""
 
 _CHOICES: dict[str, tuple[str, ...]] = {
     "sim.world": ("gantry", "lookup"),
@@ -294,6 +323,8 @@ _CHOICES: dict[str, tuple[str, ...]] = {
     "models.inverse_activation": ("linear", "relu", "tanh"),
     "models.gradients": ("hand", "autograd"),
     "monitor.threshold_units": ("absolute", "slope_noise", "initial_mse"),
+    "selection.goal_rule": GOAL_RULES,
+    "selection.command_rule": COMMAND_RULES,
 }
 
 
@@ -312,14 +343,15 @@ RANGES: dict[str, str] = {
         "memory.capacity", "goals.grid", "goals.sigma", "goals.learning_rate", "goals.learning_rate_divisor",
         "monitor.mse_buffer_size", "monitor.mse_update_period", "monitor.pe_buffer_initial", "monitor.pe_buffer_min",
         "monitor.pe_buffer_max", "monitor.min_errors_for_slope", "monitor.valence_scale", "monitor.valence_t_scale",
-        "monitor.valence_fraction_scale", "run.iterations", "run.checkpoint_every")},
+        "monitor.valence_fraction_scale", "selection.progress_window", "selection.progress_temperature",
+        "run.iterations", "run.checkpoint_every")},
     **{key: NON_NEGATIVE for key in (
         "dataset.test_seed", "cae.seed", "cae.train_threads", "goals.pretrain_iterations", "monitor.switch_threshold",
         "monitor.switch_t", "monitor.switch_fraction", "monitor.min_dwell", "monitor.fixed_sigma",
         "monitor.sigma_initial", "monitor.sigma_min", "monitor.sigma_max", "run.seed", "run.video_frames",
         "run.reference_updates")},
     **{key: PROBABILITY for key in ("memory.offer_probability", "monitor.random_goal_probability",
-                                    "run.greedy_probability")},
+                                    "selection.progress_epsilon", "run.greedy_probability")},
     "models.rho": OPEN_UNIT,
     "models.inverse_dropout": HALF_OPEN_UNIT,
     **{key: ANY_FINITE for key in ("monitor.slope_at_sigma_min", "monitor.slope_at_sigma_max", "monitor.t_at_sigma_min",

@@ -43,6 +43,7 @@ from pemj.preparation import Preparation, RunInputs, check_inputs, prepare
 from pemj.files import prepare_folder
 from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
 from pemj.seeding import Seeds
+from pemj.selection import goal_selector_factory, observer, wants_current_errors
 
 TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging")
 """Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
@@ -150,7 +151,13 @@ class Experiment:
             self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
         self.n_goals = config.goals.grid ** 2
         self.memory = EpisodicMemory(config.memory, seeds.generator("memory"))
-        self.selector = (goal_selector or GoalSelector)(self.n_goals, config.monitor, seeds.generator("goals"))
+        if goal_selector is not None and config.selection.goal_rule != "paper":
+            raise PemjError(f"a goal_selector factory replaces selection.goal_rule, which is "
+                            f"{config.selection.goal_rule}; pass one of them, not both")
+        self.selector = (goal_selector or goal_selector_factory(config))(self.n_goals, config.monitor,
+                                                                         seeds.generator("goals"))
+        self.observe_goal_error = observer(self.selector)
+        self.random_motor = config.selection.command_rule == "random_motor"
         self.goal_buffers = GoalErrorBuffers(self.n_goals, config.monitor)
         self.mse_monitor = MseMonitor(config.monitor)
         self.command_rng = seeds.generator("command")
@@ -183,13 +190,16 @@ class Experiment:
         forward_mse, inverse_mse = self.learner.evaluate(self.test_motor, self.test_codes)
         clock = self.timings.add("evaluation", clock)
 
-        goal = self.selector.select(self.goal_buffers.scaled_slopes())
-        goal_code = self.goal_som.goals[goal]
-        intended = np.clip(self.learner.predict_inverse(goal_code[None])[0], 0.0, 1.0)
+        goal = None if self.random_motor else self._select_goal()
+        if goal is None:
+            intended = np.full(2, np.nan)
+        else:
+            goal_code = self.goal_som.goals[goal]
+            intended = np.clip(self.learner.predict_inverse(goal_code[None])[0], 0.0, 1.0)
         draw_greedy = self.command_rng.random()
         noise = self.command_rng.normal(0.0, 1.0, size=2) * self.mse_monitor.sigma
         uniform = self.command_rng.random(2)
-        random_command = draw_greedy < config.run.greedy_probability
+        random_command = self.random_motor or draw_greedy < config.run.greedy_probability
         if random_command and t == 0 and monitor_config.authors_crash_on_first_random:
             raise PemjError("iteration 0 was a random command: the authors' code exits here "
                             "(docs/authors-code.md §6.7); set monitor.authors_crash_on_first_random=false to go on")
@@ -221,6 +231,8 @@ class Experiment:
             predicted = self.learner.predict_forward(intended[None])[0]
             goal_error = float(np.linalg.norm(goal_code - predicted))
             self.goal_buffers.append(goal, goal_error)
+        if self.observe_goal_error is not None and goal is not None:
+            self.observe_goal_error(goal, goal_error)
         slopes = self.goal_buffers.slopes()
         scaled_slopes = self.goal_buffers.scaled_slopes()
         clock = self.timings.add("monitoring", clock)
@@ -250,15 +262,15 @@ class Experiment:
             "amplitude_mm": float(np.linalg.norm(command - self.previous_command) * range_mm),
             "path_mm": path_mm,
             "command_x": command[0], "command_y": command[1],
-            "intended_x": intended[0], "intended_y": intended[1],
+            "intended_x": None if goal is None else intended[0], "intended_y": None if goal is None else intended[1],
             "position_x": move.positions[-1, 0], "position_y": move.positions[-1, 1],
             "settled": move.settled,
             "samples": n_samples,
             "memory_size": len(self.memory),
             "valence_system": valence(self.mse_monitor.scaled_slope, valence_scale(monitor_config)),
-            "valence_goal": valence(scaled_slopes[goal], valence_scale(monitor_config)),
+            "valence_goal": None if goal is None else valence(scaled_slopes[goal], valence_scale(monitor_config)),
             "mse_slope_scaled": self.mse_monitor.scaled_slope,
-            "goal_slope_scaled": scaled_slopes[goal],
+            "goal_slope_scaled": None if goal is None else scaled_slopes[goal],
         }
         lengths = self.goal_buffers.lengths()
         for g in range(self.n_goals):
@@ -270,6 +282,17 @@ class Experiment:
         self.previous_command = command
         self.iteration += 1
         return row
+
+    def _select_goal(self) -> int:
+        """The goal rule's goal for this iteration; a rule that asks for them (:mod:`pemj.selection`) also gets
+        every goal's current error ‖g − F(I(g))‖, (n_goals,) float64, from the models as they are now."""
+        slopes = self.goal_buffers.scaled_slopes()
+        if not wants_current_errors(self.selector):
+            return self.selector.select(slopes)
+        goals = np.asarray(self.goal_som.goals)
+        commands = np.clip(self.learner.predict_inverse(goals), 0.0, 1.0)
+        errors = np.linalg.norm(goals - self.learner.predict_forward(commands), axis=1).astype(np.float64)
+        return self.selector.select(slopes, current_errors=errors)
 
     def close(self) -> None:
         """Free the camera's GL context (before interpreter exit, where OSMesa cannot free it)."""

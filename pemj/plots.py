@@ -681,7 +681,8 @@ def write_gif(video: dict[str, np.ndarray], path: Path, captions: list[str] | No
 
 
 def plot_run(folder: str | Path) -> list[Path]:
-    """Every figure of the run in ``folder``; returns the paths written."""
+    """Every figure of the run in ``folder``; returns the paths written. A run that pursued no goal (random motor
+    babbling) gets no goals.png and no thresholds.png: they show goal selection."""
     from pemj.config import config_from_dict
 
     log = RunLog(folder)
@@ -697,13 +698,14 @@ def plot_run(folder: str | Path) -> list[Path]:
     title = f"{name} (seed {info.get('seed')})"
     n_goals = sum(1 for key in metrics if key.startswith("slope_goal_"))
     goal_history = log.load_arrays(GOALS_FILE)
+    pursued_goals = bool(np.isfinite(metrics["goal"]).any())  # none under selection.command_rule random_motor
     written = [
         plot_mse(metrics, out / "mse.png", title, info.get("reference"), config.cae.code_size, motor_range_mm,
                  config.dataset.test_size),
         plot_dynamics(metrics, out / "dynamics.png", title, monitor, motor_range_mm),
-        plot_goals(metrics, out / "goals.png", title, monitor, n_goals),
+        *([plot_goals(metrics, out / "goals.png", title, monitor, n_goals)] if pursued_goals else []),
         plot_valence(metrics, out / "valence.png", title, monitor),
-        plot_thresholds(metrics, monitor, out / "thresholds.png", title, motor_range_mm),
+        *([plot_thresholds(metrics, monitor, out / "thresholds.png", title, motor_range_mm)] if pursued_goals else []),
         plot_exploration(metrics, goal_history, out / "exploration.png", title, motor_range_mm),
     ]
     if goal_history is not None:

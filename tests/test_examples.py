@@ -24,7 +24,7 @@ def _example(name, *args, cwd):
 
 
 def test_every_example_has_a_test():
-    tested = set(re.findall(r'_example\("([a-z_]+\.py)"', Path(__file__).read_text()))
+    tested = set(re.findall(r'_example\("([a-z0-9_]+\.py)"', Path(__file__).read_text()))
     assert {path.name for path in EXAMPLES.glob("*.py")} == tested
 
 
@@ -52,3 +52,14 @@ def test_grid_dataframe_makes_a_small_grid_and_plots_it(tmp_path, tiny_cache):
                    "--figure", "mse.png", cwd=tmp_path)
     assert re.search(r"^ *tiny +0 +7\.0 ", out, re.M) and re.search(r"^ *tiny +1 +7\.0 ", out, re.M)
     assert (tmp_path / "mse.png").stat().st_size > 10_000
+
+
+def test_baseline_against_exp4_on_the_tiny_world(tmp_path, tiny_cache):
+    out = _example("baseline_against_exp4.py", "--baseline", "learning_progress", "--seeds", "2",
+                   "--iterations", "12", "--out", "grid", cwd=tmp_path)
+    assert re.search(r"^forward MSE: exp4 [\d.]+, learning_progress [\d.]+, difference [-+][\d.]+ "
+                     r"\(Welch p = ([\d.e-]+|nan), 2 seeds each\)$", out, re.M)
+    assert len(re.findall(r"^(exp4|learning_progress) +[01] ", out, re.M)) == 4
+    assert sorted(p.parent.parent.name for p in (tmp_path / "grid").glob("*/seed*/metrics.csv*")) == \
+        ["exp4", "exp4", "learning_progress", "learning_progress"]
+    assert "warning" not in out.lower()

@@ -15,7 +15,7 @@ LAYERS: dict[str, set[str]] = {
     "common": {"config", "errors", "seeding", "cache", "files", "numerics", "speed_figures"},
     "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
     "learning": {"models", "training", "epoch", "cae", "memory", "goals"},
-    "motivation": {"monitor"},
+    "motivation": {"monitor", "selection"},
     "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard", "verify"},
     "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "worlds_report", "cli", "__main__", "api"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop", "bench_costs"},
