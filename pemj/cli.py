@@ -195,6 +195,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="with --worlds: the experiments to compare (default: those both hold, which must agree)")
     report.add_argument("--seeds", type=int, metavar="N", help="with --worlds: seeds 0..N-1 only (default: every seed)")
     report.add_argument("--out", metavar="DIR", help="with --worlds: the report folder (new, or one it wrote)")
+    report.add_argument("--against", metavar="PAPER_GRID",
+                        help="GRID_DIR holds baselines (docs/baselines.md): set exp0, exp4 and exp7 of this grid beside "
+                             "them, on the same seeds, and judge the paper's conclusion against each baseline")
     return parser
 
 
@@ -943,13 +946,15 @@ def _cmd_report(args: argparse.Namespace) -> int:
         from pemj.report import build_report, verdict_summary
 
         path = build_report(args.grid_dir, progress=lambda line: print(f"pemj report: {line}", file=sys.stderr,
-                                                                        flush=True))
+                                                                        flush=True), against=args.against)
         for line in verdict_summary(path.parent):
             print(f"pemj report: {line}", file=sys.stderr)
         print(path)
         return 0
     if args.grid_dir is not None:
         raise PemjError("pass GRID_DIR or --worlds, not both")
+    if args.against is not None:
+        raise PemjError("--against goes with GRID_DIR (a baselines grid), not with --worlds")
     if args.out is None:
         raise PemjError("--worlds needs --out DIR, the folder the report goes to")
     from pemj.worlds_report import build_worlds_report

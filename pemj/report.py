@@ -20,6 +20,7 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import re
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Collection, Sequence
@@ -176,7 +177,7 @@ def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: di
     updated = metrics["mse_updated"] == 1
     sigma = metrics["sigma"][updated] if updated.any() else metrics["sigma"]
     low, high = float(monitor.get("sigma_min", 0.01)), float(monitor.get("sigma_max", 0.15))
-    goals = metrics["goal"]
+    goals = metrics["goal"][np.isfinite(metrics["goal"])]  # empty: random motor babbling pursues no goal
     changes = np.flatnonzero(np.diff(goals) != 0) + 1
     bounds = np.concatenate([[0], changes])
     visits = np.diff(bounds)
@@ -190,7 +191,7 @@ def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: di
         "sigma_inside": nan if fixed else float(np.mean((sigma > low + 1e-12) & (sigma < high - 1e-12))),
         "mean_b": float(metrics["buffer_size"].mean()),
         "final_b": float(metrics["buffer_size"][-1]),
-        "switches_per_1000": float(changes.size * 1000.0 / max(goals.size, 1)),
+        "switches_per_1000": float(changes.size * 1000.0 / goals.size) if goals.size else nan,
         "min_dwell_share": float(np.mean(visits == dwell + 1)) if visits.size else nan,
         "slope_kept_share": float(np.mean(visits > dwell + 1)) if visits.size else nan,
     }
@@ -626,13 +627,69 @@ VERDICT_RULE = (
 """The rule that turns the pairwise tests into the claims' verdicts (:func:`judge_claims`), for the report."""
 
 
-def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = None) -> Path:
+def is_paper_experiment(name: str) -> bool:
+    """Whether an experiment (a grid's folder name) is one of the paper's eight, exp0–exp7."""
+    return re.fullmatch(r"exp[0-7]", name) is not None
+
+
+def load_against(grid_dir: Path, against: Path, experiments: dict[str, Experiment],
+                 left_out: list[str]) -> tuple[dict[str, Experiment], list[str]]:
+    """``experiments`` (a baselines grid) with :data:`AGAINST_EXPERIMENTS` of the paper's grid ``against`` beside
+    them, the seeds the baselines ran only; a name in both is refused."""
+    seeds = sorted({seed for experiment in experiments.values() for seed in experiment.seeds})
+    paper, paper_left_out = load_grid(against, AGAINST_EXPERIMENTS, seeds)
+    clash = sorted(set(paper) & set(experiments))
+    if clash:
+        raise PemjError(f"{', '.join(clash)} is in both {grid_dir} and {against}; --against takes a grid of other "
+                        "experiments (the paper's exp0, exp4 and exp7 are read from it)")
+    missing = sorted(set(AGAINST_EXPERIMENTS) - set(paper))
+    if missing:
+        raise PemjError(f"{against} has no finished run of {', '.join(missing)} for seeds {seeds}; run them with "
+                        f"pemj grid --configs configs/exp0.yaml configs/exp4.yaml configs/exp7.yaml --out {against}")
+    merged = dict(sorted({**experiments, **paper}.items(), key=lambda item: _sort_key(item[0])))
+    return merged, left_out + [f"{against.name}/{name}" for name in paper_left_out]
+
+
+def judge_baselines(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
+    """The paper's conclusion against each baseline (every experiment that is not exp0–exp7): "exp4 beats B" and
+    "exp0 beats B", each on final forward and inverse MSE (lower is better), with the tests' Holm-corrected p."""
+    claims = []
+    for baseline in [name for name in experiments if not is_paper_experiment(name)]:
+        for paper in [name for name in ("exp4", "exp0") if name in experiments]:
+            parts = []
+            for key, _ in MODELS:
+                row = _pair(tests[key], paper, baseline)
+                parts.append({"comparison": f"{paper} < {baseline} ({key})", "mean_a": row["mean_a"],
+                              "mean_b": row["mean_b"], "difference": row["difference"], "hedges_g": row["hedges_g"],
+                              "p_holm": row["p_holm"],
+                              "verdict": _verdict(row["difference"] < 0, row["p_holm"] < ALPHA)})
+            claims.append({"claim": f"{paper} beats the baseline {baseline}", "details": parts,
+                           "verdict": _verdict(all(p["verdict"] != "does not hold" for p in parts),
+                                               all(p["verdict"] == "holds" for p in parts))})
+    return claims
+
+
+AGAINST_EXPERIMENTS = ("exp0", "exp4", "exp7")
+"""The paper's experiments a baselines report sets beside the baselines (``pemj report --against``): its best
+(exp4), its moving-goals, adaptive-noise, no-greedy architecture (exp0) and its own fixed-everything stand-in
+for the field's methods (exp7)."""
+
+
+def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = None,
+                 against: str | Path | None = None) -> Path:
     """Write GRID_DIR/report/{report.md, report.json, *.png}; returns the markdown path. ``progress(line)``
-    hears each stage (reading the runs, the figures, the tests, writing)."""
+    hears each stage (reading the runs, the figures, the tests, writing).
+
+    ``against``: GRID_DIR holds baselines (docs/baselines.md); the paper's grid ``against`` gives exp0, exp4 and
+    exp7 on the same seeds, and the report judges the paper's conclusion against each baseline instead of the
+    paper's claims (which ``against``'s own report judges)."""
     say = progress or (lambda line: None)
     grid_dir = Path(grid_dir)
     experiments, left_out = load_grid(grid_dir)  # a grid with nothing to report is refused before any line
-    say(f"read the finished runs of {grid_dir}: {sum(len(e.seeds) for e in experiments.values())} runs in "
+    if against is not None:
+        experiments, left_out = load_against(grid_dir, Path(against), experiments, left_out)
+    say(f"read the finished runs of {grid_dir}{f' and {against}' if against is not None else ''}: "
+        f"{sum(len(e.seeds) for e in experiments.values())} runs in "
         f"{len(experiments)} experiments" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
         + "; drawing the figures")
     final_out = grid_dir / "report"
@@ -644,7 +701,10 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
     say("testing the experiments pairwise and judging the paper's claims")
     tests = {key: pairwise_tests(experiments, key) for key, _ in MODELS}
     changes = {key: change_tests(experiments, key) for key, _ in MODELS}
-    claims = judge_claims(experiments, tests, changes["forward_mse"])
+    if against is None:
+        claims = judge_claims(experiments, tests, changes["forward_mse"])
+    else:
+        claims = judge_baselines(experiments, tests)
     exploration = exploration_summary(experiments)
     tables = {}
     for key, _ in MODELS:
@@ -663,7 +723,15 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
              "Welch, because it does not assume equal variances, and the experiments' spreads differ widely "
              "(the CI columns)." + _rank_test_note(experiments), ""]
-    lines += ["## The paper's claims", "", VERDICT_RULE, ""] + claim_lines(claims, experiments)
+    if against is None:
+        lines += ["## The paper's claims", "", VERDICT_RULE, ""] + claim_lines(claims, experiments)
+    else:
+        lines += ["## The paper's conclusion against the field's baselines", "",
+                  "The paper concludes that its architecture \"outperforms intrinsic motivation approaches where "
+                  "exploratory noise and goals are fixed and a greedy strategy is applied\". Here each baseline of "
+                  f"{grid_dir} (docs/baselines.md) meets exp4 and exp0 of {against} on the same seeds; the paper's own "
+                  f"claims are judged in {Path(against) / 'report'}.", "", VERDICT_RULE, ""]
+        lines += claim_lines(claims, experiments, empty="No baseline in the grid: nothing to judge.")
     references = references_of(experiments)
     for key, label in MODELS:
         mean_key = REFERENCE_LINES[key][0][0]
@@ -726,7 +794,8 @@ def verdict_summary(report_dir: str | Path) -> list[str]:
     return lines or ["no claim could be judged (the grid lacks exp0, exp3, exp4 or exp7)"]
 
 
-def claim_lines(claims: list[dict[str, Any]], experiments: dict[str, Experiment]) -> list[str]:
+def claim_lines(claims: list[dict[str, Any]], experiments: dict[str, Experiment],
+                empty: str = "No claim can be judged: the grid lacks exp0/exp3/exp4/exp7.") -> list[str]:
     """The markdown list of :func:`judge_claims`' ``claims``: each verdict, its numbers and its comparisons."""
     lines = []
     for claim in claims:
@@ -745,7 +814,7 @@ def claim_lines(claims: list[dict[str, Any]], experiments: dict[str, Experiment]
                          f"(difference {_fmt(part['difference'], 3)}, Hedges' g {_fmt(part['hedges_g'], 2)}), "
                          f"p(Holm) {_fmt(part['p_holm'], 3)}: {part['verdict']}")
     if not claims:
-        lines.append("No claim can be judged: the grid lacks exp0/exp3/exp4/exp7.")
+        lines.append(empty)
     return lines
 
 

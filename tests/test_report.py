@@ -240,3 +240,38 @@ def test_pemj_report_prints_its_stages_and_the_verdicts_and_says_what_direction_
     assert len(verdicts) == 3 and any("learns best: holds (" in line for line in verdicts)
     text = (grid / "report" / "report.md").read_text()
     assert "**direction only** when the sign is the claimed one but p(Holm) ≥ α" in text
+
+
+def test_pemj_report_against_the_papers_grid_judges_its_conclusion_against_each_baseline(grid, tmp_path, capsys):
+    from pemj.cli import main
+
+    rng = np.random.default_rng(2)
+    baselines = tmp_path.parent / f"{tmp_path.name}-baselines"
+    for name, final in {"random_goal": 1.9, "learning_progress": 0.7}.items():
+        for seed in range(3):  # seeds 0-2 only: the paper's grid is read on these seeds
+            _fake_run(baselines / name / f"seed{seed}", seed, 2.0, final + 0.02 * seed, rng)
+    assert main(["report", str(baselines), "--against", str(grid)]) == 0
+    err = capsys.readouterr().err
+    assert f"read the finished runs of {baselines} and {grid}: 15 runs in 5 experiments" in err
+    text = (baselines / "report" / "report.md").read_text()
+    assert "## The paper's conclusion against the field's baselines" in text
+    assert "## The paper's claims" not in text and "exp3" not in text
+    assert "**exp4 beats the baseline random_goal**: holds" in text
+    assert "**exp0 beats the baseline random_goal**: holds" in text
+    assert "**exp4 beats the baseline learning_progress**: holds" in text
+    assert "**exp0 beats the baseline learning_progress**: does not hold" in text
+    claims = json.loads((baselines / "report" / "report.json").read_text())["claims"]
+    assert len(claims) == 4 and all(len(claim["details"]) == 2 for claim in claims)
+    assert "exp0 beats the baseline learning_progress: does not hold (0 of 2 comparisons hold" in err
+
+
+def test_report_against_refuses_a_grid_without_the_papers_runs_or_with_the_same_names(grid, tmp_path, capsys):
+    from pemj.cli import main
+
+    rng = np.random.default_rng(3)
+    _fake_run(tmp_path / "b" / "random_goal" / "seed7", 7, 2.0, 1.0, rng)
+    assert main(["report", str(tmp_path / "b"), "--against", str(grid)]) == 2
+    assert "holds no finished run of the chosen experiments and seeds" in capsys.readouterr().err
+    _fake_run(tmp_path / "c" / "exp4" / "seed0", 0, 2.0, 1.0, rng)
+    assert main(["report", str(tmp_path / "c"), "--against", str(grid)]) == 2
+    assert "exp4 is in both" in capsys.readouterr().err
