@@ -25,7 +25,10 @@ paper's rule (:class:`pemj.monitor.GoalSelector`) by ``factory(n_goals, monitor_
 object with ``select(slopes) -> goal``, ``state()`` and ``restore(state)``
 (:class:`pemj.monitor.GoalSelection`); ``rng`` is the run's seeded ``goals`` stream. Everything else
 of the loop stays as it is, and run.json records the factory's name as ``goal_selector``.
-``examples/custom_goal_selection.py`` shows one. Grids run the paper's rule.
+A rule may also have ``observe(goal, error)`` (every iteration's goal error, None on a random command) and
+``wants_current_errors = True`` (``select`` then also gets ``current_errors``, every goal's error now), as the
+built-in baselines do (:mod:`pemj.selection`). ``examples/custom_goal_selection.py`` shows one. Grids run the
+rule their configs name (``selection.goal_rule``: the paper's or a baseline's; docs/baselines.md).
 """
 
 from __future__ import annotations

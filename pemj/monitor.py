@@ -365,11 +365,12 @@ class GoalSelection(Protocol):
     """What the loop asks of a goal-selection rule (:class:`GoalSelector` is the paper's).
 
     ``select(slopes)`` gets every goal's current slope, (n_goals,) float64, in the active threshold
-    units (:meth:`GoalErrorBuffers.scaled_slopes`; NaN while a goal's buffer holds fewer than
+    units (:meth:`GoalErrorBuffers.scaled_slopes`; 0 while a goal's buffer holds fewer than
     ``min_errors_for_slope`` errors; lower = the goal's error falls faster) and returns the goal
     index 0..n_goals−1 for this iteration. ``state()`` returns what a checkpoint must keep (dicts,
     lists, numpy arrays, scalars, strings, None: what :meth:`pemj.runlog.RunLog.save_checkpoint`
-    stores) and ``restore(state)`` takes it back, so that a resumed run goes on bit for bit.
+    stores) and ``restore(state)`` takes it back, so that a resumed run goes on bit for bit. Two optional
+    members, ``observe(goal, error)`` and ``wants_current_errors``, are described in :mod:`pemj.selection`.
     """
 
     def select(self, slopes: np.ndarray) -> int: ...
