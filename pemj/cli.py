@@ -818,6 +818,9 @@ class _GridProgress:
         self._outcome = {"finished": 0, "failed": 0, "skipped": 0}
         self._terminal = sys.stderr.isatty()
         self._hidden = None
+        self._preparing: str | None = None
+        """What the grid prepares now (a :attr:`_RunPreparation.STAGES` text), while it prepares; else None."""
+        self._heartbeat = None
         self._last_line = float("-inf")
 
     @property
@@ -836,7 +839,35 @@ class _GridProgress:
     def __enter__(self) -> "_GridProgress":
         return self
 
+    def _prepared(self) -> None:
+        """The preparation ended (a run started, or the grid stopped): no more heartbeat lines."""
+        self._preparing = None
+        if self._heartbeat is not None:
+            self._heartbeat.set()
+            self._heartbeat = None
+
+    def _start_heartbeat(self) -> None:
+        """Into a log file, a line every :data:`LOG_LINE_SECONDS` while the grid prepares, so that it never goes
+        quiet for longer (a scan and the reference levels take minutes)."""
+        import threading
+        import time
+
+        stopped = threading.Event()
+        began = time.monotonic()
+
+        def beat() -> None:
+            while not stopped.wait(LOG_LINE_SECONDS):
+                doing = self._preparing
+                if doing is None:
+                    return
+                print(f"pemj: grid: preparing: {doing} ({_duration(time.monotonic() - began)} so far)",
+                      file=sys.stderr, flush=True)
+
+        self._heartbeat = stopped
+        threading.Thread(target=beat, name="pemj-grid-heartbeat", daemon=True).start()
+
     def __exit__(self, *exc_info) -> None:
+        self._prepared()
         if self._bar is not None:
             self._log_line(final=True)
             self._bar.close()
@@ -871,7 +902,17 @@ class _GridProgress:
 
     def on_event(self, kind: str, name: str, payload) -> None:
         """The grid's event callback: ``kind`` is start, progress, finished, skipped, failed or busy (another
-        process writes the run's folder)."""
+        process writes the run's folder), and ``preparing`` (``name``: a preparation stage) before the runs."""
+        if kind == "preparing":
+            first = self._preparing is None and self._heartbeat is None
+            self._preparing = _RunPreparation.STAGES.get(name, name)
+            message = (f"pemj: grid: preparing the runs' inputs, once for all runs: {self._preparing}" if first
+                       else f"pemj: grid: preparing: {self._preparing}")
+            print(message, file=sys.stderr, flush=True)
+            if first and not self._terminal:
+                self._start_heartbeat()
+            return
+        self._prepared()
         if kind == "skipped":
             self._count_as_initial(self._iterations[name])
             self._reached[name] = self._iterations[name]

@@ -218,12 +218,19 @@ def _local_worker(spec: RunSpec, folder: str, messages: Any, stream_rows: bool =
     messages.put(("done", spec.name, result))
 
 
-def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
+def prepare_inputs(specs: list[RunSpec], on_event: Callable[[str, str, Any], None] | None = None
+                   ) -> dict[str, Path]:
     """Prepare, once and in this process, what the runs read (:func:`pemj.preparation.prepare`: dataset,
     CAE, reference levels), so that the workers find it in the cache instead of all building it at once.
+    ``on_event("preparing", stage, None)`` hears each stage as it begins (``dataset``, ``cae``, ``references``).
 
     Returns the cache files the runs read, keyed by their path relative to the cache folder.
     """
+    def stage(name: str) -> None:
+        if on_event is not None:
+            on_event("preparing", name, None)
+        return None
+
     from pemj.gl import ensure_backend
     from pemj.loop import needs_gl
 
@@ -239,7 +246,7 @@ def prepare_inputs(specs: list[RunSpec]) -> dict[str, Path]:
         worlds.setdefault(key, config)
     files: dict[str, Path] = {}
     for config in worlds.values():
-        for path in prepare(config).files:
+        for path in prepare(config, stage).files:
             if path.is_relative_to(cache_dir()):
                 files[path.relative_to(cache_dir()).as_posix()] = path
     return files
@@ -625,7 +632,8 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
              stream_rows: bool = False) -> dict[str, Any]:
     """Run every spec not yet finished; returns grid.json's content.
 
-    ``on_event(kind, run_name, payload)`` hears ``start``, ``progress`` (the iteration, every
+    ``on_event(kind, run_name, payload)`` hears ``preparing`` (run_name: the preparation stage, before any run),
+    ``start``, ``progress`` (the iteration, every
     :data:`PROGRESS_EVERY`), ``checkpoint`` (Ray), ``finished``, ``failed``, ``busy`` and ``skipped``; with
     ``stream_rows``, also ``row`` after every iteration of every run, its payload the metrics row (a dict: the
     columns of metrics.csv, ``goal_error`` None on a random command), for a logger such as
@@ -670,7 +678,7 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
         try:
             with _sigterm_raises():
                 if todo:
-                    inputs = prepare_inputs(todo)
+                    inputs = prepare_inputs(todo, on_event)
                     if backend == "local":
                         run_local(todo, out, workers, record, on_event, stream_rows)
                     else:

@@ -301,3 +301,30 @@ def test_the_time_left_follows_the_cost_model_not_the_mean_so_far():
     naive = 4750 * sum(durations) / len(durations)
     assert left > 1.3 * naive and fill > 0
     assert remaining_seconds([0.1] * 20, [5.0] * 20, 100, 1000) == pytest.approx(10.0), "no fill seen: the mean"
+
+
+@pytest.mark.gl
+def test_a_grid_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tmp_path, monkeypatch, capsys):
+    """The grid prepares the runs' inputs once, in the driver, before any worker starts: into a log file it names
+    each stage and, while a (slowed) stage runs, writes a line at least every LOG_LINE_SECONDS (shortened here)."""
+    import time
+
+    import pemj.cli
+    import pemj.diagnose
+
+    real = pemj.diagnose.cached_run_references
+
+    def slow(*args, **kwargs):
+        time.sleep(1.5)
+        return real(*args, **kwargs)
+
+    monkeypatch.setattr(pemj.cli, "LOG_LINE_SECONDS", 0.25)
+    monkeypatch.setattr(pemj.diagnose, "cached_run_references", slow)
+    assert main(["grid", "--configs", TINY, "--seeds", "1", "--iterations", "2", "--workers", "1",
+                 "--out", str(tmp_path / "grid")]) == 0
+    err = capsys.readouterr().err.splitlines()
+    assert err[0] == "pemj: grid: preparing the runs' inputs, once for all runs: loading the dataset (or scanning it)"
+    beats = [line for line in err if line.startswith("pemj: grid: preparing: the reference levels (")]
+    assert len(beats) >= 3, err
+    first_progress = next(index for index, line in enumerate(err) if "iterations (" in line)
+    assert all(err.index(line) < first_progress for line in beats), "no heartbeat once the runs go"
