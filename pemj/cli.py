@@ -196,8 +196,8 @@ def _parser() -> argparse.ArgumentParser:
     report.add_argument("--seeds", type=int, metavar="N", help="with --worlds: seeds 0..N-1 only (default: every seed)")
     report.add_argument("--out", metavar="DIR", help="with --worlds: the report folder (new, or one it wrote)")
     report.add_argument("--against", metavar="PAPER_GRID",
-                        help="GRID_DIR holds baselines (docs/baselines.md): set exp0, exp4 and exp7 of this grid beside "
-                             "them, on the same seeds, and judge the paper's conclusion against each baseline")
+                        help="GRID_DIR holds baselines (docs/baselines.md): set exp0, exp4 and exp7 of this grid "
+                             "beside them, on the same seeds, and judge the paper's conclusion against each baseline")
     return parser
 
 
