@@ -195,6 +195,9 @@ def _parser() -> argparse.ArgumentParser:
                         help="with --worlds: the experiments to compare (default: those both hold, which must agree)")
     report.add_argument("--seeds", type=int, metavar="N", help="with --worlds: seeds 0..N-1 only (default: every seed)")
     report.add_argument("--out", metavar="DIR", help="with --worlds: the report folder (new, or one it wrote)")
+    report.add_argument("--beside", nargs="+", metavar="NAME=GRID_DIR",
+                        help="set the verdicts of other grids' reports beside this one's, claim by claim, e.g. "
+                             "v2=results/grid-v2 (each GRID_DIR/report must exist)")
     report.add_argument("--against", metavar="PAPER_GRID",
                         help="GRID_DIR holds baselines (docs/baselines.md): set exp0, exp4 and exp7 of this grid "
                              "beside them, on the same seeds, and judge the paper's conclusion against each baseline")
@@ -986,16 +989,23 @@ def _cmd_report(args: argparse.Namespace) -> int:
             raise PemjError(f"{', '.join(extra)} go with --worlds; 'pemj report GRID_DIR' writes GRID_DIR/report")
         from pemj.report import build_report, verdict_summary
 
+        beside = {}
+        for item in args.beside or []:
+            name, separator, folder = item.partition("=")
+            if not separator or not name or not folder:
+                raise PemjError(f"--beside takes NAME=GRID_DIR, e.g. v2=results/grid-v2, not {item!r}")
+            beside[name] = folder
         path = build_report(args.grid_dir, progress=lambda line: print(f"pemj report: {line}", file=sys.stderr,
-                                                                        flush=True), against=args.against)
+                                                                        flush=True), against=args.against,
+                            beside=beside)
         for line in verdict_summary(path.parent):
             print(f"pemj report: {line}", file=sys.stderr)
         print(path)
         return 0
     if args.grid_dir is not None:
         raise PemjError("pass GRID_DIR or --worlds, not both")
-    if args.against is not None:
-        raise PemjError("--against goes with GRID_DIR (a baselines grid), not with --worlds")
+    if args.against is not None or args.beside is not None:
+        raise PemjError("--against and --beside go with GRID_DIR, not with --worlds")
     if args.out is None:
         raise PemjError("--worlds needs --out DIR, the folder the report goes to")
     from pemj.worlds_report import build_worlds_report

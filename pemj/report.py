@@ -627,6 +627,76 @@ VERDICT_RULE = (
 """The rule that turns the pairwise tests into the claims' verdicts (:func:`judge_claims`), for the report."""
 
 
+VERDICTS = ("holds", "direction only (not significant)", "does not hold")
+"""A comparison's or a claim's verdict (:data:`VERDICT_RULE`)."""
+
+
+def headline_lines(claims: list[dict[str, Any]]) -> list[str]:
+    """The report's headline: each claim's verdict and, by name, which of its comparisons hold, which point the
+    claimed way but fail significance (direction only), and which point the other way."""
+    lines = ["## Headline", ""]
+    for claim in claims:
+        groups = {verdict: [part["comparison"] for part in claim["details"] if part["verdict"] == verdict]
+                  for verdict in VERDICTS}
+        lines.append(f"- **{claim['claim']}: {claim['verdict']}.** "
+                     + "; ".join(f"{verdict}: {', '.join(groups[verdict])}" for verdict in VERDICTS
+                                 if groups[verdict]) + ".")
+    if not claims:
+        lines.append("- No claim could be judged.")
+    lines += ["", "*Direction only* means the difference has the claimed sign, but after the Holm correction "
+              f"p ≥ {ALPHA}: these seeds do not rule out no difference.", ""]
+    return lines
+
+
+def above_mean_lines(tables: dict[str, list[dict[str, Any]]], references: dict[str, float]) -> list[str]:
+    """Which experiments end with a final MSE above predicting the mean (the trivial baseline), per model."""
+    lines = ["## Against predicting the mean", ""]
+    for key, label in MODELS:
+        mean = references.get(REFERENCE_LINES[key][0][0])
+        if not mean:
+            continue
+        above = [f"{row['experiment']} ({row['final'] / mean:.2f} ×)" for row in tables[key] if row["final"] > mean]
+        below = [row["experiment"] for row in tables[key] if row["final"] <= mean]
+        what = "code" if key == "forward_mse" else "position"
+        lines.append(f"- {label.capitalize()} model: predicting the mean {what} gives {_fmt(mean)}. "
+                     + (f"**Above it at the end**: {', '.join(above)}. " if above else "No experiment ends above it. ")
+                     + (f"At or below it: {', '.join(below)}." if below else "No experiment ends at or below it."))
+    return lines + [""]
+
+
+def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[str]:
+    """Each claim's verdict beside the verdicts another grid's report gave it (``GRID/report/report.json``),
+    claim by claim and comparison by comparison; a claim or comparison the other report lacks shows "–"."""
+    others = {}
+    for name, grid in beside.items():
+        path = Path(grid) / "report" / "report.json"
+        if not path.is_file():
+            raise PemjError(f"--beside {name}={grid}: {path} does not exist; run pemj report {grid} first")
+        others[name] = {claim["claim"]: claim for claim in json.loads(path.read_text()).get("claims", [])}
+    names = list(others)
+    lines = ["## Verdicts beside " + ", ".join(f"{name} ({beside[name]})" for name in names), "",
+             "| claim or comparison | this grid | " + " | ".join(names) + " |",
+             "|---|---|" + "---|" * len(names)]
+    moved = []
+    for claim in claims:
+        theirs = [others[name].get(claim["claim"]) for name in names]
+        lines.append(f"| **{claim['claim']}** | **{claim['verdict']}** | "
+                     + " | ".join(f"**{other['verdict']}**" if other else "–" for other in theirs) + " |")
+        moved += [name for name, other in zip(names, theirs) if other and other["verdict"] != claim["verdict"]]
+        for part in claim["details"]:
+            cells = []
+            for other in theirs:
+                match = next((p for p in (other or {}).get("details", []) if p["comparison"] == part["comparison"]),
+                             None)
+                cells.append(f"{match['verdict']} ({_fmt(match['difference'], 3)})" if match else "–")
+            lines.append(f"| {part['comparison']} | {part['verdict']} ({_fmt(part['difference'], 3)}) | "
+                         + " | ".join(cells) + " |")
+    lines += ["", "In brackets: the difference of final MSEs (first minus second)."
+              + (f" Claims whose verdict differs from {', '.join(sorted(set(moved)))}: see the bold rows."
+                 if moved else " No claim's verdict differs."), ""]
+    return lines
+
+
 def is_paper_experiment(name: str) -> bool:
     """Whether an experiment (a grid's folder name) is one of the paper's eight, exp0–exp7."""
     return re.fullmatch(r"exp[0-7]", name) is not None
@@ -676,18 +746,23 @@ for the field's methods (exp7)."""
 
 
 def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = None,
-                 against: str | Path | None = None) -> Path:
+                 against: str | Path | None = None, beside: dict[str, str | Path] | None = None) -> Path:
     """Write GRID_DIR/report/{report.md, report.json, *.png}; returns the markdown path. ``progress(line)``
     hears each stage (reading the runs, the figures, the tests, writing).
 
     ``against``: GRID_DIR holds baselines (docs/baselines.md); the paper's grid ``against`` gives exp0, exp4 and
     exp7 on the same seeds, and the report judges the paper's conclusion against each baseline instead of the
-    paper's claims (which ``against``'s own report judges)."""
+    paper's claims (which ``against``'s own report judges). ``beside``: name → another grid whose report was
+    written (``GRID/report/report.json``): its verdicts go beside these, claim by claim (:func:`beside_lines`)."""
     say = progress or (lambda line: None)
     grid_dir = Path(grid_dir)
     experiments, left_out = load_grid(grid_dir)  # a grid with nothing to report is refused before any line
     if against is not None:
         experiments, left_out = load_against(grid_dir, Path(against), experiments, left_out)
+    for name, other in (beside or {}).items():
+        if not (Path(other) / "report" / "report.json").is_file():
+            raise PemjError(f"--beside {name}={other}: {Path(other) / 'report' / 'report.json'} does not exist; "
+                            f"run pemj report {other} first")
     say(f"read the finished runs of {grid_dir}{f' and {against}' if against is not None else ''}: "
         f"{sum(len(e.seeds) for e in experiments.values())} runs in "
         f"{len(experiments)} experiments" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
@@ -723,6 +798,11 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
              "Welch, because it does not assume equal variances, and the experiments' spreads differ widely "
              "(the CI columns)." + _rank_test_note(experiments), ""]
+    references = references_of(experiments)
+    lines += headline_lines(claims)
+    if beside:
+        lines += beside_lines(claims, {name: Path(grid) for name, grid in beside.items()})
+    lines += above_mean_lines(tables, references)
     if against is None:
         lines += ["## The paper's claims", "", VERDICT_RULE, ""] + claim_lines(claims, experiments)
     else:
@@ -732,7 +812,6 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
                   f"{grid_dir} (docs/baselines.md) meets exp4 and exp0 of {against} on the same seeds; the paper's own "
                   f"claims are judged in {Path(against) / 'report'}.", "", VERDICT_RULE, ""]
         lines += claim_lines(claims, experiments, empty="No baseline in the grid: nothing to judge.")
-    references = references_of(experiments)
     for key, label in MODELS:
         mean_key = REFERENCE_LINES[key][0][0]
         baseline = references.get(mean_key)

@@ -275,3 +275,33 @@ def test_report_against_refuses_a_grid_without_the_papers_runs_or_with_the_same_
     _fake_run(tmp_path / "c" / "exp4" / "seed0", 0, 2.0, 1.0, rng)
     assert main(["report", str(tmp_path / "c"), "--against", str(grid)]) == 2
     assert "exp4 is in both" in capsys.readouterr().err
+
+
+def test_the_headline_names_each_claims_comparisons_and_the_report_says_who_ends_above_the_mean(grid):
+    text = build_report(grid).read_text()
+    headline = text.split("## Headline", 1)[1].split("\n## ", 1)[0]
+    assert "- **experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best: holds.** holds: exp4 < exp0" in headline
+    assert "*Direction only* means the difference has the claimed sign, but after the Holm correction" in headline
+    assert "## Against predicting the mean" in text  # the fake runs record no reference levels: no lines
+
+
+def test_pemj_report_beside_another_grid_gives_its_verdicts_claim_by_claim(grid, tmp_path, capsys):
+    from pemj.cli import main
+
+    rng = np.random.default_rng(4)
+    other = tmp_path.parent / f"{tmp_path.name}-other"
+    for name, final in {"exp0": 1.0, "exp4": 1.8, "exp7": 1.4, "exp3": 0.3}.items():
+        for seed in range(3):
+            _fake_run(other / name / f"seed{seed}", seed, 2.0, final, rng)
+    assert main(["report", str(grid), "--beside", f"v2={other}"]) == 2
+    assert f"run pemj report {other} first" in capsys.readouterr().err
+    assert not (grid / "report").exists(), "a refusal writes nothing"
+    assert main(["report", str(other)]) == 0
+    assert main(["report", str(grid), "--beside", f"v2={other}"]) == 0
+    text = (grid / "report" / "report.md").read_text()
+    assert f"## Verdicts beside v2 ({other})" in text
+    assert ("| **experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best** | **holds** | "
+            "**does not hold** |") in text
+    assert "Claims whose verdict differs from v2: see the bold rows." in text
+    assert main(["report", str(grid), "--beside", "v2"]) == 2
+    assert "--beside takes NAME=GRID_DIR" in capsys.readouterr().err
