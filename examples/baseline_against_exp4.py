@@ -74,7 +74,7 @@ def main() -> None:
         b = np.array([run[key] for run in rows[args.baseline]])
         p = stats.ttest_ind(a, b, equal_var=False).pvalue if len(a) > 1 and len(b) > 1 else float("nan")
         print(f"{key} MSE: exp4 {a.mean():.5f}, {args.baseline} {b.mean():.5f}, difference {a.mean() - b.mean():+.5f} "
-              f"(Welch p = {p:.3g}, {len(a)} seeds each)")
+              f"(Welch p = {p:.3g}, {len(a)} seed{'s' if len(a) != 1 else ''} each)")
 
 
 if __name__ == "__main__":

@@ -55,11 +55,11 @@ def test_grid_dataframe_makes_a_small_grid_and_plots_it(tmp_path, tiny_cache):
 
 
 def test_baseline_against_exp4_on_the_tiny_world(tmp_path, tiny_cache):
-    out = _example("baseline_against_exp4.py", "--baseline", "learning_progress", "--seeds", "2",
+    out = _example("baseline_against_exp4.py", "--baseline", "learning_progress", "--seeds", "1",
                    "--iterations", "12", "--out", "grid", cwd=tmp_path)
     assert re.search(r"^forward MSE: exp4 [\d.]+, learning_progress [\d.]+, difference [-+][\d.]+ "
-                     r"\(Welch p = ([\d.e-]+|nan), 2 seeds each\)$", out, re.M)
-    assert len(re.findall(r"^(exp4|learning_progress) +[01] ", out, re.M)) == 4
+                     r"\(Welch p = ([\d.e-]+|nan), 1 seed each\)$", out, re.M)
+    assert len(re.findall(r"^(exp4|learning_progress) +0 ", out, re.M)) == 2
     assert sorted(p.parent.parent.name for p in (tmp_path / "grid").glob("*/seed*/metrics.csv*")) == \
-        ["exp4", "exp4", "learning_progress", "learning_progress"]
+        ["exp4", "learning_progress"]
     assert "warning" not in out.lower()

@@ -295,10 +295,12 @@ def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_sa
         assert RunLog(folder).phase() == "partial"
     done = subprocess.run([*base, "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    done = subprocess.run([*base, "--out", str(reference)], capture_output=True, text=True, timeout=600)
-    assert done.returncode == 0, done.stderr[-2000:]
-    for folder in folders:
-        assert (folder / "metrics.csv").read_bytes() == (reference / "tiny" / folder.name / "metrics.csv").read_bytes()
+    from pemj.config import build_config
+    from pemj.loop import start_run
+
+    for seed, folder in enumerate(folders):  # the uninterrupted runs, in this process (a grid's run is this run)
+        start_run(build_config([TINY], ["run.iterations=60", f"run.seed={seed}"]), reference / folder.name)
+        assert (folder / "metrics.csv").read_bytes() == (reference / folder.name / "metrics.csv").read_bytes()
 
 
 def test_two_grids_on_one_folder_give_one_grid_and_one_refusal_that_touches_nothing(tmp_path, tiny_cache):

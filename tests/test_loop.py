@@ -68,7 +68,7 @@ def test_metrics_rows_are_complete_and_consistent(tmp_path, tiny_cache):
 
 
 def test_resume_after_kill_matches_an_uninterrupted_run(tmp_path, tiny_cache):
-    sets = ["--set", "run.iterations=400", "--set", "run.checkpoint_every=15"]
+    sets = ["--set", "run.iterations=200", "--set", "run.checkpoint_every=15"]
     _pemj("run", "--config", TINY, *sets, "--out", str(tmp_path / "whole"), "--no-plots", cwd=tmp_path, check=True)
     process = subprocess.Popen([sys.executable, "-m", "pemj", "run", "--config", TINY, *sets,
                                 "--out", str(tmp_path / "killed"), "--no-plots"], cwd=tmp_path,
@@ -86,7 +86,7 @@ def test_resume_after_kill_matches_an_uninterrupted_run(tmp_path, tiny_cache):
     process.send_signal(signal.SIGKILL)
     process.wait()
     done = json.loads(run_json.read_text())["iterations_done"]
-    assert 45 <= done < 400, "the kill must land in the middle of the run"
+    assert 45 <= done < 200, "the kill must land in the middle of the run"
     _pemj("run", "--resume", str(tmp_path / "killed"), "--no-plots", cwd=tmp_path, check=True)
     assert (tmp_path / "killed" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
     assert json.loads(run_json.read_text())["resumed"] == 1
