@@ -137,6 +137,8 @@ def load_grid(grid_dir: str | Path, experiments: Collection[str] | None = None, 
         for key in [key for key, _ in MODELS] + list(columns):
             experiment.curves.setdefault(key, []).append(metrics[key])
         aimed = metrics["random_command"] != 1  # a run that did not record it counts every move as aimed
+        if not np.isfinite(metrics["goal"]).any():  # random motor babbling pursues no goal: every move explores
+            aimed = np.ones_like(aimed, dtype=bool)
         for window, part in (("whole_run", slice(None)), ("late", slice(-LATE_WINDOW, None))):
             keep = aimed[part]
             experiment.coverage.setdefault(window, []).append(
@@ -931,8 +933,9 @@ def _exploration_lines(exploration: dict[str, Any]) -> list[str]:
     lines = ["", "## Exploration", "",
              f"Share of the {cells} × {cells} cells of the commanded range [0, 1]² (normalised motor units) that the "
              f"carriage ended a move in, over the whole run and over its last {exploration['late_window']} iterations, "
-             "counting only the moves that I aimed at a goal (random commands left out); the last column counts every "
-             "move's endpoint, random commands included.",
+             "counting only the moves that I aimed at a goal (random commands left out; a run that pursues no goal, random "
+             "motor babbling, counts every move); the last column counts every move's endpoint, random commands "
+             "included.",
              "",
              "| experiment | n | whole run | 95 % CI | last iterations | 95 % CI | whole run, with random commands |",
              "|---|---|---|---|---|---|---|"]

@@ -306,3 +306,25 @@ def test_pemj_report_beside_another_grid_gives_its_verdicts_claim_by_claim(grid,
     assert "Claims whose verdict differs from v2: see the bold rows." in text
     assert main(["report", str(grid), "--beside", "v2"]) == 2
     assert "--beside takes NAME=GRID_DIR" in capsys.readouterr().err
+
+
+def test_a_run_that_pursues_no_goal_counts_every_move_as_its_exploration(tmp_path):
+    """Random motor babbling (every command uniform, no goal): its moves are its exploration, so the report counts
+    them all instead of leaving every random command out (which would leave nothing)."""
+    rng = np.random.default_rng(5)
+    folder = tmp_path / "random_motor" / "seed0"
+    config = config_to_dict(Config())
+    config["run"]["iterations"] = ITERATIONS
+    log = RunLog(folder)
+    log.create(config, {"seed": 0})
+    log.open_metrics(0)
+    for t in range(ITERATIONS):
+        x, y = rng.uniform(0.0, 1.0, 2)
+        log.append_metrics({"iteration": t, "forward_mse": 1.0, "inverse_mse": 0.1, "goal": None,
+                            "random_command": True, "position_x": x, "position_y": y})
+    log.close()
+    log.update_info(status="finished", iterations_done=ITERATIONS)
+    experiments, _ = load_grid(tmp_path)
+    whole = experiments["random_motor"].coverage["whole_run"][0]
+    assert whole == experiments["random_motor"].coverage["whole_run_with_random"][0] > 0.5
+    assert np.isnan(experiments["random_motor"].summaries[0]["switches_per_1000"])
