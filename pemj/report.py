@@ -933,9 +933,9 @@ def _exploration_lines(exploration: dict[str, Any]) -> list[str]:
     lines = ["", "## Exploration", "",
              f"Share of the {cells} × {cells} cells of the commanded range [0, 1]² (normalised motor units) that the "
              f"carriage ended a move in, over the whole run and over its last {exploration['late_window']} iterations, "
-             "counting only the moves that I aimed at a goal (random commands left out; a run that pursues no goal, random "
-             "motor babbling, counts every move); the last column counts every move's endpoint, random commands "
-             "included.",
+             "counting only the moves that I aimed at a goal (random commands left out; a run that pursues no "
+             "goal, random motor babbling, counts every move); the last column counts every move's endpoint, random "
+             "commands included.",
              "",
              "| experiment | n | whole run | 95 % CI | last iterations | 95 % CI | whole run, with random commands |",
              "|---|---|---|---|---|---|---|"]
