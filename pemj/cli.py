@@ -275,9 +275,15 @@ def _log_lines(total: int, initial: int, world: str, capacity: int = 1000):
                 pace += f", about {left / 60.0:.1f} min left"
         print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}) in the {world} world, "
               f"forward MSE {row['forward_mse']:.4f}, "
-              f"goal {row['goal']}, sigma {row['sigma']:.3f}{pace}", file=sys.stderr, flush=True)
+              f"goal {_goal_text(row['goal'])}, sigma {row['sigma']:.3f}{pace}", file=sys.stderr, flush=True)
 
     return (lambda: None), update
+
+
+def _goal_text(goal: int | None) -> str:
+    """A metrics row's goal for a progress line: its index, or ``none`` where no goal is pursued (random motor
+    babbling, ``selection.command_rule: random_motor``)."""
+    return "none" if goal is None else str(goal)
 
 
 def _progress_bar(total: int, initial: int, world: str, capacity: int = 1000):
@@ -297,7 +303,7 @@ def _progress_bar(total: int, initial: int, world: str, capacity: int = 1000):
         bar = holder["bar"]
         bar.update(iteration - bar.n)
         if iteration % 10 == 0 or iteration == total:
-            bar.set_postfix(mse=f"{row['forward_mse']:.4f}", goal=row["goal"], sigma=f"{row['sigma']:.3f}",
+            bar.set_postfix(mse=f"{row['forward_mse']:.4f}", goal=_goal_text(row["goal"]), sigma=f"{row['sigma']:.3f}",
                             refresh=False)
 
     def close() -> None:

@@ -145,3 +145,18 @@ def test_each_baseline_runs_is_deterministic_and_resumes_bit_for_bit(baseline, t
         goals = rows["goal"].reshape(-1, 7)[:, 0]  # held min_dwell + 1 = 7 iterations
         assert np.all(rows["goal"].reshape(-1, 7) == goals[:, None])
         assert np.isfinite(rows["goal_error"][rows["random_command"] == 0]).all()
+
+
+@pytest.mark.gl
+def test_pemj_run_of_random_motor_babbling_says_it_pursues_no_goal_and_draws_no_goal_figures(tiny_cache, tmp_path,
+                                                                                            capsys):
+    from pemj.cli import main
+
+    folder = tmp_path / "babbling"
+    assert main(["run", "--config", TINY, "--config", str(ROOT / "configs" / "random_motor.yaml"),
+                 "--iterations", "4", "--out", str(folder)]) == 0
+    err = capsys.readouterr().err
+    assert "goal None" not in err and "Traceback" not in err
+    figures = {path.name for path in (folder / "figures").iterdir()}
+    assert {"mse.png", "exploration.png", "valence.png"} <= figures
+    assert not {"goals.png", "thresholds.png"} & figures
