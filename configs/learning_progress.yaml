@@ -1,5 +1,6 @@
 # Baseline: learning-progress goal selection (issue 26; docs/baselines.md), explauto's discretised progress
-# interest model with one cell per goal: each goal's competence progress |cov(t, -error)| over its last
+# interest model with one cell per goal: each goal's competence progress |cov(t, c)|, c = -error / (the run's
+# first goal error), over its last
 # selection.progress_window = 15 goal errors (explauto "low_card": 15), a goal drawn with probability
 # exp(6 * progress) (explauto "low_card" temperature 6), or a uniform goal with probability 0.1
 # (Laversanne-Finot, Pere & Oudeyer 2018: eps_random 0.1), at each switch every 51 iterations (the paper's

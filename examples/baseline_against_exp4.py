@@ -19,6 +19,7 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from scipy import stats  # noqa: E402
 
+from pemj.grid import parse_seeds  # noqa: E402
 from pemj.report import visited_fraction  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,13 +33,18 @@ def flat_keys(sections: dict) -> dict:
     return {f"{section}.{key}": value for section, values in sections.items() for key, value in values.items()}
 
 
+def seed_of(run_dir: Path) -> int:
+    """The seed of a grid's run folder (``<experiment>/seed<N>``)."""
+    return int(run_dir.name.removeprefix("seed"))
+
+
 def summarise(run_dir: Path) -> dict[str, float]:
     """Final MSEs, their predict-the-mean levels (run.json) and the share of desk cells the moves ended in."""
     import json
 
     metrics = pemj.load_metrics(run_dir, as_frame=False)
     reference = json.loads((run_dir / "run.json").read_text()).get("reference") or {}
-    return {"forward": float(np.mean(metrics["forward_mse"][-FINAL_ROWS:])),
+    return {"seed": seed_of(run_dir), "forward": float(np.mean(metrics["forward_mse"][-FINAL_ROWS:])),
             "inverse": float(np.mean(metrics["inverse_mse"][-FINAL_ROWS:])),
             "forward_mean": float(reference.get("forward_mean", np.nan)),
             "inverse_mean": float(reference.get("inverse_mean", np.nan)),
@@ -58,17 +64,19 @@ def main() -> None:
     configs = {"exp4": ROOT / "configs" / "exp4.yaml", args.baseline: ROOT / "configs" / f"{args.baseline}.yaml"}
     overrides = {**(flat_keys(yaml.safe_load(Path(args.world).read_text()) or {}) if args.world else {}),
                  "run.iterations": args.iterations, "run.video_frames": 0}
+    chosen = set(parse_seeds(args.seeds))
     with tempfile.TemporaryDirectory() as scratch:
         out = Path(args.out or scratch)
         pemj.run_grid([str(path) for path in configs.values()], out, seeds=args.seeds, overrides=overrides,
                       workers=1)
-        rows = {name: [summarise(folder) for folder in sorted((out / name).glob("seed*"))] for name in configs}
+        rows = {name: [summarise(folder) for folder in sorted((out / name).glob("seed*"), key=seed_of)
+                       if seed_of(folder) in chosen] for name in configs}
     print(f"{'experiment':18} {'seed':>4} {'forward MSE':>12} {'(mean code)':>12} {'inverse MSE':>12} "
           f"{'(mean pos.)':>12} {'desk visited':>13}")
     for name, runs in rows.items():
-        for seed, run in enumerate(runs):
-            print(f"{name:18} {seed:>4} {run['forward']:>12.5f} {run['forward_mean']:>12.5f} {run['inverse']:>12.5f} "
-                  f"{run['inverse_mean']:>12.5f} {run['visited']:>13.0%}")
+        for run in runs:
+            print(f"{name:18} {run['seed']:>4} {run['forward']:>12.5f} {run['forward_mean']:>12.5f} "
+                  f"{run['inverse']:>12.5f} {run['inverse_mean']:>12.5f} {run['visited']:>13.0%}")
     for key in ("forward", "inverse"):
         a = np.array([run[key] for run in rows["exp4"]])
         b = np.array([run[key] for run in rows[args.baseline]])

@@ -446,6 +446,10 @@ def _check_consistency(config: Config, source: str) -> None:
             raise PemjError(f"monitor.{kind}_at_sigma_min must be below monitor.{kind}_at_sigma_max in {source}")
     if m.min_errors_for_slope < 2:
         raise PemjError(f"monitor.min_errors_for_slope must be at least 2 (a slope needs two points) in {source}")
+    if config.selection.command_rule == "random_motor" and m.authors_crash_on_first_random:
+        raise PemjError(f"selection.command_rule random_motor makes every command random, so "
+                        f"monitor.authors_crash_on_first_random would stop every run at iteration 0 in {source}; "
+                        "set one of them back")
     if config.sim.motor_range_mm > config.dataset.grid_max_mm:
         raise PemjError(f"sim.motor_range_mm may not exceed dataset.grid_max_mm (the scanned area) in {source}")
 

@@ -3,9 +3,10 @@
 Each iteration t (pemj's order, which follows the authors' code except where noted):
 
 1. log the test-set MSE of F and I, measured before this iteration's training (AC §8.2);
-2. select a goal from the goal slopes, in ``monitor.threshold_units`` (:class:`~pemj.monitor.GoalSelector`);
-3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability, a uniform random
-   command; both clamped to [0, 1]² (AC §6.7);
+2. select a goal from the goal slopes, in ``monitor.threshold_units`` (:class:`~pemj.monitor.GoalSelector`, or
+   the baseline rule ``selection.goal_rule`` names, :mod:`pemj.selection`; none under random motor babbling);
+3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability (always under random motor
+   babbling), a uniform random command; both clamped to [0, 1]² (AC §6.7);
 4. move the world to the command (``sim.world``): the gantry with real dynamics, whose samples
    are the measured carriage positions, one per ``sim.sample_spacing_mm`` of path; or the
    authors' look-up world, one sample per whole-mm point of a Bresenham line (AC §2.3, :mod:`pemj.lookup`);
@@ -124,7 +125,8 @@ class Experiment:
     :class:`pemj.lookup.LookupWorld`; anything with their ``reset``/``move``/``render_states``/``state``/
     ``restore``/``mm_to_normalised``/``position_mm``/``close``).
     ``goal_selector``: the goal-selection rule's factory (:data:`pemj.monitor.GoalSelectorFactory`);
-    None: the paper's :class:`~pemj.monitor.GoalSelector`.
+    None: the rule ``selection.goal_rule`` names (:mod:`pemj.selection`; the paper's
+    :class:`~pemj.monitor.GoalSelector` by default). ``selection.command_rule`` ``random_motor`` pursues no goal.
     The experiment takes over the gantry and closes it in :meth:`close`. Building one does no
     scanning, pretraining or file access; it encodes the test set and, with fixed goals, the
     training frames for the goal SOM.

@@ -84,13 +84,22 @@ class Experiment:
 def describe_config(config: dict[str, Any]) -> str:
     """The paper's three factors of a run's resolved config (config.yaml): goal SOM moving or fixed
     (``goals.fixed``), adaptive or fixed σ (``monitor.fixed_noise``, ``monitor.fixed_sigma``), and the share of
-    greedy random commands (``run.greedy_probability``), e.g. "moving goals, adaptive σ, 3 % greedy"."""
+    greedy random commands (``run.greedy_probability``), e.g. "moving goals, adaptive σ, 3 % greedy"; a baseline's
+    goal rule first, and random motor babbling as that alone (``selection``)."""
     from pemj.config import config_from_dict
 
     resolved = config_from_dict(config)
+    if resolved.selection.command_rule == "random_motor":
+        return "random motor babbling: every command uniform, no goal"
     goals = "fixed goals" if resolved.goals.fixed else "moving goals"
     noise = f"fixed σ = {resolved.monitor.fixed_sigma:g}" if resolved.monitor.fixed_noise else "adaptive σ"
-    return f"{goals}, {noise}, {100 * resolved.run.greedy_probability:g} % greedy"
+    rule = "" if resolved.selection.goal_rule == "paper" else f"{GOAL_RULE_TEXT[resolved.selection.goal_rule]}, "
+    return f"{rule}{goals}, {noise}, {100 * resolved.run.greedy_probability:g} % greedy"
+
+
+GOAL_RULE_TEXT = {"random": "random goal babbling", "learning_progress": "learning-progress goals",
+                  "prediction_error": "largest-error goals (curiosity)"}
+"""How a report names a baseline's goal rule (``selection.goal_rule``; docs/baselines.md)."""
 
 
 def _sort_key(name: str) -> tuple[int, str]:
@@ -184,6 +193,8 @@ def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: di
     bounds = np.concatenate([[0], changes])
     visits = np.diff(bounds)
     dwell = int(monitor.get("min_dwell", 50))
+    if config.get("selection", {}).get("goal_rule", "paper") != "paper":
+        visits = np.array([])  # a baseline has no slope rule, and may choose the same goal again: no visit shares
     fixed = bool(monitor.get("fixed_noise", False))
     nan = float("nan")
     return {
@@ -669,12 +680,7 @@ def above_mean_lines(tables: dict[str, list[dict[str, Any]]], references: dict[s
 def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[str]:
     """Each claim's verdict beside the verdicts another grid's report gave it (``GRID/report/report.json``),
     claim by claim and comparison by comparison; a claim or comparison the other report lacks shows "–"."""
-    others = {}
-    for name, grid in beside.items():
-        path = Path(grid) / "report" / "report.json"
-        if not path.is_file():
-            raise PemjError(f"--beside {name}={grid}: {path} does not exist; run pemj report {grid} first")
-        others[name] = {claim["claim"]: claim for claim in json.loads(path.read_text()).get("claims", [])}
+    others = {name: {claim["claim"]: claim for claim in read_beside(name, Path(grid))} for name, grid in beside.items()}
     names = list(others)
     lines = ["## Verdicts beside " + ", ".join(f"{name} ({beside[name]})" for name in names), "",
              "| claim or comparison | this grid | " + " | ".join(names) + " |",
@@ -683,8 +689,11 @@ def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[
     for claim in claims:
         theirs = [others[name].get(claim["claim"]) for name in names]
         lines.append(f"| **{claim['claim']}** | **{claim['verdict']}** | "
-                     + " | ".join(f"**{other['verdict']}**" if other else "–" for other in theirs) + " |")
-        moved += [name for name, other in zip(names, theirs) if other and other["verdict"] != claim["verdict"]]
+                     + " | ".join(("–" if not other else f"**{other['verdict']}**"
+                                   + (" (≠)" if other["verdict"] != claim["verdict"] else "")) for other in theirs)
+                     + " |")
+        moved += [f"{claim['claim']} ({name})" for name, other in zip(names, theirs)
+                  if other and other["verdict"] != claim["verdict"]]
         for part in claim["details"]:
             cells = []
             for other in theirs:
@@ -693,10 +702,26 @@ def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[
                 cells.append(f"{match['verdict']} ({_fmt(match['difference'], 3)})" if match else "–")
             lines.append(f"| {part['comparison']} | {part['verdict']} ({_fmt(part['difference'], 3)}) | "
                          + " | ".join(cells) + " |")
-    lines += ["", "In brackets: the difference of final MSEs (first minus second)."
-              + (f" Claims whose verdict differs from {', '.join(sorted(set(moved)))}: see the bold rows."
-                 if moved else " No claim's verdict differs."), ""]
+    lines += ["", "In brackets: the difference of final MSEs (first minus second); (≠): a verdict that differs from "
+              "this grid's." + (f" Claims whose verdict moved: {'; '.join(moved)}." if moved
+                                else " No claim's verdict moved."), ""]
     return lines
+
+
+def read_beside(name: str, grid: Path) -> list[dict[str, Any]]:
+    """The claims of the report written in ``grid`` (``GRID/report/report.json``), for ``--beside NAME=GRID``; one
+    line if it is missing or unreadable."""
+    path = grid / "report" / "report.json"
+    if not path.is_file():
+        raise PemjError(f"--beside {name}={grid}: {path} does not exist; run pemj report {grid} first")
+    try:
+        claims = json.loads(path.read_text()).get("claims", [])
+        if not all(isinstance(claim, dict) and {"claim", "verdict", "details"} <= set(claim) for claim in claims):
+            raise ValueError("claims without claim, verdict and details")
+    except (ValueError, AttributeError, UnicodeDecodeError) as error:
+        raise PemjError(f"--beside {name}={grid}: {path} is not a pemj report ({type(error).__name__}); "
+                        f"write it again with pemj report {grid}") from None
+    return claims
 
 
 def is_paper_experiment(name: str) -> bool:
@@ -714,12 +739,46 @@ def load_against(grid_dir: Path, against: Path, experiments: dict[str, Experimen
     if clash:
         raise PemjError(f"{', '.join(clash)} is in both {grid_dir} and {against}; --against takes a grid of other "
                         "experiments (the paper's exp0, exp4 and exp7 are read from it)")
+    command = (f"pemj grid --configs configs/exp0.yaml configs/exp4.yaml configs/exp7.yaml --seeds "
+               f"{','.join(map(str, seeds))} --out {against}")
     missing = sorted(set(AGAINST_EXPERIMENTS) - set(paper))
     if missing:
         raise PemjError(f"{against} has no finished run of {', '.join(missing)} for seeds {seeds}; run them with "
-                        f"pemj grid --configs configs/exp0.yaml configs/exp4.yaml configs/exp7.yaml --out {against}")
+                        f"{command}")
+    for name, experiment in paper.items():
+        lacking = sorted(set(seeds) - set(experiment.seeds))
+        if lacking:
+            raise PemjError(f"{against}'s {name} lacks seeds {lacking} of the baselines' {seeds} (the comparison is "
+                            f"on the same seeds); finish them with {command}")
+    reference_name, reference = next(iter(paper.items()))
+    world = _world_settings(reference.folders[0])
+    for name, experiment in experiments.items():
+        theirs = _world_settings(experiment.folders[0])
+        changed = sorted(key for key in set(world) | set(theirs) if world.get(key) != theirs.get(key))
+        if changed:
+            shown = ", ".join(f"{key} {theirs.get(key)!r} in {name}, {world.get(key)!r} in {reference_name}"
+                              for key in changed[:2])
+            raise PemjError(f"{grid_dir}'s {name} ran in another world or loop than {against}'s {reference_name} "
+                            f"({shown}); compare grids of one world, CAE, models, memory and run length")
     merged = dict(sorted({**experiments, **paper}.items(), key=lambda item: _sort_key(item[0])))
     return merged, left_out + [f"{against.name}/{name}" for name in paper_left_out]
+
+
+WORLD_SECTIONS = ("sim", "dataset", "cae", "models", "memory")
+"""What a baseline and the paper's experiments it meets must share (the config sections a baseline leaves alone),
+besides ``run.iterations`` and ``run.reference_updates``."""
+
+
+def _world_settings(folder: Path) -> dict[str, Any]:
+    """``{"section.key": value}`` of a run folder's resolved config over :data:`WORLD_SECTIONS`, its iterations and
+    reference updates: what must agree for two runs to be compared."""
+    from pemj.config import config_from_dict, config_to_dict
+
+    resolved = config_to_dict(config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml")))
+    settings = {f"{section}.{key}": value for section in WORLD_SECTIONS for key, value in resolved[section].items()}
+    settings.update({f"run.{key}": resolved["run"][key] for key in ("iterations", "reference_updates")})
+    settings.pop("cae.device", None)  # where the encoder ran, not what it computes (the codes are recorded)
+    return settings
 
 
 def judge_baselines(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]]) -> list[dict[str, Any]]:
@@ -762,9 +821,7 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
     if against is not None:
         experiments, left_out = load_against(grid_dir, Path(against), experiments, left_out)
     for name, other in (beside or {}).items():
-        if not (Path(other) / "report" / "report.json").is_file():
-            raise PemjError(f"--beside {name}={other}: {Path(other) / 'report' / 'report.json'} does not exist; "
-                            f"run pemj report {other} first")
+        read_beside(name, Path(other))  # refused in one line before anything is written
     say(f"read the finished runs of {grid_dir}{f' and {against}' if against is not None else ''}: "
         f"{sum(len(e.seeds) for e in experiments.values())} runs in "
         f"{len(experiments)} experiments" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
@@ -811,8 +868,11 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         lines += ["## The paper's conclusion against the field's baselines", "",
                   "The paper concludes that its architecture \"outperforms intrinsic motivation approaches where "
                   "exploratory noise and goals are fixed and a greedy strategy is applied\". Here each baseline of "
-                  f"{grid_dir} (docs/baselines.md) meets exp4 and exp0 of {against} on the same seeds; the paper's own "
-                  f"claims are judged in {Path(against) / 'report'}.", "", VERDICT_RULE, ""]
+                  f"{grid_dir} (docs/baselines.md) meets exp4 and exp0 of {against} on the same seeds, in the same "
+                  "world and loop (checked); exp7 stands beside them in the tables as the paper's own stand-in. The "
+                  "Holm correction runs over every pair of the experiments here, more than the judged comparisons "
+                  "(it is conservative). The paper's own claims are judged in {Path(against) / 'report'}.", "",
+                  VERDICT_RULE, ""]
         lines += claim_lines(claims, experiments, empty="No baseline in the grid: nothing to judge.")
     for key, label in MODELS:
         mean_key = REFERENCE_LINES[key][0][0]

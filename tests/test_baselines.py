@@ -160,3 +160,8 @@ def test_pemj_run_of_random_motor_babbling_says_it_pursues_no_goal_and_draws_no_
     figures = {path.name for path in (folder / "figures").iterdir()}
     assert {"mse.png", "exploration.png", "valence.png"} <= figures
     assert not {"goals.png", "thresholds.png"} & figures
+
+
+def test_random_motor_babbling_with_the_authors_crash_on_a_first_random_command_is_refused():
+    with pytest.raises(PemjError, match="would stop every run at iteration 0"):
+        build_config([str(ROOT / "configs" / "random_motor.yaml")], ["monitor.authors_crash_on_first_random=true"])

@@ -302,8 +302,9 @@ def test_pemj_report_beside_another_grid_gives_its_verdicts_claim_by_claim(grid,
     text = (grid / "report" / "report.md").read_text()
     assert f"## Verdicts beside v2 ({other})" in text
     assert ("| **experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best** | **holds** | "
-            "**does not hold** |") in text
-    assert "Claims whose verdict differs from v2: see the bold rows." in text
+            "**does not hold** (≠) |") in text
+    moved = text.split("Claims whose verdict moved: ", 1)[1].split("\n", 1)[0]
+    assert "experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best (v2)" in moved
     assert main(["report", str(grid), "--beside", "v2"]) == 2
     assert "--beside takes NAME=GRID_DIR" in capsys.readouterr().err
 
@@ -328,3 +329,32 @@ def test_a_run_that_pursues_no_goal_counts_every_move_as_its_exploration(tmp_pat
     whole = experiments["random_motor"].coverage["whole_run"][0]
     assert whole == experiments["random_motor"].coverage["whole_run_with_random"][0] > 0.5
     assert np.isnan(experiments["random_motor"].summaries[0]["switches_per_1000"])
+
+
+def test_report_against_refuses_baselines_of_another_world_or_on_seeds_the_paper_grid_lacks(grid, tmp_path, capsys):
+    from pemj.cli import main
+
+    rng = np.random.default_rng(6)
+    other_world = tmp_path.parent / f"{tmp_path.name}-v2"
+    _fake_run(other_world / "random_goal" / "seed0", 0, 2.0, 1.0, rng, overrides={"sim": {"scene": "scene_wide.xml"}})
+    assert main(["report", str(other_world), "--against", str(grid)]) == 2
+    err = capsys.readouterr().err
+    assert "ran in another world or loop" in err and "sim.scene" in err and err.count("\n") == 1
+    more_seeds = tmp_path.parent / f"{tmp_path.name}-more"
+    for seed in (0, 5):
+        _fake_run(more_seeds / "random_goal" / f"seed{seed}", seed, 2.0, 1.0, rng)
+    assert main(["report", str(more_seeds), "--against", str(grid)]) == 2
+    assert "lacks seeds [5] of the baselines' [0, 5]" in capsys.readouterr().err
+    assert not (more_seeds / "report").exists() and not (other_world / "report").exists()
+
+
+def test_report_beside_a_damaged_report_is_one_line_and_writes_nothing(grid, tmp_path, capsys):
+    from pemj.cli import main
+
+    damaged = tmp_path.parent / f"{tmp_path.name}-damaged"
+    (damaged / "report").mkdir(parents=True)
+    (damaged / "report" / "report.json").write_text("{not json")
+    assert main(["report", str(grid), "--beside", f"v2={damaged}"]) == 2
+    err = capsys.readouterr().err
+    assert "is not a pemj report" in err and err.count("\n") == 1
+    assert not (grid / "report").exists() and not list(grid.glob(".report*"))
