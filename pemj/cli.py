@@ -12,7 +12,7 @@ import errno
 import os
 import sys
 from pathlib import Path
-from typing import Callable, Sequence
+from typing import Any, Callable, Sequence
 
 from pemj import speed_figures
 from pemj.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, PemjError, Terminated
@@ -556,11 +556,14 @@ class _Heartbeat:
     """While a run prepares, into a log file (stderr not a terminal): a line every :data:`LOG_LINE_SECONDS` that
     says what the preparation does and how long it has taken, so that a log never goes quiet for longer."""
 
-    def __init__(self, preparation: _RunPreparation) -> None:
+    def __init__(self, preparation: Any, prefix: str = "pemj: preparing") -> None:
+        """``preparation``: anything whose ``doing`` says what is prepared now (:class:`_RunPreparation`, or a
+        grid's :class:`_GridProgress`); ``prefix`` starts each line."""
         import threading
         import time
 
         self.preparation = preparation
+        self.prefix = prefix
         self.began = time.monotonic()
         self.stopped = threading.Event()
         self.thread = threading.Thread(target=self._beat, name="pemj-heartbeat", daemon=True)
@@ -571,7 +574,7 @@ class _Heartbeat:
         import time
 
         while not self.stopped.wait(LOG_LINE_SECONDS):
-            print(f"pemj: preparing: {self.preparation.doing} ({_duration(time.monotonic() - self.began)} so far)",
+            print(f"{self.prefix}: {self.preparation.doing} ({_duration(time.monotonic() - self.began)} so far)",
                   file=sys.stderr, flush=True)
 
     def stop(self) -> None:
@@ -827,9 +830,9 @@ class _GridProgress:
         self._outcome = {"finished": 0, "failed": 0, "skipped": 0}
         self._terminal = sys.stderr.isatty()
         self._hidden = None
-        self._preparing: str | None = None
-        """What the grid prepares now (a :attr:`_RunPreparation.STAGES` text), while it prepares; else None."""
-        self._heartbeat = None
+        self.doing: str | None = None
+        """What the grid prepares now (a :attr:`_RunPreparation.STAGES` text), for :class:`_Heartbeat`."""
+        self._heartbeat: _Heartbeat | None = None
         self._last_line = float("-inf")
 
     @property
@@ -850,30 +853,9 @@ class _GridProgress:
 
     def _prepared(self) -> None:
         """The preparation ended (a run started, or the grid stopped): no more heartbeat lines."""
-        self._preparing = None
         if self._heartbeat is not None:
-            self._heartbeat.set()
+            self._heartbeat.stop()
             self._heartbeat = None
-
-    def _start_heartbeat(self) -> None:
-        """Into a log file, a line every :data:`LOG_LINE_SECONDS` while the grid prepares, so that it never goes
-        quiet for longer (a scan and the reference levels take minutes)."""
-        import threading
-        import time
-
-        stopped = threading.Event()
-        began = time.monotonic()
-
-        def beat() -> None:
-            while not stopped.wait(LOG_LINE_SECONDS):
-                doing = self._preparing
-                if doing is None:
-                    return
-                print(f"pemj: grid: preparing: {doing} ({_duration(time.monotonic() - began)} so far)",
-                      file=sys.stderr, flush=True)
-
-        self._heartbeat = stopped
-        threading.Thread(target=beat, name="pemj-grid-heartbeat", daemon=True).start()
 
     def __exit__(self, *exc_info) -> None:
         self._prepared()
@@ -913,13 +895,13 @@ class _GridProgress:
         """The grid's event callback: ``kind`` is start, progress, finished, skipped, failed or busy (another
         process writes the run's folder), and ``preparing`` (``name``: a preparation stage) before the runs."""
         if kind == "preparing":
-            first = self._preparing is None and self._heartbeat is None
-            self._preparing = _RunPreparation.STAGES.get(name, name)
-            message = (f"pemj: grid: preparing the runs' inputs, once for all runs: {self._preparing}" if first
-                       else f"pemj: grid: preparing: {self._preparing}")
+            first = self.doing is None
+            self.doing = _RunPreparation.STAGES.get(name, name)
+            message = (f"pemj: grid: preparing the runs' inputs, once for all runs: {self.doing}" if first
+                       else f"pemj: grid: preparing: {self.doing}")
             print(message, file=sys.stderr, flush=True)
-            if first and not self._terminal:
-                self._start_heartbeat()
+            if first:
+                self._heartbeat = _Heartbeat(self, "pemj: grid: preparing")  # beats into a log file only
             return
         self._prepared()
         if kind == "skipped":

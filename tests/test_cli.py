@@ -261,10 +261,9 @@ def test_a_resume_that_finds_the_run_finished_by_another_process_says_it_ran_not
     assert "iterations 2 -> 3" not in out
 
 
-@pytest.mark.gl
-def test_a_run_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tmp_path, monkeypatch, capsys):
-    """stderr is no terminal here (captured): while a (slowed) preparation stage runs, a line comes at least every
-    LOG_LINE_SECONDS (shortened for the test), naming what the preparation does."""
+@pytest.fixture
+def slow_references(monkeypatch):
+    """The reference-level stage slowed by 1.5 s, and heartbeat lines every 0.25 s instead of LOG_LINE_SECONDS."""
     import time
 
     import pemj.cli
@@ -278,6 +277,12 @@ def test_a_run_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tm
 
     monkeypatch.setattr(pemj.cli, "LOG_LINE_SECONDS", 0.25)
     monkeypatch.setattr(pemj.diagnose, "cached_run_references", slow)
+
+
+@pytest.mark.gl
+def test_a_run_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tmp_path, slow_references, capsys):
+    """stderr is no terminal here (captured): while a (slowed) preparation stage runs, a line comes at least every
+    LOG_LINE_SECONDS (shortened for the test), naming what the preparation does."""
     assert main(["run", "--config", TINY, "--iterations", "3", "--out", str(tmp_path / "run"), "--no-plots"]) == 0
     err = capsys.readouterr().err.splitlines()
     beats = [line for line in err if line.startswith("pemj: preparing: ")]
@@ -304,22 +309,9 @@ def test_the_time_left_follows_the_cost_model_not_the_mean_so_far():
 
 
 @pytest.mark.gl
-def test_a_grid_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tmp_path, monkeypatch, capsys):
+def test_a_grid_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tmp_path, slow_references, capsys):
     """The grid prepares the runs' inputs once, in the driver, before any worker starts: into a log file it names
     each stage and, while a (slowed) stage runs, writes a line at least every LOG_LINE_SECONDS (shortened here)."""
-    import time
-
-    import pemj.cli
-    import pemj.diagnose
-
-    real = pemj.diagnose.cached_run_references
-
-    def slow(*args, **kwargs):
-        time.sleep(1.5)
-        return real(*args, **kwargs)
-
-    monkeypatch.setattr(pemj.cli, "LOG_LINE_SECONDS", 0.25)
-    monkeypatch.setattr(pemj.diagnose, "cached_run_references", slow)
     assert main(["grid", "--configs", TINY, "--seeds", "1", "--iterations", "2", "--workers", "1",
                  "--out", str(tmp_path / "grid")]) == 0
     err = capsys.readouterr().err.splitlines()
