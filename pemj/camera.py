@@ -340,8 +340,9 @@ class FakeCamera:
     """A GL-free stand-in: a smooth synthetic frame that is a deterministic function of position.
 
     Nearby positions give similar frames and distant ones different frames, like the real
-    camera; ``render(data)`` reads the carriage position from the joint sensors of ``model``
-    (in metres) so it can replace :class:`Camera` inside :class:`pemj.sim.Gantry`, and
+    camera; ``render(data)`` reads the carriage position from the joints of ``model`` (in metres), or on
+    a body without joints ``x``/``y`` where its camera looks, so it can replace :class:`Camera` inside
+    :class:`pemj.sim.Body`, and
     :meth:`frame_at` serves tests that have no model at all.
     """
 
@@ -355,21 +356,38 @@ class FakeCamera:
         self.fovy_deg = 0.0
         pixel = np.arange(size) - (size - 1) / 2.0
         self._dy, self._dx = np.meshgrid(-pixel, pixel, indexing="ij")
+        self._qpos: list[int] | None = None
         if model is not None:
-            self._qpos = [model.jnt_qposadr[model.joint(axis).id] for axis in ("x", "y")]
+            joints = {model.joint(j).name for j in range(model.njnt)}
+            if {"x", "y"} <= joints:
+                self._qpos = [model.jnt_qposadr[model.joint(axis).id] for axis in ("x", "y")]
+            else:
+                self._camera_id = int(model.camera(name).id)
 
-    def frame_at(self, position_mm: np.ndarray) -> np.ndarray:
-        """The synthetic frame at carriage position ``position_mm`` (2,) mm, (size, size) uint8."""
-        x_mm = float(position_mm[0]) + 3.4 * self._dx
-        y_mm = float(position_mm[1]) + 3.4 * self._dy
+    def frame_at(self, position_mm: np.ndarray, heading_deg: float = 0.0) -> np.ndarray:
+        """The synthetic frame looking at ``position_mm`` (2,) mm with the image's right edge at ``heading_deg``
+        degrees in the world, (size, size) uint8."""
+        cos, sin = np.cos(np.radians(heading_deg)), np.sin(np.radians(heading_deg))
+        dx, dy = (self._dx, self._dy) if heading_deg == 0.0 else (cos * self._dx - sin * self._dy,
+                                                                   sin * self._dx + cos * self._dy)
+        x_mm = float(position_mm[0]) + 3.4 * dx
+        y_mm = float(position_mm[1]) + 3.4 * dy
         k = 2 * np.pi / FAKE_PERIOD_MM
         value = (np.sin(k * x_mm) * np.cos(0.7 * k * y_mm)
                  + 0.5 * np.sin(0.31 * k * (x_mm + 2 * y_mm)) + 0.25 * np.cos(0.13 * k * (x_mm - y_mm)))
         return np.clip(np.rint(128 + 70 * value), 0, 255).astype(np.uint8)
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
-        """The synthetic frame at ``data``'s carriage position, (size, size) uint8."""
-        return self.frame_at(np.array([data.qpos[i] for i in self._qpos]) * 1000.0)
+        """The synthetic frame at ``data``'s carriage position (a gantry's joints ``x``, ``y``), or, on another
+        body, where its camera looks and with its heading (:mod:`pemj.sim`'s definitions), (size, size) uint8."""
+        if self._qpos is not None:
+            return self.frame_at(np.array([data.qpos[i] for i in self._qpos]) * 1000.0)
+        from pemj.sim import heading_deg, look_point_mm
+
+        mujoco.mj_kinematics(self.model, data)
+        mujoco.mj_camlight(self.model, data)
+        rotation = data.cam_xmat[self._camera_id].reshape(3, 3)
+        return self.frame_at(look_point_mm(data.cam_xpos[self._camera_id], rotation), heading_deg(rotation))
 
     def render_poses(self, data: mujoco.MjData, qpos: np.ndarray) -> np.ndarray:
         """Frames at each row of ``qpos`` (k, nq) joint positions (m), (k, size, size) uint8.

@@ -32,7 +32,9 @@ class SimConfig:
     """The gantry world and how a move is sampled."""
 
     scene: str = "scene_v3.xml"
-    """MJCF scene: a file name in the shipped ``mjcf/`` folder, or a path. ``scene_v3.xml`` (world v3, the
+    """MJCF scene, the desk and one body (docs/bodies.md): a file name in the shipped ``mjcf/`` folder, or a path.
+    ``scene_v3_arm3.xml`` and ``scene_v3_arm7.xml`` put the 3- and 7-joint arms in world v3's desk instead of
+    the gantry; a user's own file follows docs/bodies.md's convention. ``scene_v3.xml`` (world v3, the
     default) is ``scene_wide.xml``'s world (598 mm view, calibrated for learnability) with the desk drawn in
     few triangles; ``scene_wide.xml`` (v2) keeps the committed v2 results' world; ``scene.xml`` (218 mm view)
     is the first version's, hard, world (docs/world.md)."""
@@ -43,7 +45,11 @@ class SimConfig:
     settle_position_mm: float = 0.5
     """A move has settled when both axes are within this distance of the target, in mm ..."""
     settle_velocity_mm_s: float = 5.0
-    """... and both joint speeds are below this, in mm/s."""
+    """... and both joint speeds are below this, in mm/s (a body's slide joints: each of them)."""
+    settle_position_deg: float = 0.5
+    """A body's hinge joints (the arms, docs/bodies.md) have settled within this angle of their targets, degrees ..."""
+    settle_velocity_deg_s: float = 5.0
+    """... and slower than this, degrees/s."""
     move_timeout_s: float = 5.0
     """Simulated seconds after which a move ends even if it has not settled."""
     world: str = "gantry"
@@ -65,6 +71,8 @@ class DatasetConfig:
     """Samples in the fixed test set (paper footnote; AC §8.1)."""
     test_seed: int = 10
     """Seed of the test-set draw; the same test set serves every run and experiment (AC §8.1)."""
+    sample_seed: int = 0
+    """Seed of the motor sample that replaces the grid scan on a body other than the gantry (docs/bodies.md)."""
     test_with_replacement: bool = False
     """The authors drew with replacement (duplicates possible, AC §8.1); pemj draws distinct samples."""
     path: str = ""
@@ -337,7 +345,8 @@ ANY_FINITE = "any finite"
 RANGES: dict[str, str] = {
     **{key: POSITIVE for key in (
         "sim.motor_range_mm", "sim.sample_spacing_mm", "sim.settle_position_mm", "sim.settle_velocity_mm_s",
-        "sim.move_timeout_s", "dataset.grid_step_mm", "dataset.grid_max_mm", "dataset.test_size", "cae.epochs",
+        "sim.settle_position_deg", "sim.settle_velocity_deg_s", "sim.move_timeout_s", "dataset.grid_step_mm",
+        "dataset.grid_max_mm", "dataset.test_size", "cae.epochs",
         "cae.batch_size", "cae.learning_rate", "cae.code_size", "models.learning_rate", "models.epsilon",
         "models.batch_size", "models.recent_samples", "models.forward_hidden", "models.inverse_hidden",
         "memory.capacity", "goals.grid", "goals.sigma", "goals.learning_rate", "goals.learning_rate_divisor",
@@ -346,7 +355,8 @@ RANGES: dict[str, str] = {
         "monitor.valence_fraction_scale", "selection.progress_window", "selection.progress_temperature",
         "run.iterations", "run.checkpoint_every")},
     **{key: NON_NEGATIVE for key in (
-        "dataset.test_seed", "cae.seed", "cae.train_threads", "goals.pretrain_iterations", "monitor.switch_threshold",
+        "dataset.test_seed", "dataset.sample_seed", "cae.seed", "cae.train_threads", "goals.pretrain_iterations",
+        "monitor.switch_threshold",
         "monitor.switch_t", "monitor.switch_fraction", "monitor.min_dwell", "monitor.fixed_sigma",
         "monitor.sigma_initial", "monitor.sigma_min", "monitor.sigma_max", "run.seed", "run.video_frames",
         "run.reference_updates")},

@@ -1,10 +1,18 @@
-"""The synthetic visuo-motor dataset: raster scan, fixed test set, file format, readers.
+"""The synthetic visuo-motor dataset: raster scan or motor sample, fixed test set, file format, readers.
 
-**Scan.** The gantry drives under its actuators over the 5 mm grid 0..785 mm (158 × 158 =
-24,964 points, AC §2.1) in a serpentine raster (x fast, y slow; every move is one 5 mm step),
-settles at each point (``sim.settle_*`` tolerances) and takes one 64×64 grayscale frame there.
-Samples are stored in grid order, index = ix · n + iy with x = ix · step, y = iy · step (the
-authors' table ``[x/5][y/5]``, AC §2.3), so the order does not depend on the scan path.
+**Scan** (the gantry, and any body whose two actuators are slides). The gantry drives under its actuators
+over the 5 mm grid 0..785 mm (158 × 158 = 24,964 points, AC §2.1) in a serpentine raster (x fast, y slow;
+every move is one 5 mm step), settles at each point (``sim.settle_*`` tolerances) and takes one 64×64
+grayscale frame there. Samples are stored in grid order, index = ix · n + iy with x = ix · step,
+y = iy · step (the authors' table ``[x/5][y/5]``, AC §2.3), so the order does not depend on the scan path.
+
+**Motor sample** (every other body, docs/bodies.md): as many commands as the scan has points (158² with the
+default grid), a scrambled Halton sequence over the command box [0, 1]^N (:class:`scipy.stats.qmc.Halton`,
+seeded by ``dataset.sample_seed``: fixed and space-filling), visited in that order; the body settles at each
+and takes one frame. ``grid_mm`` then holds each commanded pose and ``positions_mm`` the measured one, in
+joint units (mm on a slide, degrees on a hinge; the field names are the gantry's). Every dataset also holds
+where the camera looked (``look_mm``, mm) and its heading (``heading_deg``), the quantities the diagnostics
+predict from the codes.
 
 **Test set.** ``dataset.test_size`` (200) indices drawn uniformly from all N samples by
 ``Seeds(dataset.test_seed).generator("test_set")``, distinct unless
@@ -12,8 +20,8 @@ authors' table ``[x/5][y/5]``, AC §2.3), so the order does not depend on the sc
 in draw order. As in the authors' code it may include points beyond the 750 mm motor range.
 
 **File.** One ``.npz`` (zip of arrays) holding ``frames``, ``positions_mm``, ``grid_mm``,
-``test_indices`` and ``manifest`` (a JSON string: scene hash, camera, GL backend, versions,
-grid, seed, time). It is written to a temporary file beside the target and renamed, so a
+``test_indices``, ``look_mm``, ``heading_deg`` (older files lack these two) and ``manifest`` (a JSON string:
+scene hash, body, camera, GL backend, versions, grid, seed, time). It is written to a temporary file beside the target and renamed, so a
 killed write never leaves a half file under the real name.
 
 **Authors' layout.** A folder of ``x{XXX}_y{YYY}.jpeg`` files, coordinates in mm (AC §2.1);
@@ -52,6 +60,8 @@ FRAME_SIZE = 64
 """Frame side, pixels (AC §2.1)."""
 ARRAYS = ("frames", "positions_mm", "grid_mm", "test_indices")
 """The arrays of a dataset file besides the manifest."""
+VIEW_ARRAYS = ("look_mm", "heading_deg")
+"""Arrays a dataset file holds since the bodies (where the camera looked, its heading); older files lack them."""
 JPEG_NAME = re.compile(r"^x(-?\d+(?:\.\d+)?)_y(-?\d+(?:\.\d+)?)\.jpe?g$", re.IGNORECASE)
 """File names of the authors' layout: ``x{XXX}_y{YYY}.jpeg``, mm (AC §2.1)."""
 FRAME_LIKE_NAME = re.compile(r"^x(-?\d+(?:\.\d+)?)_y(-?\d+(?:\.\d+)?)\.(png|bmp|gif|tiff?|webp)$", re.IGNORECASE)
@@ -67,11 +77,14 @@ Progress = Callable[[int, int], None]
 
 @dataclass
 class Dataset:
-    """N visuo-motor samples and the fixed test set.
+    """n visuo-motor samples of a body with N actuators, and the fixed test set.
 
-    ``frames`` (N, 64, 64) uint8 grayscale; ``positions_mm`` (N, 2) float64 measured settled
-    positions, mm; ``grid_mm`` (N, 2) float64 commanded grid points, mm; ``test_indices``
-    (test_size,) int64 into the N samples; ``manifest`` describes where the data came from.
+    ``frames`` (n, 64, 64) uint8 grayscale; ``positions_mm`` (n, N) float64 measured settled joint
+    positions, joint units (mm on the gantry, degrees on an arm's hinges); ``grid_mm`` (n, N) float64 the
+    commanded grid points or poses, likewise; ``test_indices`` (test_size,) int64 into the n samples;
+    ``manifest`` describes where the data came from. ``look_mm`` (n, 2) float64, where the camera looked, mm,
+    and ``heading_deg`` (n,) float64, its heading: when not given (files and folders from before the bodies,
+    all of the gantry or the authors' rig), the carriage position and 0, which is what they were.
     """
 
     frames: np.ndarray
@@ -79,6 +92,14 @@ class Dataset:
     grid_mm: np.ndarray
     test_indices: np.ndarray
     manifest: dict[str, Any] = field(default_factory=dict)
+    look_mm: np.ndarray | None = None
+    heading_deg: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        if self.look_mm is None:
+            self.look_mm = self.positions_mm[:, :2].copy() if self.positions_mm.shape[1:] == (2,) else None
+        if self.heading_deg is None and self.look_mm is not None:
+            self.heading_deg = np.zeros(len(self.positions_mm))
 
     def __len__(self) -> int:
         return len(self.frames)
@@ -87,8 +108,14 @@ class Dataset:
         """Indices of the samples not in the test set, (N − distinct test,) int64, ascending."""
         return np.setdiff1d(np.arange(len(self.frames), dtype=np.int64), self.test_indices)
 
+    @property
+    def motor_size(self) -> int:
+        """N, the body's actuators."""
+        return int(self.positions_mm.shape[1])
+
     def positions(self, motor_range_mm: float) -> np.ndarray:
-        """Measured positions normalised by ``motor_range_mm`` (N, 2) float64 (AC §2.2; not clamped)."""
+        """The gantry's measured positions normalised by ``motor_range_mm`` (n, 2) float64 (AC §2.2; not clamped);
+        a body's own normalisation is :meth:`pemj.sim.Body.normalise`."""
         return self.positions_mm / motor_range_mm
 
 
@@ -134,69 +161,96 @@ def scene_hash(sim_config: SimConfig) -> str:
 
 def scan(sim_config: SimConfig, dataset_config: DatasetConfig, progress: Progress | None = None,
          fake_camera: bool = False) -> Dataset:
-    """Raster-scan the grid with the simulated gantry; one settled frame per point (module doc).
+    """The dataset of ``sim_config``'s body: the raster scan of a two-slide body (the gantry), else the motor
+    sample; one settled frame per point (module doc).
 
     ``fake_camera``: frames from :class:`pemj.camera.FakeCamera` (no GL; for tests of other modules).
     """
-    from pemj.sim import Gantry
+    from pemj.sim import Body
 
     axis = grid_axis(dataset_config)
     n = len(axis)
     start = time.perf_counter()
-    with Gantry(sim_config, render=not fake_camera, fake_camera=fake_camera) as gantry:
-        reach = gantry.travel_mm
-        if axis[-1] > reach[:, 1].min() + 1e-9:
-            raise PemjError(f"dataset.grid_max_mm ({axis[-1]}) lies beyond the gantry's travel "
-                            f"({reach[:, 1].min()} mm) in {gantry.scene_file}")
-        frames = np.empty((n * n, FRAME_SIZE, FRAME_SIZE), np.uint8)
-        positions = np.empty((n * n, 2))
-        grid = np.empty((n * n, 2))
+    with Body(sim_config, render=not fake_camera, fake_camera=fake_camera) as body:
+        grid_scan = body.joint_units == ("mm", "mm")
+        if grid_scan:
+            reach = body.travel
+            if axis[-1] > reach[:, 1].min() + 1e-9:
+                raise PemjError(f"dataset.grid_max_mm ({axis[-1]}) lies beyond the gantry's travel "
+                                f"({reach[:, 1].min()} mm) in {body.scene_file}")
+            order = [(ix * n + iy, (axis[ix], axis[iy])) for iy in range(n)
+                     for ix in (range(n) if iy % 2 == 0 else range(n - 1, -1, -1))]
+            body.reset((axis[0], axis[0]))
+        else:
+            commands = motor_sample(body.motor_size, n * n, dataset_config.sample_seed)
+            order = [(index, body.command_to_joint(command)) for index, command in enumerate(commands)]
+        count = len(order)
+        frames = np.empty((count, FRAME_SIZE, FRAME_SIZE), np.uint8)
+        positions = np.empty((count, body.motor_size))
+        grid = np.empty((count, body.motor_size))
+        looks = np.empty((count, 2))
+        headings = np.empty(count)
         unsettled = 0
-        gantry.reset((axis[0], axis[0]))
-        for iy in range(n):
-            columns = range(n) if iy % 2 == 0 else range(n - 1, -1, -1)
-            for ix in columns:
-                index = ix * n + iy
-                target = (axis[ix], axis[iy])
-                unsettled += not gantry.drive_mm(target)
-                frames[index] = gantry.render()
-                positions[index] = gantry.position_mm
-                grid[index] = target
-            if progress is not None:
-                progress((iy + 1) * n, n * n)
-        warnings = gantry.warnings()
-        camera = gantry.camera
-        camera_height_mm = _camera_height_mm(gantry)
+        for done, (index, target) in enumerate(order, start=1):
+            unsettled += not body.drive(target)
+            frames[index] = body.render()
+            positions[index] = body.position
+            grid[index] = target
+            looks[index] = body.look_mm
+            headings[index] = body.heading_deg
+            if progress is not None and (done % n == 0 or done == count):
+                progress(done, count)
+        warnings = body.warnings()
+        camera = body.camera
+        camera_height_mm = _camera_height_mm(body)
+        layout = ({"step_mm": dataset_config.grid_step_mm, "max_mm": dataset_config.grid_max_mm,
+                   "points_per_axis": n, "order": "index = ix * points_per_axis + iy"} if grid_scan else
+                  {"sample": "scrambled Halton over [0, 1]^N (scipy.stats.qmc)", "seed": dataset_config.sample_seed,
+                   "points": count, "order": "sample order", "from_grid_points_per_axis": n})
         manifest = {
             "format": FORMAT,
             "format_version": FORMAT_VERSION,
-            "source": "scan",
+            "source": "scan" if grid_scan else "motor-sample",
             "scene": str(sim_config.scene),
             "scene_hash": scene_hash(sim_config),
+            "body": {"actuators": list(body.motor_names), "units": list(body.joint_units),
+                     "command_range": body.command_range.tolist()},
             "camera": {"name": camera.name, "size": camera.size, "fovy_deg": camera.fovy_deg,
                        "height_mm": camera_height_mm},
             "gl_backend": camera.backend,
             "versions": _versions(),
-            "grid": {"step_mm": dataset_config.grid_step_mm, "max_mm": dataset_config.grid_max_mm,
-                     "points_per_axis": n, "order": "index = ix * points_per_axis + iy"},
+            "grid": layout,
             "test": {"seed": dataset_config.test_seed, "size": dataset_config.test_size,
                      "with_replacement": dataset_config.test_with_replacement},
             "settle": {"position_mm": sim_config.settle_position_mm,
-                       "velocity_mm_s": sim_config.settle_velocity_mm_s, "unsettled_points": unsettled},
+                       "velocity_mm_s": sim_config.settle_velocity_mm_s,
+                       **({} if grid_scan else {"position_deg": sim_config.settle_position_deg,
+                                                "velocity_deg_s": sim_config.settle_velocity_deg_s}),
+                       "unsettled_points": unsettled},
             "mujoco_warnings": warnings,
             "scan_wall_s": round(time.perf_counter() - start, 2),
             "created": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
         }
     return Dataset(frames=frames, positions_mm=positions, grid_mm=grid,
-                   test_indices=draw_test_indices(n * n, dataset_config), manifest=manifest)
+                   test_indices=draw_test_indices(count, dataset_config), manifest=manifest,
+                   look_mm=looks, heading_deg=headings)
 
 
-def _camera_height_mm(gantry: Any) -> float:
-    """Height of the carriage camera above the desk plane z = 0, mm."""
+def motor_sample(motor_size: int, count: int, seed: int) -> np.ndarray:
+    """``count`` commands filling [0, 1]^``motor_size`` evenly, (count, motor_size) float64: a scrambled Halton
+    sequence (:class:`scipy.stats.qmc.Halton`) seeded by ``seed``; the same arguments give the same points."""
+    from scipy.stats import qmc
+
+    rng = Seeds(seed).generator("motor_sample")
+    return qmc.Halton(d=motor_size, scramble=True, seed=rng).random(count)
+
+
+def _camera_height_mm(body: Any) -> float:
+    """Height of the body's camera above the desk plane z = 0, mm."""
     import mujoco
 
-    mujoco.mj_kinematics(gantry.model, gantry.data)
-    return round(float(gantry.data.camera("down").xpos[2]) * 1000.0, 3)
+    mujoco.mj_kinematics(body.model, body.data)
+    return round(float(body.data.camera("down").xpos[2]) * 1000.0, 3)
 
 
 def save_dataset(dataset: Dataset, path: str | Path) -> Path:
@@ -204,8 +258,9 @@ def save_dataset(dataset: Dataset, path: str | Path) -> Path:
     path = Path(path).expanduser()
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_writer(path) as stream:
+        views = {} if dataset.look_mm is None else {"look_mm": dataset.look_mm, "heading_deg": dataset.heading_deg}
         np.savez_compressed(stream, frames=dataset.frames, positions_mm=dataset.positions_mm,
-                            grid_mm=dataset.grid_mm, test_indices=dataset.test_indices,
+                            grid_mm=dataset.grid_mm, test_indices=dataset.test_indices, **views,
                             manifest=np.array(json.dumps(dataset.manifest, sort_keys=True)))
     return path
 
@@ -224,9 +279,10 @@ def load_dataset(path: str | Path, expected_scene_hash: str | None = None) -> Da
     """
     path = Path(path).expanduser()
     manifest, arrays = _read_dataset(path, expected_scene_hash, arrays=True)
+    views = {name: arrays[name].astype(np.float64) for name in VIEW_ARRAYS if name in arrays}
     return Dataset(frames=arrays["frames"], positions_mm=arrays["positions_mm"].astype(np.float64),
                    grid_mm=arrays["grid_mm"].astype(np.float64),
-                   test_indices=arrays["test_indices"].astype(np.int64), manifest=manifest)
+                   test_indices=arrays["test_indices"].astype(np.int64), manifest=manifest, **views)
 
 
 def _read_dataset(path: Path, expected_scene_hash: str | None, arrays: bool) -> tuple[dict, dict[str, np.ndarray]]:
@@ -243,7 +299,7 @@ def _read_dataset(path: Path, expected_scene_hash: str | None, arrays: bool) -> 
             if missing:
                 raise PemjError(f"dataset file {path} is not a pemj dataset (missing {', '.join(missing)})")
             manifest = json.loads(str(archive["manifest"]))
-            loaded = {name: archive[name] for name in ARRAYS} if arrays else {}
+            loaded = {name: archive[name] for name in (*ARRAYS, *VIEW_ARRAYS) if name in names} if arrays else {}
     except PemjError:
         raise
     except (zipfile.BadZipFile, zlib.error, EOFError, OSError, ValueError, KeyError) as error:
@@ -278,8 +334,11 @@ def _check_shapes(path: Path, arrays: dict[str, np.ndarray]) -> None:
     problems = []
     if frames.dtype != np.uint8 or frames.ndim != 3 or frames.shape[1:] != (FRAME_SIZE, FRAME_SIZE):
         problems.append(f"frames are {frames.dtype} {frames.shape}, not uint8 (N, 64, 64)")
-    if positions.shape != (n, 2) or grid.shape != (n, 2):
+    if positions.ndim != 2 or positions.shape[0] != n or positions.shape[1] < 1 or grid.shape != positions.shape:
         problems.append(f"positions {positions.shape} / grid {grid.shape} do not match {n} frames")
+    heading = arrays.get("heading_deg", np.zeros(0))
+    if "look_mm" in arrays and (arrays["look_mm"].shape != (n, 2) or heading.shape != (n,)):
+        problems.append(f"look_mm {arrays['look_mm'].shape} / heading_deg do not match {n} frames")
     if test.ndim != 1 or (test.size and (test.min() < 0 or test.max() >= n)):
         problems.append("test indices are out of range")
     if problems:
@@ -406,8 +465,9 @@ def cache_path(config: Config) -> Path:
     """Where :func:`ensure_dataset` keeps the scan of this scene, grid and test set."""
     d = config.dataset
     replacement = "r" if d.test_with_replacement else ""
+    sample = f"-sample{d.sample_seed}" if d.sample_seed != DatasetConfig.sample_seed else ""
     name = (f"dataset-{scene_hash(config.sim)}-grid{d.grid_step_mm:g}x{d.grid_max_mm:g}"
-            f"-test{d.test_size}s{d.test_seed}{replacement}.npz")
+            f"-test{d.test_size}s{d.test_seed}{replacement}{sample}.npz")
     return cache_dir() / name
 
 

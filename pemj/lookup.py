@@ -98,6 +98,17 @@ class LookupMove:
     target_mm: np.ndarray
     settled: bool = True
 
+    @property
+    def look_mm(self) -> np.ndarray:
+        """Where the camera looks at each sample, (n, 2) mm: the sample positions (the authors' camera hangs
+        straight down from the carriage)."""
+        return self.positions_mm
+
+    @property
+    def heading_deg(self) -> np.ndarray:
+        """The camera's heading at each sample, (n,) degrees: always 0 (the carriage does not turn)."""
+        return np.zeros(len(self.points_mm))
+
     def __len__(self) -> int:
         return len(self.points_mm)
 
@@ -109,9 +120,19 @@ class LookupWorld:
     :class:`pemj.dataset.Dataset`, whose frames and grid points it reads and never changes;
     ``grid_step_mm``: the dataset's grid step (``dataset.grid_step_mm``). Raises a one-line
     :class:`PemjError` when the dataset's points are off that grid, doubled, or do not cover the motor range.
+    The look-up world is the authors' 2-axis rig and stays 2-D: a dataset of another body (N ≠ 2 actuators,
+    docs/bodies.md) is refused in one line.
     """
 
+    motor_names = ("x", "y")
+    """The authors' two axes, the gantry's actuator names."""
+    motor_size = 2
+
     def __init__(self, sim_config: SimConfig, dataset: Any, grid_step_mm: float) -> None:
+        held = np.asarray(dataset.grid_mm).shape
+        if len(held) != 2 or held[1] != self.motor_size:
+            raise PemjError(f"the look-up world is the authors' 2-axis rig; a body with {held[-1]} actuators cannot "
+                            "move in it: set sim.world=gantry (the MuJoCo world runs every body)")
         self.config = sim_config
         self.grid_step_mm = float(grid_step_mm)
         self.frames = dataset.frames
@@ -160,9 +181,15 @@ class LookupWorld:
         """The previous command, where the next move starts: (2,) float64 mm."""
         return self._previous_mm.copy()
 
-    def reset(self, position_mm: Sequence[float] = (0.0, 0.0)) -> None:
-        """Start the next move at ``position_mm`` (2,) mm, clamped to [0, ``motor_range_mm``] (the authors' (0, 0))."""
-        start = np.asarray(position_mm, dtype=np.float64).reshape(2)
+    @property
+    def position(self) -> np.ndarray:
+        """:attr:`position_mm`, by the name :class:`pemj.sim.Body` gives it."""
+        return self.position_mm
+
+    def reset(self, position_mm: Sequence[float] | None = None) -> None:
+        """Start the next move at ``position_mm`` (2,) mm, clamped to [0, ``motor_range_mm``] (default: the
+        authors' (0, 0))."""
+        start = np.asarray((0.0, 0.0) if position_mm is None else position_mm, dtype=np.float64).reshape(2)
         if not np.all(np.isfinite(start)):
             raise PemjError(f"look-up world position must be finite, not {start.tolist()}")
         self._previous_mm = np.clip(start, 0.0, self.config.motor_range_mm)
@@ -175,6 +202,10 @@ class LookupWorld:
     def mm_to_normalised(self, p_mm: Sequence[float] | np.ndarray) -> np.ndarray:
         """Positions (..., 2) mm → normalised, / ``motor_range_mm`` (not clamped), as the gantry's."""
         return np.asarray(p_mm, dtype=np.float64) / self.config.motor_range_mm
+
+    def normalise(self, p_mm: Sequence[float] | np.ndarray) -> np.ndarray:
+        """:meth:`mm_to_normalised`, by the name :class:`pemj.sim.Body` gives it."""
+        return self.mm_to_normalised(p_mm)
 
     def move(self, target: Sequence[float]) -> LookupMove:
         """Move to the normalised target (2,) (clamped to [0, 1]²) and return its samples (module doc)."""

@@ -5,8 +5,8 @@ Each iteration t (pemj's order, which follows the authors' code except where not
 1. log the test-set MSE of F and I, measured before this iteration's training (AC §8.2);
 2. select a goal from the goal slopes, in ``monitor.threshold_units`` (:class:`~pemj.monitor.GoalSelector`, or
    the baseline rule ``selection.goal_rule`` names, :mod:`pemj.selection`; none under random motor babbling);
-3. command: I(goal) + N(0, σ²) per axis, or, with the greedy probability (always under random motor
-   babbling), a uniform random command; both clamped to [0, 1]² (AC §6.7);
+3. command: I(goal) + N(0, σ²) per actuator, or, with the greedy probability (always under random motor
+   babbling), a uniform random command; both clamped to [0, 1]^N (AC §6.7; N = 2 on the gantry);
 4. move the world to the command (``sim.world``): the gantry with real dynamics, whose samples
    are the measured carriage positions, one per ``sim.sample_spacing_mm`` of path; or the
    authors' look-up world, one sample per whole-mm point of a Bresenham line (AC §2.3, :mod:`pemj.lookup`);
@@ -99,11 +99,11 @@ class WorkCounts:
 
 
 class RecentWindow:
-    """The newest ``size`` (motor, code) samples of the whole sample stream (AC §3.6)."""
+    """The newest ``size`` (motor (N,), code) samples of the whole sample stream (AC §3.6)."""
 
-    def __init__(self, size: int, code_size: int) -> None:
+    def __init__(self, size: int, code_size: int, motor_size: int = 2) -> None:
         self.size = size
-        self.motor = np.zeros((0, 2))
+        self.motor = np.zeros((0, motor_size))
         self.codes = np.zeros((0, code_size), dtype=np.float32)
 
     def extend(self, motor: np.ndarray, codes: np.ndarray) -> None:
@@ -121,9 +121,9 @@ class Experiment:
     """One run, assembled from parts it is given: runs, checkpoints and logs.
 
     ``inputs``: the dataset, encoder and reference levels (:func:`pemj.preparation.prepare`);
-    ``gantry``: the world and its camera (:class:`pemj.sim.Gantry`, a fake camera for tests without GL, or
-    :class:`pemj.lookup.LookupWorld`; anything with their ``reset``/``move``/``render_states``/``state``/
-    ``restore``/``mm_to_normalised``/``position_mm``/``close``).
+    ``gantry``: the world and its camera (:class:`pemj.sim.Body`, the gantry or another body, a fake camera for
+    tests without GL, or :class:`pemj.lookup.LookupWorld`; anything with their ``motor_names``/``reset``/``move``/
+    ``render_states``/``state``/``restore``/``normalise``/``position``/``close``).
     ``goal_selector``: the goal-selection rule's factory (:data:`pemj.monitor.GoalSelectorFactory`);
     None: the rule ``selection.goal_rule`` names (:mod:`pemj.selection`; the paper's
     :class:`~pemj.monitor.GoalSelector` by default). ``selection.command_rule`` ``random_motor`` pursues no goal.
@@ -142,17 +142,24 @@ class Experiment:
         seeds = Seeds(config.run.seed)
         self.dataset, self.encoder, self.reference = inputs.dataset, inputs.encoder, inputs.reference
         test = self.dataset.test_indices
-        self.test_motor = self.dataset.positions(config.sim.motor_range_mm)[test]
-        self.test_codes = self.encoder.encode(self.dataset.frames[test])
         self.gantry = gantry
-        self.gantry.reset((0.0, 0.0))
-        self.learner = OnlineLearner(config.models, seeds.torch_seed("models"))
+        self.motor_names = tuple(gantry.motor_names)
+        """The body's actuators (docs/bodies.md): ``x``, ``y`` on the gantry; N = their number."""
+        self.motor_size = len(self.motor_names)
+        if self.dataset.motor_size != self.motor_size:
+            raise PemjError(f"the dataset holds {self.dataset.motor_size}-actuator poses, the body of "
+                            f"{config.sim.scene} has {self.motor_size} actuators; use the body's own dataset "
+                            "(clear dataset.path)")
+        self.test_motor = self.gantry.normalise(self.dataset.positions_mm[test])
+        self.test_codes = self.encoder.encode(self.dataset.frames[test])
+        self.gantry.reset()
+        self.learner = OnlineLearner(config.models, seeds.torch_seed("models"), motor_size=self.motor_size)
         self.goal_som = GoalSOM(config.goals, config.cae.code_size, seeds.torch_seed("som"))
         if config.goals.fixed:
             train = self.dataset.train_indices()
             self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
         self.n_goals = config.goals.grid ** 2
-        self.memory = EpisodicMemory(config.memory, seeds.generator("memory"))
+        self.memory = EpisodicMemory(config.memory, seeds.generator("memory"), motor_size=self.motor_size)
         if goal_selector is not None and config.selection.goal_rule != "paper":
             raise PemjError(f"a goal_selector factory replaces selection.goal_rule, which is "
                             f"{config.selection.goal_rule}; pass one of them, not both")
@@ -163,8 +170,8 @@ class Experiment:
         self.goal_buffers = GoalErrorBuffers(self.n_goals, config.monitor)
         self.mse_monitor = MseMonitor(config.monitor)
         self.command_rng = seeds.generator("command")
-        self.window = RecentWindow(config.models.recent_samples, config.cae.code_size)
-        self.previous_command = self.gantry.mm_to_normalised(self.gantry.position_mm)
+        self.window = RecentWindow(config.models.recent_samples, config.cae.code_size, self.motor_size)
+        self.previous_command = self.gantry.normalise(self.gantry.position)
         self.iteration = 0
         self.stage_seconds = dict(inputs.stage_seconds)
         """Seconds the preparation of ``inputs`` took per stage (:class:`~pemj.preparation.RunInputs`)."""
@@ -194,13 +201,13 @@ class Experiment:
 
         goal = None if self.random_motor else self._select_goal()
         if goal is None:
-            intended = np.full(2, np.nan)
+            intended = np.full(self.motor_size, np.nan)
         else:
             goal_code = self.goal_som.goals[goal]
             intended = np.clip(self.learner.predict_inverse(goal_code[None])[0], 0.0, 1.0)
         draw_greedy = self.command_rng.random()
-        noise = self.command_rng.normal(0.0, 1.0, size=2) * self.mse_monitor.sigma
-        uniform = self.command_rng.random(2)
+        noise = self.command_rng.normal(0.0, 1.0, size=self.motor_size) * self.mse_monitor.sigma
+        uniform = self.command_rng.random(self.motor_size)
         random_command = self.random_motor or draw_greedy < config.run.greedy_probability
         if random_command and t == 0 and monitor_config.authors_crash_on_first_random:
             raise PemjError("iteration 0 was a random command: the authors' code exits here "
@@ -249,7 +256,7 @@ class Experiment:
         clock = self.timings.add("goal_som", clock)
 
         range_mm = config.sim.motor_range_mm
-        path_mm = float(np.sum(np.linalg.norm(np.diff(move.positions_mm, axis=0), axis=1)))
+        path_mm = float(np.sum(np.linalg.norm(np.diff(move.look_mm, axis=0), axis=1)))
         row = {
             "iteration": t,
             "forward_mse": forward_mse,
@@ -263,9 +270,9 @@ class Experiment:
             "buffer_size": self.goal_buffers.max_size,
             "amplitude_mm": float(np.linalg.norm(command - self.previous_command) * range_mm),
             "path_mm": path_mm,
-            "command_x": command[0], "command_y": command[1],
-            "intended_x": None if goal is None else intended[0], "intended_y": None if goal is None else intended[1],
-            "position_x": move.positions[-1, 0], "position_y": move.positions[-1, 1],
+            **{f"command_{name}": command[k] for k, name in enumerate(self.motor_names)},
+            **{f"intended_{name}": None if goal is None else intended[k] for k, name in enumerate(self.motor_names)},
+            **{f"position_{name}": move.positions[-1, k] for k, name in enumerate(self.motor_names)},
             "settled": move.settled,
             "samples": n_samples,
             "memory_size": len(self.memory),
@@ -273,6 +280,8 @@ class Experiment:
             "valence_goal": None if goal is None else valence(scaled_slopes[goal], valence_scale(monitor_config)),
             "mse_slope_scaled": self.mse_monitor.scaled_slope,
             "goal_slope_scaled": None if goal is None else scaled_slopes[goal],
+            "look_x_mm": move.look_mm[-1, 0], "look_y_mm": move.look_mm[-1, 1],
+            "heading_deg": move.heading_deg[-1],
         }
         lengths = self.goal_buffers.lengths()
         for g in range(self.n_goals):
@@ -303,7 +312,7 @@ class Experiment:
     # --- goals for the exploration map ----------------------------------------------------------
 
     def record_goals(self) -> None:
-        """Keep the goal codes and where I sends them, (n_goals, 32) and (n_goals, 2)."""
+        """Keep the goal codes and where I sends them, (n_goals, 32) and (n_goals, N)."""
         goals = np.array(self.goal_som.goals, dtype=np.float64)
         commands = np.clip(self.learner.predict_inverse(goals), 0.0, 1.0)
         self.goal_history.append((self.iteration, goals, commands))
@@ -578,23 +587,36 @@ def needs_gl(config: Config) -> bool:
 
 def check_world(config: Config) -> None:
     """Refuse a world that does not fit the data (docs/worlds.md): photographs (``dataset.authors_folder``)
-    only go with the look-up world, which shows them; the gantry would render pemj's scene instead."""
+    only go with the look-up world, which shows them; the gantry would render pemj's scene instead. The
+    look-up world is 2-D: a scene whose body has N ≠ 2 actuators is refused here when its scan is still to be
+    made (which loads MuJoCo anyway), and by :class:`~pemj.lookup.LookupWorld` from a dataset that exists."""
     if config.dataset.authors_folder and config.sim.world != "lookup":
         raise PemjError(f"dataset.authors_folder ({config.dataset.authors_folder}) holds photographs, which the "
                         f"{config.sim.world} world cannot render; add --set sim.world=lookup to run the authors' "
                         "look-up world on them, or clear dataset.authors_folder to run on the scan")
+    if config.sim.world == "lookup" and not config.dataset.authors_folder and not config.dataset.path:
+        from pemj.dataset import cache_path
+
+        if not cache_path(config).is_file():
+            from pemj.sim import Body
+
+            with Body(config.sim, render=False) as body:
+                if body.motor_size != 2:
+                    raise PemjError(f"the look-up world is the authors' 2-axis rig; the body of {config.sim.scene} "
+                                    f"has {body.motor_size} actuators: set sim.world=gantry (the MuJoCo world runs "
+                                    "every body)")
 
 
 def build_world(config: Config, dataset: Any) -> Any:
-    """The world ``sim.world`` names: a :class:`~pemj.sim.Gantry` with the GL camera, or a
-    :class:`~pemj.lookup.LookupWorld` over ``dataset`` (no GL)."""
+    """The world ``sim.world`` names: the scene's body (:class:`~pemj.sim.Body`, the gantry by default) with the
+    GL camera, or a :class:`~pemj.lookup.LookupWorld` over ``dataset`` (no GL)."""
     if config.sim.world == "lookup":
         from pemj.lookup import LookupWorld
 
         return LookupWorld(config.sim, dataset, config.dataset.grid_step_mm)
-    from pemj.sim import Gantry
+    from pemj.sim import Body
 
-    return Gantry(config.sim, render=True)
+    return Body(config.sim, render=True)
 
 
 def _assemble(config: Config, preparation: Preparation | None, inputs: RunInputs | None,
@@ -659,6 +681,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "stage_times_s": dict(experiment.stage_seconds),
                 "seed": config.run.seed,
                 "world": config.sim.world,
+                "motor_names": list(experiment.motor_names),
                 "gl_backend": backend() if needs_gl(config) else None,
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,

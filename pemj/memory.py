@@ -28,7 +28,7 @@ import numpy as np
 from pemj.config import MemoryConfig
 
 MOTOR_SIZE = 2
-"""Motor dimensions (normalised x, y)."""
+"""The gantry's motor dimensions (normalised x, y): the default N; a body gives its own."""
 DRAWS_PER_OFFER = 2
 """Uniform doubles each offered sample consumes: (u_accept, u_slot)."""
 
@@ -36,13 +36,15 @@ DRAWS_PER_OFFER = 2
 class EpisodicMemory:
     """(motor, code) pairs with random-replacement updates; reproducible from ``rng``."""
 
-    def __init__(self, config: MemoryConfig, rng: np.random.Generator, code_size: int = 32) -> None:
+    def __init__(self, config: MemoryConfig, rng: np.random.Generator, code_size: int = 32,
+                 motor_size: int = MOTOR_SIZE) -> None:
         self.config = config
         self.capacity = int(config.capacity)
         self.probability = float(config.offer_probability)
         self.rng = rng
         self.code_size = int(code_size)
-        self._motor = np.zeros((self.capacity, MOTOR_SIZE), dtype=np.float64)
+        self.motor_size = int(motor_size)
+        self._motor = np.zeros((self.capacity, self.motor_size), dtype=np.float64)
         self._codes = np.zeros((self.capacity, self.code_size), dtype=np.float32)
         self._size = 0
 
@@ -56,7 +58,7 @@ class EpisodicMemory:
 
     @property
     def motor(self) -> np.ndarray:
-        """(len, 2) float64 view of the stored normalised motor positions."""
+        """(len, N) float64 view of the stored normalised motor positions."""
         return self._motor[:self._size]
 
     @property

@@ -23,7 +23,8 @@ from torch import nn
 from pemj.config import ModelsConfig
 
 MOTOR_SIZE = 2
-"""Motor command dimensions: x and y of the gantry, normalised to [0, 1] (AC §2.2)."""
+"""The gantry's motor command dimensions, x and y, normalised to [0, 1] (AC §2.2): the default N. A body with
+N actuators (docs/bodies.md) gives its N to :func:`build_models`."""
 
 ACTIVATIONS = ("linear", "relu", "tanh")
 """Hidden activations the inverse model accepts (AC §3.4: the authors' code uses none)."""
@@ -62,20 +63,20 @@ def _activation(name: str) -> nn.Module:
 
 
 class ForwardModel(nn.Module):
-    """F: motor (n, 2) in [0, 1] → predicted code (n, code_size) in (0, 1).
+    """F: motor (n, N) in [0, 1] → predicted code (n, code_size) in (0, 1); N = ``motor_size``.
 
     Hidden ReLU layers of ``hidden`` widths (default 32, 320; AC §3.3), sigmoid output.
     """
 
     def __init__(self, generator: torch.Generator, code_size: int = 32,
-                 hidden: tuple[int, ...] = (32, 320)) -> None:
+                 hidden: tuple[int, ...] = (32, 320), motor_size: int = MOTOR_SIZE) -> None:
         super().__init__()
-        widths = (MOTOR_SIZE, *hidden, code_size)
+        widths = (motor_size, *hidden, code_size)
         self.layers = nn.ModuleList(_dense(a, b, generator) for a, b in zip(widths[:-1], widths[1:]))
         self.hidden_activation = "relu"
 
     def forward(self, motor: torch.Tensor) -> torch.Tensor:
-        """(n, 2) float32 → (n, code_size) float32 in (0, 1)."""
+        """(n, N) float32 → (n, code_size) float32 in (0, 1)."""
         x = motor
         for layer in self.layers[:-1]:
             x = torch.relu(layer(x))
@@ -83,7 +84,7 @@ class ForwardModel(nn.Module):
 
 
 class InverseModel(nn.Module):
-    """I: code (n, code_size) → motor command (n, 2), normalised units, linear output.
+    """I: code (n, code_size) → motor command (n, N), normalised units, linear output; N = ``motor_size``.
 
     Hidden layers of ``hidden`` widths (default 32, 320, 320; AC §3.4), each followed by
     ``activation``; dropout of rate ``dropout`` follows every hidden layer except the last.
@@ -91,9 +92,9 @@ class InverseModel(nn.Module):
 
     def __init__(self, generator: torch.Generator, code_size: int = 32,
                  hidden: tuple[int, ...] = (32, 320, 320), activation: str = "linear",
-                 dropout: float = 0.1) -> None:
+                 dropout: float = 0.1, motor_size: int = MOTOR_SIZE) -> None:
         super().__init__()
-        widths = (code_size, *hidden, MOTOR_SIZE)
+        widths = (code_size, *hidden, motor_size)
         self.layers = nn.ModuleList(_dense(a, b, generator) for a, b in zip(widths[:-1], widths[1:]))
         self.act = _activation(activation)
         self.hidden_activation = activation
@@ -101,7 +102,7 @@ class InverseModel(nn.Module):
         self.dropouts = nn.ModuleList(nn.Dropout(dropout) for _ in hidden[:-1])
 
     def forward(self, codes: torch.Tensor) -> torch.Tensor:
-        """(n, code_size) float32 → (n, 2) float32; dropout is active only in training mode."""
+        """(n, code_size) float32 → (n, N) float32; dropout is active only in training mode."""
         x = codes
         for i, layer in enumerate(self.layers[:-1]):
             x = self.act(layer(x))
@@ -110,7 +111,7 @@ class InverseModel(nn.Module):
         return self.layers[-1](x)
 
     def forward_with_masks(self, codes: torch.Tensor, masks: list[torch.Tensor]) -> torch.Tensor:
-        """The training pass with given dropout masks: (n, code_size) → (n, 2).
+        """The training pass with given dropout masks: (n, code_size) → (n, N).
 
         ``masks[k]``: (n, width of hidden layer k), already scaled by 1 / (1 − rate); one per dropout.
         """
@@ -122,10 +123,12 @@ class InverseModel(nn.Module):
         return self.layers[-1](x)
 
 
-def build_models(config: ModelsConfig, seed: int, code_size: int = 32) -> tuple[ForwardModel, InverseModel]:
-    """F and I initialised from one torch generator seeded with ``seed`` (F first, then I)."""
+def build_models(config: ModelsConfig, seed: int, code_size: int = 32,
+                 motor_size: int = MOTOR_SIZE) -> tuple[ForwardModel, InverseModel]:
+    """F and I for a body of ``motor_size`` actuators, initialised from one torch generator seeded with ``seed``
+    (F first, then I)."""
     generator = torch.Generator().manual_seed(int(seed))
-    forward = ForwardModel(generator, code_size, tuple(config.forward_hidden))
+    forward = ForwardModel(generator, code_size, tuple(config.forward_hidden), motor_size)
     inverse = InverseModel(generator, code_size, tuple(config.inverse_hidden), config.inverse_activation,
-                           config.inverse_dropout)
+                           config.inverse_dropout, motor_size)
     return forward, inverse

@@ -33,6 +33,7 @@ import sys
 import time
 import zipfile
 import zlib
+from dataclasses import dataclass
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Mapping
@@ -43,53 +44,85 @@ import yaml
 from pemj.files import atomic_write_bytes, atomic_write_text
 from pemj.errors import PemjError
 
-BASE_COLUMNS: tuple[str, ...] = (
-    "iteration",
-    "forward_mse",            # test-set MSE of F before this iteration's training (AC §8.2)
-    "inverse_mse",            # test-set MSE of I, likewise
-    "goal",                   # selected goal index 0..grid²−1
-    "goal_error",             # ‖goal − F(I(goal))‖, empty on random-command iterations
-    "random_command",         # 1 if the greedy random command replaced I(goal) + noise
-    "sigma",                  # exploration σ in force, normalised motor units
-    "mse_slope",              # slope of the MSE buffer (general level)
-    "mse_updated",            # 1 if the MSE buffer was updated this iteration
-    "buffer_size",            # goal-buffer size B
-    "amplitude_mm",           # distance between this command and the previous one, mm
-    "path_mm",                # path length the carriage travelled in this move, mm
-    "command_x", "command_y",     # executed command, normalised [0, 1]
-    "intended_x", "intended_y",   # I(goal) clamped, before noise, normalised
-    "position_x", "position_y",   # measured carriage position at the end of the move, normalised
-    "settled",                # 1 if the move settled before its time-out
-    "samples",                # samples recorded along the move
-    "memory_size",            # episodic memory fill
-    "valence_system",         # tanh(−mse_slope / scale): > 0 while the MSE falls
-    "valence_goal",           # valence of the selected goal's error trend
-)
-"""The columns every metrics.csv starts with; then ``slope_goal_g`` and ``buffer_goal_g`` for each of the
-run's goals (:func:`metric_columns`), then :data:`SCALED_COLUMNS`."""
+GANTRY_AXES = ("x", "y")
+"""The gantry's actuator names, and those of every run from before the bodies (run.json without ``motor_names``)."""
+
+
+def _base_columns(axes: tuple[str, ...] = GANTRY_AXES) -> tuple[str, ...]:
+    """The columns every metrics.csv starts with, for a body whose actuators are ``axes``."""
+    return (
+        "iteration",
+        "forward_mse",            # test-set MSE of F before this iteration's training (AC §8.2)
+        "inverse_mse",            # test-set MSE of I, likewise
+        "goal",                   # selected goal index 0..grid²−1
+        "goal_error",             # ‖goal − F(I(goal))‖, empty on random-command iterations
+        "random_command",         # 1 if the greedy random command replaced I(goal) + noise
+        "sigma",                  # exploration σ in force, normalised motor units
+        "mse_slope",              # slope of the MSE buffer (general level)
+        "mse_updated",            # 1 if the MSE buffer was updated this iteration
+        "buffer_size",            # goal-buffer size B
+        "amplitude_mm",           # distance between this command and the previous one, × motor_range_mm
+        "path_mm",                # path length of the point the camera looks at in this move, mm
+        *(f"command_{a}" for a in axes),    # executed command, normalised [0, 1]
+        *(f"intended_{a}" for a in axes),   # I(goal) clamped, before noise, normalised
+        *(f"position_{a}" for a in axes),   # measured joint position at the end of the move, normalised
+        "settled",                # 1 if the move settled before its time-out
+        "samples",                # samples recorded along the move
+        "memory_size",            # episodic memory fill
+        "valence_system",         # tanh(−mse_slope / scale): > 0 while the MSE falls
+        "valence_goal",           # valence of the selected goal's error trend
+    )
+
+
+BASE_COLUMNS: tuple[str, ...] = _base_columns()
+"""The columns every gantry metrics.csv starts with; then ``slope_goal_g`` and ``buffer_goal_g`` for each of the
+run's goals (:func:`metric_columns`), then :data:`SCALED_COLUMNS`, then :data:`VIEW_COLUMNS`."""
 SCALED_COLUMNS: tuple[str, ...] = (
     "mse_slope_scaled",       # mse_slope in the threshold units in force (absolute: = mse_slope)
     "goal_slope_scaled",      # the selected goal's slope in those units (absolute: = its slope_goal_g)
 )
 """Added with monitor.threshold_units, last so that older files are a prefix."""
+VIEW_COLUMNS: tuple[str, ...] = (
+    "look_x_mm", "look_y_mm",  # where the camera looks at the end of the move, mm on the desk plane
+    "heading_deg",             # the camera's heading then, degrees (0 on the gantry)
+)
+"""Added with the bodies (docs/bodies.md), last so that older files are a prefix."""
 DEFAULT_GOALS = 9
 """Goals of the paper's 3 × 3 SOM (``goals.grid`` = 3)."""
 
 
-def metric_columns(n_goals: int = DEFAULT_GOALS, legacy: bool = False) -> tuple[str, ...]:
-    """metrics.csv's columns for a run with ``n_goals`` goals (``goals.grid``²); ``legacy``: without
-    :data:`SCALED_COLUMNS`, as files from before threshold units."""
+def metric_columns(n_goals: int = DEFAULT_GOALS, legacy: bool = False, axes: tuple[str, ...] = GANTRY_AXES,
+                   views: bool = True) -> tuple[str, ...]:
+    """metrics.csv's columns for a run with ``n_goals`` goals (``goals.grid``²) on a body whose actuators are
+    ``axes``; ``legacy``: without :data:`SCALED_COLUMNS`, as files from before threshold units; ``views``: with
+    :data:`VIEW_COLUMNS` (every file since the bodies)."""
     per_goal = (*(f"slope_goal_{g}" for g in range(n_goals)), *(f"buffer_goal_{g}" for g in range(n_goals)))
-    return (*BASE_COLUMNS, *per_goal, *(() if legacy else SCALED_COLUMNS))
+    return (*_base_columns(tuple(axes)), *per_goal, *(() if legacy else SCALED_COLUMNS),
+            *(VIEW_COLUMNS if views and not legacy else ()))
 
 
-def parse_header(header: tuple[str, ...]) -> tuple[int, bool] | None:
-    """(number of goals, legacy) of a metrics.csv header that :func:`metric_columns` makes; None otherwise."""
-    per_goal = len(header) - len(BASE_COLUMNS)
-    for legacy in (False, True):
-        n = (per_goal - (0 if legacy else len(SCALED_COLUMNS))) // 2
-        if n >= 1 and header == metric_columns(n, legacy):
-            return n, legacy
+@dataclass(frozen=True)
+class HeaderShape:
+    """What a metrics.csv header says: the goals, whether it is legacy (no scaled slopes), the body's actuator
+    names, and whether it has the view columns."""
+
+    n_goals: int
+    legacy: bool
+    axes: tuple[str, ...]
+    views: bool
+
+
+def parse_header(header: tuple[str, ...]) -> HeaderShape | None:
+    """The :class:`HeaderShape` of a metrics.csv header that :func:`metric_columns` makes; None otherwise."""
+    axes = tuple(name.removeprefix("command_") for name in header if name.startswith("command_"))
+    if not axes:
+        return None
+    per_goal = len(header) - len(_base_columns(axes))
+    for legacy, views in ((False, True), (False, False), (True, False)):
+        extra = (0 if legacy else len(SCALED_COLUMNS)) + (len(VIEW_COLUMNS) if views else 0)
+        n = (per_goal - extra) // 2
+        if n >= 1 and header == metric_columns(n, legacy, axes, views):
+            return HeaderShape(n, legacy, axes, views)
     return None
 
 
@@ -321,13 +354,15 @@ class RunLog:
         }
         self.write_info(description)
         with open(self.folder / METRICS_FILE, "w", newline="") as handle:
-            csv.writer(handle, lineterminator="\n").writerow(self._columns_of(resolved_config))
+            csv.writer(handle, lineterminator="\n").writerow(self._columns_of(resolved_config, description))
 
     @staticmethod
-    def _columns_of(resolved_config: Mapping[str, Any]) -> tuple[str, ...]:
-        """metrics.csv's columns for a resolved config: one slope and one buffer column per goal."""
+    def _columns_of(resolved_config: Mapping[str, Any], info: Mapping[str, Any]) -> tuple[str, ...]:
+        """metrics.csv's columns for a resolved config and its run.json: one slope and one buffer column per goal,
+        one command, intended and position column per actuator (run.json's ``motor_names``; the gantry's x, y
+        for runs from before the bodies)."""
         grid = int((resolved_config.get("goals") or {}).get("grid", 3))
-        return metric_columns(grid * grid)
+        return metric_columns(grid * grid, axes=tuple(info.get("motor_names") or GANTRY_AXES))
 
     def read_info(self) -> dict[str, Any]:
         path = self.folder / RUN_FILE
@@ -410,7 +445,7 @@ class RunLog:
         lines = path.read_text().splitlines(keepends=True) if path.exists() else []
         lines = [line for line in lines if line.endswith("\n")]
         if not lines and keep_rows == 0:  # nothing to keep: a run restarting from scratch (e.g. a copied folder)
-            lines = [",".join(self._columns_of(self.read_config())) + "\n"]
+            lines = [",".join(self._columns_of(self.read_config(), self.read_info())) + "\n"]
         header = tuple(lines[0].rstrip("\n").split(",")) if lines else ()
         if parse_header(header) is None:
             raise PemjError(f"{path} is missing or has other columns; the run folder is damaged")
@@ -466,7 +501,7 @@ class RunLog:
         shape = parse_header(header)
         if shape is None:
             raise PemjError(f"{path} has unexpected columns; it was not written by this pemj version")
-        n_goals, legacy = shape
+        n_goals, legacy = shape.n_goals, shape.legacy
         body_rows = rows[1:]
         if body_rows and len(body_rows[-1]) != len(header):  # a row being written (a live or killed run)
             body_rows = body_rows[:-1]

@@ -1,20 +1,32 @@
-"""The gantry world: load the MJCF, convert commands, move the carriage with real dynamics.
+"""The robot world: load a body's MJCF, convert commands, move it with real dynamics.
 
-Units: the MJCF is in metres; everything pemj exchanges is in millimetres (``*_mm``) or in
-normalised motor units, p = mm / ``motor_range_mm`` (AC §2.2: [0, 1] ↔ [0, 750] mm). The two
-axes are addressed by name (joints, actuators and sensors ``x``/``y``, ``x_pos``/``y_pos``,
-``x_vel``/``y_vel``; camera ``down``), never by index.
+A **body** is a scene MJCF (the desk and one robot) with N ≥ 1 position actuators, each driving one slide or
+hinge joint, and the camera ``down`` (docs/bodies.md, "The convention"): the 2-axis gantry of
+``scene_v3.xml`` (actuators ``x``, ``y``), the arms of ``scene_v3_arm3.xml`` and ``scene_v3_arm7.xml``
+(``j1``…``jN``), or a user's own file. Actuators are taken in the model's order and addressed by name, never
+by a fixed count.
 
-A move sets the two position-actuator targets and steps the physics (1 ms steps, semi-implicit
-Euler) until the carriage has settled (both axes within ``settle_position_mm`` of the target and
-slower than ``settle_velocity_mm_s``) or ``move_timeout_s`` has passed. It returns the samples
-along the way: the start state, then a sample each time the travelled path length (Euclidean,
-summed over physics steps) crosses a multiple of ``sample_spacing_mm``, then the final state.
-The drive's speed limit (0.4 m/s per axis, ≤ 0.57 mm of path per step) is below the default 1 mm
-spacing, so no crossing is ever merged with the next one.
+Units: the MJCF is in metres and radians; pemj exchanges **joint units**, mm on a slide joint and degrees on
+a hinge, or **normalised commands**, a point of [0, 1]^N. Each actuator has a command range in joint units:
+a hinge's is its ``ctrlrange``; a slide's is [0, ``sim.motor_range_mm``] (the authors' mapping, AC §2.2:
+[0, 1] ↔ [0, 750] mm, inside the gantry's 0..785 mm ctrlrange, which the scan covers). Command p maps to
+low + p · (high − low), and a joint position q to (q − low) / (high − low) (not clamped: 785 mm → 1.047).
+**Where the camera looks** is the point of the desk plane z = 0 on the camera's optical axis, in mm
+(``look_mm``), and its **heading** the world angle of the image's right edge, in degrees (0 on the gantry).
 
-Determinism: the physics has no noise and MuJoCo is deterministic, so the same commands from
-the same :meth:`Gantry.reset` give bit-identical positions and frames.
+A move sets the N position-actuator targets and steps the physics (1 ms steps, semi-implicit Euler) until
+the body has settled (every slide joint within ``settle_position_mm`` of its target and slower than
+``settle_velocity_mm_s``, every hinge within ``settle_position_deg`` and slower than
+``settle_velocity_deg_s``) or ``move_timeout_s`` has passed. It returns the samples along the way: the
+start state, then a sample each time the travelled motor path crosses a multiple of ``sample_spacing_mm``,
+then the final state. The motor path is Euclidean over the joints, summed over physics steps, with a slide
+joint's metres counted as they are and a hinge's radians scaled so that its whole command range counts as
+``motor_range_mm``: on the gantry that is the carriage's path (one sample per mm, AC §2.3), on an arm the
+same share of a joint's range as on a gantry axis. The gantry's drive limit (0.4 m/s per axis, ≤ 0.57 mm of
+path per step) is below the default 1 mm spacing, so no crossing is ever merged with the next one.
+
+Determinism: the physics has no noise and MuJoCo is deterministic, so the same commands from the same
+:meth:`Body.reset` give bit-identical positions and frames.
 """
 
 from __future__ import annotations
@@ -36,18 +48,32 @@ from pemj.errors import PemjError  # noqa: E402
 
 MM_PER_M = 1000.0
 """The MJCF is in metres, pemj talks millimetres."""
+DEG_PER_RAD = 180.0 / math.pi
+"""The MJCF's joint values are radians, pemj talks degrees."""
 AXES = ("x", "y")
-"""Joint, actuator and sensor-prefix names of the two axes, in this order everywhere."""
+"""The gantry's actuator (and joint) names, in its order (``mjcf/gantry.xml``)."""
 CAMERA_NAME = "down"
-"""The carriage camera (``mjcf/gantry.xml``)."""
+"""The camera every body carries (docs/bodies.md, "The convention")."""
+DESK_GEOM = "desk"
+"""The desk geom of the world (``mjcf/desk_v3.xml``): the point under the camera must stay over its top face."""
 DRIVE_CHECK_STEPS = 5
-"""Physics steps between settle checks in :meth:`Gantry.drive_mm` (the scan's fast path)."""
+"""Physics steps between settle checks in :meth:`Body.drive` (the scan's fast path)."""
 CAMERA_HEIGHT_NUMERIC = "camera_height_mm"
 """Optional ``<custom><numeric>`` of a scene: the carriage camera's height above the desk plane, mm."""
 CAMERA_FOVY_NUMERIC = "camera_fovy_deg"
 """Optional ``<custom><numeric>`` of a scene: the carriage camera's vertical field of view, degrees."""
 STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
-"""What :meth:`Gantry.state` saves: everything integration reads (time, qpos, qvel, act, ctrl, warm start…)."""
+"""What :meth:`Body.state` saves: everything integration reads (time, qpos, qvel, act, ctrl, warm start…)."""
+JOINT_UNITS = {int(mujoco.mjtJoint.mjJNT_SLIDE): ("mm", MM_PER_M),
+               int(mujoco.mjtJoint.mjJNT_HINGE): ("deg", DEG_PER_RAD)}
+"""Joint type → (pemj's unit, its factor from MuJoCo's m or rad)."""
+REACH_CHECK_SAMPLES = 2048
+"""Seeded uniform poses of the command box (beside its 2^N corners, up to :data:`REACH_CHECK_MAX_CORNERS`) at
+which a body's camera must look at the desk (:meth:`Body.check_reach`)."""
+REACH_CHECK_MAX_CORNERS = 1024
+"""At most this many corners of the command box are checked (2^10; a body with more joints gets samples only)."""
+REACH_CHECK_SEED = 20261218
+"""Seed of the reach check's poses (fixed: the check is part of loading a body, and must not vary)."""
 
 
 def apply_camera_geometry(model: mujoco.MjModel, path: object = "the scene") -> None:
@@ -79,35 +105,68 @@ def apply_camera_geometry(model: mujoco.MjModel, path: object = "the scene") -> 
 class Move:
     """The samples of one move, in time order (n ≥ 2: the start and the final state).
 
-    ``positions_mm`` (n, 2) float64: joint positions from the sensors, mm.
-    ``positions`` (n, 2) float64: the same / ``motor_range_mm`` (normalised, may exceed 1 past 750 mm).
+    ``joint_positions`` (n, N) float64: each actuated joint's position, in joint units (mm on a slide joint,
+    degrees on a hinge).
+    ``positions`` (n, N) float64: the same, normalised onto the command ranges (may leave [0, 1] slightly).
+    ``look_mm`` (n, 2) float64: where the camera looks on the desk plane, mm.
+    ``heading_deg`` (n,) float64: the camera's heading, degrees in (−180, 180].
     ``times_s`` (n,) float64: simulated time of each sample, s.
     ``frames`` (n, 64, 64) uint8 or None: the camera frame at each sample, if asked for.
     ``settled``: whether the move settled before the time-out.
     ``duration_s``: simulated time from start to the final sample, s.
-    ``target_mm`` (2,) float64: the clamped target the actuators were given, mm.
-    ``qpos`` (n, nq) float64: the model's full joint positions at each sample (m), for
-    :meth:`Gantry.render_states`.
+    ``target`` (N,) float64: the clamped target the actuators were given, joint units.
+    ``qpos`` (n, nq) float64: the model's full joint positions at each sample (m, rad), for
+    :meth:`Body.render_states`.
     """
 
-    positions_mm: np.ndarray
+    joint_positions: np.ndarray
     positions: np.ndarray
+    look_mm: np.ndarray
+    heading_deg: np.ndarray
     times_s: np.ndarray
     frames: np.ndarray | None
     settled: bool
     duration_s: float
-    target_mm: np.ndarray
+    target: np.ndarray
     qpos: np.ndarray
+
+    @property
+    def positions_mm(self) -> np.ndarray:
+        """The gantry's name for :attr:`joint_positions` (its joints are slides, in mm)."""
+        return self.joint_positions
+
+    @property
+    def target_mm(self) -> np.ndarray:
+        """The gantry's name for :attr:`target`."""
+        return self.target
 
     def __len__(self) -> int:
         return len(self.times_s)
 
 
-class Gantry:
-    """The 2-axis gantry of ``config.scene`` with its carriage camera.
+def look_point_mm(camera_position: np.ndarray, camera_rotation: np.ndarray) -> np.ndarray:
+    """Where a camera looks: its optical axis (−z of ``camera_rotation`` (3, 3), world from camera) from
+    ``camera_position`` (3,) m, met with the desk plane z = 0; (2,) float64 mm. A camera that looks straight
+    down gives its own x, y (the gantry's carriage position, bit for bit)."""
+    axis = -np.asarray(camera_rotation, dtype=np.float64)[:, 2]
+    if axis[2] >= 0.0:
+        raise PemjError(f"camera '{CAMERA_NAME}' does not look down at the desk (its axis is {axis.round(3).tolist()})")
+    depth = camera_position[2] / -axis[2]
+    return (camera_position[:2] + depth * axis[:2]) * MM_PER_M
+
+
+def heading_deg(camera_rotation: np.ndarray) -> float:
+    """The world angle of the image's right edge (the camera's +x) in the desk plane, degrees in (−180, 180]."""
+    rotation = np.asarray(camera_rotation, dtype=np.float64)
+    return float(math.degrees(math.atan2(rotation[1, 0], rotation[0, 0])))
+
+
+class Body:
+    """The body of ``config.scene`` with its camera ``down``: N position actuators (module doc).
 
     ``render``: create the GL camera (needs a backend); False gives physics only.
     ``fake_camera``: use :class:`pemj.camera.FakeCamera` (no GL) instead of the real camera.
+    A scene that breaks the convention (docs/bodies.md) is refused in one line (:class:`PemjError`).
     """
 
     def __init__(self, config: SimConfig, render: bool = True, fake_camera: bool = False) -> None:
@@ -121,22 +180,12 @@ class Gantry:
             message = str(error).strip().splitlines()
             raise PemjError(f"scene {path} does not compile: {message[0] if message else error}") from None
         self.scene_file = path
-        self._check_names()
+        self._read_actuators()
         apply_camera_geometry(self.model, path)
         self.data = mujoco.MjData(self.model)
         self.dt = float(self.model.opt.timestep)
-        self._qadr = [int(self.model.jnt_qposadr[self.model.joint(a).id]) for a in AXES]
-        self._vadr = [int(self.model.jnt_dofadr[self.model.joint(a).id]) for a in AXES]
-        self._act = [int(self.model.actuator(a).id) for a in AXES]
-        self._pos_sensor = [int(self.model.sensor_adr[self.model.sensor(f"{a}_pos").id]) for a in AXES]
-        self._vel_sensor = [int(self.model.sensor_adr[self.model.sensor(f"{a}_vel").id]) for a in AXES]
-        low = self.model.actuator_ctrlrange[self._act, 0] * MM_PER_M
-        high = self.model.actuator_ctrlrange[self._act, 1] * MM_PER_M
-        self.travel_mm = np.stack([low, high], axis=1)
-        """(2, 2) mm: per axis, the [low, high] actuator command range (the scan's reach)."""
-        if np.any(high < config.motor_range_mm) or np.any(low > 0):
-            raise PemjError(f"scene {path}: actuator ctrlrange {low.tolist()}..{high.tolist()} mm does not "
-                            f"cover the motor range 0..{config.motor_range_mm} mm")
+        self._camera_id = int(self.model.camera(CAMERA_NAME).id)
+        self.check_reach()
         self.camera = None
         if fake_camera:
             from pemj.camera import FakeCamera
@@ -148,80 +197,231 @@ class Gantry:
             self.camera = Camera(self.model, CAMERA_NAME)
         self.reset()
 
-    def _check_names(self) -> None:
-        """The scene must name what pemj addresses."""
-        required = [(mujoco.mjtObj.mjOBJ_JOINT, a) for a in AXES]
-        required += [(mujoco.mjtObj.mjOBJ_ACTUATOR, a) for a in AXES]
-        required += [(mujoco.mjtObj.mjOBJ_SENSOR, f"{a}_{k}") for a in AXES for k in ("pos", "vel")]
-        required += [(mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME)]
-        for kind, name in required:
-            if mujoco.mj_name2id(self.model, kind, name) < 0:
-                what = kind.name.removeprefix("mjOBJ_").lower()
-                raise PemjError(f"scene {self.scene_file} has no {what} named '{name}'; see mjcf/README.md")
+    # --- the convention ---------------------------------------------------------------------------
+
+    def _read_actuators(self) -> None:
+        """Read the actuators, joints, units and command ranges; refuse a scene that breaks the convention."""
+        model, path = self.model, self.scene_file
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_CAMERA, CAMERA_NAME) < 0:
+            raise PemjError(f"scene {path} has no camera named '{CAMERA_NAME}'; a body carries it (docs/bodies.md)")
+        if model.nu == 0:
+            raise PemjError(f"scene {path} has no actuators; a body needs N >= 1 position actuators (docs/bodies.md)")
+        names, qadr, vadr, units, scale, types = [], [], [], [], [], []
+        for index in range(model.nu):
+            actuator = model.actuator(index)
+            name = actuator.name or f"actuator {index}"
+            position = (int(model.actuator_trntype[index]) == int(mujoco.mjtTrn.mjTRN_JOINT)
+                        and int(model.actuator_gaintype[index]) == int(mujoco.mjtGain.mjGAIN_FIXED)
+                        and int(model.actuator_biastype[index]) == int(mujoco.mjtBias.mjBIAS_AFFINE)
+                        and model.actuator_biasprm[index][1] == -model.actuator_gainprm[index][0] != 0.0)
+            if not position:
+                raise PemjError(f"scene {path}: actuator '{name}' is not a position actuator on a joint; a body's "
+                                "actuators are all <position joint=...> (docs/bodies.md)")
+            joint = int(model.actuator_trnid[index][0])
+            kind = int(model.jnt_type[joint])
+            if kind not in JOINT_UNITS:
+                raise PemjError(f"scene {path}: actuator '{name}' drives a {mujoco.mjtJoint(kind).name} joint; "
+                                "a body's joints are slides or hinges (docs/bodies.md)")
+            if not model.actuator_ctrllimited[index]:
+                raise PemjError(f"scene {path}: actuator '{name}' has no ctrlrange; give it ctrlrange=\"low high\"")
+            low, high = (float(v) for v in model.actuator_ctrlrange[index])
+            if not low < high:
+                raise PemjError(f"scene {path}: actuator '{name}' has an empty ctrlrange {low}..{high}; "
+                                "low must be below high")
+            names.append(actuator.name or f"a{index}")
+            qadr.append(int(model.jnt_qposadr[joint]))
+            vadr.append(int(model.jnt_dofadr[joint]))
+            units.append(JOINT_UNITS[kind][0])
+            scale.append(JOINT_UNITS[kind][1])
+            types.append(kind)
+        if len(set(names)) != len(names):
+            raise PemjError(f"scene {path}: actuator names {names} repeat; give every actuator its own name")
+        self.motor_names = tuple(names)
+        """The actuators' names, in order: the metrics' ``command_<name>`` columns (``x``, ``y`` on the gantry)."""
+        self.motor_size = len(names)
+        self.joint_units = tuple(units)
+        """``mm`` or ``deg`` per actuator."""
+        self._qadr, self._vadr, self._act = qadr, vadr, list(range(model.nu))
+        self._scale = np.array(scale)
+        ctrl = model.actuator_ctrlrange * self._scale[:, None]
+        self.travel = ctrl.copy()
+        """(N, 2) joint units: per actuator, its [low, high] ctrlrange (the scan's reach)."""
+        command = ctrl.copy()
+        motor_range = self.config.motor_range_mm
+        slide = np.array([kind == int(mujoco.mjtJoint.mjJNT_SLIDE) for kind in types])
+        command[slide] = (0.0, motor_range)
+        if np.any(slide & ((ctrl[:, 1] < motor_range) | (ctrl[:, 0] > 0.0))):
+            raise PemjError(f"scene {path}: actuator ctrlrange {ctrl[slide].tolist()} mm does not cover the motor "
+                            f"range 0..{motor_range} mm")
+        self.command_range = command
+        """(N, 2) joint units: where commands 0 and 1 put each actuator (module doc)."""
+        self._low, self._span = command[:, 0].copy(), command[:, 1] - command[:, 0]
+        tolerance = [self.config.settle_position_mm / MM_PER_M if s else math.radians(self.config.settle_position_deg)
+                     for s in slide]
+        speed = [self.config.settle_velocity_mm_s / MM_PER_M if s else math.radians(self.config.settle_velocity_deg_s)
+                 for s in slide]
+        self._tolerance, self._speed_tolerance = np.array(tolerance), np.array(speed)
+        span_si = self._span / self._scale
+        self._path_weight = [1.0 if s else motor_range / MM_PER_M / span for s, span in zip(slide, span_si)]
+        """Per joint, metres of motor path per metre (slide) or radian (hinge) of motion (module doc)."""
+
+    def check_reach(self) -> None:
+        """Refuse a body whose camera can leave the desk: at the command box's corners and
+        :data:`REACH_CHECK_SAMPLES` seeded poses, the point under the camera must lie over the top face of the
+        geom :data:`DESK_GEOM`, and the camera must look down."""
+        model = self.model
+        if mujoco.mj_name2id(model, mujoco.mjtObj.mjOBJ_GEOM, DESK_GEOM) < 0:
+            raise PemjError(f"scene {self.scene_file} has no geom named '{DESK_GEOM}'; put the body in the v3 desk "
+                            "scene (include desk_v3.xml, docs/bodies.md)")
+        desk = model.geom(DESK_GEOM)
+        data = mujoco.MjData(model)
+        mujoco.mj_kinematics(model, data)
+        centre_mm = data.geom_xpos[desk.id][:2] * MM_PER_M
+        half_mm = model.geom_size[desk.id][:2] * MM_PER_M
+        n = self.motor_size
+        corners = (np.array(np.meshgrid(*[[0.0, 1.0]] * n, indexing="ij")).reshape(n, -1).T
+                   if 2 ** n <= REACH_CHECK_MAX_CORNERS else np.zeros((0, n)))
+        samples = np.random.default_rng(REACH_CHECK_SEED).random((REACH_CHECK_SAMPLES, n))
+        for command in np.concatenate([corners, samples]):
+            data.qpos[self._qadr] = self.command_to_joint(command) / self._scale
+            mujoco.mj_kinematics(model, data)
+            mujoco.mj_camlight(model, data)
+            look = look_point_mm(data.cam_xpos[self._camera_id], data.cam_xmat[self._camera_id].reshape(3, 3))
+            if np.any(np.abs(look - centre_mm) > half_mm):
+                raise PemjError(f"scene {self.scene_file}: at command {np.round(command, 3).tolist()} the camera looks "
+                                f"at {np.round(look, 1).tolist()} mm, off the desk; narrow the ctrlranges or move the "
+                                "body (docs/bodies.md)")
+
+    # --- units --------------------------------------------------------------------------------------
+
+    def command_to_joint(self, p: Sequence[float]) -> np.ndarray:
+        """Normalised command (N,) → joint units (N,): clamped to [0, 1]^N, then low + p · (high − low)."""
+        p = np.asarray(p, dtype=np.float64)
+        return self._low + np.clip(p, 0.0, 1.0) * self._span
+
+    def normalise(self, joint_positions: Sequence[float] | np.ndarray) -> np.ndarray:
+        """Joint positions (..., N) in joint units → normalised, (q − low) / (high − low) (not clamped)."""
+        return (np.asarray(joint_positions, dtype=np.float64) - self._low) / self._span
+
+    def normalised_to_mm(self, p: Sequence[float]) -> np.ndarray:
+        """The gantry's name for :meth:`command_to_joint` (AC §2.2: [0, 1] ↔ [0, 750] mm)."""
+        return self.command_to_joint(p)
+
+    def mm_to_normalised(self, p_mm: Sequence[float] | np.ndarray) -> np.ndarray:
+        """The gantry's name for :meth:`normalise` (785 mm → 1.047)."""
+        return self.normalise(p_mm)
+
+    @property
+    def travel_mm(self) -> np.ndarray:
+        """The gantry's name for :attr:`travel` (its joints are slides, in mm)."""
+        return self.travel
+
+    # --- state ----------------------------------------------------------------------------------------
+
+    @property
+    def position(self) -> np.ndarray:
+        """The actuated joints' positions, (N,) float64 joint units."""
+        return self.data.qpos[self._qadr] * self._scale
 
     @property
     def position_mm(self) -> np.ndarray:
-        """Carriage position from the joint-position sensors, (2,) float64 mm."""
-        return self.data.sensordata[self._pos_sensor] * MM_PER_M
+        """The gantry's name for :attr:`position` (carriage position, (2,) mm)."""
+        return self.position
+
+    @property
+    def velocity(self) -> np.ndarray:
+        """The actuated joints' speeds, (N,) float64 joint units per second."""
+        return self.data.qvel[self._vadr] * self._scale
 
     @property
     def velocity_mm_s(self) -> np.ndarray:
-        """Carriage velocity from the joint-velocity sensors, (2,) float64 mm/s."""
-        return self.data.sensordata[self._vel_sensor] * MM_PER_M
+        """The gantry's name for :attr:`velocity`."""
+        return self.velocity
+
+    @property
+    def look_mm(self) -> np.ndarray:
+        """Where the camera looks now (module doc), (2,) float64 mm."""
+        return look_point_mm(self.data.cam_xpos[self._camera_id], self.data.cam_xmat[self._camera_id].reshape(3, 3))
+
+    @property
+    def heading_deg(self) -> float:
+        """The camera's heading now (module doc), degrees in (−180, 180]."""
+        return heading_deg(self.data.cam_xmat[self._camera_id].reshape(3, 3))
 
     @property
     def time_s(self) -> float:
         """Simulated time since the last :meth:`reset`, s."""
         return float(self.data.time)
 
-    def reset(self, position_mm: Sequence[float] = (0.0, 0.0)) -> None:
-        """Put the carriage at rest at ``position_mm`` (2,) mm (clamped to the travel), time 0."""
-        target = self._clamp_mm(position_mm)
+    def reset(self, position: Sequence[float] | None = None) -> None:
+        """Put the body at rest at ``position`` (N,) joint units (clamped to the travel; default: where command
+        0 puts it, the gantry's (0, 0) mm), time 0."""
+        target = self._clamp(self.command_to_joint(np.zeros(self.motor_size)) if position is None else position)
         mujoco.mj_resetData(self.model, self.data)
-        self.data.qpos[self._qadr] = target / MM_PER_M
-        self.data.ctrl[self._act] = target / MM_PER_M
+        self.data.qpos[self._qadr] = target / self._scale
+        self.data.ctrl[self._act] = target / self._scale
         mujoco.mj_forward(self.model, self.data)
 
-    def _clamp_mm(self, target_mm: Sequence[float]) -> np.ndarray:
-        """(2,) mm clamped to the actuators' command range; non-finite input is an error."""
-        target = np.asarray(target_mm, dtype=np.float64).reshape(2)
+    def _clamp(self, target: Sequence[float]) -> np.ndarray:
+        """(N,) joint units clamped to the actuators' ctrlrange; non-finite input or another size is an error."""
+        target = np.asarray(target, dtype=np.float64)
+        if target.size != self.motor_size:
+            raise PemjError(f"this body has {self.motor_size} actuators {list(self.motor_names)}; a target of "
+                            f"{target.size} values does not fit it")
+        target = target.reshape(self.motor_size)
         if not np.all(np.isfinite(target)):
-            raise PemjError(f"gantry target must be finite, not {target.tolist()}")
-        return np.clip(target, self.travel_mm[:, 0], self.travel_mm[:, 1])
+            raise PemjError(f"body target must be finite, not {target.tolist()}")
+        return np.clip(target, self.travel[:, 0], self.travel[:, 1])
 
-    def normalised_to_mm(self, p: Sequence[float]) -> np.ndarray:
-        """Normalised command (2,) → mm (2,): clamped to [0, 1]², then × ``motor_range_mm`` (AC §2.2)."""
-        p = np.asarray(p, dtype=np.float64)
-        return np.clip(p, 0.0, 1.0) * self.config.motor_range_mm
-
-    def mm_to_normalised(self, p_mm: Sequence[float] | np.ndarray) -> np.ndarray:
-        """Positions (..., 2) mm → normalised, / ``motor_range_mm`` (not clamped: 785 mm → 1.047)."""
-        return np.asarray(p_mm, dtype=np.float64) / self.config.motor_range_mm
+    # --- moves ----------------------------------------------------------------------------------------
 
     def move(self, target: Sequence[float], frames: bool = False) -> Move:
-        """Drive to the normalised target (2,) in [0, 1]² (clamped) and return the samples."""
+        """Drive to the normalised target (N,) in [0, 1]^N (clamped) and return the samples."""
         target = np.asarray(target, dtype=np.float64)
         if not np.all(np.isfinite(target)):
-            raise PemjError(f"gantry target must be finite, not {target.tolist()}")
-        return self.move_mm(self.normalised_to_mm(target), frames=frames)
+            raise PemjError(f"body target must be finite, not {target.tolist()}")
+        if target.size != self.motor_size:
+            raise PemjError(f"this body has {self.motor_size} actuators {list(self.motor_names)}; a command of "
+                            f"{target.size} values does not fit it")
+        return self.move_to(self.command_to_joint(target.reshape(self.motor_size)), frames=frames)
 
     def move_mm(self, target_mm: Sequence[float], frames: bool = False) -> Move:
-        """Drive to ``target_mm`` (2,) mm, clamped to the travel (0..785 mm), and return the samples."""
+        """The gantry's name for :meth:`move_to`."""
+        return self.move_to(target_mm, frames=frames)
+
+    def move_to(self, target: Sequence[float], frames: bool = False) -> Move:
+        """Drive to ``target`` (N,) joint units, clamped to the travel, and return the samples (module doc)."""
         if frames and self.camera is None:
-            raise PemjError("this Gantry was made with render=False; it cannot return frames")
+            raise PemjError("this body was made with render=False; it cannot return frames")
+        target = self._clamp(target)
+        self.data.ctrl[self._act] = target / self._scale
+        if self.motor_size == 2:
+            qpos, times, shots, settled = self._settle_two(target / self._scale, frames)
+        else:
+            qpos, times, shots, settled = self._settle_any(target / self._scale, frames)
+        qpos_array = np.array(qpos)
+        joint_positions = qpos_array[:, self._qadr] * self._scale
+        looks, headings = self._views(qpos_array)
+        times_s = np.array(times)
+        return Move(joint_positions=joint_positions, positions=self.normalise(joint_positions), look_mm=looks,
+                    heading_deg=headings, times_s=times_s, frames=np.array(shots) if frames else None,
+                    settled=settled, duration_s=float(times_s[-1] - times_s[0]), target=target, qpos=qpos_array)
+
+    def _settle_two(self, target_si: np.ndarray, frames: bool) -> tuple[list, list, list, bool]:
+        """:meth:`move_to`'s physics loop for two actuators, unrolled (the gantry's hot path): the samples'
+        qpos, times, frames and whether it settled. The same arithmetic as :meth:`_settle_any`."""
         model, data = self.model, self.data
-        target = self._clamp_mm(target_mm)
-        data.ctrl[self._act] = target / MM_PER_M
-        tx, ty = (target / MM_PER_M).tolist()
-        tol = self.config.settle_position_mm / MM_PER_M
-        vtol = self.config.settle_velocity_mm_s / MM_PER_M
+        tx, ty = target_si.tolist()
+        tol_x, tol_y = self._tolerance.tolist()
+        vtol_x, vtol_y = self._speed_tolerance.tolist()
+        wx, wy = self._path_weight
         spacing = self.config.sample_spacing_mm / MM_PER_M
-        (ix, iy), (ivx, ivy) = self._pos_sensor, self._vel_sensor
+        (ix, iy), (ivx, ivy) = self._qadr, self._vadr
         steps = max(1, int(math.ceil(self.config.move_timeout_s / self.dt - 1e-9)))
+        qpos_now, qvel_now = data.qpos, data.qvel
 
         mujoco.mj_step1(model, data)
-        sensors = data.sensordata
-        x, y = float(sensors[ix]), float(sensors[iy])
+        x, y = float(qpos_now[ix]), float(qpos_now[iy])
         qpos, times = [data.qpos.copy()], [data.time]
         shots = [self.camera.render(data)] if frames else []
         path, mark = 0.0, spacing
@@ -230,8 +430,8 @@ class Gantry:
         for _ in range(steps):
             mujoco.mj_step2(model, data)
             mujoco.mj_step1(model, data)
-            nx, ny = float(sensors[ix]), float(sensors[iy])
-            path += math.hypot(nx - x, ny - y)
+            nx, ny = float(qpos_now[ix]), float(qpos_now[iy])
+            path += math.hypot(wx * (nx - x), wy * (ny - y))
             x, y = nx, ny
             recorded_last = path >= mark
             if recorded_last:
@@ -240,8 +440,8 @@ class Gantry:
                 times.append(data.time)
                 if frames:
                     shots.append(self.camera.render(data))
-            if (abs(x - tx) < tol and abs(y - ty) < tol
-                    and abs(float(sensors[ivx])) < vtol and abs(float(sensors[ivy])) < vtol):
+            if (abs(x - tx) < tol_x and abs(y - ty) < tol_y
+                    and abs(float(qvel_now[ivx])) < vtol_x and abs(float(qvel_now[ivy])) < vtol_y):
                 settled = True
                 break
         if not recorded_last:
@@ -249,37 +449,94 @@ class Gantry:
             times.append(data.time)
             if frames:
                 shots.append(self.camera.render(data))
-        qpos_array = np.array(qpos)
-        positions_mm = qpos_array[:, self._qadr] * MM_PER_M
-        times_s = np.array(times)
-        return Move(positions_mm=positions_mm, positions=self.mm_to_normalised(positions_mm),
-                    times_s=times_s, frames=np.array(shots) if frames else None, settled=settled,
-                    duration_s=float(times_s[-1] - times_s[0]), target_mm=target, qpos=qpos_array)
+        return qpos, times, shots, settled
 
-    def drive_mm(self, target_mm: Sequence[float]) -> bool:
-        """The scan's fast path: drive to ``target_mm`` (2,) mm without samples; True if it settled.
+    def _settle_any(self, target_si: np.ndarray, frames: bool) -> tuple[list, list, list, bool]:
+        """:meth:`move_to`'s physics loop for any number of actuators (see :meth:`_settle_two`)."""
+        model, data = self.model, self.data
+        qadr, vadr = np.array(self._qadr), np.array(self._vadr)
+        weight = np.array(self._path_weight)
+        spacing = self.config.sample_spacing_mm / MM_PER_M
+        steps = max(1, int(math.ceil(self.config.move_timeout_s / self.dt - 1e-9)))
 
-        Same physics as :meth:`move_mm`, with the settle test made every
-        :data:`DRIVE_CHECK_STEPS` steps; afterwards :attr:`position_mm` is current.
+        mujoco.mj_step1(model, data)
+        current = data.qpos[qadr]
+        qpos, times = [data.qpos.copy()], [data.time]
+        shots = [self.camera.render(data)] if frames else []
+        path, mark = 0.0, spacing
+        settled = False
+        recorded_last = True
+        for _ in range(steps):
+            mujoco.mj_step2(model, data)
+            mujoco.mj_step1(model, data)
+            now = data.qpos[qadr]
+            path += math.hypot(*(weight * (now - current)).tolist())
+            current = now
+            recorded_last = path >= mark
+            if recorded_last:
+                mark = (math.floor(path / spacing) + 1.0) * spacing
+                qpos.append(data.qpos.copy())
+                times.append(data.time)
+                if frames:
+                    shots.append(self.camera.render(data))
+            if (np.all(np.abs(now - target_si) < self._tolerance)
+                    and np.all(np.abs(data.qvel[vadr]) < self._speed_tolerance)):
+                settled = True
+                break
+        if not recorded_last:
+            qpos.append(data.qpos.copy())
+            times.append(data.time)
+            if frames:
+                shots.append(self.camera.render(data))
+        return qpos, times, shots, settled
+
+    def _views(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the camera looks, (k, 2) mm, and its heading, (k,) degrees, at each row of ``qpos`` (k, nq);
+        the current state is restored afterwards."""
+        model, data, camera = self.model, self.data, self._camera_id
+        saved = data.qpos.copy()
+        looks, headings = np.empty((len(qpos), 2)), np.empty(len(qpos))
+        try:
+            for row, pose in enumerate(qpos):
+                data.qpos[:] = pose
+                mujoco.mj_kinematics(model, data)
+                mujoco.mj_camlight(model, data)
+                rotation = data.cam_xmat[camera].reshape(3, 3)
+                looks[row] = look_point_mm(data.cam_xpos[camera], rotation)
+                headings[row] = heading_deg(rotation)
+        finally:
+            data.qpos[:] = saved
+            mujoco.mj_forward(model, data)
+        return looks, headings
+
+    def drive(self, target: Sequence[float]) -> bool:
+        """The scan's fast path: drive to ``target`` (N,) joint units without samples; True if it settled.
+
+        Same physics as :meth:`move_to`, with the settle test made every :data:`DRIVE_CHECK_STEPS` steps;
+        afterwards :attr:`position` is current.
         """
         model, data = self.model, self.data
-        target = self._clamp_mm(target_mm) / MM_PER_M
+        target = self._clamp(target) / self._scale
         data.ctrl[self._act] = target
-        tol = self.config.settle_position_mm / MM_PER_M
-        vtol = self.config.settle_velocity_mm_s / MM_PER_M
         chunks = max(1, int(math.ceil(self.config.move_timeout_s / (self.dt * DRIVE_CHECK_STEPS) - 1e-9)))
         settled = False
         for _ in range(chunks):
             mujoco.mj_step(model, data, DRIVE_CHECK_STEPS)
-            if (np.all(np.abs(data.qpos[self._qadr] - target) < tol)
-                    and np.all(np.abs(data.qvel[self._vadr]) < vtol)):
+            if (np.all(np.abs(data.qpos[self._qadr] - target) < self._tolerance)
+                    and np.all(np.abs(data.qvel[self._vadr]) < self._speed_tolerance)):
                 settled = True
                 break
         mujoco.mj_forward(model, data)
         return settled
 
+    def drive_mm(self, target_mm: Sequence[float]) -> bool:
+        """The gantry's name for :meth:`drive`."""
+        return self.drive(target_mm)
+
+    # --- frames -----------------------------------------------------------------------------------------
+
     def open_camera(self) -> None:
-        """Open the GL camera of a Gantry made with ``render=False``, where it is first needed (a Gymnasium
+        """Open the GL camera of a body made with ``render=False``, where it is first needed (a Gymnasium
         environment does so lazily, so that a process may build one and fork before any GL context exists)."""
         if self.camera is None:
             from pemj.camera import Camera
@@ -289,7 +546,7 @@ class Gantry:
     def render(self) -> np.ndarray:
         """The camera frame at the current state, (64, 64) uint8."""
         if self.camera is None:
-            raise PemjError("this Gantry was made with render=False; it cannot render")
+            raise PemjError("this body was made with render=False; it cannot render")
         return self.camera.render(self.data)
 
     def render_states(self, move: Move, indices: Sequence[int] | np.ndarray) -> np.ndarray:
@@ -300,7 +557,7 @@ class Gantry:
         :func:`mujoco.mj_forward`. The frames equal those of ``move(frames=True)``.
         """
         if self.camera is None:
-            raise PemjError("this Gantry was made with render=False; it cannot render")
+            raise PemjError("this body was made with render=False; it cannot render")
         indices = np.asarray(indices, dtype=np.int64).reshape(-1)
         saved = self.data.qpos.copy()
         try:
@@ -308,6 +565,8 @@ class Gantry:
         finally:
             self.data.qpos[:] = saved
             mujoco.mj_forward(self.model, self.data)
+
+    # --- checkpoints ------------------------------------------------------------------------------------
 
     def state(self) -> np.ndarray:
         """A checkpoint of the simulation, (k,) float64 (MuJoCo's full integration state)."""
@@ -319,7 +578,7 @@ class Gantry:
         """Return to a :meth:`state` checkpoint; the continuation is bit-identical."""
         state = np.asarray(state, dtype=np.float64)
         if state.shape != (mujoco.mj_stateSize(self.model, STATE_SPEC),):
-            raise PemjError(f"gantry checkpoint has shape {state.shape}, this scene needs "
+            raise PemjError(f"body checkpoint has shape {state.shape}, this scene needs "
                             f"({mujoco.mj_stateSize(self.model, STATE_SPEC)},); was it saved from another scene?")
         mujoco.mj_setState(self.model, self.data, state, STATE_SPEC)
         mujoco.mj_forward(self.model, self.data)
@@ -334,8 +593,12 @@ class Gantry:
         if self.camera is not None:
             self.camera.close()
 
-    def __enter__(self) -> "Gantry":
+    def __enter__(self) -> "Body":
         return self
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+Gantry = Body
+"""The gantry's name for :class:`Body` (every scene before the bodies held the gantry)."""

@@ -55,6 +55,9 @@ from pemj.epoch import numba_version, run_epoch
 from pemj.models import MOTOR_SIZE, build_models
 from pemj.seeding import Seeds
 
+RANK2_MOTOR_SIZE = 2
+"""The rank-2 Adadelta kernel steps I's W3 from a gradient of rank N; it is compiled for N = 2 (the gantry), and
+other bodies form the gradient instead."""
 UPDATE_THREADS = 1
 """Torch threads during updates, predictions and evaluations: the tensors are too small for a second
 thread to pay, and on a busy CPU two spinning OpenMP threads cost 10-60x (docs/learning.md)."""
@@ -264,7 +267,7 @@ class OnlineLearner:
     normalised commands (nominally [0, 1]), codes are CAE codes in (0, 1).
     """
 
-    def __init__(self, config: ModelsConfig, seed: int, code_size: int = 32,
+    def __init__(self, config: ModelsConfig, seed: int, code_size: int = 32, motor_size: int = MOTOR_SIZE,
                  dtype: torch.dtype = torch.float32) -> None:
         if not 0.0 <= config.inverse_dropout < 1.0:
             raise ValueError(f"models.inverse_dropout must lie in [0, 1), not {config.inverse_dropout}")
@@ -272,7 +275,9 @@ class OnlineLearner:
         self.code_size = int(code_size)
         self.dtype = dtype
         seeds = Seeds(seed)
-        forward, inverse = build_models(config, seeds.torch_seed("models.init"), code_size)
+        self.motor_size = int(motor_size)
+        """N, the body's actuators: the width of F's input and I's output."""
+        forward, inverse = build_models(config, seeds.torch_seed("models.init"), code_size, self.motor_size)
         self.forward = forward.to(dtype).eval()
         self.inverse = inverse.to(dtype).eval()
         self.rng = seeds.generator("models.train")
@@ -288,7 +293,8 @@ class OnlineLearner:
         self._segments = [tuple(b[lo:hi] for b in buffers) for lo, hi in bounds]
         self._kernel_args = [[(*(t.data_ptr() for t in seg[:4]), seg[0].numel())] for seg in self._segments]
         self._flat_address = self.flat.data_ptr()
-        self._rank2 = adadelta_rank2_kernel() if self._kernel is not None and self._fuse_tail else None
+        rank2 = self._kernel is not None and self._fuse_tail and self.motor_size == RANK2_MOTOR_SIZE
+        self._rank2 = adadelta_rank2_kernel() if rank2 else None
         if self._rank2 is not None:
             self._setup_rank2(buffers)
         self._compiled_epoch = config.compiled_epoch and not self._autograd
@@ -343,7 +349,7 @@ class OnlineLearner:
         w3, w4 = self._inv_w[-2], self._inv_w[-1]
         start = (w3.data_ptr() - self.flat.data_ptr()) // self.flat.element_size()
         stop = start + w3.numel()
-        dth = self._buffer("i_dth", MOTOR_SIZE, w3.shape[1])
+        dth = self._buffer("i_dth", self.motor_size, w3.shape[1])
         row = w4.shape[1] * w4.element_size()
         p, _, a, d = (b[start:stop] for b in buffers[:4])
         self._rank2_args = (p.data_ptr(), a.data_ptr(), d.data_ptr(), w4.data_ptr(), w4.data_ptr() + row,
@@ -412,7 +418,7 @@ class OnlineLearner:
         masks = list(zip(*(m.split(bs) for m in draws.masks))) or [[]] * len(fw_x)
         batches = len(fw_x)
         fw_diff = torch.empty(n, self.code_size, dtype=self.dtype)
-        inv_diff = torch.empty(n, MOTOR_SIZE, dtype=self.dtype)
+        inv_diff = torch.empty(n, self.motor_size, dtype=self.dtype)
         fw_diffs, inv_diffs = fw_diff.split(bs), inv_diff.split(bs)
         forward_step = self._forward_step_autograd if self._autograd else self._forward_step
         inverse_step = self._inverse_step_autograd if self._autograd else self._inverse_step
@@ -530,24 +536,24 @@ class OnlineLearner:
                 a = dropped
             post.append(a)
             h = a
-        y = self._buffer("i_y", rows, MOTOR_SIZE)
+        y = self._buffer("i_y", rows, self.motor_size)
         if self._fuse_tail:
             # Linear tail: y = (h W3ᵀ + b3) W4ᵀ + b4 = h (W4 W3)ᵀ + (W4 b3 + b4)
             w3, w4, b3, b4 = ws[-2], ws[-1], bs[-2], bs[-1]
-            tail_w = self._buffer("i_tail_w", MOTOR_SIZE, w3.shape[1])
+            tail_w = self._buffer("i_tail_w", self.motor_size, w3.shape[1])
             torch.mm(w4, w3, out=tail_w)
-            tail_b = self._buffer("i_tail_b", 1, MOTOR_SIZE)[0]
+            tail_b = self._buffer("i_tail_b", 1, self.motor_size)[0]
             torch.addmv(b4, w4, b3, out=tail_b)
             torch.addmm(tail_b, h, self._t(tail_w), out=y)
         else:
             torch.addmm(bs[-1], h, wts[-1], out=y)
         torch.sub(y, t, out=diff)
-        delta = self._buffer("i_d_out", rows, MOTOR_SIZE)
-        torch.mul(diff, 2.0 / (rows * MOTOR_SIZE), out=delta)
+        delta = self._buffer("i_d_out", rows, self.motor_size)
+        torch.mul(diff, 2.0 / (rows * self.motor_size), out=delta)
         if self._fuse_tail:
             w3, w4, b3 = ws[-2], ws[-1], bs[-2]
             # z3 = h W3ᵀ + b3; gW4 = δᵀ z3 = (δᵀ h) W3ᵀ + (Σδ) b3ᵀ; gb4 = Σδ
-            dth = self._buffer("i_dth", MOTOR_SIZE, h.shape[1])
+            dth = self._buffer("i_dth", self.motor_size, h.shape[1])
             torch.mm(self._t(delta), h, out=dth)
             torch.sum(delta, 0, out=gbs[-1])
             torch.mm(dth, wts[-2], out=gws[-1])
@@ -557,7 +563,7 @@ class OnlineLearner:
                 torch.mm(wts[-1], dth, out=gws[-2])
             torch.mv(wts[-1], gbs[-1], out=gbs[-2])
             back = self._buffer(f"i_back{last_dense - 1}", rows, h.shape[1])
-            torch.mm(delta, self._buffer("i_tail_w", MOTOR_SIZE, w3.shape[1]), out=back)
+            torch.mm(delta, self._buffer("i_tail_w", self.motor_size, w3.shape[1]), out=back)
         else:
             back = None
         inputs = [x, *post]
@@ -632,11 +638,11 @@ class OnlineLearner:
     # ----------------------------------------------------------------------------------- use
 
     def _as_pair(self, motor: np.ndarray, codes: np.ndarray) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate and convert (n, 2) motor and (n, code_size) codes to contiguous tensors."""
+        """Validate and convert (n, N) motor and (n, code_size) codes to contiguous tensors."""
         motor = np.asarray(motor)
         codes = np.asarray(codes)
-        if motor.ndim != 2 or motor.shape[1] != MOTOR_SIZE:
-            raise ValueError(f"motor must have shape (n, {MOTOR_SIZE}), not {motor.shape}")
+        if motor.ndim != 2 or motor.shape[1] != self.motor_size:
+            raise ValueError(f"motor must have shape (n, {self.motor_size}), not {motor.shape}")
         if codes.ndim != 2 or codes.shape[1] != self.code_size:
             raise ValueError(f"codes must have shape (n, {self.code_size}), not {codes.shape}")
         if motor.shape[0] != codes.shape[0]:
@@ -647,12 +653,12 @@ class OnlineLearner:
         return torch.as_tensor(np.ascontiguousarray(array), dtype=self.dtype)
 
     def predict_forward(self, motor: np.ndarray) -> np.ndarray:
-        """F: (n, 2) normalised motor → (n, code_size) float32 predicted codes in (0, 1)."""
+        """F: (n, N) normalised motor → (n, code_size) float32 predicted codes in (0, 1)."""
         with torch.no_grad(), torch_threads(UPDATE_THREADS):
             return self.forward(self._tensor(np.atleast_2d(motor))).to(torch.float32).numpy()
 
     def predict_inverse(self, codes: np.ndarray) -> np.ndarray:
-        """I: (n, code_size) codes → (n, 2) float32 normalised motor commands (dropout off)."""
+        """I: (n, code_size) codes → (n, N) float32 normalised motor commands (dropout off)."""
         with torch.no_grad(), torch_threads(UPDATE_THREADS):
             return self.inverse(self._tensor(np.atleast_2d(codes))).to(torch.float32).numpy()
 

@@ -77,8 +77,10 @@ def compare_metrics(recorded: Path, rerun: Path, rows: int) -> tuple[bool, tuple
     relative difference); see :class:`Verification`."""
     header, ours = _metrics_text(recorded)
     other_header, theirs = _metrics_text(rerun)
-    if header != other_header:
+    if other_header[:len(header)] != header:
         raise PemjError(f"the rerun's metrics columns differ from {recorded}'s; it was written by another pemj version")
+    # A run recorded before columns were added (they come last: the view columns of the bodies) is compared on
+    # its own columns; zip stops at the recorded row's end.
     first, largest = None, 0.0
     for index in range(rows):
         for column, a, b in zip(header, ours[index], theirs[index]):

@@ -177,5 +177,5 @@ def test_bad_scene_is_reported(tmp_path):
         Gantry(SimConfig(scene=str(broken)), render=False)
     unnamed = tmp_path / "unnamed.xml"
     unnamed.write_text("<mujoco><worldbody><body><joint type='slide'/><geom size='0.1'/></body></worldbody></mujoco>")
-    with pytest.raises(PemjError, match="no joint named 'x'"):
+    with pytest.raises(PemjError, match="no camera named 'down'"):
         Gantry(SimConfig(scene=str(unnamed)), render=False)
