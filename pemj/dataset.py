@@ -21,8 +21,8 @@ in draw order. As in the authors' code it may include points beyond the 750 mm m
 
 **File.** One ``.npz`` (zip of arrays) holding ``frames``, ``positions_mm``, ``grid_mm``,
 ``test_indices``, ``look_mm``, ``heading_deg`` (older files lack these two) and ``manifest`` (a JSON string:
-scene hash, body, camera, GL backend, versions, grid, seed, time). It is written to a temporary file beside the target and renamed, so a
-killed write never leaves a half file under the real name.
+scene hash, body, camera, GL backend, versions, grid, seed, time). It is written to a temporary file beside
+the target and renamed, so a killed write never leaves a half file under the real name.
 
 **Authors' layout.** A folder of ``x{XXX}_y{YYY}.jpeg`` files, coordinates in mm (AC §2.1);
 :func:`read_jpeg_folder` converts to gray with the BT.601 weights and resizes to 64×64 by
