@@ -114,9 +114,16 @@ class Dataset:
         return int(self.positions_mm.shape[1])
 
     def positions(self, motor_range_mm: float) -> np.ndarray:
-        """The gantry's measured positions normalised by ``motor_range_mm`` (n, 2) float64 (AC §2.2; not clamped);
-        a body's own normalisation is :meth:`pemj.sim.Body.normalise`."""
-        return self.positions_mm / motor_range_mm
+        """Measured positions normalised onto the command ranges, (n, N) float64 (not clamped): a slide joint's
+        mm / ``motor_range_mm`` (AC §2.2; the gantry's), a hinge's (q − low) / (high − low) with the command
+        range the scan recorded (``manifest["body"]``), as :meth:`pemj.sim.Body.normalise` does."""
+        body = self.manifest.get("body") or {}
+        units = body.get("units") or ["mm"] * self.motor_size
+        if all(unit == "mm" for unit in units):
+            return self.positions_mm / motor_range_mm
+        ranges = np.array([(0.0, motor_range_mm) if unit == "mm" else span
+                           for unit, span in zip(units, body["command_range"])], dtype=np.float64)
+        return (self.positions_mm - ranges[:, 0]) / (ranges[:, 1] - ranges[:, 0])
 
 
 def grid_axis(dataset_config: DatasetConfig) -> np.ndarray:

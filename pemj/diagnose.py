@@ -60,21 +60,30 @@ Progress = Callable[[int, int], None]
 
 @dataclass(frozen=True)
 class World:
-    """What the diagnostics measure: ``codes`` (N, C) float, ``positions`` (N, 2) normalised motor
-    units (mm / motor range), the training and test index arrays, and the motor range in mm."""
+    """What the diagnostics measure: ``codes`` (n, C) float, ``positions`` (n, N) normalised motor
+    units (the body's N actuators; mm / motor range on the gantry), the training and test index arrays, the
+    motor range in mm, and where the camera looked, ``look_mm`` (n, 2) mm, with its heading ``heading_deg``
+    (n,) degrees (None: the gantry's, ``positions`` × motor range and 0)."""
 
     codes: np.ndarray
     positions: np.ndarray
     train: np.ndarray
     test: np.ndarray
     motor_range_mm: float
+    look_mm: np.ndarray | None = None
+    heading_deg: np.ndarray | None = None
 
     @classmethod
     def of(cls, dataset: Any, encode: Callable[[np.ndarray], np.ndarray], motor_range_mm: float) -> "World":
         """A :class:`pemj.dataset.Dataset` with every frame encoded by ``encode`` ((n, 64, 64) uint8 → codes)."""
         return cls(codes=np.asarray(encode(dataset.frames), dtype=np.float64),
                    positions=dataset.positions(motor_range_mm), train=dataset.train_indices(),
-                   test=np.unique(dataset.test_indices), motor_range_mm=motor_range_mm)
+                   test=np.unique(dataset.test_indices), motor_range_mm=motor_range_mm,
+                   look_mm=dataset.look_mm, heading_deg=dataset.heading_deg)
+
+    def views_mm(self) -> np.ndarray:
+        """Where the camera looked, (n, 2) mm (the gantry's carriage position when ``look_mm`` is None)."""
+        return self.look_mm if self.look_mm is not None else self.positions[:, :2] * self.motor_range_mm
 
 
 def code_distance_profile(world: World, rng: np.random.Generator,
@@ -88,7 +97,7 @@ def code_distance_profile(world: World, rng: np.random.Generator,
     """
     from scipy.spatial import cKDTree
 
-    points_mm = world.positions * world.motor_range_mm
+    points_mm = world.views_mm()
     tree = cKDTree(points_mm)
     n = len(points_mm)
     means, stds, counts = [], [], []
@@ -137,9 +146,39 @@ def affine_inverse(world: World) -> dict[str, Any]:
     mean = world.positions[world.train].mean(axis=0)
     residual = ((predicted - truth) ** 2).sum(axis=0)
     spread = ((truth - mean) ** 2).sum(axis=0)
-    return {"r2": float(1.0 - residual.sum() / spread.sum()),
-            "r2_x": float(1.0 - residual[0] / spread[0]), "r2_y": float(1.0 - residual[1] / spread[1]),
+    per_axis = [float(1.0 - r / s) for r, s in zip(residual, spread)]
+    return {"r2": float(1.0 - residual.sum() / spread.sum()), "r2_axes": per_axis,
+            **({"r2_x": per_axis[0], "r2_y": per_axis[1]} if len(per_axis) == 2 else {}),
             "test_mse": float(residual.sum() / len(truth)), "constant_mse": float(spread.sum() / len(truth))}
+
+
+def affine_view(world: World) -> dict[str, Any]:
+    """How well the codes tell where the camera looks and where it points: least-squares affine maps code →
+    look point (mm) and code → (cos, sin) of the heading, fitted on the training samples, R² on the test set.
+
+    Returns ``{"r2_look", "r2_look_x", "r2_look_y", "look_rmse_mm", "r2_heading", "heading_spread_deg"}``;
+    ``r2_heading`` is None when the heading never varies (the gantry), and ``heading_spread_deg`` is the test
+    set's heading range."""
+    look = world.views_mm()
+    heading = np.zeros(len(look)) if world.heading_deg is None else np.asarray(world.heading_deg, dtype=np.float64)
+    design = np.hstack([world.codes, np.ones((len(world.codes), 1))])
+
+    def fit(target: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        coefficients, *_ = np.linalg.lstsq(design[world.train], target[world.train], rcond=None)
+        predicted, truth = design[world.test] @ coefficients, target[world.test]
+        residual = ((predicted - truth) ** 2).sum(axis=0)
+        spread = ((truth - target[world.train].mean(axis=0)) ** 2).sum(axis=0)
+        return residual, spread
+
+    residual, spread = fit(look)
+    turning = np.ptp(heading[world.test]) > 0.0
+    angle = np.radians(heading)
+    heading_residual, heading_spread = fit(np.stack([np.cos(angle), np.sin(angle)], axis=1))
+    return {"r2_look": float(1.0 - residual.sum() / spread.sum()),
+            "r2_look_x": float(1.0 - residual[0] / spread[0]), "r2_look_y": float(1.0 - residual[1] / spread[1]),
+            "look_rmse_mm": float(np.sqrt(residual.sum() / len(world.test))),
+            "r2_heading": float(1.0 - heading_residual.sum() / heading_spread.sum()) if turning else None,
+            "heading_spread_deg": float(np.ptp(heading[world.test]))}
 
 
 def reference_levels(world: World) -> dict[str, float]:
@@ -171,7 +210,8 @@ def offline_forward(world: World, models_config: ModelsConfig, seed: int, memory
     if len(reachable) < memory_size + RECENT_SAMPLES:
         memory_size = max(len(reachable) - RECENT_SAMPLES, 1)
     memory = rng.choice(reachable, size=memory_size, replace=False)
-    learner = OnlineLearner(models_config, seeds.torch_seed("diagnose.models"), world.codes.shape[1])
+    learner = OnlineLearner(models_config, seeds.torch_seed("diagnose.models"), world.codes.shape[1],
+                            motor_size=world.positions.shape[1])
     test_motor, test_codes = world.positions[world.test], world.codes[world.test]
     steps, forward, inverse = [], [], []
     began = time.perf_counter()
@@ -199,6 +239,7 @@ def diagnose(world: World, models_config: ModelsConfig, seed: int = 0, memory_si
     seeds = Seeds(seed)
     profile = code_distance_profile(world, seeds.generator("diagnose.pairs"))
     affine = affine_inverse(world)
+    view = affine_view(world)
     references = reference_levels(world)
     offline = offline_forward(world, models_config, seed, memory_size, updates, eval_every, progress)
     # codes that never vary (a camera that sees the same thing everywhere) have no mean to beat
@@ -211,7 +252,8 @@ def diagnose(world: World, models_config: ModelsConfig, seed: int = 0, memory_si
     }
     return {"samples": int(len(world.codes)), "test_samples": int(len(world.test)),
             "code_size": int(world.codes.shape[1]), "motor_range_mm": world.motor_range_mm,
-            "code_distance": profile, "affine_inverse": affine, "references": references,
+            "motor_size": int(world.positions.shape[1]),
+            "code_distance": profile, "affine_inverse": affine, "affine_view": view, "references": references,
             "offline": offline, "criteria": criteria,
             "learnable": all(c["holds"] for c in criteria.values())}
 
@@ -231,8 +273,15 @@ def markdown_table(result: dict[str, Any], title: str) -> str:
     for d, mean in zip(profile["displacement_mm"], profile["mean"]):
         if d in (5.0, 20.0, 50.0, 100.0, 200.0):
             lines.append(f"| code distance at {d:.0f} mm | {mean:.3f} | random pairs {profile['random_pairs']:.3f} |")
-    lines.append(f"| affine inverse R² (test) | {affine['r2']:.3f} (x {affine['r2_x']:.3f}, y {affine['r2_y']:.3f}) "
-                 f"| at least {MIN_AFFINE_R2} |")
+    axes = ", ".join(f"{r2:.3f}" for r2 in affine.get("r2_axes", [affine["r2_x"], affine["r2_y"]]))
+    lines.append(f"| affine inverse R² (test) | {affine['r2']:.3f} (per actuator {axes}) | at least {MIN_AFFINE_R2} |")
+    view = result.get("affine_view")
+    if view is not None:
+        lines.append(f"| affine code → look point R² (test) | {view['r2_look']:.3f} (x {view['r2_look_x']:.3f}, "
+                     f"y {view['r2_look_y']:.3f}; RMSE {view['look_rmse_mm']:.0f} mm) | |")
+        lines.append("| affine code → heading (cos, sin) R² (test) | "
+                     + (f"{view['r2_heading']:.3f} (headings over {view['heading_spread_deg']:.0f}°)"
+                        if view["r2_heading"] is not None else "the heading does not vary") + " | |")
     lines.append(f"| affine inverse test MSE | {affine['test_mse']:.4f} | constant {affine['constant_mse']:.4f} |")
     lines.append(f"| forward MSE, predict-the-mean | {refs['forward_mean']:.4f} | |")
     lines.append(f"| forward MSE, untrained F | {offline['untrained_forward']:.4f} | |")

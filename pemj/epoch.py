@@ -54,16 +54,23 @@ def _adadelta(param, acc_g, acc_d, grad, constants):
 
 @njit(**_JIT)
 def _adadelta_rank2(param, acc_g, acc_d, u, v, constants):
-    """Adadelta on a (rows, cols) block (flat views) whose gradient is g[i, j] = Σₐ u[a, i] v[a, j], a < 2,
-    formed row by row (the fused tail's ∂L/∂W3 = W4ᵀ (δᵀh)) and stepped by :func:`_adadelta`, as the C
-    rank-2 kernel does."""
-    rows, cols = u.shape[1], v.shape[1]
+    """Adadelta on a (rows, cols) block (flat views) whose gradient is g[i, j] = Σₐ u[a, i] v[a, j], a < N (the
+    body's motor size, ``u.shape[0]``), formed row by row (the fused tail's ∂L/∂W3 = W4ᵀ (δᵀh)) and stepped by
+    :func:`_adadelta`, as the C rank-2 kernel does for N = 2; other N sum the terms in the order a = 0, 1, …"""
+    rank, rows, cols = u.shape[0], u.shape[1], v.shape[1]
     grad = np.empty(cols, param.dtype)
     for i in range(rows):
-        x0 = u[0, i]
-        x1 = u[1, i]
-        for j in range(cols):
-            grad[j] = x0 * v[0, j] + x1 * v[1, j]
+        if rank == 2:
+            x0 = u[0, i]
+            x1 = u[1, i]
+            for j in range(cols):
+                grad[j] = x0 * v[0, j] + x1 * v[1, j]
+        else:
+            for j in range(cols):
+                total = u[0, i] * v[0, j]
+                for a in range(1, rank):
+                    total += u[a, i] * v[a, j]
+                grad[j] = total
         lo, hi = i * cols, (i + 1) * cols
         _adadelta(param[lo:hi], acc_g[lo:hi], acc_d[lo:hi], grad, constants)
 
@@ -165,11 +172,11 @@ def _forward_model_step(flat, acc_g, acc_d, layers, inputs, targets, diff, const
 @njit(**_JIT)
 def _inverse_model_step(flat, acc_g, acc_d, layers, inputs, targets, keeps, mask_columns, activation, fuse_tail,
                         diff, constants):
-    """One minibatch step of I: ``inputs`` (rows, C) codes, ``targets`` (rows, 2) motor, hidden
+    """One minibatch step of I: ``inputs`` (rows, C) codes, ``targets`` (rows, N) motor, hidden
     ``activation``, inverted dropout after hidden layer i < len(mask_columns) − 1: ``keeps`` (rows, Σ widths)
     bool, its columns mask_columns[i] … mask_columns[i + 1], a kept unit times 1/(1 − rate) (the
     constants' KEEP_SCALE), a dropped one times 0; linear output; with ``fuse_tail`` the last two
-    layers are contracted through W4 @ W3. ``diff`` (rows, 2) receives prediction − target."""
+    layers are contracted through W4 @ W3. ``diff`` (rows, N) receives prediction − target."""
     n_layers = layers.shape[0]
     rows = inputs.shape[0]
     one = constants[ONE]
@@ -296,11 +303,11 @@ def run_epoch(flat: np.ndarray, acc_grad: np.ndarray, acc_delta: np.ndarray, for
 
     ``flat``, ``acc_grad``, ``acc_delta``: (P,) float32 or float64 parameters and Adadelta accumulators,
     updated in place. ``forward_layers``/``inverse_layers``: (L, 4) int64 rows ``(weight offset, bias
-    offset, outputs, inputs)``. ``motor`` (n, 2) and ``codes`` (n, C) of the same dtype; ``forward_order``
+    offset, outputs, inputs)``. ``motor`` (n, N) and ``codes`` (n, C) of the same dtype; ``forward_order``
     and ``inverse_order``: (n,) int64 permutations; ``keeps``: (n, width) bool dropout draws of I's
     hidden layers (row j for I's j-th sample; True: kept, times ``keep_scale`` = 1/(1 − rate)).
     ``activation``: I's hidden activation (:data:`ACTIVATIONS`); ``fuse_tail`` needs it linear.
-    Returns (prediction − target) of F (n, C) and I (n, 2), rows in each model's shuffled order.
+    Returns (prediction − target) of F (n, C) and I (n, N), rows in each model's shuffled order.
     """
     dtype = flat.dtype.type
     n, n_motor = motor.shape

@@ -203,6 +203,12 @@ class LookupWorld:
         """Positions (..., 2) mm → normalised, / ``motor_range_mm`` (not clamped), as the gantry's."""
         return np.asarray(p_mm, dtype=np.float64) / self.config.motor_range_mm
 
+    def look_at(self, commands: np.ndarray) -> np.ndarray:
+        """Where the camera would look at each normalised command (k, 2), (k, 2) float64 mm: the clamped
+        command × ``motor_range_mm`` (the carriage position), as :meth:`pemj.sim.Body.look_at`."""
+        commands = np.asarray(commands, dtype=np.float64).reshape(-1, 2)
+        return np.clip(commands, 0.0, 1.0) * self.config.motor_range_mm
+
     def normalise(self, p_mm: Sequence[float] | np.ndarray) -> np.ndarray:
         """:meth:`mm_to_normalised`, by the name :class:`pemj.sim.Body` gives it."""
         return self.mm_to_normalised(p_mm)

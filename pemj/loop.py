@@ -312,10 +312,11 @@ class Experiment:
     # --- goals for the exploration map ----------------------------------------------------------
 
     def record_goals(self) -> None:
-        """Keep the goal codes and where I sends them, (n_goals, 32) and (n_goals, N)."""
+        """Keep the goal codes, where I sends them and where the camera would look there: (n_goals, 32),
+        (n_goals, N) and (n_goals, 2) mm."""
         goals = np.array(self.goal_som.goals, dtype=np.float64)
         commands = np.clip(self.learner.predict_inverse(goals), 0.0, 1.0)
-        self.goal_history.append((self.iteration, goals, commands))
+        self.goal_history.append((self.iteration, goals, commands, self.gantry.look_at(commands)))
 
     # --- checkpoints ----------------------------------------------------------------------------
 
@@ -358,10 +359,13 @@ class Experiment:
 
     def save_arrays(self, log: RunLog) -> None:
         if self.goal_history:
+            looks = [entry[3] for entry in self.goal_history if len(entry) > 3]
             log.save_arrays(GOALS_FILE, {
                 "iterations": np.array([entry[0] for entry in self.goal_history]),
                 "goals": np.stack([entry[1] for entry in self.goal_history]),
                 "commands": np.stack([entry[2] for entry in self.goal_history]),
+                # a run resumed from a checkpoint of before the bodies has no look points for its earlier entries
+                **({"looks_mm": np.stack(looks)} if len(looks) == len(self.goal_history) else {}),
             })
         if self.video_frames:
             log.save_arrays(VIDEO_FILE, {"iterations": np.array(self.video_iterations),

@@ -78,7 +78,7 @@ def plot_mse(metrics: dict[str, np.ndarray], path: Path, title: str, reference: 
     t = metrics["iteration"]
     reference = reference or {}
     units = {"forward_mse": f"code units², summed\nover the {code_size} code dimensions",
-             "inverse_mse": f"normalised command units²\n(× {motor_range_mm:g} mm)², summed over x, y"}
+             "inverse_mse": f"normalised command units²\n(× {motor_range_mm:g} mm)², summed over the actuators"}
     for axis, key, label in ((axes[0], "forward_mse", "forward model"), (axes[1], "inverse_mse", "inverse model")):
         values = metrics[key]
         axis.plot(t, values, lw=0.8, label=label)
@@ -537,26 +537,48 @@ def spread_labels(points: np.ndarray, gap: float = LABEL_GAP, clearance: float =
     return labels
 
 
+def desk_points(metrics: dict[str, np.ndarray], motor_range_mm: float) -> tuple[np.ndarray, np.ndarray]:
+    """Where the camera looked at the end of each move, in units of ``motor_range_mm`` on the desk: metrics'
+    ``look_x_mm``/``look_y_mm`` / ``motor_range_mm`` (on the gantry exactly its ``position_x``/``position_y``,
+    which runs from before the bodies hold instead)."""
+    if "look_x_mm" in metrics:
+        return metrics["look_x_mm"] / motor_range_mm, metrics["look_y_mm"] / motor_range_mm
+    return metrics["position_x"], metrics["position_y"]
+
+
+def goal_desk_points(goals: dict[str, np.ndarray], motor_range_mm: float) -> np.ndarray:
+    """Where the camera would look at I(goal), (checkpoints, goals, 2) in units of ``motor_range_mm``: goals.npz's
+    ``looks_mm`` / ``motor_range_mm``, or its commands themselves on a gantry run from before the bodies."""
+    if "looks_mm" in goals:
+        return goals["looks_mm"] / motor_range_mm
+    return goals["commands"][..., :2]
+
+
 def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray] | None, path: Path,
                      title: str, motor_range_mm: float = 750.0) -> Path:
-    """Where each move ended (colour: iteration), and where I sends each goal at each goals.npz
-    checkpoint (a path per goal, the last one marked and labelled, labels kept apart by :func:`spread_labels`)."""
+    """Where the camera looked at the end of each move (colour: iteration), and where it would look at I(goal)
+    at each goals.npz checkpoint (a path per goal, the last one marked and labelled, labels kept apart by
+    :func:`spread_labels`), over the desk in units of ``motor_range_mm`` (on the gantry: its normalised
+    command units, where the carriage stood)."""
     plt = _pyplot()
     figure, axis = plt.subplots(figsize=(7.4, 7.6), layout="constrained")
     t = metrics["iteration"]
-    points = axis.scatter(metrics["position_x"], metrics["position_y"], c=t, s=3, cmap="viridis", lw=0,
-                          label="where a move ended (colour: its iteration)")
+    x, y = desk_points(metrics, motor_range_mm)
+    points = axis.scatter(x, y, c=t, s=3, cmap="viridis", lw=0,
+                          label="where the camera looked after a move (colour: its iteration)")
     figure.colorbar(points, ax=axis, label="iteration", shrink=0.8)
+    low, high = -0.05, 1.05
     if goals is not None:
-        commands = goals["commands"]
+        clamped = bool(np.any((goals["commands"][0] <= 0.0) | (goals["commands"][0] >= 1.0)))
+        commands = goal_desk_points(goals, motor_range_mm)
+        low, high = min(low, float(np.nanmin(commands)) - 0.05), max(high, float(np.nanmax(commands)) + 0.05)
         n_checkpoints, n_goals = commands.shape[:2]
         for g in range(n_goals):
             axis.plot(commands[:, g, 0], commands[:, g, 1], "-", color="tab:red", lw=0.6, alpha=0.5,
                       label=f"goal paths: I(goal) at {n_checkpoints} checkpoints" if g == 0 else None)
-        clamped = bool(np.any((commands[0] <= 0.0) | (commands[0] >= 1.0)))
         axis.plot(commands[0, :, 0], commands[0, :, 1], "x", color="tab:red", ms=4, mew=0.8, clip_on=False,
                   label=f"I(goal), first checkpoint (iteration {int(goals['iterations'][0])})"
-                        + ("; on the edge: clamped to [0, 1]²" if clamped else ""))
+                        + ("; some clamped to the command range" if clamped else ""))
         axis.plot(commands[-1, :, 0], commands[-1, :, 1], "o", color="tab:red", ms=6,
                   label=f"I(goal), last checkpoint (iteration {int(goals['iterations'][-1])})")
         for g, place in enumerate(spread_labels(commands[-1])):
@@ -565,15 +587,18 @@ def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray
                           bbox={"boxstyle": "round,pad=0.1", "facecolor": "white", "alpha": 0.85, "lw": 0},
                           arrowprops={"arrowstyle": "-", "color": "darkred", "lw": 0.7, "shrinkA": 4, "shrinkB": 0})
     figure.legend(*axis.get_legend_handles_labels(), loc="outside lower center", ncol=2, fontsize=7, frameon=False)
-    axis.set_xlim(-0.05, 1.05)
-    axis.set_ylim(-0.05, 1.05)
+    low, high = min(low, float(np.nanmin(np.concatenate([x, y]))) - 0.05), max(high, float(np.nanmax(
+        np.concatenate([x, y]))) + 0.05)
+    axis.set_xlim(low, high)
+    axis.set_ylim(low, high)
     axis.set_aspect("equal")
-    axis.set_xlabel(f"x, normalised command units (1 = {motor_range_mm:g} mm)")
-    axis.set_ylabel("y, normalised command units")
+    axis.set_xlabel(f"x where the camera looks, units of {motor_range_mm:g} mm (the gantry's command units)")
+    axis.set_ylabel("y where the camera looks, same units")
     to_mm = (lambda p: p * motor_range_mm, lambda mm: mm / motor_range_mm)
     axis.secondary_xaxis("top", functions=to_mm).set_xlabel("x, mm", fontsize=8)
     axis.secondary_yaxis("right", functions=to_mm).set_ylabel("y, mm", fontsize=8)
-    axis.set_title(f"{title}\nwhere each move ended, and where the inverse model I sends each goal", fontsize=10)
+    axis.set_title(f"{title}\nwhere the camera looked after each move, and where the inverse model I sends each "
+                   "goal", fontsize=10)
     return _save(figure, path)
 
 
@@ -606,10 +631,14 @@ def plot_goal_spread(goals: dict[str, np.ndarray], path: Path, title: str, motor
                         label=f"random pairs of test codes ({code_reference:.3g})")
     axes[0].set_ylabel(f"mean pairwise distance,\ncode units (Euclidean, {goals['goals'].shape[2]}-D)")
     scale, unit = (motor_range_mm, "mm") if motor_range_mm else (1.0, "normalised motor units")
-    axes[1].plot(t, scale * mean_pairwise_distance(goals["commands"]), "o-", ms=3, lw=1, color="tab:red",
-                 label="I(goal), clipped to the motor range")
+    gantry_like = goals["commands"].shape[-1] == 2 or "looks_mm" not in goals
+    points = goals["commands"] if gantry_like else goals["looks_mm"] / (motor_range_mm or 1.0)
+    axes[1].plot(t, scale * mean_pairwise_distance(points), "o-", ms=3, lw=1, color="tab:red",
+                 label="I(goal), clipped to the motor range" if gantry_like else
+                       "where the camera would look at I(goal) (a body of "
+                       f"{goals['commands'].shape[-1]} actuators)")
     axes[1].axhline(scale * UNIT_SQUARE_MEAN_DISTANCE, color="k", ls="--", lw=0.8,
-                    label=f"uniform random pairs over the motor square "
+                    label=f"uniform random pairs over the {'motor' if gantry_like else 'gantry camera'} square "
                           f"({scale * UNIT_SQUARE_MEAN_DISTANCE:.3g} {unit})")
     axes[1].set_ylabel(f"mean pairwise distance,\n{unit}")
     axes[1].set_xlabel("iteration (goals.npz checkpoints)")
@@ -651,15 +680,20 @@ def caption_strips(captions: list[str], width: int, height: int = GIF_CAPTION_PX
 
 def gif_captions(video: dict[str, np.ndarray], metrics: dict[str, np.ndarray] | None = None,
                  motor_range_mm: float = 750.0) -> list[str]:
-    """One caption a frame of video.npz: its iteration, and where the gantry stood (the end of that
-    iteration's move, metrics' ``position_x``/``position_y`` × ``motor_range_mm``) when ``metrics`` has the row."""
+    """One caption a frame of video.npz: its iteration, and where the camera looked at the end of that iteration's
+    move (:func:`desk_points` × ``motor_range_mm``; on the gantry where it stood), with the heading where it turns,
+    when ``metrics`` has the row."""
     rows = {int(t): k for k, t in enumerate(metrics["iteration"])} if metrics is not None else {}
+    desk = desk_points(metrics, motor_range_mm) if metrics is not None else None
+    turns = metrics is not None and "heading_deg" in metrics and bool(np.any(metrics["heading_deg"] != 0.0))
     captions = []
     for t in np.asarray(video["iterations"]).astype(int):
         caption = f"iteration {t}"
         if t in rows:
-            x, y = metrics["position_x"][rows[t]] * motor_range_mm, metrics["position_y"][rows[t]] * motor_range_mm
+            x, y = desk[0][rows[t]] * motor_range_mm, desk[1][rows[t]] * motor_range_mm
             caption += f"\nx {x:4.0f} mm, y {y:4.0f} mm"
+            if turns:
+                caption += f", {metrics['heading_deg'][rows[t]]:4.0f}°"
         captions.append(caption)
     return captions
 

@@ -56,7 +56,7 @@ def world_key(dataset: Any, encoder: Any) -> str:
 
 def check_inputs(config: Config) -> None:
     """Fail in one line, before a run's plan and before any work, on each input that can be checked without
-    building anything: the scene file (for the gantry world or a scan), the test set against the scan's size,
+    building anything: the scene file and its body (for the gantry world or a scan), the test set against the scan's size,
     a given dataset file and CAE weights file (they exist and parse), the cached scan when there is one, and
     the cached CAEs of this scene and these settings (one of them is the run's)."""
     from pemj import dataset as ds
@@ -69,6 +69,10 @@ def check_inputs(config: Config) -> None:
         if not scene.is_file():
             raise PemjError(f"scene file {scene} does not exist; set sim.scene to a file in mjcf/ (the default is "
                             f"scene_v3.xml) or to a path")
+        from pemj.sim import Body
+
+        with Body(config.sim, render=False):  # a body that breaks the convention is refused here (docs/bodies.md)
+            pass
     if scanning:
         points = len(ds.grid_axis(d)) ** 2
         if d.test_size >= points:

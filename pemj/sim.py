@@ -183,6 +183,8 @@ class Body:
         self._read_actuators()
         apply_camera_geometry(self.model, path)
         self.data = mujoco.MjData(self.model)
+        self._probe = mujoco.MjData(self.model)
+        """A second ``MjData`` for kinematic questions (where the camera looks), so the simulation is never touched."""
         self.dt = float(self.model.opt.timestep)
         self._camera_id = int(self.model.camera(CAMERA_NAME).id)
         self.check_reach()
@@ -222,10 +224,10 @@ class Body:
             if kind not in JOINT_UNITS:
                 raise PemjError(f"scene {path}: actuator '{name}' drives a {mujoco.mjtJoint(kind).name} joint; "
                                 "a body's joints are slides or hinges (docs/bodies.md)")
-            if not model.actuator_ctrllimited[index]:
-                raise PemjError(f"scene {path}: actuator '{name}' has no ctrlrange; give it ctrlrange=\"low high\"")
             low, high = (float(v) for v in model.actuator_ctrlrange[index])
-            if not low < high:
+            if not model.actuator_ctrllimited[index] and low == high == 0.0:
+                raise PemjError(f"scene {path}: actuator '{name}' has no ctrlrange; give it ctrlrange=\"low high\"")
+            if not low < high or not model.actuator_ctrllimited[index]:  # MuJoCo leaves an empty range unlimited
                 raise PemjError(f"scene {path}: actuator '{name}' has an empty ctrlrange {low}..{high}; "
                                 "low must be below high")
             names.append(actuator.name or f"a{index}")
@@ -491,23 +493,26 @@ class Body:
         return qpos, times, shots, settled
 
     def _views(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Where the camera looks, (k, 2) mm, and its heading, (k,) degrees, at each row of ``qpos`` (k, nq);
-        the current state is restored afterwards."""
-        model, data, camera = self.model, self.data, self._camera_id
-        saved = data.qpos.copy()
+        """Where the camera looks, (k, 2) mm, and its heading, (k,) degrees, at each row of ``qpos`` (k, nq),
+        by the kinematics on a second ``MjData`` (the simulation's own is not touched)."""
+        model, probe, camera = self.model, self._probe, self._camera_id
         looks, headings = np.empty((len(qpos), 2)), np.empty(len(qpos))
-        try:
-            for row, pose in enumerate(qpos):
-                data.qpos[:] = pose
-                mujoco.mj_kinematics(model, data)
-                mujoco.mj_camlight(model, data)
-                rotation = data.cam_xmat[camera].reshape(3, 3)
-                looks[row] = look_point_mm(data.cam_xpos[camera], rotation)
-                headings[row] = heading_deg(rotation)
-        finally:
-            data.qpos[:] = saved
-            mujoco.mj_forward(model, data)
+        for row, pose in enumerate(qpos):
+            probe.qpos[:] = pose
+            mujoco.mj_kinematics(model, probe)
+            mujoco.mj_camlight(model, probe)
+            rotation = probe.cam_xmat[camera].reshape(3, 3)
+            looks[row] = look_point_mm(probe.cam_xpos[camera], rotation)
+            headings[row] = heading_deg(rotation)
         return looks, headings
+
+    def look_at(self, commands: np.ndarray) -> np.ndarray:
+        """Where the camera would look at each normalised command (k, N) (clamped; the body at rest there),
+        (k, 2) float64 mm: for the figures of where the inverse model sends its goals."""
+        commands = np.asarray(commands, dtype=np.float64).reshape(-1, self.motor_size)
+        qpos = np.repeat(self.model.qpos0[None], len(commands), axis=0)
+        qpos[:, self._qadr] = np.array([self.command_to_joint(c) for c in commands]) / self._scale
+        return self._views(qpos)[0]
 
     def drive(self, target: Sequence[float]) -> bool:
         """The scan's fast path: drive to ``target`` (N,) joint units without samples; True if it settled.

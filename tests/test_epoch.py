@@ -33,14 +33,15 @@ def agreement(dtype: torch.dtype, sizes, batch_size: int = 16, longest_sum: int 
     return 4 * gamma * steps
 
 
-def _data(n, seed=0):
+def _data(n, seed=0, motor_size=2):
     rng = np.random.default_rng(seed)
-    return rng.random((n, 2)), rng.random((n, 32)).astype(np.float32)
+    return rng.random((n, motor_size)), rng.random((n, 32)).astype(np.float32)
 
 
-def _pair(seed=3, dtype=torch.float32, **models):
-    compiled = OnlineLearner(ModelsConfig(compiled_epoch=True, **models), seed=seed, dtype=dtype)
-    reference = OnlineLearner(ModelsConfig(compiled_epoch=False, **models), seed=seed, dtype=dtype)
+def _pair(seed=3, dtype=torch.float32, motor_size=2, **models):
+    compiled = OnlineLearner(ModelsConfig(compiled_epoch=True, **models), seed=seed, dtype=dtype, motor_size=motor_size)
+    reference = OnlineLearner(ModelsConfig(compiled_epoch=False, **models), seed=seed, dtype=dtype,
+                              motor_size=motor_size)
     assert torch.equal(compiled.flat, reference.flat)
     return compiled, reference
 
@@ -48,7 +49,7 @@ def _pair(seed=3, dtype=torch.float32, **models):
 def _epochs(learners, sizes, dtype):
     losses = []
     for epoch, n in enumerate(sizes):
-        motor, codes = _data(n, seed=epoch)
+        motor, codes = _data(n, seed=epoch, motor_size=learners[0].motor_size)
         m, c = torch.as_tensor(motor, dtype=dtype), torch.as_tensor(codes, dtype=dtype)
         draws = learners[0].draw_epoch(n)
         for other in learners[1:]:
@@ -78,6 +79,20 @@ def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, sizes)
         assert fast["batches"] == slow["batches"]
         assert fast["forward_loss"] == pytest.approx(slow["forward_loss"], rel=bound)
         assert fast["inverse_loss"] == pytest.approx(slow["inverse_loss"], rel=bound)
+
+
+@pytest.mark.parametrize("motor_size", [1, 3, 7])
+@pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
+def test_compiled_epoch_agrees_with_the_torch_ops_path_for_any_number_of_actuators(motor_size, dtype):
+    """A body with N ≠ 2 actuators (docs/bodies.md): the fused tail's W3 gradient has rank N, which the compiled
+    epoch sums term by term (the C rank-2 kernel is the gantry's only); the bound is the same rounding bound."""
+    sizes = (1016, 41)
+    compiled, reference = _pair(dtype=dtype, motor_size=motor_size)
+    _epochs([compiled, reference], sizes, dtype)
+    moved = (compiled.flat - OnlineLearner(ModelsConfig(), seed=3, dtype=dtype, motor_size=motor_size).flat)
+    assert moved.abs().max().item() > 1e-3
+    relative = (compiled.flat - reference.flat).abs().max().item() / reference.flat.abs().max().item()
+    assert relative < agreement(dtype, sizes)
 
 
 def test_compiled_epoch_is_bit_reproducible_and_resumes_bit_identically():
