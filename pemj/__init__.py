@@ -14,11 +14,14 @@ __version__ = "0.1.0"
 GYMNASIUM_ENV_ID = "pemj/GantryCamera-v0"
 """The Gymnasium id of :class:`pemj.gym_env.GantryCameraEnv`; ``import pemj`` registers it when Gymnasium is
 installed (``pip install 'pemj[gym]'``), so that ``gymnasium.make(GYMNASIUM_ENV_ID)`` finds it."""
+GYMNASIUM_BODY_ENV_IDS = {"pemj/Arm3Camera-v0": "scene_v3_arm3.xml", "pemj/Arm7Camera-v0": "scene_v3_arm7.xml"}
+"""The Gymnasium ids of the other shipped bodies (docs/bodies.md) → their scenes: the same environment class
+with ``scene`` set, registered beside :data:`GYMNASIUM_ENV_ID`."""
 
 API = ("make_config", "run_experiment", "resume_experiment", "load_metrics", "run_grid", "load_grid_metrics",
        "build_report", "build_worlds_report")
 """The functions of :mod:`pemj.api`, also reachable as ``pemj.<name>`` (imported on first use)."""
-__all__ = ["GYMNASIUM_ENV_ID", *API]
+__all__ = ["GYMNASIUM_ENV_ID", "GYMNASIUM_BODY_ENV_IDS", *API]
 
 
 def __getattr__(name: str):
@@ -37,6 +40,9 @@ def _register_gymnasium_env() -> None:
         return
     if GYMNASIUM_ENV_ID not in registry:
         register(id=GYMNASIUM_ENV_ID, entry_point="pemj.gym_env:GantryCameraEnv")
+    for env_id, scene in GYMNASIUM_BODY_ENV_IDS.items():
+        if env_id not in registry:
+            register(id=env_id, entry_point="pemj.gym_env:GantryCameraEnv", kwargs={"scene": scene})
 
 
 _register_gymnasium_env()

@@ -1,22 +1,26 @@
-"""pemj's worlds as a Gymnasium environment: ``pemj/GantryCamera-v0`` (:data:`pemj.GYMNASIUM_ENV_ID`).
+"""pemj's worlds as Gymnasium environments: ``pemj/GantryCamera-v0`` (:data:`pemj.GYMNASIUM_ENV_ID`), and the
+arms ``pemj/Arm3Camera-v0`` and ``pemj/Arm7Camera-v0`` (:data:`pemj.GYMNASIUM_BODY_ENV_IDS`, docs/bodies.md): the
+same class with another body's scene.
 
-An action is a target position p ∈ [0, 1]² (normalised motor units, p = mm / ``sim.motor_range_mm``);
-a step is one move, exactly as pemj's own loop makes it (:meth:`pemj.loop.Experiment.step`): in the
-``gantry`` world (default) :meth:`pemj.sim.Gantry.move` with the true dynamics and frames from
-:meth:`pemj.sim.Gantry.render_states`; in the ``lookup`` world (the authors' simulator, no GL)
-:meth:`pemj.lookup.LookupWorld.move`, frames looked up in the scan. Nothing about a move is re-implemented here.
+An action is a target p ∈ [0, 1]^N for a body of N actuators (normalised motor units; on the gantry N = 2 and
+p = mm / ``sim.motor_range_mm``); a step is one move, exactly as pemj's own loop makes it
+(:meth:`pemj.loop.Experiment.step`): in the ``gantry`` world (default; MuJoCo, any body) :meth:`pemj.sim.Body.move`
+with the true dynamics and frames from :meth:`pemj.sim.Body.render_states`; in the ``lookup`` world (the authors'
+simulator, 2-D only, no GL) :meth:`pemj.lookup.LookupWorld.move`, frames looked up in the scan. Nothing about a
+move is re-implemented here.
 
-* The action space is [0, 1]², pemj's own command units (the paper's normalised motor space), not the
-  [−1, 1]² that stable-baselines3 recommends: a policy that wants [−1, 1] wraps the environment in
+* The action space is [0, 1]^N, pemj's own command units (the paper's normalised motor space), not the
+  [−1, 1]^N that stable-baselines3 recommends: a policy that wants [−1, 1] wraps the environment in
   ``gymnasium.wrappers.RescaleAction(env, -1, 1)``.
-* Observation: ``{"frame": (64, 64, 1) uint8, "position": (2,) float32}``: the settled grayscale frame of
-  the carriage camera, channels last as image libraries expect (``frame_channel_axis=False`` gives the bare
-  (64, 64) frame), and the measured carriage position, normalised. Commands reach [0, 1]²; in the gantry
-  world the position space spans the joint range (−5..790 mm), since a settled carriage sits within
-  ``sim.settle_position_mm`` of its target and may end a hair below 0; in the look-up world it is [0, 1]².
+* Observation: ``{"frame": (64, 64, 1) uint8, "position": (N,) float32}``: the settled grayscale frame of
+  the camera ``down``, channels last as image libraries expect (``frame_channel_axis=False`` gives the bare
+  (64, 64) frame), and the measured joint positions, normalised. Commands reach [0, 1]^N; in the gantry
+  world the position space spans the joints' ranges (the gantry's −5..790 mm), since a settled joint sits
+  within its settle tolerance of its target and may end a hair outside [0, 1]; in the look-up world it is [0, 1]².
 * ``info`` of a step has a fixed size, so that vector environments stack it: ``samples`` (the move's number
-  of path samples), ``settled``, ``target`` (2,) the clamped command, and in the gantry world ``duration_s``,
-  the simulated duration of the move, s. With ``path_info=True`` it also holds the path: ``positions`` (n, 2)
+  of path samples), ``settled``, ``target`` (N,) the clamped command, ``look_mm`` (2,) where the camera looks
+  (mm on the desk) and ``heading_deg`` its heading (0 on the gantry), and in the gantry world ``duration_s``,
+  the simulated duration of the move, s. With ``path_info=True`` it also holds the path: ``positions`` (n, N)
   float64 (start, one per ``sim.sample_spacing_mm`` of path, end; normalised) and, in the gantry world,
   ``times_s`` (n,) their simulated times; with ``path_frames=True`` (which implies ``path_info``) also
   ``frames`` (n, 64, 64) uint8, every sample's frame. Path entries vary in length: a vector environment
@@ -26,7 +30,7 @@ a step is one move, exactly as pemj's own loop makes it (:meth:`pemj.loop.Experi
   paper is one long episode of 5000 moves. Pass ``max_episode_steps`` to :func:`gymnasium.make`
   for a time limit.
 * ``reset(seed=…)`` seeds the environment's ``np_random``, which draws the start position
-  uniformly in [0, 1]²; ``reset(options={"position": (x, y)})`` starts at a given one.
+  uniformly in [0, 1]^N; ``reset(options={"position": (p1, …, pN)})`` starts at a given one.
 * ``render_mode="rgb_array"``: :meth:`render` returns the carriage camera's view in colour,
   ``render_size`` × ``render_size`` × 3 uint8 (a second renderer; the scene's offscreen buffer
   must be at least that large, 256 px in the shipped scenes); in the look-up world, the frame enlarged.
@@ -59,7 +63,7 @@ except ModuleNotFoundError as error:
 from pemj.camera import FRAME_SIZE, Camera
 from pemj.config import Config
 from pemj.errors import PemjError
-from pemj.sim import AXES, CAMERA_NAME, MM_PER_M, Gantry
+from pemj.sim import CAMERA_NAME, Body
 
 RENDER_SIZE = 256
 """Default side of the ``rgb_array`` view, pixels (the shipped scenes' offscreen buffer)."""
@@ -67,9 +71,9 @@ RENDER_FPS = 1
 """``metadata["render_fps"]`` for video wrappers: one rendered frame per move."""
 
 
-def _gantry_world(config: Config) -> Gantry:
-    """The MuJoCo re-simulation (:mod:`pemj.sim`), its GL camera opened later (module docstring)."""
-    return Gantry(config.sim, render=False)
+def _gantry_world(config: Config) -> Body:
+    """The MuJoCo re-simulation of the scene's body (:mod:`pemj.sim`), its GL camera opened later (module docstring)."""
+    return Body(config.sim, render=False)
 
 
 def _lookup_world(config: Config) -> Any:
@@ -105,7 +109,8 @@ def _check_overrides(overrides: Sequence[str], world: str) -> None:
 
 
 class GantryCameraEnv(gymnasium.Env):
-    """The 2-axis gantry with its top-down camera, in the gantry or the look-up world (module docstring).
+    """The 2-axis gantry with its top-down camera, in the gantry or the look-up world, or another body of the
+    MuJoCo world (``scene``: ``scene_v3_arm3.xml`` …, module docstring).
 
     ``render_mode``: None or ``"rgb_array"``. ``config``: a full :class:`~pemj.config.Config`
     (only its ``sim`` section, and ``dataset`` in the look-up world, is used); or ``config_files`` and
@@ -153,17 +158,16 @@ class GantryCameraEnv(gymnasium.Env):
         self.render_size = int(render_size)
         self.gantry = WORLDS[world](config)
         self._view: Camera | None = None
+        n = self.motor_size = int(self.gantry.motor_size)
         if world == "gantry":
-            model = self.gantry.model
-            joints = [model.joint(axis).id for axis in AXES]
-            reach = (model.jnt_range[joints] * MM_PER_M / config.sim.motor_range_mm).astype(np.float32)
+            reach = self.gantry.normalise(self.gantry.joint_range.T).T.astype(np.float32)
         else:
             reach = np.array([[0.0, 1.0], [0.0, 1.0]], dtype=np.float32)
         frame_shape = (FRAME_SIZE, FRAME_SIZE, 1) if self.frame_channel_axis else (FRAME_SIZE, FRAME_SIZE)
-        self.action_space = spaces.Box(0.0, 1.0, shape=(2,), dtype=np.float32)
+        self.action_space = spaces.Box(0.0, 1.0, shape=(n,), dtype=np.float32)
         self.observation_space = spaces.Dict({
             "frame": spaces.Box(0, 255, shape=frame_shape, dtype=np.uint8),
-            "position": spaces.Box(reach[:, 0], reach[:, 1], shape=(2,), dtype=np.float32),
+            "position": spaces.Box(reach[:, 0], reach[:, 1], shape=(n,), dtype=np.float32),
         })
 
     def _open_gl(self) -> None:
@@ -175,7 +179,7 @@ class GantryCameraEnv(gymnasium.Env):
             self._view = Camera(self.gantry.model, CAMERA_NAME, size=self.render_size)
 
     def _observation(self, frame: np.ndarray) -> dict[str, np.ndarray]:
-        position = self.gantry.mm_to_normalised(self.gantry.position_mm).astype(np.float32)
+        position = self.gantry.normalise(self.gantry.position).astype(np.float32)
         space = self.observation_space["position"]
         frame = frame[:, :, None] if self.frame_channel_axis else frame
         return {"frame": np.ascontiguousarray(frame), "position": np.clip(position, space.low, space.high)}
@@ -184,28 +188,31 @@ class GantryCameraEnv(gymnasium.Env):
         """Seed (when ``seed`` is given), put the carriage at rest at the start and return (observation, {})."""
         super().reset(seed=seed)
         options = options or {}
+        n = self.motor_size
         if "position" in options:
             start = np.asarray(options["position"], dtype=np.float64)
-            if start.shape != (2,) or not np.all(np.isfinite(start)) or np.any((start < 0) | (start > 1)):
-                raise PemjError(f"options['position'] must be two numbers in [0, 1], not {options['position']!r}")
+            if start.shape != (n,) or not np.all(np.isfinite(start)) or np.any((start < 0) | (start > 1)):
+                raise PemjError(f"options['position'] must be {n} numbers in [0, 1], not {options['position']!r}")
         else:
-            start = self.np_random.uniform(0.0, 1.0, size=2)
+            start = self.np_random.uniform(0.0, 1.0, size=n)
         self._open_gl()
         self.gantry.reset(self.gantry.normalised_to_mm(start))
         return self._observation(self.gantry.render()), {}
 
     def step(self, action: Sequence[float] | np.ndarray):
-        """One move to ``action`` (2,) in [0, 1]² (clamped); returns (observation, reward, False, False, info)."""
+        """One move to ``action`` (N,) in [0, 1]^N (clamped); returns (observation, reward, False, False, info)."""
         command = np.asarray(action, dtype=np.float64)
-        if command.shape != (2,) or not np.all(np.isfinite(command)):
-            raise PemjError(f"an action is two finite numbers in [0, 1], not {np.asarray(action).tolist()!r}")
+        if command.shape != (self.motor_size,) or not np.all(np.isfinite(command)):
+            raise PemjError(f"an action is {self.motor_size} finite numbers in [0, 1], not "
+                            f"{np.asarray(action).tolist()!r}")
         self._open_gl()
         move = self.gantry.move(command)
         samples = np.arange(len(move)) if self.path_frames else np.array([len(move) - 1])
         frames = self.gantry.render_states(move, samples)
         observation = self._observation(frames[-1].copy())
         info: dict[str, Any] = {"samples": len(move), "settled": bool(move.settled),
-                                "target": self.gantry.mm_to_normalised(move.target_mm)}
+                                "target": self.gantry.mm_to_normalised(move.target_mm),
+                                "look_mm": np.array(move.look_mm[-1]), "heading_deg": float(move.heading_deg[-1])}
         if self.world == "gantry":
             info["duration_s"] = move.duration_s
         if self.path_info:

@@ -208,7 +208,7 @@ class Body:
             raise PemjError(f"scene {path} has no camera named '{CAMERA_NAME}'; a body carries it (docs/bodies.md)")
         if model.nu == 0:
             raise PemjError(f"scene {path} has no actuators; a body needs N >= 1 position actuators (docs/bodies.md)")
-        names, qadr, vadr, units, scale, types = [], [], [], [], [], []
+        names, joints, qadr, vadr, units, scale, types = [], [], [], [], [], [], []
         for index in range(model.nu):
             actuator = model.actuator(index)
             name = actuator.name or f"actuator {index}"
@@ -231,6 +231,7 @@ class Body:
                 raise PemjError(f"scene {path}: actuator '{name}' has an empty ctrlrange {low}..{high}; "
                                 "low must be below high")
             names.append(actuator.name or f"a{index}")
+            joints.append(joint)
             qadr.append(int(model.jnt_qposadr[joint]))
             vadr.append(int(model.jnt_dofadr[joint]))
             units.append(JOINT_UNITS[kind][0])
@@ -245,6 +246,10 @@ class Body:
         """``mm`` or ``deg`` per actuator."""
         self._qadr, self._vadr, self._act = qadr, vadr, list(range(model.nu))
         self._scale = np.array(scale)
+        limited = model.jnt_limited[joints].astype(bool)
+        stops = np.where(limited[:, None], model.jnt_range[joints], model.actuator_ctrlrange)
+        self.joint_range = stops * self._scale[:, None]
+        """(N, 2) joint units: each actuated joint's range (its hard stops; the ctrlrange where it has none)."""
         ctrl = model.actuator_ctrlrange * self._scale[:, None]
         self.travel = ctrl.copy()
         """(N, 2) joint units: per actuator, its [low, high] ctrlrange (the scan's reach)."""

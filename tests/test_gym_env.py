@@ -37,6 +37,42 @@ def test_gymnasium_env_checker_passes_without_warnings(gym):
 
 
 @pytest.mark.gl
+@pytest.mark.parametrize("env_id", sorted(pemj.GYMNASIUM_BODY_ENV_IDS))
+def test_each_body_has_an_environment_that_passes_the_checker_and_is_seeded(gym, env_id):
+    """The arms' environments (docs/bodies.md): N-D action and position spaces, Gymnasium's checker without a
+    warning, the same seed → the same frames, the view turning with the joints (the heading in ``info``)."""
+    from gymnasium.utils.env_checker import check_env
+
+    joints = int(env_id.split("Arm")[1][0])
+
+    def episode(seed):
+        env = gym.make(env_id)
+        try:
+            env.action_space.seed(seed)
+            observations = [env.reset(seed=seed)[0]]
+            headings = [env.step(env.action_space.sample())[4]["heading_deg"] for _ in range(3)]
+            observations.append(env.step(env.action_space.sample())[0])
+            return observations, headings
+        finally:
+            env.close()
+
+    env = gym.make(env_id)
+    try:
+        assert env.action_space.shape == (joints,) and env.observation_space["position"].shape == (joints,)
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always")
+            check_env(env.unwrapped)
+    finally:
+        env.close()
+    assert [str(w.message) for w in caught] == []
+    first, headings = episode(5)
+    second, _ = episode(5)
+    for a, b in zip(first, second):
+        assert np.array_equal(a["frame"], b["frame"]) and np.array_equal(a["position"], b["position"])
+    assert len(set(headings)) == 3
+
+
+@pytest.mark.gl
 def test_the_same_seed_gives_the_same_observations_and_another_seed_others(gym):
     def episode(seed):
         env = _make(gym, path_info=True)
@@ -161,9 +197,9 @@ def test_bad_actions_and_start_positions_are_one_line_errors(gym):
     env = _make(gym)
     try:
         env.reset(seed=0)
-        with pytest.raises(PemjError, match="two finite numbers"):
+        with pytest.raises(PemjError, match="2 finite numbers"):
             env.unwrapped.step(np.array([np.nan, 0.5]))
-        with pytest.raises(PemjError, match="two numbers in"):
+        with pytest.raises(PemjError, match="2 numbers in"):
             env.reset(options={"position": (1.5, 0.0)})
     finally:
         env.close()
@@ -191,7 +227,7 @@ def test_the_bare_frame_is_an_option_and_the_default_info_has_a_fixed_size(gym):
     finally:
         bare.close()
         channel.close()
-    assert set(info) == {"samples", "settled", "target", "duration_s"}
+    assert set(info) == {"samples", "settled", "target", "look_mm", "heading_deg", "duration_s"}
 
 
 VECTOR_SCRIPT = """
