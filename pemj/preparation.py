@@ -57,8 +57,8 @@ def world_key(dataset: Any, encoder: Any) -> str:
 def check_inputs(config: Config) -> None:
     """Fail in one line, before a run's plan and before any work, on each input that can be checked without
     building anything: the scene file and its body (for the gantry world or a scan), the test set against the
-    scan's size, a given dataset file and CAE weights file (they exist and parse), the cached scan when there is one, and
-    the cached CAEs of this scene and these settings (one of them is the run's)."""
+    scan's size, a given dataset file and CAE weights file (they exist and parse), the cached scan when there is
+    one, and the cached CAEs of this scene and these settings (one of them is the run's)."""
     from pemj import dataset as ds
     from pemj.assets import scene_path
 
