@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from pemj.runlog import GOALS_FILE, VIDEO_FILE, RunLog
+from pemj.runlog import GOALS_FILE, VIDEO_FILE, RunLog, desk_points
 
 FIGURE_DPI = 110
 GIF_FRAME_SECONDS = 0.08
@@ -535,15 +535,6 @@ def spread_labels(points: np.ndarray, gap: float = LABEL_GAP, clearance: float =
         away = push(labels[:, None, :] - points[None, :, :], directions[:, None, :], clearance)
         labels = np.clip(labels + apart + away, *bounds)
     return labels
-
-
-def desk_points(metrics: dict[str, np.ndarray], motor_range_mm: float) -> tuple[np.ndarray, np.ndarray]:
-    """Where the camera looked at the end of each move, in units of ``motor_range_mm`` on the desk: metrics'
-    ``look_x_mm``/``look_y_mm`` / ``motor_range_mm`` (on the gantry exactly its ``position_x``/``position_y``,
-    which runs from before the bodies hold instead)."""
-    if "look_x_mm" in metrics:
-        return metrics["look_x_mm"] / motor_range_mm, metrics["look_y_mm"] / motor_range_mm
-    return metrics["position_x"], metrics["position_y"]
 
 
 def goal_desk_points(goals: dict[str, np.ndarray], motor_range_mm: float) -> np.ndarray:

@@ -30,7 +30,7 @@ import numpy as np
 from pemj.errors import PemjError
 from pemj.files import recover_folder_swap, staging_folder, swap_in_folder
 from pemj.grid import run_folders
-from pemj.runlog import RunLog
+from pemj.runlog import RunLog, desk_points
 
 FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
@@ -148,12 +148,12 @@ def load_grid(grid_dir: str | Path, experiments: Collection[str] | None = None, 
         aimed = metrics["random_command"] != 1  # a run that did not record it counts every move as aimed
         if not np.isfinite(metrics["goal"]).any():  # random motor babbling pursues no goal: every move explores
             aimed = np.ones_like(aimed, dtype=bool)
+        desk_x, desk_y = desk_points(metrics, float(log.read_config()["sim"]["motor_range_mm"]))
         for window, part in (("whole_run", slice(None)), ("late", slice(-LATE_WINDOW, None))):
             keep = aimed[part]
             experiment.coverage.setdefault(window, []).append(
-                visited_fraction(metrics["position_x"][part][keep], metrics["position_y"][part][keep]))
-        experiment.coverage.setdefault("whole_run_with_random", []).append(
-            visited_fraction(metrics["position_x"], metrics["position_y"]))
+                visited_fraction(desk_x[part][keep], desk_y[part][keep]))
+        experiment.coverage.setdefault("whole_run_with_random", []).append(visited_fraction(desk_x, desk_y))
         reference = {key: float(value) for key, value in (info.get("reference") or {}).items()
                      if isinstance(value, (int, float))}
         reference.update(untrained_forward=float(metrics["forward_mse"][0]),
@@ -577,8 +577,9 @@ def _fit(values: np.ndarray, margin: float = 0.08) -> tuple[float, float]:
 def visited_fraction(x: np.ndarray, y: np.ndarray, cells: int = EXPLORATION_CELLS) -> float:
     """Fraction of a ``cells`` × ``cells`` grid over [0, 1]² holding at least one (x, y) position.
 
-    ``x``, ``y``: normalised carriage positions in [0, 1], shape (n,); positions past 1 (the travel
-    beyond the commanded range) count in the last cell, and missing (NaN) ones not at all.
+    ``x``, ``y``: where the camera looked, in units of ``sim.motor_range_mm`` (:func:`pemj.runlog.desk_points`:
+    the gantry's normalised carriage positions), shape (n,); positions past 1 (the travel beyond the commanded
+    range) count in the last cell, those below 0 in the first, and missing (NaN) ones not at all.
     Returns a value in [0, 1].
     """
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)

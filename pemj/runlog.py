@@ -91,6 +91,15 @@ DEFAULT_GOALS = 9
 """Goals of the paper's 3 × 3 SOM (``goals.grid`` = 3)."""
 
 
+def desk_points(metrics: Mapping[str, Any], motor_range_mm: float) -> tuple[Any, Any]:
+    """Where the camera looked at the end of each move, in units of ``motor_range_mm`` on the desk (arrays of a
+    :meth:`RunLog.read_metrics`, or one row's numbers): ``look_x_mm``/``look_y_mm`` / ``motor_range_mm``, on the
+    gantry exactly its ``position_x``/``position_y``, which runs from before the bodies hold instead."""
+    if metrics.get("look_x_mm") is not None:
+        return metrics["look_x_mm"] / motor_range_mm, metrics["look_y_mm"] / motor_range_mm
+    return metrics.get("position_x"), metrics.get("position_y")
+
+
 def metric_columns(n_goals: int = DEFAULT_GOALS, legacy: bool = False, axes: tuple[str, ...] = GANTRY_AXES,
                    views: bool = True) -> tuple[str, ...]:
     """metrics.csv's columns for a run with ``n_goals`` goals (``goals.grid``²) on a body whose actuators are

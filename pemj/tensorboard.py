@@ -30,8 +30,10 @@ import time
 from pathlib import Path
 from typing import Any
 
+from pemj.config import SimConfig
 from pemj.errors import PemjError
 from pemj.files import atomic_writer
+from pemj.runlog import CONFIG_FILE, RunLog, desk_points
 
 FOLDER = "."
 """Where in the run folder the event files go: the run folder itself, so that ``tensorboard --logdir GRID_DIR``
@@ -153,6 +155,9 @@ class ScalarWriter:
         self._writer: Any = None
         self._visits = np.zeros((VISIT_CELLS, VISIT_CELLS), dtype=np.int64)
         self._step = 0
+        config = RunLog(self.run_folder).read_config() if (self.run_folder / CONFIG_FILE).is_file() else {}
+        self._motor_range_mm = float((config.get("sim") or {}).get("motor_range_mm", SimConfig.motor_range_mm))
+        """The units of the visits map: where the camera looked / ``sim.motor_range_mm`` (:func:`desk_points`)."""
 
     def progress(self, iteration: int, row: dict[str, Any]) -> None:
         """The loop's ``progress`` event: write ``row``'s scalars at step ``row["iteration"]``."""
@@ -163,7 +168,7 @@ class ScalarWriter:
             value = row.get(column)
             if value is not None:
                 self._writer.add_scalar(tag, float(value), step)
-        self._visit(row.get("position_x"), row.get("position_y"))
+        self._visit(*desk_points(row, self._motor_range_mm))
         self._step = step
 
     def on_checkpoint(self, iteration: int) -> None:
@@ -185,7 +190,7 @@ class ScalarWriter:
         self._writer.flush()
 
     def _visit(self, x: Any, y: Any) -> None:
-        """Count a move's end in the visits map (positions in [0, 1]², clipped)."""
+        """Count where the camera looked after a move in the visits map (:func:`desk_points`, in [0, 1]², clipped)."""
         if x is None or y is None:
             return
         cells = [min(max(int(float(value) * VISIT_CELLS), 0), VISIT_CELLS - 1) for value in (y, x)]
@@ -238,4 +243,6 @@ class ScalarWriter:
         with open(metrics, newline="") as handle:
             for row in csv.DictReader(handle):
                 if row.get("iteration", "").isdigit() and int(row["iteration"]) < first_step:
-                    self._visit(row.get("position_x") or None, row.get("position_y") or None)
+                    numbers = {key: float(row[key]) for key in ("look_x_mm", "look_y_mm", "position_x", "position_y")
+                               if row.get(key)}
+                    self._visit(*desk_points(numbers, self._motor_range_mm))

@@ -178,7 +178,7 @@ def test_exploration_labels_do_not_overlap_and_goal_paths_are_in_the_legend(tmp_
     for a, b in itertools.combinations(boxes, 2):
         assert not a.overlaps(b), "goal labels overlap"
     legend = " ".join(text.get_text() for text in figure.legends[0].get_texts())
-    assert "goal paths" in legend and "5 checkpoints" in legend and "where a move ended" in legend
+    assert "goal paths" in legend and "5 checkpoints" in legend and "where the camera looked" in legend
     assert "750 mm" in axis.get_xlabel()
 
 

@@ -29,7 +29,8 @@ def _fake_run(folder, seed, start, end, noise_rng, reach=1.0, overrides=None):
     positions = noise_rng.uniform(0.0, reach, (ITERATIONS, 2))
     for t in range(ITERATIONS):
         log.append_metrics({"iteration": t, "forward_mse": forward[t], "inverse_mse": forward[t] / 10, "goal": 0,
-                            "position_x": positions[t, 0], "position_y": positions[t, 1]})
+                            "position_x": positions[t, 0], "position_y": positions[t, 1],
+                            "look_x_mm": positions[t, 0] * 750.0, "look_y_mm": positions[t, 1] * 750.0})
     log.close()
     log.update_info(status="finished", iterations_done=ITERATIONS)
 
@@ -142,6 +143,7 @@ def test_exploration_leaves_random_command_endpoints_out(tmp_path):
             x, y = rng.uniform(0, 1, 2) if random_command else rng.uniform(0, 0.09, 2)
             log.append_metrics({"iteration": t, "forward_mse": 1.0, "inverse_mse": 0.1, "goal": t // 60,
                                 "random_command": random_command, "position_x": x, "position_y": y,
+                                "look_x_mm": x * 750.0, "look_y_mm": y * 750.0,
                                 "sigma": 0.01, "mse_updated": t % 40 == 0, "buffer_size": 10})
         log.close()
         log.update_info(status="finished", iterations_done=ITERATIONS, memory_far_share=0.25)
@@ -322,7 +324,8 @@ def test_a_run_that_pursues_no_goal_counts_every_move_as_its_exploration(tmp_pat
     for t in range(ITERATIONS):
         x, y = rng.uniform(0.0, 1.0, 2)
         log.append_metrics({"iteration": t, "forward_mse": 1.0, "inverse_mse": 0.1, "goal": None,
-                            "random_command": True, "position_x": x, "position_y": y})
+                            "random_command": True, "position_x": x, "position_y": y,
+                            "look_x_mm": x * 750.0, "look_y_mm": y * 750.0})
     log.close()
     log.update_info(status="finished", iterations_done=ITERATIONS)
     experiments, _ = load_grid(tmp_path)
