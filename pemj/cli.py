@@ -1155,8 +1155,9 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     sheet = Path(args.contact_sheet) if args.contact_sheet else out.with_name(out.stem + "-contact.png")
     print(f"pemj: wrote {ds.contact_sheet(data, sheet)} (contact sheet)")
     if args.frame:
-        centre = int(np.argmin(np.sum((data.grid_mm - data.grid_mm.mean(axis=0)) ** 2, axis=1)))
-        x, y = data.grid_mm[centre]
+        places = data.places_mm()
+        centre = int(np.argmin(np.sum((places - places.mean(axis=0)) ** 2, axis=1)))
+        x, y = places[centre]
         print(f"pemj: wrote {ds.save_frame_png(data.frames[centre], args.frame)} "
               f"(frame at x={x:g} mm, y={y:g} mm, 8x)")
     if args.jpeg_folder:

@@ -108,6 +108,11 @@ class Dataset:
         """Indices of the samples not in the test set, (N − distinct test,) int64, ascending."""
         return np.setdiff1d(np.arange(len(self.frames), dtype=np.int64), self.test_indices)
 
+    def places_mm(self) -> np.ndarray:
+        """Where each sample is shown on the desk, (n, 2) mm: the grid point of a scan (the gantry's, or the
+        authors' file names), where the camera looked for a motor sample (module doc)."""
+        return self.look_mm if self.manifest.get("source") == "motor-sample" else self.grid_mm
+
     @property
     def motor_size(self) -> int:
         """N, the body's actuators."""
@@ -495,20 +500,22 @@ def ensure_dataset(config: Config, progress: Progress | None = None) -> Dataset:
 
 
 def contact_sheet(dataset: Dataset, path: str | Path, cells: int = 16, gap: int = 2) -> Path:
-    """A PNG of ``cells`` × ``cells`` frames laid out by position (x → right, y → up); returns the path.
+    """A PNG of ``cells`` × ``cells`` frames laid out on the desk (:meth:`Dataset.places_mm`: x → right, y → up);
+    returns the path.
 
     Each cell shows the sample nearest to an evenly spaced point of the covered area;
     ``gap`` white pixels separate the frames.
     """
     path = Path(path).expanduser()
-    low, high = dataset.grid_mm.min(axis=0), dataset.grid_mm.max(axis=0)
+    places = dataset.places_mm()
+    low, high = places.min(axis=0), places.max(axis=0)
     size = dataset.frames.shape[1]
     sheet = np.full((cells * (size + gap) - gap, cells * (size + gap) - gap), 255, np.uint8)
     targets = np.linspace(0.0, 1.0, cells)
     for column, fx in enumerate(targets):
         for row, fy in enumerate(targets[::-1]):
             point = low + np.array([fx, fy]) * (high - low)
-            nearest = int(np.argmin(np.sum((dataset.grid_mm - point) ** 2, axis=1)))
+            nearest = int(np.argmin(np.sum((places - point) ** 2, axis=1)))
             top, left = row * (size + gap), column * (size + gap)
             sheet[top:top + size, left:left + size] = dataset.frames[nearest]
     path.parent.mkdir(parents=True, exist_ok=True)

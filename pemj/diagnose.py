@@ -10,8 +10,11 @@ work on a scan of any scene, on a ``.npz`` dataset or on a folder of the authors
    distance first reaches :data:`DECORRELATED_FRACTION` of the random-pair distance.
 2. **Affine inverse map.** The least-squares affine map code → position (with a bias), fitted on
    every training sample and scored on the test set: R² is the share of the test positions'
-   variance it explains (1 − SSE / SST, both axes together); a constant (the training mean) has
-   R² ≈ 0.
+   variance it explains (1 − SSE / SST, all axes together); a constant (the training mean) has
+   R² ≈ 0. The same map to *where the camera looks* (the point of the desk under the camera's
+   centre, mm) and to its heading ((cos, sin)) says what the codes tell of the view on any body
+   (:func:`affine_view`); on the gantry the look point is the position, so the two R² agree, and on a
+   redundant arm the joints cannot all be read from the view while the look point can.
 3. **Offline forward model.** The paper's F, with the run's optimiser (the same
    :class:`~pemj.training.OnlineLearner`, Adadelta, batch 16), trained outside the loop on a
    memory of ``memory_size`` samples drawn uniformly over the commanded range plus 16 fresh
@@ -20,11 +23,12 @@ work on a scan of any scene, on a ``.npz`` dataset or on a folder of the authors
    (*predict-the-mean*) and the untrained F (update 0). I is trained alongside, as in the loop,
    and scored against predicting the mean position.
 
-MSEs are the loop's (AC §8.2): squared error summed over the 32 code dimensions (F) or the 2 motor
-axes (I, normalised units), averaged over the test samples.
+MSEs are the loop's (AC §8.2): squared error summed over the 32 code dimensions (F) or the N motor
+axes (I, normalised units; N = 2 on the gantry), averaged over the test samples.
 
 **Learnable** means both :data:`MAX_FORWARD_RATIO` and :data:`MIN_AFFINE_R2` hold (see
-``docs/world.md`` for why these numbers).
+``docs/world.md`` for why these numbers); the R² criterion is the look point's (docs/bodies.md), which on the
+gantry is the position's.
 """
 
 from __future__ import annotations
@@ -247,8 +251,9 @@ def diagnose(world: World, models_config: ModelsConfig, seed: int = 0, memory_si
     criteria = {
         "forward_ratio": {"value": ratio, "limit": MAX_FORWARD_RATIO, "holds": bool(ratio <= MAX_FORWARD_RATIO),
                           "meaning": "offline F final test MSE / predict-the-mean MSE, at most"},
-        "affine_r2": {"value": affine["r2"], "limit": MIN_AFFINE_R2, "holds": bool(affine["r2"] >= MIN_AFFINE_R2),
-                      "meaning": "position variance explained by an affine code -> position map, at least"},
+        "affine_r2": {"value": view["r2_look"], "limit": MIN_AFFINE_R2, "holds": bool(view["r2_look"] >= MIN_AFFINE_R2),
+                      "meaning": "variance of where the camera looks explained by an affine code -> look point map "
+                                 "(on the gantry: its position), at least"},
     }
     return {"samples": int(len(world.codes)), "test_samples": int(len(world.test)),
             "code_size": int(world.codes.shape[1]), "motor_range_mm": world.motor_range_mm,

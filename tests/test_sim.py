@@ -179,3 +179,50 @@ def test_bad_scene_is_reported(tmp_path):
     unnamed.write_text("<mujoco><worldbody><body><joint type='slide'/><geom size='0.1'/></body></worldbody></mujoco>")
     with pytest.raises(PemjError, match="no camera named 'down'"):
         Gantry(SimConfig(scene=str(unnamed)), render=False)
+
+
+def test_the_gantrys_look_point_is_its_carriage_position_bit_for_bit():
+    """Where the camera looks (pemj.sim.look_point_mm) is, on the gantry, exactly the carriage position the runs
+    logged before the bodies: so path_mm, the coverage and the figures of gantry runs did not change a bit."""
+    gantry = Gantry(SimConfig(), render=False)
+    rng = np.random.default_rng(3)
+    for _ in range(5):
+        move = gantry.move(rng.random(2))
+        assert np.array_equal(move.look_mm, move.joint_positions)
+        assert np.all(move.heading_deg == 0.0)
+    assert np.array_equal(gantry.look_mm, gantry.position_mm)
+    assert np.array_equal(gantry.look_at(np.array([[0.2, 0.4]])), np.array([[150.0, 300.0]]))
+
+
+def test_an_arm_maps_commands_onto_its_ctrlranges_and_its_view_turns_with_the_joints():
+    import math
+
+    arm = Gantry(SimConfig(scene="scene_v3_arm3.xml"), render=False)
+    assert arm.motor_names == ("j1", "j2", "j3") and arm.joint_units == ("deg", "deg", "deg")
+    ctrl_deg = np.degrees(arm.model.actuator_ctrlrange)
+    assert np.allclose(arm.command_range, ctrl_deg, rtol=0, atol=1e-12)
+    assert np.allclose(arm.command_to_joint(np.zeros(3)), ctrl_deg[:, 0]) and np.allclose(
+        arm.command_to_joint(np.ones(3)), ctrl_deg[:, 1])
+    p = np.array([0.2, 0.5, 0.9])
+    assert np.allclose(arm.normalise(arm.command_to_joint(p)), p, rtol=0, atol=1e-15)
+    move = arm.move(p)
+    assert move.settled and move.joint_positions.shape[1] == 3
+    assert np.allclose(move.positions[-1], p, atol=math.radians(0.5) / np.radians(np.ptp(ctrl_deg, axis=1)).min())
+    # the heading is the sum of the joint angles (mjcf/arm3.xml), wrapped to (-180, 180]
+    expected = (move.joint_positions[-1].sum() + 180.0) % 360.0 - 180.0
+    assert move.heading_deg[-1] == pytest.approx(expected, abs=1e-6)
+    path = np.linalg.norm(np.diff(move.look_mm, axis=0), axis=1).sum()
+    assert path > 0.0 and len(move) > 2
+
+
+def test_the_motor_sample_is_seeded_and_fills_the_command_box():
+    from pemj.dataset import motor_sample
+
+    a, b, other = motor_sample(3, 4096, 0), motor_sample(3, 4096, 0), motor_sample(3, 4096, 1)
+    assert np.array_equal(a, b) and not np.array_equal(a, other)
+    assert a.shape == (4096, 3) and a.min() >= 0.0 and a.max() < 1.0
+    from scipy.stats import qmc
+
+    # space-filling: a lower (centred L2) discrepancy than independent uniform draws of the same size
+    uniform = np.random.default_rng(0).random((4096, 3))
+    assert qmc.discrepancy(a) < qmc.discrepancy(uniform) / 4
