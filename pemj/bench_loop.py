@@ -7,7 +7,8 @@ rendering, encoding, training, goal SOM, evaluation, monitoring, logging), and t
 time of a full run. The dataset and CAE are prepared before timing starts.
 
 The world is the configured one (``--set sim.world=lookup`` for the authors' look-up world, docs/worlds.md);
-there "physics" is the Bresenham line and the grid rounding, and "rendering" the look-up of the frames.
+there "physics" is the Bresenham line and the grid rounding, and "rendering" the look-up of the frames. The
+body is the scene's (``--set sim.scene=scene_v3_arm3.xml`` for the 3-joint arm, docs/bodies.md).
 """
 
 from __future__ import annotations
@@ -44,7 +45,7 @@ def main(args: argparse.Namespace) -> int:
         experiment = Experiment(config, inputs, build_world(config, inputs.dataset))
         with tempfile.TemporaryDirectory(prefix="pemj-bench-") as folder:
             log = RunLog(folder)
-            log.create(config_to_dict(config), {"seed": config.run.seed})
+            log.create(config_to_dict(config), {"seed": config.run.seed, "motor_names": list(experiment.motor_names)})
             started = time.perf_counter()
             run_experiment(experiment, log)
             wall = time.perf_counter() - started
@@ -54,7 +55,8 @@ def main(args: argparse.Namespace) -> int:
         work = experiment.work.per_iteration()
     median = statistics.median(per_iteration)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend or 'none'}")
-    print(f"world: {config.sim.world}")
+    print(f"world: {config.sim.world}; body: {config.sim.scene} ({len(experiment.motor_names)} actuators: "
+          f"{', '.join(experiment.motor_names)})")
     print(f"config: {' '.join(args.config) or 'defaults'}; {iterations} iterations x {args.repeats} repeats")
     print(f"per iteration (median): {median * 1e3:.1f} ms  ->  {full} iterations: {median * full / 60:.1f} min")
     for part in TIMED_PARTS:

@@ -9,7 +9,7 @@ import pytest
 
 from pemj.config import Config, MonitorConfig, config_to_dict
 from pemj.plots import goal_visits, monitor_config_of, plot_run, plot_thresholds
-from pemj.runlog import LEGACY_METRIC_COLUMNS, METRIC_COLUMNS, METRICS_FILE, RunLog
+from pemj.runlog import LEGACY_METRIC_COLUMNS, METRIC_COLUMNS, METRICS_FILE, RunLog, metric_columns
 
 COMMITTED_RUN = Path(__file__).resolve().parents[1] / "results" / "grid-v1" / "exp0" / "seed0"
 
@@ -79,7 +79,7 @@ def _legacy_run(folder):
 def test_old_metrics_read_with_scaled_slopes_equal_to_the_raw_ones(tmp_path):
     log = _legacy_run(tmp_path / "old")
     metrics = log.read_metrics()
-    assert set(metrics) == set(METRIC_COLUMNS)
+    assert set(metrics) == set(metric_columns(views=False))   # the view columns came later, with the bodies
     np.testing.assert_array_equal(metrics["mse_slope_scaled"], [0.0, -0.5, -1.0])
     np.testing.assert_array_equal(metrics["goal_slope_scaled"], [0.25, 1.25, 2.25])
     assert monitor_config_of(log.read_config()).threshold_units == "absolute"
