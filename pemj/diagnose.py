@@ -278,12 +278,14 @@ def markdown_table(result: dict[str, Any], title: str) -> str:
     for d, mean in zip(profile["displacement_mm"], profile["mean"]):
         if d in (5.0, 20.0, 50.0, 100.0, 200.0):
             lines.append(f"| code distance at {d:.0f} mm | {mean:.3f} | random pairs {profile['random_pairs']:.3f} |")
-    axes = ", ".join(f"{r2:.3f}" for r2 in affine.get("r2_axes", [affine["r2_x"], affine["r2_y"]]))
-    lines.append(f"| affine inverse R² (test) | {affine['r2']:.3f} (per actuator {axes}) | at least {MIN_AFFINE_R2} |")
     view = result.get("affine_view")
+    per_axis = affine["r2_axes"] if "r2_axes" in affine else [affine["r2_x"], affine["r2_y"]]
+    axes = ", ".join(f"{r2:.3f}" for r2 in per_axis)
+    lines.append(f"| affine inverse R² (test) | {affine['r2']:.3f} (per actuator {axes}) | "
+                 + ("|" if view is not None else f"at least {MIN_AFFINE_R2} |"))
     if view is not None:
         lines.append(f"| affine code → look point R² (test) | {view['r2_look']:.3f} (x {view['r2_look_x']:.3f}, "
-                     f"y {view['r2_look_y']:.3f}; RMSE {view['look_rmse_mm']:.0f} mm) | |")
+                     f"y {view['r2_look_y']:.3f}; RMSE {view['look_rmse_mm']:.0f} mm) | at least {MIN_AFFINE_R2} |")
         lines.append("| affine code → heading (cos, sin) R² (test) | "
                      + (f"{view['r2_heading']:.3f} (headings over {view['heading_spread_deg']:.0f}°)"
                         if view["r2_heading"] is not None else "the heading does not vary") + " | |")

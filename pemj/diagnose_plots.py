@@ -14,8 +14,8 @@ FIGURE_DPI = 110
 
 
 def plot_learnability(result: Mapping[str, Any], path: str | Path, title: str) -> Path:
-    """Code distance against displacement, the affine inverse map's R², and offline F's test MSE
-    against its references (predict-the-mean, untrained F) → PNG at ``path``."""
+    """Code distance against displacement, the affine maps' R² (where the camera looks: the criterion; its heading;
+    the joints), and offline F's test MSE against its references (predict-the-mean, untrained F) → PNG at ``path``."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -45,17 +45,32 @@ def plot_learnability(result: Mapping[str, Any], path: str | Path, title: str) -
     axis.grid(alpha=0.3, which="both")
 
     axis = axes[1]
-    names = ["x", "y", "both"]
-    values = [affine["r2_x"], affine["r2_y"], affine["r2"]]
-    axis.bar(names, values, color=["C0", "C0", "C2" if affine["r2"] >= MIN_AFFINE_R2 else "C3"])
+    view = result.get("affine_view")
+    if view is None:  # diagnostics from before the bodies: the position map alone
+        names, values = ["x", "y", "both"], [affine["r2_x"], affine["r2_y"], affine["r2"]]
+        criterion = affine["r2"]
+        quantity, caption = "position", (f"(test MSE {affine['test_mse']:.3f}, constant {affine['constant_mse']:.3f}, "
+                                         "normalised units²)")
+    else:
+        names = ["look x", "look y", "look point"]
+        values = [view["r2_look_x"], view["r2_look_y"], view["r2_look"]]
+        criterion = view["r2_look"]
+        if view.get("r2_heading") is not None:
+            names.append("heading")
+            values.append(view["r2_heading"])
+        names.append(f"joints ({len(affine.get('r2_axes', [0, 0]))})")
+        values.append(affine["r2"])
+        quantity, caption = "where the camera looks", f"(look point RMSE {view['look_rmse_mm']:.0f} mm)"
+    colours = ["C0", "C0", "C2" if criterion >= MIN_AFFINE_R2 else "C3"] + ["0.6"] * (len(values) - 3)
+    axis.bar(names, values, color=colours)
     axis.axhline(MIN_AFFINE_R2, color="k", ls="--", lw=1, label=f"criterion R² ≥ {MIN_AFFINE_R2}")
     axis.axhline(0.0, color="k", lw=0.8)
     for k, value in enumerate(values):
         axis.text(k, max(value, 0) + 0.02, f"{value:.2f}", ha="center", fontsize=9)
     axis.set_ylim(min(0.0, min(values) - 0.05), 1.05)
-    axis.set_ylabel("R² of position on the test set")
-    axis.set_title(f"affine code → position map\n(test MSE {affine['test_mse']:.3f}, "
-                   f"constant {affine['constant_mse']:.3f}, normalised units²)")
+    axis.set_ylabel("R² on the test set")
+    axis.set_title(f"affine code → {quantity} map\n{caption}")
+    axis.tick_params(axis="x", labelsize=8)
     axis.legend(fontsize=8, loc="lower right")
     axis.grid(alpha=0.3, axis="y")
 

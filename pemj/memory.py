@@ -97,7 +97,7 @@ class EpisodicMemory:
         return slot
 
     def write(self, slot: int, motor: np.ndarray, code: np.ndarray) -> None:
-        """Store one pair: ``motor`` (2,) normalised, ``code`` (code_size,) in slot ``slot``."""
+        """Store one pair: ``motor`` (N,) normalised, ``code`` (code_size,) in slot ``slot``."""
         if not 0 <= slot < self._size:
             raise IndexError(f"slot {slot} is not a planned slot (memory holds {self._size})")
         self._motor[slot] = motor

@@ -167,3 +167,20 @@ def test_a_malformed_body_gets_one_line(toy_folder, fault, tmp_path, monkeypatch
     error = capsys.readouterr().err.strip().splitlines()
     assert code == 2 and len(error) == 1 and expected.split("'")[0].strip() in error[0]
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.gl
+def test_pemj_diagnose_measures_a_body_by_where_its_camera_looks(toy_folder, tmp_path, monkeypatch, capsys):
+    import json
+
+    monkeypatch.setenv("PEMJ_CACHE", str(tmp_path / "cache"))
+    scene = toy_folder / "scene_toy4.xml"
+    out = tmp_path / "diagnose"
+    assert main(["diagnose", "--config", TINY, "--set", f"sim.scene={scene}", "--updates", "20", "--memory", "100",
+                 "--out", str(out)]) == 0
+    result = json.loads((out / "diagnostics.json").read_text())
+    assert result["motor_size"] == 4 and len(result["affine_inverse"]["r2_axes"]) == 4
+    view = result["affine_view"]
+    assert result["criteria"]["affine_r2"]["value"] == view["r2_look"]
+    assert view["r2_heading"] is not None and view["heading_spread_deg"] > 0.0
+    assert (out / "learnability.png").is_file() and "look point" in (out / "diagnostics.md").read_text()
