@@ -155,6 +155,18 @@ def look_point_mm(camera_position: np.ndarray, camera_rotation: np.ndarray) -> n
     return (camera_position[:2] + depth * axis[:2]) * MM_PER_M
 
 
+def look_points_mm(camera_positions: np.ndarray, camera_rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`look_point_mm` and :func:`heading_deg` of k camera poses at once: positions (k, 3) m and rotations
+    (k, 3, 3) → (k, 2) mm and (k,) degrees, with the same arithmetic element by element."""
+    axis = -np.asarray(camera_rotations, dtype=np.float64)[:, :, 2]
+    if np.any(axis[:, 2] >= 0.0):
+        raise PemjError(f"camera '{CAMERA_NAME}' does not look down at the desk")
+    depth = camera_positions[:, 2] / -axis[:, 2]
+    looks = (camera_positions[:, :2] + depth[:, None] * axis[:, :2]) * MM_PER_M
+    headings = np.degrees(np.arctan2(camera_rotations[:, 1, 0], camera_rotations[:, 0, 0]))
+    return looks, headings
+
+
 def heading_deg(camera_rotation: np.ndarray) -> float:
     """The world angle of the image's right edge (the camera's +x) in the desk plane, degrees in (−180, 180]."""
     rotation = np.asarray(camera_rotation, dtype=np.float64)
@@ -187,6 +199,8 @@ class Body:
         """A second ``MjData`` for kinematic questions (where the camera looks), so the simulation is never touched."""
         self.dt = float(self.model.opt.timestep)
         self._camera_id = int(self.model.camera(CAMERA_NAME).id)
+        self._camera_position_view = self.data.cam_xpos[self._camera_id]
+        self._camera_rotation_view = self.data.cam_xmat[self._camera_id]
         self.check_reach()
         self.camera = None
         if fake_camera:
@@ -403,20 +417,22 @@ class Body:
         target = self._clamp(target)
         self.data.ctrl[self._act] = target / self._scale
         if self.motor_size == 2:
-            qpos, times, shots, settled = self._settle_two(target / self._scale, frames)
+            qpos, cameras, times, shots, settled = self._settle_two(target / self._scale, frames)
         else:
-            qpos, times, shots, settled = self._settle_any(target / self._scale, frames)
+            qpos, cameras, times, shots, settled = self._settle_any(target / self._scale, frames)
         qpos_array = np.array(qpos)
         joint_positions = qpos_array[:, self._qadr] * self._scale
-        looks, headings = self._views(qpos_array)
+        looks, headings = look_points_mm(np.array(cameras[0]), np.array(cameras[1]).reshape(-1, 3, 3))
         times_s = np.array(times)
         return Move(joint_positions=joint_positions, positions=self.normalise(joint_positions), look_mm=looks,
                     heading_deg=headings, times_s=times_s, frames=np.array(shots) if frames else None,
                     settled=settled, duration_s=float(times_s[-1] - times_s[0]), target=target, qpos=qpos_array)
 
-    def _settle_two(self, target_si: np.ndarray, frames: bool) -> tuple[list, list, list, bool]:
+    def _settle_two(self, target_si: np.ndarray, frames: bool) -> tuple[list, tuple, list, list, bool]:
         """:meth:`move_to`'s physics loop for two actuators, unrolled (the gantry's hot path): the samples'
-        qpos, times, frames and whether it settled. The same arithmetic as :meth:`_settle_any`."""
+        qpos, camera poses (positions and row-major rotations, as ``mj_step1``'s kinematics left them), times,
+        frames and whether it settled. The same arithmetic as
+        :meth:`_settle_any`."""
         model, data = self.model, self.data
         tx, ty = target_si.tolist()
         tol_x, tol_y = self._tolerance.tolist()
@@ -429,7 +445,9 @@ class Body:
 
         mujoco.mj_step1(model, data)
         x, y = float(qpos_now[ix]), float(qpos_now[iy])
+        position_view, rotation_view = self._camera_position_view, self._camera_rotation_view
         qpos, times = [data.qpos.copy()], [data.time]
+        cameras = ([position_view.copy()], [rotation_view.copy()])
         shots = [self.camera.render(data)] if frames else []
         path, mark = 0.0, spacing
         settled = False
@@ -444,6 +462,8 @@ class Body:
             if recorded_last:
                 mark = (math.floor(path / spacing) + 1.0) * spacing
                 qpos.append(data.qpos.copy())
+                cameras[0].append(position_view.copy())
+                cameras[1].append(rotation_view.copy())
                 times.append(data.time)
                 if frames:
                     shots.append(self.camera.render(data))
@@ -453,12 +473,14 @@ class Body:
                 break
         if not recorded_last:
             qpos.append(data.qpos.copy())
+            cameras[0].append(position_view.copy())
+            cameras[1].append(rotation_view.copy())
             times.append(data.time)
             if frames:
                 shots.append(self.camera.render(data))
-        return qpos, times, shots, settled
+        return qpos, cameras, times, shots, settled
 
-    def _settle_any(self, target_si: np.ndarray, frames: bool) -> tuple[list, list, list, bool]:
+    def _settle_any(self, target_si: np.ndarray, frames: bool) -> tuple[list, tuple, list, list, bool]:
         """:meth:`move_to`'s physics loop for any number of actuators (see :meth:`_settle_two`)."""
         model, data = self.model, self.data
         qadr, vadr = np.array(self._qadr), np.array(self._vadr)
@@ -468,7 +490,9 @@ class Body:
 
         mujoco.mj_step1(model, data)
         current = data.qpos[qadr]
+        position_view, rotation_view = self._camera_position_view, self._camera_rotation_view
         qpos, times = [data.qpos.copy()], [data.time]
+        cameras = ([position_view.copy()], [rotation_view.copy()])
         shots = [self.camera.render(data)] if frames else []
         path, mark = 0.0, spacing
         settled = False
@@ -483,6 +507,8 @@ class Body:
             if recorded_last:
                 mark = (math.floor(path / spacing) + 1.0) * spacing
                 qpos.append(data.qpos.copy())
+                cameras[0].append(position_view.copy())
+                cameras[1].append(rotation_view.copy())
                 times.append(data.time)
                 if frames:
                     shots.append(self.camera.render(data))
@@ -492,10 +518,12 @@ class Body:
                 break
         if not recorded_last:
             qpos.append(data.qpos.copy())
+            cameras[0].append(position_view.copy())
+            cameras[1].append(rotation_view.copy())
             times.append(data.time)
             if frames:
                 shots.append(self.camera.render(data))
-        return qpos, times, shots, settled
+        return qpos, cameras, times, shots, settled
 
     def _views(self, qpos: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Where the camera looks, (k, 2) mm, and its heading, (k,) degrees, at each row of ``qpos`` (k, nq),
