@@ -192,12 +192,16 @@ def _parser() -> argparse.ArgumentParser:
                         help="instead of GRID_DIR: two grid folders, one per world, e.g. gantry=results/grid "
                              "lookup=results/worlds/lookup")
     report.add_argument("--experiments", nargs="+", metavar="NAME",
-                        help="with --worlds: the experiments to compare (default: those both hold, which must agree)")
+                        help="only these experiments of GRID_DIR (the claims are judged among them, e.g. exp0 exp3 "
+                             "exp4 exp7 as the bodies run); with --worlds: the experiments to compare (default: those "
+                             "both hold, which must agree)")
     report.add_argument("--seeds", type=int, metavar="N", help="with --worlds: seeds 0..N-1 only (default: every seed)")
-    report.add_argument("--out", metavar="DIR", help="with --worlds: the report folder (new, or one it wrote)")
+    report.add_argument("--out", metavar="DIR", help="the report folder (new, or one it wrote; default "
+                                                     "GRID_DIR/report; needed with --worlds)")
     report.add_argument("--beside", nargs="+", metavar="NAME=GRID_DIR",
                         help="set the verdicts of other grids' reports beside this one's, claim by claim, e.g. "
-                             "v2=results/grid-v2 (each GRID_DIR/report must exist)")
+                             "v2=results/grid-v2 (GRID_DIR/report, or GRID_DIR itself when it is a report folder, "
+                             "must hold report.json)")
     report.add_argument("--against", metavar="PAPER_GRID",
                         help="GRID_DIR holds baselines (docs/baselines.md): set exp0, exp4 and exp7 of this grid "
                              "beside them, on the same seeds, and judge the paper's conclusion against each baseline")
@@ -971,10 +975,8 @@ def _cmd_report(args: argparse.Namespace) -> int:
     if args.worlds is None:
         if args.grid_dir is None:
             raise PemjError("pass GRID_DIR (a grid's report) or --worlds NAME=GRID_DIR NAME=GRID_DIR (two worlds)")
-        extra = [flag for flag, value in (("--experiments", args.experiments), ("--seeds", args.seeds),
-                                          ("--out", args.out)) if value is not None]
-        if extra:
-            raise PemjError(f"{', '.join(extra)} go with --worlds; 'pemj report GRID_DIR' writes GRID_DIR/report")
+        if args.seeds is not None:
+            raise PemjError("--seeds goes with --worlds; 'pemj report GRID_DIR' reports every finished seed")
         from pemj.report import build_report, verdict_summary
 
         beside = {}
@@ -985,7 +987,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
             beside[name] = folder
         path = build_report(args.grid_dir, progress=lambda line: print(f"pemj report: {line}", file=sys.stderr,
                                                                         flush=True), against=args.against,
-                            beside=beside)
+                            beside=beside, experiments_only=args.experiments, out=args.out)
         for line in verdict_summary(path.parent):
             print(f"pemj report: {line}", file=sys.stderr)
         print(path)

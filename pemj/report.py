@@ -709,10 +709,25 @@ def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[
     return lines
 
 
+def _check_report_folder(out: Path) -> None:
+    """A report folder given with ``--out`` must be new, empty or hold a report (its report.json with claims):
+    the report replaces the whole folder."""
+    if out.exists() and not out.is_dir():
+        raise PemjError(f"--out {out} is a file, not a folder; pass a new folder for the report")
+    if out.is_dir() and any(out.iterdir()):
+        try:
+            ours = "claims" in json.loads((out / "report.json").read_text())
+        except (OSError, ValueError):
+            ours = False
+        if not ours:
+            raise PemjError(f"--out {out} holds other files, and the report replaces the whole folder; pass a new "
+                            "folder or one that 'pemj report' wrote")
+
+
 def read_beside(name: str, grid: Path) -> list[dict[str, Any]]:
-    """The claims of the report written in ``grid`` (``GRID/report/report.json``), for ``--beside NAME=GRID``; one
-    line if it is missing or unreadable."""
-    path = grid / "report" / "report.json"
+    """The claims of the report written in ``grid`` (``GRID/report/report.json``, or ``grid/report.json`` when
+    ``grid`` is a report folder), for ``--beside NAME=GRID``; one line if it is missing or unreadable."""
+    path = grid / "report.json" if (grid / "report.json").is_file() else grid / "report" / "report.json"
     if not path.is_file():
         raise PemjError(f"--beside {name}={grid}: {path} does not exist; run pemj report {grid} first")
     try:
@@ -808,17 +823,24 @@ for the field's methods (exp7)."""
 
 
 def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = None,
-                 against: str | Path | None = None, beside: dict[str, str | Path] | None = None) -> Path:
+                 against: str | Path | None = None, beside: dict[str, str | Path] | None = None,
+                 experiments_only: Collection[str] | None = None, out: str | Path | None = None) -> Path:
     """Write GRID_DIR/report/{report.md, report.json, *.png}; returns the markdown path. ``progress(line)``
     hears each stage (reading the runs, the figures, the tests, writing).
 
     ``against``: GRID_DIR holds baselines (docs/baselines.md); the paper's grid ``against`` gives exp0, exp4 and
     exp7 on the same seeds, and the report judges the paper's conclusion against each baseline instead of the
     paper's claims (which ``against``'s own report judges). ``beside``: name → another grid whose report was
-    written (``GRID/report/report.json``): its verdicts go beside these, claim by claim (:func:`beside_lines`)."""
+    written (``GRID/report/report.json``, or a report folder's ``report.json``): its verdicts go beside these, claim
+    by claim (:func:`beside_lines`). ``experiments_only``: report these experiments of the grid alone (e.g. the four
+    the bodies run, docs/bodies.md); the claims are then judged among them. ``out``: the report folder (default
+    ``GRID_DIR/report``); it must be new, empty or a report this function wrote."""
     say = progress or (lambda line: None)
     grid_dir = Path(grid_dir)
-    experiments, left_out = load_grid(grid_dir)  # a grid with nothing to report is refused before any line
+    experiments, left_out = load_grid(grid_dir, experiments_only)  # nothing to report: refused before any line
+    final_out = Path(out) if out is not None else grid_dir / "report"
+    if out is not None:
+        _check_report_folder(final_out)
     if against is not None:
         experiments, left_out = load_against(grid_dir, Path(against), experiments, left_out)
     for name, other in (beside or {}).items():
@@ -827,7 +849,6 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         f"{sum(len(e.seeds) for e in experiments.values())} runs in "
         f"{len(experiments)} experiments" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
         + "; drawing the figures")
-    final_out = grid_dir / "report"
     recover_folder_swap(final_out)
     out = staging_folder(final_out)
     out.mkdir()

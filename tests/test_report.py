@@ -361,3 +361,29 @@ def test_report_beside_a_damaged_report_is_one_line_and_writes_nothing(grid, tmp
     err = capsys.readouterr().err
     assert "is not a pemj report" in err and err.count("\n") == 1
     assert not (grid / "report").exists() and not list(grid.glob(".report*"))
+
+
+def test_a_report_of_some_experiments_into_its_own_folder_stands_beside_another_body(grid, tmp_path, capsys):
+    """The bodies run exp0, exp3, exp4 and exp7 (docs/bodies.md): the gantry's grid is reported on those four alone
+    (--experiments, into --out), and a body's report sets its verdicts beside that report folder (--beside)."""
+    from pemj.cli import main
+
+    rng = np.random.default_rng(6)
+    body = tmp_path.parent / f"{tmp_path.name}-arm"
+    for name, final in {"exp0": 1.0, "exp4": 0.6, "exp7": 1.4, "exp3": 1.9}.items():
+        for seed in range(3):
+            _fake_run(body / name / f"seed{seed}", seed, 2.0, final, rng)
+    four = tmp_path.parent / f"{tmp_path.name}-gantry-four"
+    assert main(["report", str(grid), "--experiments", "exp0", "exp4", "--out", str(four)]) == 0
+    summary = json.loads((four / "report.json").read_text())
+    assert {row["experiment"] for row in summary["tables"]["forward_mse"]} == {"exp0", "exp4"}
+    assert not (grid / "report").exists(), "--out writes there, not into the grid"
+    assert main(["report", str(body), "--beside", f"gantry={four}"]) == 0
+    text = (body / "report" / "report.md").read_text()
+    assert f"## Verdicts beside gantry ({four})" in text
+    taken = tmp_path.parent / f"{tmp_path.name}-taken"
+    taken.mkdir()
+    (taken / "notes.txt").write_text("mine")
+    assert main(["report", str(grid), "--out", str(taken)]) == 2
+    assert "holds other files" in capsys.readouterr().err
+    assert (taken / "notes.txt").read_text() == "mine"

@@ -228,7 +228,8 @@ BAD_WORLDS = [
     (["--worlds", GANTRY, LOOKUP, "--experiments", "exp0", "exp0", "--out", "r"], "names an experiment twice"),
     (["{root}/gantry", "--worlds", GANTRY, LOOKUP, "--out", "r"], "pass GRID_DIR or --worlds, not both"),
     ([], "pass GRID_DIR (a grid's report) or --worlds"),
-    (["{root}/gantry", "--out", "r"], "--out go with --worlds"),
+    (["{root}/gantry", "--seeds", "2"], "--seeds goes with --worlds"),
+    (["{root}/gantry", "--out", "taken"], "--out taken holds other files"),
 ]
 
 
