@@ -5,8 +5,9 @@ an encoder that turns frames into codes. The three measurements below need nothi
 work on a scan of any scene, on a ``.npz`` dataset or on a folder of the authors' jpegs.
 
 1. **Code distance against displacement.** For pairs of samples a given distance apart on the
-   desk (random direction), the mean Euclidean distance between their codes, beside the mean
-   distance of random pairs. The *decorrelation length* is the displacement at which the pair
+   desk (random direction; where the camera looks), the mean Euclidean distance between their codes, beside
+   the mean distance of random pairs; on a body whose view turns, pairs of nearly the same heading
+   (:data:`HEADING_TOLERANCE_DEG`). The *decorrelation length* is the displacement at which the pair
    distance first reaches :data:`DECORRELATED_FRACTION` of the random-pair distance.
 2. **Affine inverse map.** The least-squares affine map code → position (with a bias), fitted on
    every training sample and scored on the test set: R² is the share of the test positions'
@@ -47,6 +48,12 @@ DISPLACEMENTS_MM = (5.0, 10.0, 20.0, 35.0, 50.0, 75.0, 100.0, 150.0, 200.0, 300.
 """Displacements at which the code distance is measured, mm."""
 PAIRS_PER_DISPLACEMENT = 2000
 """Random pairs per displacement (and of the random-pair reference)."""
+HEADING_TOLERANCE_DEG = 3.0
+"""On a body whose view turns (the arms), a pair counts only if the two headings differ by at most this much: the
+profile is then of the codes' distance against the look point's displacement at (nearly) the same heading."""
+HEADING_LEVER_MM = 1000.0
+"""How a heading difference weighs in the nearest-neighbour search of such pairs: as a chord of a circle of this
+radius (1° ≈ 17 mm), so that the nearest sample to a target is one of nearly the same heading."""
 DISPLACEMENT_TOLERANCE_MM = 3.0
 """A pair counts for displacement d when its true distance lies within d ± this (the grid is 5 mm)."""
 DECORRELATED_FRACTION = 1.0 - np.exp(-1.0)
@@ -102,16 +109,26 @@ def code_distance_profile(world: World, rng: np.random.Generator,
     from scipy.spatial import cKDTree
 
     points_mm = world.views_mm()
-    tree = cKDTree(points_mm)
+    heading = None if world.heading_deg is None else np.asarray(world.heading_deg, dtype=np.float64)
+    turning = heading is not None and np.ptp(heading) > 0.0
+    if turning:  # search in (x, y, lever·cos h, lever·sin h): the nearest sample has nearly the start's heading
+        angle_h = np.radians(heading)
+        lever = HEADING_LEVER_MM * np.stack([np.cos(angle_h), np.sin(angle_h)], axis=1)
+        tree = cKDTree(np.hstack([points_mm, lever]))
+    else:
+        tree = cKDTree(points_mm)
     n = len(points_mm)
     means, stds, counts = [], [], []
     for d in displacements_mm:
         start = rng.integers(n, size=pairs)
         angle = rng.uniform(0.0, 2.0 * np.pi, size=pairs)
         target = points_mm[start] + d * np.stack([np.cos(angle), np.sin(angle)], axis=1)
-        _, end = tree.query(target)
+        _, end = tree.query(np.hstack([target, lever[start]]) if turning else target)
         true = np.linalg.norm(points_mm[end] - points_mm[start], axis=1)
         keep = np.abs(true - d) <= DISPLACEMENT_TOLERANCE_MM
+        if turning:
+            turned = np.abs((heading[end] - heading[start] + 180.0) % 360.0 - 180.0)
+            keep &= turned <= HEADING_TOLERANCE_DEG
         distance = np.linalg.norm(world.codes[end[keep]] - world.codes[start[keep]], axis=1)
         counts.append(int(keep.sum()))
         means.append(float(distance.mean()) if keep.any() else float("nan"))
