@@ -481,15 +481,22 @@ class Body:
         return qpos, cameras, times, shots, settled
 
     def _settle_any(self, target_si: np.ndarray, frames: bool) -> tuple[list, tuple, list, list, bool]:
-        """:meth:`move_to`'s physics loop for any number of actuators (see :meth:`_settle_two`)."""
+        """:meth:`move_to`'s physics loop for any number of actuators (see :meth:`_settle_two`), on Python floats:
+        per physics step, N joint values read once, the path's step and the settle test in plain arithmetic (the
+        numpy calls of a vector version cost more than the step itself at N ≤ 7)."""
         model, data = self.model, self.data
-        qadr, vadr = np.array(self._qadr), np.array(self._vadr)
-        weight = np.array(self._path_weight)
+        qadr, vadr = self._qadr, self._vadr
+        contiguous = (qadr == list(range(qadr[0], qadr[0] + len(qadr)))
+                      and vadr == list(range(vadr[0], vadr[0] + len(vadr))))
+        q_slice, v_slice = (slice(qadr[0], qadr[-1] + 1), slice(vadr[0], vadr[-1] + 1)) if contiguous else (qadr, vadr)
+        weight = list(self._path_weight)
+        targets, tolerance, speed = target_si.tolist(), self._tolerance.tolist(), self._speed_tolerance.tolist()
         spacing = self.config.sample_spacing_mm / MM_PER_M
         steps = max(1, int(math.ceil(self.config.move_timeout_s / self.dt - 1e-9)))
+        qpos_now, qvel_now = data.qpos, data.qvel
 
         mujoco.mj_step1(model, data)
-        current = data.qpos[qadr]
+        current = qpos_now[q_slice].tolist()
         position_view, rotation_view = self._camera_position_view, self._camera_rotation_view
         qpos, times = [data.qpos.copy()], [data.time]
         cameras = ([position_view.copy()], [rotation_view.copy()])
@@ -500,8 +507,8 @@ class Body:
         for _ in range(steps):
             mujoco.mj_step2(model, data)
             mujoco.mj_step1(model, data)
-            now = data.qpos[qadr]
-            path += math.hypot(*(weight * (now - current)).tolist())
+            now = qpos_now[q_slice].tolist()
+            path += math.hypot(*[w * (a - b) for w, a, b in zip(weight, now, current)])
             current = now
             recorded_last = path >= mark
             if recorded_last:
@@ -512,8 +519,8 @@ class Body:
                 times.append(data.time)
                 if frames:
                     shots.append(self.camera.render(data))
-            if (np.all(np.abs(now - target_si) < self._tolerance)
-                    and np.all(np.abs(data.qvel[vadr]) < self._speed_tolerance)):
+            if (all(abs(a - t) < tol for a, t, tol in zip(now, targets, tolerance))
+                    and all(abs(v) < vtol for v, vtol in zip(qvel_now[v_slice].tolist(), speed))):
                 settled = True
                 break
         if not recorded_last:
