@@ -129,6 +129,10 @@ def main(args: argparse.Namespace) -> int:
 
     config = build_config(args.config, list(args.sets))
     check_world(config)
+    if config.sim.world == "gantry":
+        from pemj.sim import require_gantry
+
+        require_gantry(config.sim, "pemj bench costs")
     if needs_gl(config):
         backend = ensure_backend()
     inputs = prepare(config)

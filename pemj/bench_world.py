@@ -179,6 +179,9 @@ def main(args: Any) -> int:
     if args.repeats < 1:
         raise PemjError(f"--repeats must be at least 1, not {args.repeats}")
     config = build_config(args.config, args.sets)
+    from pemj.sim import require_gantry
+
+    require_gantry(config.sim, "pemj bench world")
     for line in report(measure(config, args.repeats, getattr(args, "quick", False))):
         print(line)
     return 0

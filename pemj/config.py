@@ -29,7 +29,7 @@ from pemj.errors import PemjError
 
 @dataclass(frozen=True)
 class SimConfig:
-    """The gantry world and how a move is sampled."""
+    """The robot world (the scene's body: the gantry by default, docs/bodies.md) and how a move is sampled."""
 
     scene: str = "scene_v3.xml"
     """MJCF scene, the desk and one body (docs/bodies.md): a file name in the shipped ``mjcf/`` folder, or a path.

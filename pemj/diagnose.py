@@ -155,9 +155,9 @@ def _crossing(x: tuple[float, ...], y: list[float], level: float) -> float | Non
 def affine_inverse(world: World) -> dict[str, Any]:
     """Least-squares affine map code → position on the training samples, scored on the test set.
 
-    Returns ``{"r2", "r2_x", "r2_y", "test_mse", "constant_mse"}``: MSEs are squared 2-D errors
-    in normalised motor units averaged over the test samples (the loop's inverse MSE); the
-    constant predicts the training mean position.
+    Returns ``{"r2", "r2_axes", "test_mse", "constant_mse"}`` (and ``r2_x``, ``r2_y`` for N = 2): ``r2_axes`` per
+    actuator; MSEs are squared N-D errors in normalised motor units averaged over the test samples (the loop's
+    inverse MSE); the constant predicts the training mean position.
     """
     design = np.hstack([world.codes[world.train], np.ones((len(world.train), 1))])
     coefficients, *_ = np.linalg.lstsq(design, world.positions[world.train], rcond=None)
@@ -218,7 +218,7 @@ def offline_forward(world: World, models_config: ModelsConfig, seed: int, memory
     """Train F and I offline on a uniform memory (module doc); their test MSE every ``eval_every``.
 
     The memory holds ``memory_size`` distinct training samples whose positions lie in the
-    commanded range [0, 1]²; each update adds 16 more, drawn afresh. Returns ``{"updates": [...],
+    commanded range [0, 1]^N; each update adds 16 more, drawn afresh. Returns ``{"updates": [...],
     "forward_mse": [...], "inverse_mse": [...], "untrained_forward", "final_forward",
     "final_inverse", "memory_size", "seconds"}``; "final" is the mean of the last three scores.
     """

@@ -125,7 +125,7 @@ def _step_layer(flat, acc_g, acc_d, layer, delta, inputs, constants):
 
 @njit(**_JIT)
 def _forward_model_step(flat, acc_g, acc_d, layers, inputs, targets, diff, constants):
-    """One minibatch step of F (ReLU hidden layers, sigmoid output): ``inputs`` (rows, 2) motor,
+    """One minibatch step of F (ReLU hidden layers, sigmoid output): ``inputs`` (rows, N) motor,
     ``targets`` (rows, C) codes; ``diff`` (rows, C) receives prediction − target."""
     n_layers = layers.shape[0]
     rows = inputs.shape[0]

@@ -78,9 +78,14 @@ def _gantry_world(config: Config) -> Body:
 
 def _lookup_world(config: Config) -> Any:
     """The authors' look-up world (:mod:`pemj.lookup`) over the scan of ``config`` (or its JPEG folder)."""
-    from pemj.dataset import ensure_dataset
+    from pemj.dataset import cache_path, ensure_dataset
     from pemj.lookup import LookupWorld
 
+    if not (config.dataset.path or config.dataset.authors_folder or cache_path(config).is_file()):
+        with Body(config.sim, render=False) as body:  # the scan to be made loads MuJoCo anyway
+            if body.motor_size != LookupWorld.motor_size:
+                raise PemjError(f"the look-up world is the authors' 2-axis rig; the body of {config.sim.scene} has "
+                                f"{body.motor_size} actuators: use world='gantry' (the MuJoCo world runs every body)")
     return LookupWorld(config.sim, ensure_dataset(config), config.dataset.grid_step_mm)
 
 

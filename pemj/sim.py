@@ -36,6 +36,7 @@ from pemj import gl
 gl.ensure_backend(required=False)
 
 import math  # noqa: E402
+import re  # noqa: E402
 from dataclasses import dataclass  # noqa: E402
 from typing import Sequence  # noqa: E402
 
@@ -67,6 +68,8 @@ STATE_SPEC = mujoco.mjtState.mjSTATE_INTEGRATION
 JOINT_UNITS = {int(mujoco.mjtJoint.mjJNT_SLIDE): ("mm", MM_PER_M),
                int(mujoco.mjtJoint.mjJNT_HINGE): ("deg", DEG_PER_RAD)}
 """Joint type → (pemj's unit, its factor from MuJoCo's m or rad)."""
+ACTUATOR_NAME = re.compile(r"[A-Za-z0-9_.-]+")
+"""An actuator's name becomes metrics columns (``command_<name>``): no comma, quote or space."""
 REACH_CHECK_SAMPLES = 2048
 """Seeded uniform poses of the command box (beside its 2^N corners, up to :data:`REACH_CHECK_MAX_CORNERS`) at
 which a body's camera must look at the desk (:meth:`Body.check_reach`)."""
@@ -225,15 +228,25 @@ class Body:
         names, joints, qadr, vadr, units, scale, types = [], [], [], [], [], [], []
         for index in range(model.nu):
             actuator = model.actuator(index)
-            name = actuator.name or f"actuator {index}"
+            name = actuator.name or f"a{index}"
+            if not ACTUATOR_NAME.fullmatch(name):
+                raise PemjError(f"scene {path}: actuator name '{name}' names metrics columns; use letters, digits, "
+                                "'_', '-' or '.' only")
             position = (int(model.actuator_trntype[index]) == int(mujoco.mjtTrn.mjTRN_JOINT)
                         and int(model.actuator_gaintype[index]) == int(mujoco.mjtGain.mjGAIN_FIXED)
                         and int(model.actuator_biastype[index]) == int(mujoco.mjtBias.mjBIAS_AFFINE)
-                        and model.actuator_biasprm[index][1] == -model.actuator_gainprm[index][0] != 0.0)
+                        and model.actuator_biasprm[index][1] == -model.actuator_gainprm[index][0] != 0.0
+                        and model.actuator_biasprm[index][0] == 0.0)
             if not position:
                 raise PemjError(f"scene {path}: actuator '{name}' is not a position actuator on a joint; a body's "
                                 "actuators are all <position joint=...> (docs/bodies.md)")
+            if model.actuator_gear[index][0] != 1.0:
+                raise PemjError(f"scene {path}: actuator '{name}' has gear {model.actuator_gear[index][0]:g}; a body's "
+                                "position actuators drive their joints directly (gear 1), so that a target is a pose")
             joint = int(model.actuator_trnid[index][0])
+            if joint in joints:
+                raise PemjError(f"scene {path}: actuator '{name}' drives a joint another actuator drives; give each "
+                                "joint one position actuator")
             kind = int(model.jnt_type[joint])
             if kind not in JOINT_UNITS:
                 raise PemjError(f"scene {path}: actuator '{name}' drives a {mujoco.mjtJoint(kind).name} joint; "
@@ -241,10 +254,13 @@ class Body:
             low, high = (float(v) for v in model.actuator_ctrlrange[index])
             if not model.actuator_ctrllimited[index] and low == high == 0.0:
                 raise PemjError(f"scene {path}: actuator '{name}' has no ctrlrange; give it ctrlrange=\"low high\"")
+            if not model.actuator_ctrllimited[index] and low < high:
+                raise PemjError(f"scene {path}: actuator '{name}' has ctrllimited false; a command maps onto the "
+                                "ctrlrange, so leave it limited")
             if not low < high or not model.actuator_ctrllimited[index]:  # MuJoCo leaves an empty range unlimited
                 raise PemjError(f"scene {path}: actuator '{name}' has an empty ctrlrange {low}..{high}; "
                                 "low must be below high")
-            names.append(actuator.name or f"a{index}")
+            names.append(name)
             joints.append(joint)
             qadr.append(int(model.jnt_qposadr[joint]))
             vadr.append(int(model.jnt_dofadr[joint]))
@@ -647,3 +663,12 @@ class Body:
 
 Gantry = Body
 """The gantry's name for :class:`Body` (every scene before the bodies held the gantry)."""
+
+
+def require_gantry(config: SimConfig, what: str) -> None:
+    """Refuse in one line a scene whose body is not the gantry (actuators ``x``, ``y`` on slides), for ``what`` (a
+    command or measurement written for the gantry alone)."""
+    with Body(config, render=False) as body:
+        if body.motor_names != AXES or body.joint_units != ("mm", "mm"):
+            raise PemjError(f"{what} measures the gantry; the body of {config.scene} has actuators "
+                            f"{', '.join(body.motor_names)}: leave sim.scene at a gantry scene (docs/bodies.md)")

@@ -391,7 +391,7 @@ class OnlineLearner:
     def update(self, motor: np.ndarray, codes: np.ndarray) -> dict[str, float]:
         """One epoch of minibatch Adadelta for F (motor → codes) and I (codes → motor).
 
-        ``motor``: (n, 2) normalised commands; ``codes``: (n, code_size) in (0, 1); n ≥ 1.
+        ``motor``: (n, N) normalised commands; ``codes``: (n, code_size) in (0, 1); n ≥ 1.
         Batches of ``config.batch_size`` (the last one smaller), shuffled per model.
         Returns ``{"forward_loss", "inverse_loss", "batches"}``: the Keras epoch losses (per-element
         MSE, sample-weighted mean over the epoch's batches, before each step's update).

@@ -128,7 +128,11 @@ def load_world(name: str, folder: Path, experiments: Sequence[str] | None,
     worlds or ran in another world than the one ``name`` says."""
     from pemj.config import config_from_dict, config_to_dict
 
-    found, left_out = load_grid(folder, experiments, seeds, WORLD_COLUMNS)
+    try:
+        found, left_out = load_grid(folder, experiments, seeds, WORLD_COLUMNS)
+    except KeyError as missing:
+        raise PemjError(f"--worlds {name}={folder} holds runs without the column {missing}: a body other than the "
+                        "gantry (docs/bodies.md); the worlds report compares the gantry's two worlds") from None
     infos, configs, sims = {}, {}, set()
     for experiment_name, experiment in found.items():
         infos[experiment_name] = [RunLog(run).read_info() for run in experiment.folders]

@@ -184,3 +184,33 @@ def test_pemj_diagnose_measures_a_body_by_where_its_camera_looks(toy_folder, tmp
     assert result["criteria"]["affine_r2"]["value"] == view["r2_look"]
     assert view["r2_heading"] is not None and view["heading_spread_deg"] > 0.0
     assert (out / "learnability.png").is_file() and "look point" in (out / "diagnostics.md").read_text()
+
+
+MORE_MALFORMED = {
+    "a geared actuator": ('<position name="p" joint="a" kp="10" gear="2" ctrlrange="-1 1"/>', "has gear 2"),
+    "two actuators on one joint": ('<position name="p" joint="a" kp="10" ctrlrange="-1 1"/>'
+                                   '<position name="q" joint="a" kp="10" ctrlrange="-1 1"/>',
+                                   "drives a joint another actuator drives"),
+    "a comma in a name": ('<position name="p,1" joint="a" kp="10" ctrlrange="-1 1"/>', "names metrics columns"),
+    "an unlimited control range": ('<position name="p" joint="a" kp="10" ctrlrange="-1 1" ctrllimited="false"/>',
+                                   "has ctrllimited false"),
+}
+
+
+@pytest.mark.parametrize("fault", sorted(MORE_MALFORMED))
+def test_more_malformed_actuators_get_one_line(toy_folder, fault):
+    from pemj.sim import Body
+
+    actuators, expected = MORE_MALFORMED[fault]
+    scene = toy_folder / f"bad_{fault.replace(' ', '_')}.xml"
+    scene.write_text('<mujoco><include file="desk_v3.xml"/><worldbody><body pos="0.4 0.4 0.6">'
+                     '<joint name="a" type="hinge" axis="0 0 1"/><geom size="0.01" mass="0.1"/>'
+                     f'<camera name="down"/></body></worldbody><actuator>{actuators}</actuator></mujoco>')
+    with pytest.raises(PemjError, match=expected):
+        Body(SimConfig(scene=str(scene)), render=False)
+
+
+def test_the_gantrys_own_benchmarks_and_the_worlds_report_refuse_another_body_in_one_line(capsys, tmp_path):
+    assert main(["bench", "world", "--set", "sim.scene=scene_v3_arm3.xml", "--quick"]) == 2
+    error = capsys.readouterr().err.strip().splitlines()
+    assert len(error) == 1 and "measures the gantry" in error[0]
