@@ -210,7 +210,7 @@ def test_more_malformed_actuators_get_one_line(toy_folder, fault):
         Body(SimConfig(scene=str(scene)), render=False)
 
 
-def test_the_gantrys_own_benchmarks_and_the_worlds_report_refuse_another_body_in_one_line(capsys, tmp_path):
+def test_the_gantrys_own_world_benchmark_refuses_another_body_in_one_line(capsys):
     assert main(["bench", "world", "--set", "sim.scene=scene_v3_arm3.xml", "--quick"]) == 2
     error = capsys.readouterr().err.strip().splitlines()
     assert len(error) == 1 and "measures the gantry" in error[0]
