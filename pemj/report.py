@@ -686,7 +686,7 @@ def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[
     lines = ["## Verdicts beside " + ", ".join(f"{name} ({beside[name]})" for name in names), "",
              "| claim or comparison | this grid | " + " | ".join(names) + " |",
              "|---|---|" + "---|" * len(names)]
-    moved = []
+    moved, moved_parts = [], []
     for claim in claims:
         theirs = [others[name].get(claim["claim"]) for name in names]
         lines.append(f"| **{claim['claim']}** | **{claim['verdict']}** | "
@@ -700,12 +700,20 @@ def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[
             for other in theirs:
                 match = next((p for p in (other or {}).get("details", []) if p["comparison"] == part["comparison"]),
                              None)
-                cells.append(f"{match['verdict']} ({_fmt(match['difference'], 3)})" if match else "–")
+                differs = bool(match) and match["verdict"] != part["verdict"]
+                cells.append(f"{match['verdict']} ({_fmt(match['difference'], 3)})" + (" (≠)" if differs else "")
+                             if match else "–")
+            moved_parts += [f"{part['comparison']} ({name}: {match['verdict']})" for name, match in
+                            zip(names, [next((p for p in (other or {}).get("details", [])
+                                              if p["comparison"] == part["comparison"]), None) for other in theirs])
+                            if match and match["verdict"] != part["verdict"]]
             lines.append(f"| {part['comparison']} | {part['verdict']} ({_fmt(part['difference'], 3)}) | "
                          + " | ".join(cells) + " |")
     lines += ["", "In brackets: the difference of final MSEs (first minus second); (≠): a verdict that differs from "
               "this grid's." + (f" Claims whose verdict moved: {'; '.join(moved)}." if moved
-                                else " No claim's verdict moved."), ""]
+                                else " No claim's verdict moved.")
+              + (f" Comparisons whose verdict moved (the other grid's verdict in brackets): {'; '.join(moved_parts)}."
+                 if moved_parts else " No comparison's verdict moved."), ""]
     return lines
 
 

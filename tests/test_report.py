@@ -307,6 +307,10 @@ def test_pemj_report_beside_another_grid_gives_its_verdicts_claim_by_claim(grid,
             "**does not hold** (≠) |") in text
     moved = text.split("Claims whose verdict moved: ", 1)[1].split("\n", 1)[0]
     assert "experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best (v2)" in moved
+    row = next(line for line in text.splitlines() if line.startswith("| exp4 < exp0 (forward_mse) | holds"))
+    assert row.endswith("(≠) |"), "a comparison whose verdict moved is marked too"
+    parts = text.split("Comparisons whose verdict moved (the other grid's verdict in brackets): ", 1)[1]
+    assert "exp4 < exp0 (forward_mse) (v2: does not hold)" in parts.split("\n", 1)[0]
     assert main(["report", str(grid), "--beside", "v2"]) == 2
     assert "--beside takes NAME=GRID_DIR" in capsys.readouterr().err
 
