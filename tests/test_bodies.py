@@ -64,15 +64,15 @@ KINEMATIC_SAMPLES = 20_000
 """Uniform samples of the ctrlrange box for the kinematic check (docs/bodies.md used 200,000)."""
 CELL_M = 0.005
 """Coverage grid: 5 mm cells of the square (the authors' scan step)."""
-MIN_SAMPLED_COVERAGE = {"arm3": 0.44, "arm7": 0.125}
-"""Lower bounds on the fraction of 5 mm cells hit by the corners + 20,000 samples (measured 0.453 and 0.129: far
+MIN_SAMPLED_COVERAGE = {"arm3": 0.44, "arm7": 0.35}
+"""Lower bounds on the fraction of 5 mm cells hit by the corners + 20,000 samples (measured 0.453 and 0.361: far
 fewer samples than cells near the reach's edges, so an underestimate; docs/bodies.md has the converged figures)."""
 MIN_ARM3_COVERAGE = 0.78
 """arm3's reach by inverse kinematics on 10 mm cells and 360 headings (measured 0.797; 0.790 on 5 mm cells with
 2,000 headings, docs/bodies.md)."""
 IK_CELL_M = 0.010
 IK_HEADINGS = 360
-HEADING_RANGE_DEG = {"arm3": (-248.5, 248.5), "arm7": (-420.0, 420.0)}
+HEADING_RANGE_DEG = {"arm3": (-248.5, 248.5), "arm7": (-248.5, 248.5)}
 """Range of the camera's heading (world angle of the image's right edge) over the ctrlrange box."""
 
 
