@@ -125,7 +125,7 @@ def main(args: argparse.Namespace) -> int:
 
     backend = ensure_backend(required=False)
     from pemj.loop import check_world, needs_gl
-    from pemj.preparation import prepare
+    from pemj.cli import prepare_with_progress
 
     config = build_config(args.config, list(args.sets))
     check_world(config)
@@ -135,7 +135,7 @@ def main(args: argparse.Namespace) -> int:
         require_gantry(config.sim, "pemj bench costs")
     if needs_gl(config):
         backend = ensure_backend()
-    inputs = prepare(config)
+    inputs = prepare_with_progress(config, "pemj: bench: preparing")
     repeats = int(args.repeats)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend or 'none'}; "
           f"world: {config.sim.world}; config: {' '.join(args.config) or 'defaults'}; medians of {repeats}")

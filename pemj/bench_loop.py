@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
     backend = ensure_backend(required=False)
     from pemj.config import config_to_dict
     from pemj.loop import TIMED_PARTS, Experiment, build_world, check_world, needs_gl, run_experiment
-    from pemj.preparation import prepare
+    from pemj.cli import prepare_with_progress
     from pemj.runlog import RunLog
 
     iterations = args.iterations or 200
@@ -39,7 +39,7 @@ def main(args: argparse.Namespace) -> int:
     check_world(config)
     if needs_gl(config):
         backend = ensure_backend()
-    inputs = prepare(config)
+    inputs = prepare_with_progress(config, "pemj: bench: preparing")
     per_iteration, parts = [], []
     for repeat in range(args.repeats):
         experiment = Experiment(config, inputs, build_world(config, inputs.dataset))

@@ -587,6 +587,21 @@ class _Heartbeat:
             self.thread.join(timeout=5)
 
 
+def prepare_with_progress(config, prefix: str = "pemj: preparing"):
+    """:func:`pemj.preparation.prepare` as ``pemj run`` does it, for the other commands that prepare a world (the
+    benchmarks): a bar or a log line for each stage that works (scan, CAE, offline F), the note before a CAE is
+    trained, and a heartbeat line every :data:`LOG_LINE_SECONDS` into a log, so that a scan of minutes is never
+    silent. Returns the :class:`pemj.preparation.RunInputs`."""
+    from pemj.preparation import prepare
+
+    preparation = _RunPreparation(config, [])
+    heartbeat = _Heartbeat(preparation, prefix)
+    try:
+        return prepare(config, preparation)
+    finally:
+        heartbeat.stop()
+
+
 SMOKE_TEST_MAX_EPOCHS = 10
 """A CAE of fewer epochs than this (the paper's is 40) makes a smoke-test world, as configs/tiny.yaml's 2."""
 

@@ -323,6 +323,20 @@ def test_bench_loop_measures_either_world(tiny_cache, world, capsys):
 
 
 @pytest.mark.gl
+def test_bench_loop_says_what_it_prepares_when_nothing_is_cached(pemj_cache, capsys):
+    """A benchmark that must scan and train first shows that work, as a run does, instead of minutes of silence."""
+    from pemj.cli import main
+
+    assert main(["bench", "loop", "--config", TINY, "--iterations", "2", "--repeats", "1"]) == 0
+    captured = capsys.readouterr()
+    err = captured.err.splitlines()
+    assert any(line.startswith("pemj: scanning the dataset: ") for line in err), captured.err
+    assert any(line.startswith("pemj: CAE: ") and "training one now" in line for line in err), captured.err
+    assert any(line.startswith("pemj: pretraining the CAE: ") for line in err), captured.err
+    assert "per iteration (median):" in captured.out
+
+
+@pytest.mark.gl
 @pytest.mark.parametrize("world", ["gantry", "lookup"])
 def test_bench_costs_tables_cost_against_memory_size_and_amplitude(tiny_cache, world, capsys):
     from pemj.bench_costs import AMPLITUDES_MM, MEMORY_SIZES
