@@ -831,10 +831,15 @@ class _GridProgress:
     the bar's ``initial``, so the rate and the time left describe this session's work only. On a
     terminal the bar redraws up to 10 times a second; into a log file (stderr not a terminal) the bar
     draws nowhere and a plain line is written every 30 s and at the end instead of its carriage returns.
+    In a log, the runs found finished are said once, in one line, when the grid's work begins (not a line
+    per skipped run); the pace is measured from the first iteration reported (so the preparation, minutes
+    on an empty cache, and the workers' start do not count in it), and the time left is given once the pace
+    has been measured for :attr:`PACE_MIN_S`.
     """
 
     TERMINAL_INTERVAL_S = 0.1
     LOG_INTERVAL_S = 30.0
+    PACE_MIN_S = 60.0
 
     def __init__(self, specs: list) -> None:
         from tqdm import tqdm
@@ -853,6 +858,9 @@ class _GridProgress:
         """What the grid prepares now (a :attr:`_RunPreparation.STAGES` text), for :class:`_Heartbeat`."""
         self._heartbeat: _Heartbeat | None = None
         self._last_line = float("-inf")
+        self._skips_said = False
+        self._pace_from: tuple[float, int] | None = None
+        """(monotonic time, iterations done this session) at the first iteration reported."""
 
     @property
     def bar(self):
@@ -893,17 +901,28 @@ class _GridProgress:
             return
         self._last_line = now
         bar = self.bar
-        done_here = bar.n - bar.initial
-        elapsed = bar.format_dict["elapsed"]
         pace = ""
-        if done_here > 0 and elapsed > 0:
-            rate = done_here / elapsed
-            pace = f", {rate:.1f} it/s this session"
-            if bar.n < bar.total and not final:
-                pace += f", about {(bar.total - bar.n) / rate / 60.0:.1f} min left"
+        if self._pace_from is not None:
+            began, done_then = self._pace_from
+            elapsed, done = now - began, bar.n - bar.initial - done_then
+            if done > 0 and elapsed > 0:
+                rate = done / elapsed
+                pace = f", {rate:.1f} it/s this session"
+                if bar.n < bar.total and not final and elapsed >= self.PACE_MIN_S:
+                    pace += f", about {(bar.total - bar.n) / rate / 60.0:.1f} min left"
         print(f"pemj: grid: {bar.n:,}/{bar.total:,} iterations ({bar.n / max(bar.total, 1):.0%}), "
               f"{self._outcome['finished'] + self._outcome['skipped']} of {len(self._iterations)} runs done, "
               f"{self._outcome['failed']} failed{pace}", file=sys.stderr, flush=True)
+
+    def _say_skips(self) -> None:
+        """Into a log file, once, when the grid's work begins: the runs found finished, in one line."""
+        if self._skips_said or not self._outcome["skipped"]:
+            return
+        self._skips_said = True
+        if not self._terminal:
+            bar = self.bar
+            print(f"pemj: grid: {self._outcome['skipped']} of {len(self._iterations)} runs already finished, "
+                  f"left as they are ({bar.n:,} of {bar.total:,} iterations)", file=sys.stderr, flush=True)
 
     def _count_as_initial(self, amount: int) -> None:
         self.bar.initial += amount
@@ -913,6 +932,8 @@ class _GridProgress:
     def on_event(self, kind: str, name: str, payload) -> None:
         """The grid's event callback: ``kind`` is start, progress, finished, skipped, failed or busy (another
         process writes the run's folder), and ``preparing`` (``name``: a preparation stage) before the runs."""
+        if kind != "skipped":
+            self._say_skips()
         if kind == "preparing":
             first = self.doing is None
             self.doing = _RunPreparation.STAGES.get(name, name)
@@ -927,11 +948,18 @@ class _GridProgress:
             self._count_as_initial(self._iterations[name])
             self._reached[name] = self._iterations[name]
             self._outcome["skipped"] += 1
-        elif kind == "progress":
+            self.bar.set_postfix(done=self._outcome["finished"] + self._outcome["skipped"],
+                                 failed=self._outcome["failed"], refresh=False)
+            return
+        if kind == "progress":
             if name not in self._reached:
                 self._count_as_initial(max(payload - self._every, 0))
                 self._reached[name] = max(payload - self._every, 0)
             self._advance(name, payload)
+            if self._pace_from is None:
+                import time
+
+                self._pace_from = (time.monotonic(), self.bar.n - self.bar.initial)
         elif kind == "finished":
             self._advance(name, self._iterations[name])
             self._outcome["finished"] += 1

@@ -28,6 +28,38 @@ def test_skipped_and_resumed_work_is_initial_not_rate():
         assert progress.bar.total == 300
 
 
+def test_a_resumed_grid_log_says_the_finished_runs_once_and_paces_from_the_first_iteration(monkeypatch, capsys):
+    """Into a log: the runs found finished in one line (not "1 of 4 runs done" while six more are read), and a
+    pace that leaves the preparation out, with no time left until the pace has been measured for a minute."""
+    import re
+    import time
+
+    clock = [1000.0]
+    monkeypatch.setattr(time, "monotonic", lambda: clock[0])
+    specs = plan_grid([TINY], 4, iterations=100)
+    with _GridProgress(specs) as progress:
+        progress.on_event("skipped", "tiny/seed0", None)
+        progress.on_event("skipped", "tiny/seed1", None)
+        progress.on_event("preparing", "dataset", None)
+        clock[0] += 300.0  # five minutes of scanning: not part of the pace
+        progress.on_event("start", "tiny/seed2", None)
+        progress.on_event("progress", "tiny/seed2", PROGRESS_EVERY)
+        clock[0] += 40.0
+        progress.on_event("progress", "tiny/seed2", 5 * PROGRESS_EVERY)
+        clock[0] += 40.0
+        progress.on_event("progress", "tiny/seed2", 9 * PROGRESS_EVERY)
+    lines = capsys.readouterr().err.splitlines()
+    assert lines[0] == "pemj: grid: 2 of 4 runs already finished, left as they are (200 of 400 iterations)"
+    assert not any(re.search(r"\b1 of 4 runs done", line) for line in lines)
+    paced = [line for line in lines if "it/s this session" in line]
+    assert paced[0].endswith(f", {4 * PROGRESS_EVERY / 40.0:.1f} it/s this session"), "no time left before a minute"
+    assert paced[1].endswith(f", {8 * PROGRESS_EVERY / 80.0:.1f} it/s this session, about "
+                             f"{(400 - 200 - 9 * PROGRESS_EVERY) / (8 * PROGRESS_EVERY / 80.0) / 60.0:.1f} min left")
+    final = lines[-1]
+    assert final.startswith(f"pemj: grid: {200 + 9 * PROGRESS_EVERY}/400 iterations")
+    assert final.endswith(f", {8 * PROGRESS_EVERY / 80.0:.1f} it/s this session")
+
+
 def test_a_folder_swap_killed_between_its_renames_is_undone(tmp_path):
     folder = tmp_path / "exp0" / "seed0"
     folder.mkdir(parents=True)
