@@ -901,7 +901,7 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
                   f"{grid_dir} (docs/baselines.md) meets exp4 and exp0 of {against} on the same seeds, in the same "
                   "world and loop (checked); exp7 stands beside them in the tables as the paper's own stand-in. The "
                   "Holm correction runs over every pair of the experiments here, more than the judged comparisons "
-                  "(it is conservative). The paper's own claims are judged in {Path(against) / 'report'}.", "",
+                  f"(it is conservative). The paper's own claims are judged in {Path(against) / 'report'}.", "",
                   VERDICT_RULE, ""]
         lines += claim_lines(claims, experiments, empty="No baseline in the grid: nothing to judge.")
     for key, label in MODELS:

@@ -258,6 +258,7 @@ def test_pemj_report_against_the_papers_grid_judges_its_conclusion_against_each_
     text = (baselines / "report" / "report.md").read_text()
     assert "## The paper's conclusion against the field's baselines" in text
     assert "## The paper's claims" not in text and "exp3" not in text
+    assert f"The paper's own claims are judged in {grid / 'report'}." in text and "{" not in text
     assert "**exp4 beats the baseline random_goal**: holds" in text
     assert "**exp0 beats the baseline random_goal**: holds" in text
     assert "**exp4 beats the baseline learning_progress**: holds" in text
