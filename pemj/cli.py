@@ -249,11 +249,22 @@ def remaining_seconds(durations: list[float], memory: list[float], total_left: i
     return max(seconds, 0.0)
 
 
+def _world_label(world: str, scene: str | None = None) -> str:
+    """The run's world for its progress: ``sim.world`` and, in the physical world, the body's scene when it is not
+    the default gantry's (an arm's run says so: "gantry world, body scene_v3_arm7.xml")."""
+    from pemj.config import SimConfig
+
+    if world == "gantry" and scene and Path(scene).name != SimConfig().scene:
+        return f"{world} world, body {Path(scene).name}"
+    return f"{world} world"
+
+
 def _log_lines(total: int, initial: int, world: str, capacity: int = 1000):
     """Progress as plain lines on stderr, one every :data:`LOG_LINE_SECONDS` and one at the end: what a
-    log file can show instead of a bar's carriage returns; each names the run's world (``sim.world``). The
-    clock starts at the first iteration, so the preparation (scan, CAE) counts in neither the rate nor the
-    time left; the time left comes from the cost model (:func:`remaining_seconds`), not the mean so far."""
+    log file can show instead of a bar's carriage returns; each names the run's world and body
+    (:func:`_world_label`). The clock starts at the first iteration, so the preparation (scan, CAE) counts in
+    neither the rate nor the time left; the time left comes from the cost model (:func:`remaining_seconds`), not
+    the mean so far."""
     import time
 
     state: dict = {"from": initial, "durations": [], "memory": []}
@@ -277,7 +288,7 @@ def _log_lines(total: int, initial: int, world: str, capacity: int = 1000):
             if iteration < total and state["durations"]:
                 left = remaining_seconds(state["durations"], state["memory"], total - iteration, capacity)
                 pace += f", about {left / 60.0:.1f} min left"
-        print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}) in the {world} world, "
+        print(f"pemj: iteration {iteration}/{total} ({iteration / total:.0%}) in the {world}, "
               f"forward MSE {row['forward_mse']:.4f}, "
               f"goal {_goal_text(row['goal'])}, sigma {row['sigma']:.3f}{pace}", file=sys.stderr, flush=True)
 
@@ -693,7 +704,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if args.resume:
         RunLog(folder).read_metrics()  # a damaged metrics file is refused before the plan
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
-    close, update = _progress_bar(config.run.iterations, start, config.sim.world, config.memory.capacity)
+    close, update = _progress_bar(config.run.iterations, start, _world_label(config.sim.world, config.sim.scene),
+                                  config.memory.capacity)
     prepared: list[float] = []
 
     heartbeat = _Heartbeat(preparation)
@@ -998,7 +1010,8 @@ def _cmd_verify(args: argparse.Namespace) -> int:
               "(install the run's versions with pip install -c constraints.txt, README)", file=sys.stderr)
     print(f"pemj: verify: rerunning the first {rows} iterations of {folder} with its own settings "
           f"(numerics here: {_numerics_line()})", file=sys.stderr, flush=True)
-    close, update = _progress_bar(rows, 0, RunLog(folder).read_config().get("sim", {}).get("world", "gantry"))
+    sim = RunLog(folder).read_config().get("sim", {})
+    close, update = _progress_bar(rows, 0, _world_label(sim.get("world", "gantry"), sim.get("scene")))
     try:
         result = verify_run(folder, rows, update, _preparation)
     finally:

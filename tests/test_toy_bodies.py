@@ -83,6 +83,8 @@ def test_a_toy_body_runs_end_to_end_through_the_cli_and_resumes(toy_folder, join
     out = tmp_path / "run"
     argv = ["run", "--config", TINY, "--set", f"sim.scene={scene}", "--iterations", "24", "--out", str(out)]
     assert main(argv) == 0
+    progress = [line for line in capsys.readouterr().err.splitlines() if line.startswith("pemj: iteration 24/24")]
+    assert progress and f"in the gantry world, body scene_toy{joints}.xml, " in progress[-1], "the body is named"
     log = RunLog(out)
     info = log.read_info()
     assert info["status"] == "finished"
