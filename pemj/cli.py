@@ -960,10 +960,7 @@ class _GridProgress:
             self._count_as_initial(self._iterations[name])
             self._reached[name] = self._iterations[name]
             self._outcome["skipped"] += 1
-            self.bar.set_postfix(done=self._outcome["finished"] + self._outcome["skipped"],
-                                 failed=self._outcome["failed"], refresh=False)
-            return
-        if kind == "progress":
+        elif kind == "progress":
             if name not in self._reached:
                 self._count_as_initial(max(payload - self._every, 0))
                 self._reached[name] = max(payload - self._every, 0)
@@ -981,7 +978,8 @@ class _GridProgress:
                              file=sys.stderr)
         self.bar.set_postfix(done=self._outcome["finished"] + self._outcome["skipped"],
                              failed=self._outcome["failed"], refresh=False)
-        self._log_line()
+        if kind != "skipped":  # skips come in a burst at the start; :meth:`_say_skips` says them in one line
+            self._log_line()
 
     def _advance(self, name: str, reached: int) -> None:
         step = reached - self._reached.get(name, 0)
