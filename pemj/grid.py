@@ -262,6 +262,10 @@ def _describe(spec: RunSpec) -> dict[str, Any]:
 class GridRecord:
     """grid.json: the plan and every run's outcome, rewritten atomically after each change.
 
+    ``runs`` is this session's plan; a run an earlier session of the folder planned and this one does not (a grid
+    of fewer configs or seeds into the same folder) keeps its record under ``other_runs``, unchanged, and returns
+    to ``runs`` when a later plan holds it again.
+
     ``sessions`` counts the times the grid was started; ``session_history`` keeps each finished
     session's wall time and the sum of its runs' wall times (its parallel efficiency), and the
     top-level ``wall_s`` and ``run_wall_s_sum`` repeat the latest session's.
@@ -271,6 +275,8 @@ class GridRecord:
         self.path = out / GRID_FILE
         previous = json.loads(self.path.read_text()) if self.path.is_file() else {}
         history = list(previous.get("session_history", []))
+        known = {**previous.get("other_runs", {}), **previous.get("runs", {})}
+        planned = {spec.name for spec in specs}
         if not history and "wall_s" in previous:
             history.append({key: previous.get(key) for key in ("started", "backend", "workers", "wall_s",
                                                              "run_wall_s_sum")})
@@ -280,9 +286,11 @@ class GridRecord:
             "started": time.strftime("%Y-%m-%dT%H:%M:%S%z"),
             "sessions": previous.get("sessions", 0) + 1,
             "session_history": history,
-            "runs": {spec.name: {**previous.get("runs", {}).get(spec.name, {}), "spec": _describe(spec)}
-                     for spec in specs},
+            "runs": {spec.name: {**known.get(spec.name, {}), "spec": _describe(spec)} for spec in specs},
         }
+        others = {name: run for name, run in known.items() if name not in planned}
+        if others:
+            self.data["other_runs"] = others
         self.write()
 
     def update(self, name: str, **fields: Any) -> None:

@@ -756,25 +756,27 @@ def is_paper_experiment(name: str) -> bool:
 def load_against(grid_dir: Path, against: Path, experiments: dict[str, Experiment],
                  left_out: list[str]) -> tuple[dict[str, Experiment], list[str]]:
     """``experiments`` (a baselines grid) with :data:`AGAINST_EXPERIMENTS` of the paper's grid ``against`` beside
-    them, the seeds the baselines ran only; a name in both is refused."""
+    them, the seeds the baselines ran only; a name in both is refused. An experiment of ``against`` that has not
+    finished every one of those seeds is left out (named in the returned list: the comparison is on the same
+    seeds), so a grid still under way can be judged on what it has; at least exp4 or exp0 must be complete."""
     seeds = sorted({seed for experiment in experiments.values() for seed in experiment.seeds})
-    paper, paper_left_out = load_grid(against, AGAINST_EXPERIMENTS, seeds)
+    paper, _ = load_grid(against, AGAINST_EXPERIMENTS, seeds)
     clash = sorted(set(paper) & set(experiments))
     if clash:
         raise PemjError(f"{', '.join(clash)} is in both {grid_dir} and {against}; --against takes a grid of other "
                         "experiments (the paper's exp0, exp4 and exp7 are read from it)")
     command = (f"pemj grid --configs configs/exp0.yaml configs/exp4.yaml configs/exp7.yaml --seeds "
                f"{','.join(map(str, seeds))} --out {against}")
-    missing = sorted(set(AGAINST_EXPERIMENTS) - set(paper))
-    if missing:
-        raise PemjError(f"{against} has no finished run of {', '.join(missing)} for seeds {seeds}; run them with "
-                        f"{command}")
-    for name, experiment in paper.items():
-        lacking = sorted(set(seeds) - set(experiment.seeds))
-        if lacking:
-            raise PemjError(f"{against}'s {name} lacks seeds {lacking} of the baselines' {seeds} (the comparison is "
-                            f"on the same seeds); finish them with {command}")
-    reference_name, reference = next(iter(paper.items()))
+    lacking = {name: sorted(set(seeds) - set(paper[name].seeds)) if name in paper else seeds
+               for name in AGAINST_EXPERIMENTS}
+    complete = {name: paper[name] for name in AGAINST_EXPERIMENTS if not lacking[name]}
+    if not set(complete) & {"exp4", "exp0"}:
+        shown = "; ".join(f"{name} lacks seeds {lacking[name]} of the baselines' {seeds}" for name in ("exp4", "exp0"))
+        raise PemjError(f"{against} has neither exp4 nor exp0 finished on every seed of the baselines ({shown}; the "
+                        f"comparison is on the same seeds); finish them with {command}")
+    incomplete = [f"{against.name}/{name} (lacks seeds {','.join(map(str, lacking[name]))})"
+                  for name in AGAINST_EXPERIMENTS if lacking[name]]
+    reference_name, reference = next(iter(complete.items()))
     world = _world_settings(reference.folders[0])
     for name, experiment in experiments.items():
         theirs = _world_settings(experiment.folders[0])
@@ -784,8 +786,13 @@ def load_against(grid_dir: Path, against: Path, experiments: dict[str, Experimen
                               for key in changed[:2])
             raise PemjError(f"{grid_dir}'s {name} ran in another world or loop than {against}'s {reference_name} "
                             f"({shown}); compare grids of one world, CAE, models, memory and run length")
-    merged = dict(sorted({**experiments, **paper}.items(), key=lambda item: _sort_key(item[0])))
-    return merged, left_out + [f"{against.name}/{name}" for name in paper_left_out]
+    merged = dict(sorted({**experiments, **complete}.items(), key=lambda item: _sort_key(item[0])))
+    return merged, left_out + incomplete  # an unfinished run of ``against`` is in an incomplete experiment
+
+
+def _against_names(experiments: dict[str, Experiment]) -> str:
+    """"exp4 and exp0", or the one of them a baselines report has (:func:`load_against` keeps complete ones)."""
+    return " and ".join(name for name in ("exp4", "exp0") if name in experiments)
 
 
 WORLD_SECTIONS = ("sim", "dataset", "cae", "models", "memory")
@@ -898,8 +905,9 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         lines += ["## The paper's conclusion against the field's baselines", "",
                   "The paper concludes that its architecture \"outperforms intrinsic motivation approaches where "
                   "exploratory noise and goals are fixed and a greedy strategy is applied\". Here each baseline of "
-                  f"{grid_dir} (docs/baselines.md) meets exp4 and exp0 of {against} on the same seeds, in the same "
-                  "world and loop (checked); exp7 stands beside them in the tables as the paper's own stand-in. The "
+                  f"{grid_dir} (docs/baselines.md) meets {_against_names(experiments)} of {against} on the same "
+                  "seeds, in the same world and loop (checked)" + ("; exp7 stands beside them in the tables as the "
+                  "paper's own stand-in" if "exp7" in experiments else "") + ". The "
                   "Holm correction runs over every pair of the experiments here, more than the judged comparisons "
                   f"(it is conservative). The paper's own claims are judged in {Path(against) / 'report'}.", "",
                   VERDICT_RULE, ""]

@@ -91,6 +91,21 @@ def test_grid_record_keeps_every_session(tmp_path):
     assert record.data["sessions"] == 2 and record.data["wall_s"] == 6.0
 
 
+def test_a_grid_of_fewer_seeds_into_the_folder_keeps_the_other_runs_records(tmp_path):
+    """`pemj grid --seeds 2` into a folder an earlier `--seeds 3` filled: seed2's record (its wall time) is kept
+    under other_runs, not dropped, and comes back to runs when a later plan holds it again."""
+    three = plan_grid([TINY], 3, iterations=10)
+    record = GridRecord(tmp_path, three, "local", 1)
+    record.update("tiny/seed2", status="finished", ran_this_session=True, wall_s=7.0)
+    record.finish(8.0)
+    record = GridRecord(tmp_path, plan_grid([TINY], 2, iterations=10), "local", 1)
+    assert sorted(record.data["runs"]) == ["tiny/seed0", "tiny/seed1"]
+    assert record.data["other_runs"]["tiny/seed2"]["wall_s"] == 7.0
+    record.finish(1.0)
+    record = GridRecord(tmp_path, three, "local", 1)
+    assert record.data["runs"]["tiny/seed2"]["wall_s"] == 7.0 and "other_runs" not in record.data
+
+
 def test_bad_arguments_fail_before_anything_is_written(tmp_path):
     from pemj.errors import PemjError
     from pemj.grid import run_grid

@@ -1,6 +1,7 @@
 """The report is built from run folders alone: statistics, claims and files."""
 
 import json
+import shutil
 
 import numpy as np
 import pytest
@@ -266,6 +267,33 @@ def test_pemj_report_against_the_papers_grid_judges_its_conclusion_against_each_
     claims = json.loads((baselines / "report" / "report.json").read_text())["claims"]
     assert len(claims) == 4 and all(len(claim["details"]) == 2 for claim in claims)
     assert "exp0 beats the baseline learning_progress: does not hold (0 of 2 comparisons hold" in err
+
+
+def test_report_against_a_grid_under_way_judges_what_is_complete_and_names_what_it_left_out(tmp_path, capsys):
+    """A body grid still running (exp4 finished on every seed, exp0 and exp7 not): the baselines meet exp4 alone,
+    and the report says which of the paper's experiments it left out and the seeds they lack."""
+    from pemj.cli import main
+
+    rng = np.random.default_rng(7)
+    paper = tmp_path / "paper"
+    for seed in range(3):
+        _fake_run(paper / "exp4" / f"seed{seed}", seed, 2.0, 0.5, rng)
+    _fake_run(paper / "exp0" / "seed0", 0, 2.0, 1.0, rng)
+    baselines = tmp_path / "baselines"
+    for seed in range(3):
+        _fake_run(baselines / "random_motor" / f"seed{seed}", seed, 2.0, 1.5, rng)
+    assert main(["report", str(baselines), "--against", str(paper)]) == 0
+    err = capsys.readouterr().err
+    assert f"read the finished runs of {baselines} and {paper}: 6 runs in 2 experiments (2 left out" in err
+    text = (baselines / "report" / "report.md").read_text()
+    assert "left out: paper/exp0 (lacks seeds 1,2), paper/exp7 (lacks seeds 0,1,2)." in text
+    assert f"meets exp4 of {paper} on the same seeds" in text and "stand-in" not in text
+    assert "**exp4 beats the baseline random_motor**: holds" in text and "exp0 beats" not in text
+    shutil.rmtree(paper / "exp4" / "seed2")
+    assert main(["report", str(baselines), "--against", str(paper), "--out", str(tmp_path / "r")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "has neither exp4 nor exp0 finished on every seed" in err
+    assert "exp4 lacks seeds [2] of the baselines' [0, 1, 2]" in err and not (tmp_path / "r").exists()
 
 
 def test_report_against_refuses_a_grid_without_the_papers_runs_or_with_the_same_names(grid, tmp_path, capsys):
