@@ -204,8 +204,9 @@ def _parser() -> argparse.ArgumentParser:
                              "must hold report.json)")
     report.add_argument("--against", metavar="PAPER_GRID",
                         help="GRID_DIR holds baselines (docs/baselines.md): set exp0, exp4 and exp7 of this grid "
-                             "beside them, on the same seeds, and judge the paper's conclusion against each baseline "
-                             "(one that lacks some of those seeds is left out and named; exp4 or exp0 must be complete)")
+                             "beside them, on the same seeds, and judge the paper's conclusion against each "
+                             "baseline (one that lacks some of those seeds is left out and named; exp4 or exp0 "
+                             "must be complete)")
     return parser
 
 

@@ -173,12 +173,23 @@ def load_grid(grid_dir: str | Path, experiments: Collection[str] | None = None, 
     return dict(sorted(found.items(), key=lambda item: _sort_key(item[0]))), left_out
 
 
+GANTRY_MOTORS = ["x", "y"]
+"""The gantry's actuators (pemj.sim): a run whose run.json names others ran on another body (docs/bodies.md)."""
+
+
+def _on_the_gantry(info: dict[str, Any]) -> bool:
+    """Whether a run (its run.json) ran on the gantry; runs from before the bodies name no motors and did."""
+    return list(info.get("motor_names", GANTRY_MOTORS)) == GANTRY_MOTORS
+
+
 def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: dict[str, Any]) -> dict[str, float]:
     """What a run's monitor did, from its metrics rows (all shares in [0, 1]).
 
     ``memory_far_share``: test points farther than 50 mm from every memory sample at the end (run.json;
-    NaN for runs that did not record it). At MSE updates: σ's share at its minimum, at its maximum and
-    strictly between (NaN with fixed noise). ``mean_b``/``final_b``: the goal-buffer size.
+    NaN for runs that did not record it, and for a body other than the gantry: the run measures it between
+    commands, in motor units × ``sim.motor_range_mm``, which are millimetres of the desk on the gantry only).
+    At MSE updates: σ's share at its minimum, at its maximum and strictly between (NaN with fixed noise).
+    ``mean_b``/``final_b``: the goal-buffer size.
     ``switches_per_1000``: goal changes per 1000 iterations. Of the finished goal visits:
     ``min_dwell_share`` lasted exactly min_dwell + 1 iterations (the slope rule never kept the goal, and
     the dwell rule ended the visit); ``slope_kept_share`` lasted longer (the slope rule kept the goal); the
@@ -198,7 +209,7 @@ def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: di
     fixed = bool(monitor.get("fixed_noise", False))
     nan = float("nan")
     return {
-        "memory_far_share": float(info.get("memory_far_share", nan)),
+        "memory_far_share": float(info.get("memory_far_share", nan)) if _on_the_gantry(info) else nan,
         "sigma_at_min": nan if fixed else float(np.mean(np.isclose(sigma, low))),
         "sigma_at_max": nan if fixed else float(np.mean(np.isclose(sigma, high))),
         "sigma_inside": nan if fixed else float(np.mean((sigma > low + 1e-12) & (sigma < high - 1e-12))),
@@ -1009,7 +1020,9 @@ SUMMARY_COLUMNS = (
 def _summary_lines(experiments: dict[str, Experiment]) -> list[str]:
     """Mean over seeds of each :func:`run_summary` column, one row per experiment."""
     lines = ["", "## Memory, noise, buffer size and goal switching", "",
-             "Means over seeds. Memory coverage at the end of the run (NaN: the run did not record it); "
+             "Means over seeds. Memory coverage at the end of the run (NaN: the run did not record it, or ran on "
+             "another body than the gantry, where it is measured in motor units, not over the desk; the Exploration "
+             "section gives where the camera looked); "
              "σ shares at MSE-buffer updates (n/a: fixed noise); B over all iterations; a goal visit of exactly "
              "min_dwell + 1 iterations was ended by the dwell rule without the slope rule ever keeping it, a longer "
              "one was kept by the slope rule, the rest were cut short by a random goal.", "",
@@ -1029,8 +1042,9 @@ def _summary_lines(experiments: dict[str, Experiment]) -> list[str]:
 def _exploration_lines(exploration: dict[str, Any]) -> list[str]:
     cells = exploration["cells"]
     lines = ["", "## Exploration", "",
-             f"Share of the {cells} × {cells} cells of the commanded range [0, 1]² (normalised motor units) that the "
-             f"carriage ended a move in, over the whole run and over its last {exploration['late_window']} iterations, "
+             f"Share of the {cells} × {cells} cells of the desk square [0, 1]² (where the camera looked at the end "
+             "of a move, in units of sim.motor_range_mm: on the gantry, the commanded range) that a move ended in, "
+             f"over the whole run and over its last {exploration['late_window']} iterations, "
              "counting only the moves that I aimed at a goal (random commands left out; a run that pursues no "
              "goal, random motor babbling, counts every move); the last column counts every move's endpoint, random "
              "commands included.",

@@ -367,6 +367,24 @@ def test_a_run_that_pursues_no_goal_counts_every_move_as_its_exploration(tmp_pat
     assert np.isnan(experiments["random_motor"].summaries[0]["switches_per_1000"])
 
 
+def test_memory_coverage_is_left_out_for_a_body_other_than_the_gantry(tmp_path):
+    """An arm's run measures its memory coverage between 7-D commands (motor units, not the desk): the report gives
+    NaN for it and says why, and keeps the figure of a gantry run (which names x and y, or no motors at all)."""
+    from pemj.report import _summary_lines
+
+    rng = np.random.default_rng(8)
+    for name, motors in {"gantry": ["x", "y"], "arm": [f"j{i}" for i in range(1, 8)]}.items():
+        folder = tmp_path / name / "seed0"
+        _fake_run(folder, 0, 2.0, 1.0, rng)
+        RunLog(folder).update_info(motor_names=motors, memory_far_share=0.25 if name == "gantry" else 1.0)
+    experiments, _ = load_grid(tmp_path)
+    assert experiments["gantry"].summaries[0]["memory_far_share"] == 0.25
+    assert np.isnan(experiments["arm"].summaries[0]["memory_far_share"])
+    lines = _summary_lines(experiments)
+    assert "or ran on another body than the gantry" in lines[3]
+    assert next(line for line in lines if line.startswith("| arm |")).split(" | ")[2] == "n/a"
+
+
 def test_report_against_refuses_baselines_of_another_world_or_on_seeds_the_paper_grid_lacks(grid, tmp_path, capsys):
     from pemj.cli import main
 
