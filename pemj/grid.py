@@ -406,14 +406,16 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
                 continue
             process.join()
             if name not in finished:
-                try:
+                try:  # what is still queued: every worker's rows and progress are relayed, not dropped
                     while True:
                         kind, other, payload = messages.get(timeout=1.0)
-                        if kind == "done":
-                            finished.add(other)
-                            record.update(other, **payload)
-                            on_event(payload["status"], other, payload)
-                        if other == name and kind == "done":
+                        if kind in ("progress", "row"):
+                            on_event(kind, other, payload)
+                            continue
+                        finished.add(other)
+                        record.update(other, **payload)
+                        on_event(payload["status"], other, payload)
+                        if other == name:
                             break
                 except queue.Empty:
                     pass

@@ -106,6 +106,38 @@ def test_a_grid_of_fewer_seeds_into_the_folder_keeps_the_other_runs_records(tmp_
     assert record.data["runs"]["tiny/seed2"]["wall_s"] == 7.0 and "other_runs" not in record.data
 
 
+def test_a_worker_that_ends_before_its_report_is_read_loses_no_row_of_any_worker(tmp_path):
+    """A worker process can exit before the driver has read its last messages (under load it often does); the
+    driver then reads what is queued until that worker's report, relaying every row and progress on the way,
+    its own and the other workers' (they were dropped, and a listener such as a logger lost rows)."""
+    import queue
+
+    from pemj.grid import _run_local_loop
+
+    class Ended:
+        exitcode = 0
+
+        def is_alive(self):
+            return False
+
+        def join(self):
+            pass
+
+    specs = plan_grid([TINY], 2, iterations=10)
+    record = GridRecord(tmp_path, specs, "local", 2)
+    messages = queue.Queue()
+    for item in [("row", "tiny/seed1", {"iteration": 0}), ("row", "tiny/seed0", {"iteration": 9}),
+                 ("progress", "tiny/seed1", 1), ("row", "tiny/seed1", {"iteration": 1}),
+                 ("done", "tiny/seed0", {"status": "finished", "error": None, "wall_s": 1.0, "iterations": 10})]:
+        messages.put(item)
+    heard = []
+    _run_local_loop(specs, tmp_path, 2, record, lambda kind, name, payload: heard.append((kind, name)), None,
+                    messages, [], {"tiny/seed0": (Ended(), 0.0)}, set())
+    assert heard == [("row", "tiny/seed1"), ("row", "tiny/seed0"), ("progress", "tiny/seed1"),
+                     ("row", "tiny/seed1"), ("finished", "tiny/seed0")]
+    assert record.data["runs"]["tiny/seed0"]["status"] == "finished"
+
+
 def test_bad_arguments_fail_before_anything_is_written(tmp_path):
     from pemj.errors import PemjError
     from pemj.grid import run_grid
