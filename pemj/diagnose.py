@@ -327,14 +327,13 @@ MEMORY_FAR_MM = 50.0
 decorrelate within about 50 mm in the first version's world: docs/world.md)."""
 
 
-def memory_far_share(test_positions: np.ndarray, memory_positions: np.ndarray, motor_range_mm: float,
-                     far_mm: float = MEMORY_FAR_MM) -> float:
-    """Share of test points (n, 2) farther than ``far_mm`` from every memory sample (m, 2); both in
-    normalised motor units. 1.0 for an empty memory."""
-    if len(memory_positions) == 0:
+def memory_far_share(test_look_mm: np.ndarray, memory_look_mm: np.ndarray, far_mm: float = MEMORY_FAR_MM) -> float:
+    """Share of test points (n, 2) whose look point lies farther than ``far_mm`` from every memory sample's
+    (m, 2); both in mm on the desk plane (where the camera looks). 1.0 for an empty memory."""
+    if len(memory_look_mm) == 0:
         return 1.0
-    difference = test_positions[:, None, :] - memory_positions[None, :, :]
-    nearest = np.sqrt((difference ** 2).sum(axis=2)).min(axis=1) * motor_range_mm
+    difference = test_look_mm[:, None, :] - memory_look_mm[None, :, :]
+    nearest = np.sqrt((difference ** 2).sum(axis=2)).min(axis=1)
     return float(np.mean(nearest > far_mm))
 
 

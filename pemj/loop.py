@@ -46,6 +46,10 @@ from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
 from pemj.seeding import Seeds
 from pemj.selection import goal_selector_factory, observer, wants_current_errors
 
+MEMORY_FAR_SPACE = "look_mm"
+"""run.json's ``memory_far_space``: the memory coverage is measured between look points on the desk (mm). Runs
+without it measured it between commands (motor units × sim.motor_range_mm: the desk's mm on the gantry only)."""
+
 TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging")
 """Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
 
@@ -151,6 +155,10 @@ class Experiment:
                             f"{config.sim.scene} has {self.motor_size} actuators; use the body's own dataset "
                             "(clear dataset.path)")
         self.test_motor = self.gantry.normalise(self.dataset.positions_mm[test])
+        looks = self.dataset.look_mm
+        self.test_look_mm = (np.asarray(looks[test], dtype=np.float64) if looks is not None
+                             else self.test_motor[:, :2] * config.sim.motor_range_mm)
+        """Where the camera looks at each test pose, (n_test, 2) mm: the desk points the memory coverage counts."""
         self.test_codes = self.encoder.encode(self.dataset.frames[test])
         self.gantry.reset()
         self.learner = OnlineLearner(config.models, seeds.torch_seed("models"), motor_size=self.motor_size)
@@ -160,6 +168,9 @@ class Experiment:
             self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
         self.n_goals = config.goals.grid ** 2
         self.memory = EpisodicMemory(config.memory, seeds.generator("memory"), motor_size=self.motor_size)
+        self.memory_look_mm = np.full((self.memory.capacity, 2), np.nan)
+        """Where the camera looked at each memory slot's sample, (capacity, 2) mm; NaN for a slot filled before a
+        resume from a checkpoint that did not keep it."""
         if goal_selector is not None and config.selection.goal_rule != "paper":
             raise PemjError(f"a goal_selector factory replaces selection.goal_rule, which is "
                             f"{config.selection.goal_rule}; pass one of them, not both")
@@ -183,11 +194,16 @@ class Experiment:
         every = config.run.iterations // config.run.video_frames if config.run.video_frames else 0
         self.video_every = max(every, 1) if config.run.video_frames else 0
 
-    def memory_far_share(self) -> float:
-        """Share of test points farther than :data:`pemj.diagnose.MEMORY_FAR_MM` from every memory sample."""
+    def memory_far_share(self) -> float | None:
+        """Share of test points whose look point lies farther than :data:`pemj.diagnose.MEMORY_FAR_MM` from every
+        memory sample's, on the desk (mm); None when a slot's look point is unknown (resumed from an older
+        checkpoint on a body other than the gantry)."""
         from pemj.diagnose import memory_far_share
 
-        return memory_far_share(self.test_motor, self.memory.motor, self.config.sim.motor_range_mm)
+        looks = self.memory_look_mm[:len(self.memory)]
+        if np.isnan(looks).any():
+            return None
+        return memory_far_share(self.test_look_mm, looks)
 
     # --- one iteration -------------------------------------------------------------------------
 
@@ -228,6 +244,7 @@ class Experiment:
         code_of = {index: codes[k] for k, index in enumerate(used)}
         for index, slot in plan:
             self.memory.write(slot, move.positions[index], code_of[index])
+            self.memory_look_mm[slot] = move.look_mm[index]
         recent_codes = np.stack([code_of[index] for index in recent])
         self.window.extend(move.positions[recent.start:], recent_codes)
 
@@ -326,6 +343,7 @@ class Experiment:
             "learner": self.learner.state(),
             "goal_som": self.goal_som.state(),
             "memory": self.memory.state(),
+            "memory_look_mm": self.memory_look_mm[:len(self.memory)].copy(),
             "selector": self.selector.state(),
             "goal_buffers": self.goal_buffers.state(),
             "mse_monitor": self.mse_monitor.state(),
@@ -345,6 +363,11 @@ class Experiment:
         self.learner.restore(state["learner"])
         self.goal_som.restore(state["goal_som"])
         self.memory.restore(state["memory"])
+        self.memory_look_mm[:] = np.nan
+        if "memory_look_mm" in state:
+            self.memory_look_mm[:len(self.memory)] = state["memory_look_mm"]
+        elif list(self.motor_names) == ["x", "y"]:  # an older checkpoint; on the gantry, look point = carriage
+            self.memory_look_mm[:len(self.memory)] = self.memory.motor * self.config.sim.motor_range_mm
         self.selector.restore(state["selector"])
         self.goal_buffers.restore(state["goal_buffers"])
         self.mse_monitor.restore(state["mse_monitor"])
@@ -379,7 +402,7 @@ def _checkpoint(experiment: Experiment, log: RunLog, status: str) -> None:
     log.update_info(status=status, iterations_done=experiment.iteration,
                     timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
                     work_per_iteration=experiment.work.per_iteration(),
-                    memory_far_share=experiment.memory_far_share())
+                    memory_far_share=experiment.memory_far_share(), memory_far_space=MEMORY_FAR_SPACE)
 
 
 class InterruptAtIterationEnd:
@@ -481,7 +504,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     wall = time.perf_counter() - started
     spent = {k: experiment.timings.seconds[k] - already[k] for k in TIMED_PARTS}
     return log.update_info(status="finished", error=None, iterations_done=experiment.iteration,
-                           memory_far_share=experiment.memory_far_share(),
+                           memory_far_share=experiment.memory_far_share(), memory_far_space=MEMORY_FAR_SPACE,
                            wall_s_last_session=round(wall, 3),
                            timings_s={k: round(v, 3) for k, v in experiment.timings.seconds.items()},
                            work_per_iteration=experiment.work.per_iteration(),

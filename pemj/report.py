@@ -177,8 +177,12 @@ GANTRY_MOTORS = ["x", "y"]
 """The gantry's actuators (pemj.sim): a run whose run.json names others ran on another body (docs/bodies.md)."""
 
 
-def _on_the_gantry(info: dict[str, Any]) -> bool:
-    """Whether a run (its run.json) ran on the gantry; runs from before the bodies name no motors and did."""
+def _memory_far_share_over_the_desk(info: dict[str, Any]) -> bool:
+    """Whether a run's memory coverage (its run.json) is a figure over the desk: measured between look points
+    (``memory_far_space``, pemj.loop.MEMORY_FAR_SPACE), or between commands on the gantry, where they coincide
+    (runs from before the bodies name no motors and ran on the gantry)."""
+    if info.get("memory_far_space") == "look_mm":
+        return True
     return list(info.get("motor_names", GANTRY_MOTORS)) == GANTRY_MOTORS
 
 
@@ -186,7 +190,7 @@ def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: di
     """What a run's monitor did, from its metrics rows (all shares in [0, 1]).
 
     ``memory_far_share``: test points farther than 50 mm from every memory sample at the end (run.json;
-    NaN for runs that did not record it, and for a body other than the gantry: the run measures it between
+    NaN for runs that did not record it, and for a run on another body than the gantry that measured it between
     commands, in motor units × ``sim.motor_range_mm``, which are millimetres of the desk on the gantry only).
     At MSE updates: σ's share at its minimum, at its maximum and strictly between (NaN with fixed noise).
     ``mean_b``/``final_b``: the goal-buffer size.
@@ -209,7 +213,7 @@ def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: di
     fixed = bool(monitor.get("fixed_noise", False))
     nan = float("nan")
     return {
-        "memory_far_share": float(info.get("memory_far_share", nan)) if _on_the_gantry(info) else nan,
+        "memory_far_share": float(info.get("memory_far_share", nan)) if _memory_far_share_over_the_desk(info) else nan,
         "sigma_at_min": nan if fixed else float(np.mean(np.isclose(sigma, low))),
         "sigma_at_max": nan if fixed else float(np.mean(np.isclose(sigma, high))),
         "sigma_inside": nan if fixed else float(np.mean((sigma > low + 1e-12) & (sigma < high - 1e-12))),
@@ -1021,8 +1025,8 @@ def _summary_lines(experiments: dict[str, Experiment]) -> list[str]:
     """Mean over seeds of each :func:`run_summary` column, one row per experiment."""
     lines = ["", "## Memory, noise, buffer size and goal switching", "",
              "Means over seeds. Memory coverage at the end of the run (NaN: the run did not record it, or ran on "
-             "another body than the gantry, where it is measured in motor units, not over the desk; the Exploration "
-             "section gives where the camera looked); "
+             "another body than the gantry with a loop that measured it in motor units, not over the desk; the "
+             "Exploration section gives where the camera looked); "
              "σ shares at MSE-buffer updates (n/a: fixed noise); B over all iterations; a goal visit of exactly "
              "min_dwell + 1 iterations was ended by the dwell rule without the slope rule ever keeping it, a longer "
              "one was kept by the slope rule, the rest were cut short by a random goal.", "",

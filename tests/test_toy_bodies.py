@@ -115,6 +115,10 @@ def test_a_toy_body_runs_end_to_end_through_the_cli_and_resumes(toy_folder, join
         start_run(config_from_dict(log.read_config()), cut, interrupt)
     assert main(["run", "--resume", str(cut), "--no-plots"]) == 0
     assert RunLog(cut).metrics_path().read_bytes() == log.metrics_path().read_bytes()
+    resumed = RunLog(cut).read_info()
+    assert info["memory_far_space"] == resumed["memory_far_space"] == "look_mm", "coverage over the desk, in mm"
+    assert resumed["memory_far_share"] == info["memory_far_share"], "the memory's look points survive a resume"
+    assert 0.0 <= info["memory_far_share"] <= 1.0
 
 
 def test_the_look_up_world_refuses_a_body_that_is_not_two_axes(toy_folder, tmp_path, monkeypatch, capsys):
