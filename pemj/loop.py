@@ -42,13 +42,9 @@ from pemj.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, M
                           valence_scale)
 from pemj.preparation import Preparation, RunInputs, check_inputs, prepare
 from pemj.files import prepare_folder
-from pemj.runlog import GOALS_FILE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
+from pemj.runlog import GANTRY_AXES, GOALS_FILE, MEMORY_FAR_SPACE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
 from pemj.seeding import Seeds
 from pemj.selection import goal_selector_factory, observer, wants_current_errors
-
-MEMORY_FAR_SPACE = "look_mm"
-"""run.json's ``memory_far_space``: the memory coverage is measured between look points on the desk (mm). Runs
-without it measured it between commands (motor units × sim.motor_range_mm: the desk's mm on the gantry only)."""
 
 TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging")
 """Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
@@ -156,9 +152,9 @@ class Experiment:
                             "(clear dataset.path)")
         self.test_motor = self.gantry.normalise(self.dataset.positions_mm[test])
         looks = self.dataset.look_mm
-        self.test_look_mm = (np.asarray(looks[test], dtype=np.float64) if looks is not None
-                             else self.test_motor[:, :2] * config.sim.motor_range_mm)
-        """Where the camera looks at each test pose, (n_test, 2) mm: the desk points the memory coverage counts."""
+        self.test_look_mm = None if looks is None else np.asarray(looks[test], dtype=np.float64)
+        """Where the camera looks at each test pose, (n_test, 2) mm: the desk points the memory coverage counts
+        (None: an older dataset of a body other than the gantry that did not record them)."""
         self.test_codes = self.encoder.encode(self.dataset.frames[test])
         self.gantry.reset()
         self.learner = OnlineLearner(config.models, seeds.torch_seed("models"), motor_size=self.motor_size)
@@ -196,12 +192,12 @@ class Experiment:
 
     def memory_far_share(self) -> float | None:
         """Share of test points whose look point lies farther than :data:`pemj.diagnose.MEMORY_FAR_MM` from every
-        memory sample's, on the desk (mm); None when a slot's look point is unknown (resumed from an older
-        checkpoint on a body other than the gantry)."""
+        memory sample's, on the desk (mm); None when a look point is unknown (a slot resumed from an older
+        checkpoint on a body other than the gantry, or a dataset without them)."""
         from pemj.diagnose import memory_far_share
 
         looks = self.memory_look_mm[:len(self.memory)]
-        if np.isnan(looks).any():
+        if self.test_look_mm is None or np.isnan(looks).any():
             return None
         return memory_far_share(self.test_look_mm, looks)
 
@@ -366,7 +362,7 @@ class Experiment:
         self.memory_look_mm[:] = np.nan
         if "memory_look_mm" in state:
             self.memory_look_mm[:len(self.memory)] = state["memory_look_mm"]
-        elif list(self.motor_names) == ["x", "y"]:  # an older checkpoint; on the gantry, look point = carriage
+        elif self.motor_names == GANTRY_AXES:  # an older checkpoint; on the gantry, look point = carriage
             self.memory_look_mm[:len(self.memory)] = self.memory.motor * self.config.sim.motor_range_mm
         self.selector.restore(state["selector"])
         self.goal_buffers.restore(state["goal_buffers"])

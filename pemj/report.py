@@ -30,7 +30,7 @@ import numpy as np
 from pemj.errors import PemjError
 from pemj.files import recover_folder_swap, staging_folder, swap_in_folder
 from pemj.grid import run_folders
-from pemj.runlog import RunLog, desk_points
+from pemj.runlog import GANTRY_AXES, MEMORY_FAR_SPACE, RunLog, desk_points
 
 FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
@@ -173,17 +173,14 @@ def load_grid(grid_dir: str | Path, experiments: Collection[str] | None = None, 
     return dict(sorted(found.items(), key=lambda item: _sort_key(item[0]))), left_out
 
 
-GANTRY_MOTORS = ["x", "y"]
-"""The gantry's actuators (pemj.sim): a run whose run.json names others ran on another body (docs/bodies.md)."""
-
-
-def _memory_far_share_over_the_desk(info: dict[str, Any]) -> bool:
-    """Whether a run's memory coverage (its run.json) is a figure over the desk: measured between look points
-    (``memory_far_space``, pemj.loop.MEMORY_FAR_SPACE), or between commands on the gantry, where they coincide
-    (runs from before the bodies name no motors and ran on the gantry)."""
-    if info.get("memory_far_space") == "look_mm":
-        return True
-    return list(info.get("motor_names", GANTRY_MOTORS)) == GANTRY_MOTORS
+def _desk_memory_far_share(info: dict[str, Any]) -> float:
+    """A run's memory coverage (its run.json) where it is a figure over the desk, else NaN: measured between look
+    points (``memory_far_space``), or between commands on the gantry, where they coincide (runs from before the
+    bodies name no motors and ran on the gantry); NaN when not recorded or recorded as unknown (None)."""
+    value = info.get("memory_far_share")
+    over_the_desk = (info.get("memory_far_space") == MEMORY_FAR_SPACE
+                     or tuple(info.get("motor_names", GANTRY_AXES)) == GANTRY_AXES)
+    return float(value) if value is not None and over_the_desk else float("nan")
 
 
 def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: dict[str, Any]) -> dict[str, float]:
@@ -213,7 +210,7 @@ def run_summary(metrics: dict[str, np.ndarray], config: dict[str, Any], info: di
     fixed = bool(monitor.get("fixed_noise", False))
     nan = float("nan")
     return {
-        "memory_far_share": float(info.get("memory_far_share", nan)) if _memory_far_share_over_the_desk(info) else nan,
+        "memory_far_share": _desk_memory_far_share(info),
         "sigma_at_min": nan if fixed else float(np.mean(np.isclose(sigma, low))),
         "sigma_at_max": nan if fixed else float(np.mean(np.isclose(sigma, high))),
         "sigma_inside": nan if fixed else float(np.mean((sigma > low + 1e-12) & (sigma < high - 1e-12))),

@@ -47,6 +47,10 @@ from pemj.errors import PemjError
 GANTRY_AXES = ("x", "y")
 """The gantry's actuator names, and those of every run from before the bodies (run.json without ``motor_names``)."""
 
+MEMORY_FAR_SPACE = "look_mm"
+"""run.json's ``memory_far_space``: its ``memory_far_share`` is measured between look points on the desk (mm). Runs
+without it measured it between commands (motor units × sim.motor_range_mm: the desk's mm on the gantry only)."""
+
 
 def _base_columns(axes: tuple[str, ...] = GANTRY_AXES) -> tuple[str, ...]:
     """The columns every metrics.csv starts with, for a body whose actuators are ``axes``."""

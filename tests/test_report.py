@@ -384,6 +384,8 @@ def test_memory_coverage_is_left_out_for_a_body_other_than_the_gantry(tmp_path):
     assert "or ran on another body than the gantry with a loop that measured it in motor units" in lines[3]
     RunLog(tmp_path / "arm" / "seed0").update_info(memory_far_space="look_mm", memory_far_share=0.5)
     assert load_grid(tmp_path)[0]["arm"].summaries[0]["memory_far_share"] == 0.5
+    RunLog(tmp_path / "arm" / "seed0").update_info(memory_far_share=None)  # a look point the run could not know
+    assert np.isnan(load_grid(tmp_path)[0]["arm"].summaries[0]["memory_far_share"])
     assert next(line for line in lines if line.startswith("| arm |")).split(" | ")[2] == "n/a"
 
 
