@@ -1296,7 +1296,13 @@ def run_console() -> None:
     otherwise end it by SIGINT instead whenever the KeyboardInterrupt had passed through an ``exec``
     of a string (a lazy import that builds a dataclass does one), whose flag for an unhandled
     interrupt outlives the handling.
+
+    A crash in C code (MuJoCo, Mesa, BLAS, numba) prints every thread's Python stack on stderr (faulthandler)
+    instead of a bare "Segmentation fault", so that it says where it happened.
     """
+    import faulthandler
+
+    faulthandler.enable(all_threads=True)
     status = main()
     if status in (EXIT_INTERRUPTED, EXIT_TERMINATED):
         sys.stdout.flush()

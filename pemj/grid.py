@@ -18,11 +18,13 @@ last checkpoint. ``GRID_DIR/grid.json`` records every run's status, error and wa
 from __future__ import annotations
 
 import contextlib
+import faulthandler
 import io
 import json
 import multiprocessing
 import os
 import queue
+import signal
 import socket
 import tarfile
 import time
@@ -40,6 +42,11 @@ from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, r
 from pemj.runlog import RUN_FILE, Locked, RunLock, RunLog
 
 GRID_FILE = "grid.json"
+CRASH_LOG_SUFFIX = ".crash.log"
+"""A local worker's fatal-error log, beside its run folder (``GRID/exp0/seed0.crash.log``): Python's faulthandler
+writes every thread's stack there if the process dies of SIGSEGV, SIGFPE, SIGABRT, SIGBUS or SIGILL (a crash in C
+code: MuJoCo, Mesa, BLAS, numba, the Adadelta kernel), so such a crash names where it happened. Removed when the
+worker ends without one; kept (appended to) otherwise."""
 PROGRESS_EVERY = 10
 """Iterations between progress messages from a local worker or a Ray task."""
 POLL_SECONDS = 0.2
@@ -211,11 +218,49 @@ def _local_worker(spec: RunSpec, folder: str, messages: Any, stream_rows: bool =
         if iteration % PROGRESS_EVERY == 0:
             messages.put(("progress", spec.name, iteration))
 
-    try:
-        result = execute_run(spec, Path(folder), progress)
-    except KeyboardInterrupt:  # the driver stopped the grid: the run is marked interrupted; end quietly
-        return
-    messages.put(("done", spec.name, result))
+    with crash_log(crash_log_path(Path(folder))):
+        try:
+            result = execute_run(spec, Path(folder), progress)
+        except KeyboardInterrupt:  # the driver stopped the grid: the run is marked interrupted; end quietly
+            return
+        messages.put(("done", spec.name, result))
+
+
+def crash_log_path(folder: Path) -> Path:
+    """Where a local worker running the run in ``folder`` logs a fatal error (:data:`CRASH_LOG_SUFFIX`)."""
+    return folder.with_name(folder.name + CRASH_LOG_SUFFIX)
+
+
+@contextlib.contextmanager
+def crash_log(path: Path) -> Iterator[None]:
+    """While inside, a fatal signal writes every thread's Python stack to ``path`` (appended); the file is
+    removed on the way out if nothing was written to it."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    with open(path, "a") as handle:
+        faulthandler.enable(file=handle, all_threads=True)
+        try:
+            yield
+        finally:
+            faulthandler.disable()
+    with contextlib.suppress(OSError):
+        if path.stat().st_size == 0:
+            path.unlink()
+
+
+def worker_exit_error(exitcode: int | None, crash_log_file: Path) -> str:
+    """The one-line error of a local worker that ended without reporting: the signal that killed it (a negative
+    ``exitcode``) or its exit code, where its stack was logged (if it was), and how to go on."""
+    if exitcode is not None and exitcode < 0:
+        try:
+            how = f"was killed by {signal.Signals(-exitcode).name}"
+        except ValueError:
+            how = f"was killed by signal {-exitcode}"
+    else:
+        how = f"exited with code {exitcode}"
+    logged = crash_log_file.is_file() and crash_log_file.stat().st_size > 0
+    where = f"; its stack is in {crash_log_file}" if logged else ""
+    return (f"worker process {how} before reporting{where}; the same command resumes the run from its last "
+            "checkpoint")
 
 
 def prepare_inputs(specs: list[RunSpec], on_event: Callable[[str, str, Any], None] | None = None
@@ -335,7 +380,6 @@ def _sigterm_raises() -> Iterator[None]:
     """While the grid runs, SIGTERM (kill, timeout, Slurm, systemd) raises :class:`~pemj.errors.Terminated` in
     the driver, as Ctrl-C raises KeyboardInterrupt, so that it stops its workers and records the session
     instead of vanishing and leaving them running. Only in the main thread and over the default handler."""
-    import signal
     import threading
 
     if threading.current_thread() is not threading.main_thread() or signal.getsignal(signal.SIGTERM) != signal.SIG_DFL:
@@ -420,7 +464,7 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
                 except queue.Empty:
                     pass
             if name not in finished:
-                error = f"worker process exited with code {process.exitcode} before reporting"
+                error = worker_exit_error(process.exitcode, crash_log_path(out / name))
                 RunLog(out / name).mark_failed(error)
                 payload = {"status": "failed", "error": error, "wall_s": time.perf_counter() - began,
                            "iterations": None}

@@ -199,3 +199,72 @@ def test_the_ray_backend_without_ray_is_a_one_line_error(tmp_path):
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == ["pemj: error: the ray backend needs Ray: pip install 'pemj[ray]'"]
     assert not out.exists()
+
+
+def test_a_worker_killed_by_a_signal_leaves_its_stack_and_a_one_line_error(tmp_path):
+    """A crash in C code kills a worker without a Python exception: the worker's crash log (faulthandler) gets
+    every thread's stack, and the driver's error names the signal, the log and how to go on."""
+    import subprocess
+    import sys
+
+    from pemj.grid import crash_log_path, worker_exit_error
+
+    folder = tmp_path / "exp0" / "seed0"
+    log = crash_log_path(folder)
+    assert log == tmp_path / "exp0" / "seed0.crash.log"
+    crash = ("import ctypes, pathlib, sys\n"
+             "from pemj.grid import crash_log\n"
+             "with crash_log(pathlib.Path(sys.argv[1])):\n"
+             "    ctypes.string_at(0)\n")
+    ended = subprocess.run([sys.executable, "-c", crash, str(log)], capture_output=True, text=True, timeout=60)
+    assert ended.returncode == -11
+    text = log.read_text()
+    assert "Segmentation fault" in text and "line 4" in text
+    error = worker_exit_error(ended.returncode, log)
+    assert error == (f"worker process was killed by SIGSEGV before reporting; its stack is in {log}; the same "
+                     "command resumes the run from its last checkpoint")
+    assert worker_exit_error(3, tmp_path / "none.crash.log") == (
+        "worker process exited with code 3 before reporting; the same command resumes the run from its last "
+        "checkpoint")
+
+
+def test_a_worker_that_ends_cleanly_leaves_no_crash_log(tmp_path):
+    import faulthandler
+
+    from pemj.grid import crash_log, crash_log_path
+
+    log = crash_log_path(tmp_path / "exp0" / "seed0")
+    was_enabled = faulthandler.is_enabled()
+    with crash_log(log):
+        assert faulthandler.is_enabled()
+    assert not log.exists()
+    if was_enabled:
+        faulthandler.enable()
+
+
+def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stack_is(tmp_path):
+    import queue
+
+    from pemj.grid import _run_local_loop, crash_log_path
+
+    class Killed:
+        exitcode = -11
+
+        def is_alive(self):
+            return False
+
+        def join(self):
+            pass
+
+    specs = plan_grid([TINY], 1, iterations=10)
+    record = GridRecord(tmp_path, specs, "local", 1)
+    log = crash_log_path(tmp_path / "tiny" / "seed0")
+    log.parent.mkdir(parents=True)
+    log.write_text("Fatal Python error: Segmentation fault\n")
+    heard = []
+    _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name, payload)),
+                    None, queue.Queue(), [], {"tiny/seed0": (Killed(), 0.0)}, set())
+    assert [(kind, name) for kind, name, _ in heard] == [("failed", "tiny/seed0")]
+    error = record.data["runs"]["tiny/seed0"]["error"]
+    assert error.startswith("worker process was killed by SIGSEGV before reporting; its stack is in ")
+    assert str(log) in error
