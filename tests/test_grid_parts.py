@@ -106,6 +106,19 @@ def test_a_grid_of_fewer_seeds_into_the_folder_keeps_the_other_runs_records(tmp_
     assert record.data["runs"]["tiny/seed2"]["wall_s"] == 7.0 and "other_runs" not in record.data
 
 
+class _EndedProcess:
+    """A local worker's process that has already ended with ``exitcode`` (negative: killed by that signal)."""
+
+    def __init__(self, exitcode: int):
+        self.exitcode = exitcode
+
+    def is_alive(self) -> bool:
+        return False
+
+    def join(self) -> None:
+        pass
+
+
 def test_a_worker_that_ends_before_its_report_is_read_loses_no_row_of_any_worker(tmp_path):
     """A worker process can exit before the driver has read its last messages (under load it often does); the
     driver then reads what is queued until that worker's report, relaying every row and progress on the way,
@@ -113,15 +126,6 @@ def test_a_worker_that_ends_before_its_report_is_read_loses_no_row_of_any_worker
     import queue
 
     from pemj.grid import _run_local_loop
-
-    class Ended:
-        exitcode = 0
-
-        def is_alive(self):
-            return False
-
-        def join(self):
-            pass
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
@@ -132,7 +136,7 @@ def test_a_worker_that_ends_before_its_report_is_read_loses_no_row_of_any_worker
         messages.put(item)
     heard = []
     _run_local_loop(specs, tmp_path, 2, record, lambda kind, name, payload: heard.append((kind, name)), None,
-                    messages, [], {"tiny/seed0": (Ended(), 0.0)}, set())
+                    messages, [], {"tiny/seed0": (_EndedProcess(0), 0.0)}, set())
     assert heard == [("row", "tiny/seed1"), ("row", "tiny/seed0"), ("progress", "tiny/seed1"),
                      ("row", "tiny/seed1"), ("finished", "tiny/seed0")]
     assert record.data["runs"]["tiny/seed0"]["status"] == "finished"
@@ -247,15 +251,6 @@ def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stac
 
     from pemj.grid import _run_local_loop, crash_log_path
 
-    class Killed:
-        exitcode = -11
-
-        def is_alive(self):
-            return False
-
-        def join(self):
-            pass
-
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
     log = crash_log_path(tmp_path / "tiny" / "seed0")
@@ -263,7 +258,7 @@ def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stac
     log.write_text("Fatal Python error: Segmentation fault\n")
     heard = []
     _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name, payload)),
-                    None, queue.Queue(), [], {"tiny/seed0": (Killed(), 0.0)}, set())
+                    None, queue.Queue(), [], {"tiny/seed0": (_EndedProcess(-11), 0.0)}, set())
     assert [(kind, name) for kind, name, _ in heard] == [("failed", "tiny/seed0")]
     error = record.data["runs"]["tiny/seed0"]["error"]
     assert error.startswith("worker process was killed by SIGSEGV before reporting; its stack is in ")
