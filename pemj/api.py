@@ -210,7 +210,8 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
 
     Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
     reports ``preparing`` (before any run; ``run_name`` is then the preparation stage: ``dataset``, ``cae`` or
-    ``references``), ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped`` and ``failed``; with
+    ``references``), ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped``, ``failed`` and
+    ``silent`` (a worker alive but quiet for minutes: :data:`pemj.grid.SILENT_WARN_S`); with
     ``stream_rows`` also ``row`` after every iteration of every run, the payload that iteration's metrics row
     (:func:`pemj.grid.run_grid`). ``show_progress``: a bar over the grid's iterations (``tqdm.auto``, a widget in
     a notebook); None (default) shows one when the caller is interactive (a notebook or a terminal).

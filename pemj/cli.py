@@ -978,6 +978,8 @@ class _GridProgress:
             self._outcome["failed"] += 1
             self._tqdm.write(f"pemj: run {name} {'failed' if kind == 'failed' else 'not run'}: {payload['error']}",
                              file=sys.stderr)
+        elif kind == "silent":
+            self._tqdm.write(silent_run_message(name, payload), file=sys.stderr)
         self.bar.set_postfix(done=self._outcome["finished"] + self._outcome["skipped"],
                              failed=self._outcome["failed"], refresh=False)
         if kind != "skipped":  # skips come in a burst at the start; :meth:`_say_skips` says them in one line
@@ -988,6 +990,16 @@ class _GridProgress:
         self._reached[name] = reached
         if step > 0:
             self.bar.update(step)
+
+
+def silent_run_message(name: str, payload: dict) -> str:
+    """The grid's line for a worker that is alive but quiet (the ``silent`` event of :func:`pemj.grid.run_grid`)."""
+    from pemj.grid import SILENT_STOP_S
+
+    stacks = f"; its stacks are in {payload['stacks']}" if payload.get("stacks") else ""
+    return (f"pemj: run {name} has sent no progress for {payload['silent_s'] / 60.0:.1f} min; its worker (pid "
+            f"{payload['pid']}) is alive{stacks}; it is stopped as hung after {SILENT_STOP_S / 60.0:.0f} min of "
+            "silence")
 
 
 def _iterations_of(spec) -> int:

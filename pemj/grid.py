@@ -26,6 +26,7 @@ import os
 import queue
 import signal
 import socket
+import sys
 import tarfile
 import time
 from dataclasses import asdict, dataclass, field
@@ -45,11 +46,32 @@ GRID_FILE = "grid.json"
 CRASH_LOG_SUFFIX = ".crash.log"
 """A local worker's fatal-error log, beside its run folder (``GRID/exp0/seed0.crash.log``): Python's faulthandler
 writes every thread's stack there if the process dies of SIGSEGV, SIGFPE, SIGABRT, SIGBUS or SIGILL (a crash in C
-code: MuJoCo, Mesa, BLAS, numba, the Adadelta kernel), so such a crash names where it happened. Removed when the
-worker ends without one; kept (appended to) otherwise."""
+code: MuJoCo, Mesa, BLAS, numba, the Adadelta kernel), so such a crash names where it happened, and when the driver
+asks a silent worker where it is (:data:`STACK_SIGNAL`). Removed when the worker ends with nothing written to it;
+kept (appended to) otherwise."""
 PROGRESS_EVERY = 10
 """Iterations between progress messages from a local worker or a Ray task."""
 POLL_SECONDS = 0.2
+SILENT_WARN_S = 300.0
+"""A local worker that is alive but has sent nothing for this long (a run's iteration takes well under a second, and
+it reports every :data:`PROGRESS_EVERY`) is reported as silent, once per silence, and asked for its threads' stacks
+(:data:`STACK_SIGNAL`, into its crash log)."""
+SILENT_STOP_S = 1800.0
+"""A local worker silent for this long is taken as hung: it is killed and its run is failed, so that the grid goes on
+with the other runs and ends instead of waiting forever; the same command resumes the run from its checkpoint."""
+DRAIN_S = 5.0
+"""Seconds the driver reads the queue for the last report of a worker it found ended (what it sent before it
+ended is in the pipe already); the other workers' messages read meanwhile are relayed."""
+DRIVER_SILENT_S = SILENT_WARN_S
+"""Seconds the local driver's own loop may stop before its threads' stacks are written to stderr
+(:func:`_driver_watchdog`): the loop passes every :data:`POLL_SECONDS` or so."""
+DRIVER_TICK_S = 10.0
+"""Seconds between re-arms of the driver's watchdog timer (re-arming starts a thread, so not every pass)."""
+STACK_WAIT_S = 1.0
+"""Seconds the driver gives a hung worker to write its stacks before it kills it."""
+STACK_SIGNAL = signal.SIGUSR1
+"""The signal on which a local worker writes every thread's Python stack into its crash log and goes on
+(faulthandler): what the driver sends a silent worker."""
 RAY_CONNECT_TIMEOUT_S = 5.0
 """How long ``--address`` may take to accept a TCP connection before the grid gives up."""
 
@@ -233,14 +255,18 @@ def crash_log_path(folder: Path) -> Path:
 
 @contextlib.contextmanager
 def crash_log(path: Path) -> Iterator[None]:
-    """While inside, a fatal signal writes every thread's Python stack to ``path`` (appended); the file is
-    removed on the way out if nothing was written to it."""
+    """While inside, a fatal signal writes every thread's Python stack to ``path`` (appended), and so does
+    :data:`STACK_SIGNAL`, after which the process goes on; the file is removed on the way out if nothing was
+    written to it. The file exists from the moment the handlers are set (a driver signals only a worker whose
+    log exists: before, the signal's default action would end the process)."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as handle:
         faulthandler.enable(file=handle, all_threads=True)
+        faulthandler.register(STACK_SIGNAL, file=handle, all_threads=True)
         try:
             yield
         finally:
+            faulthandler.unregister(STACK_SIGNAL)
             faulthandler.disable()
     with contextlib.suppress(OSError):
         if path.stat().st_size == 0:
@@ -261,6 +287,26 @@ def worker_exit_error(exitcode: int | None, crash_log_file: Path) -> str:
     where = f"; its stack is in {crash_log_file}" if logged else ""
     return (f"worker process {how} before reporting{where}; the same command resumes the run from its last "
             "checkpoint")
+
+
+def ask_for_stacks(process: Any, crash_log_file: Path) -> bool:
+    """Ask a live local worker to write its threads' stacks into ``crash_log_file`` (:data:`STACK_SIGNAL`); only
+    once its crash log exists, that is once the handler is set. Returns whether the signal was sent."""
+    if process.pid is None or not crash_log_file.is_file():
+        return False
+    try:
+        os.kill(process.pid, STACK_SIGNAL)
+    except OSError:  # it ended meanwhile; the driver sees that on its next look
+        return False
+    return True
+
+
+def silent_worker_error(silent_s: float, crash_log_file: Path) -> str:
+    """The one-line error of a worker stopped after :data:`SILENT_STOP_S` without a message."""
+    logged = crash_log_file.is_file() and crash_log_file.stat().st_size > 0
+    where = f"; its stacks are in {crash_log_file}" if logged else ""
+    return (f"worker process sent no progress for {silent_s / 60.0:.1f} min and was stopped as hung{where}; the same "
+            "command resumes the run from its last checkpoint")
 
 
 def prepare_inputs(specs: list[RunSpec], on_event: Callable[[str, str, Any], None] | None = None
@@ -425,8 +471,20 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
 
 def _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished,
                     stream_rows=False) -> None:
-    """The body of :func:`run_local`: start workers, relay their events, detect the ones that died."""
+    """The body of :func:`run_local`: start workers, relay their events, detect the ones that died, and the ones that
+    went silent (:func:`_watch_silent_workers`)."""
+    heard: dict[str, float] = {}
+    warned: set[str] = set()
+    with _driver_watchdog() as tick:
+        _relay_local_workers(out, workers, record, on_event, context, messages, pending, active, finished,
+                             stream_rows, heard, warned, tick)
+
+
+def _relay_local_workers(out, workers, record, on_event, context, messages, pending, active, finished, stream_rows,
+                         heard, warned, tick) -> None:
+    """:func:`_run_local_loop`'s loop; ``tick()`` once a pass tells the driver's watchdog that it is not stuck."""
     while pending or active:
+        tick()
         while pending and len(active) < workers:
             spec = pending.pop(0)
             process = context.Process(target=_local_worker, args=(spec, str(out / spec.folder), messages, stream_rows),
@@ -437,6 +495,8 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
             on_event("start", spec.name, None)
         try:
             kind, name, payload = messages.get(timeout=POLL_SECONDS)
+            heard[name] = time.perf_counter()
+            warned.discard(name)
             if kind in ("progress", "row"):
                 on_event(kind, name, payload)
             else:
@@ -451,8 +511,11 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
             process.join()
             if name not in finished:
                 try:  # what is still queued: every worker's rows and progress are relayed, not dropped
-                    while True:
+                    deadline = time.monotonic() + DRAIN_S  # others' progress must not keep the loop here
+                    while time.monotonic() < deadline:
                         kind, other, payload = messages.get(timeout=1.0)
+                        heard[other] = time.perf_counter()
+                        warned.discard(other)
                         if kind in ("progress", "row"):
                             on_event(kind, other, payload)
                             continue
@@ -472,6 +535,63 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
                 record.update(name, **payload)
                 on_event("failed", name, payload)
             del active[name]
+        _watch_silent_workers(out, record, on_event, active, finished, heard, warned)
+
+
+@contextlib.contextmanager
+def _driver_watchdog() -> Iterator[Callable[[], None]]:
+    """While inside, if the driver's own loop stops for :data:`DRIVER_SILENT_S` (a hang in the driver, where no
+    worker check runs), faulthandler writes every driver thread's stack to stderr, and again each
+    :data:`DRIVER_SILENT_S` after. Yields ``tick``, which the loop calls once a pass (it re-arms the timer at
+    most every :data:`DRIVER_TICK_S`). Without a stderr that has a file descriptor, ``tick`` does nothing."""
+    try:
+        stderr = sys.stderr if sys.stderr is not None and sys.stderr.fileno() >= 0 else None
+    except (AttributeError, OSError, ValueError):
+        stderr = None
+    last = [float("-inf")]
+
+    def tick() -> None:
+        now = time.monotonic()
+        if stderr is not None and now - last[0] >= DRIVER_TICK_S:
+            faulthandler.dump_traceback_later(DRIVER_SILENT_S, repeat=True, file=stderr)
+            last[0] = now
+
+    try:
+        yield tick
+    finally:
+        if stderr is not None:
+            faulthandler.cancel_dump_traceback_later()
+
+
+def _watch_silent_workers(out: Path, record: GridRecord, on_event: Callable[[str, str, Any], None],
+                          active: dict[str, tuple[Any, float]], finished: set[str], heard: dict[str, float],
+                          warned: set[str]) -> None:
+    """Live workers that sent nothing for :data:`SILENT_WARN_S` (since their last message, else their start): asked
+    for their stacks and reported once (``on_event("silent", name, {"silent_s", "pid", "stacks"})``, ``stacks`` the
+    crash log or None); after :data:`SILENT_STOP_S`, asked again, killed and their runs failed, so that a hung
+    worker never keeps the grid from ending."""
+    now = time.perf_counter()
+    for name, (process, began) in list(active.items()):
+        silent = now - heard.get(name, began)
+        if silent < SILENT_WARN_S or not process.is_alive():
+            continue
+        log = crash_log_path(out / name)
+        if silent >= SILENT_STOP_S:
+            ask_for_stacks(process, log)
+            time.sleep(STACK_WAIT_S)
+            process.kill()
+            process.join(timeout=WORKER_STOP_S)
+            error = silent_worker_error(silent, log)
+            RunLog(out / name).mark_failed(error)
+            payload = {"status": "failed", "error": error, "wall_s": now - began, "iterations": None}
+            finished.add(name)
+            record.update(name, **payload)
+            on_event("failed", name, payload)
+            del active[name]
+        elif name not in warned:
+            warned.add(name)
+            asked = ask_for_stacks(process, log)
+            on_event("silent", name, {"silent_s": silent, "pid": process.pid, "stacks": str(log) if asked else None})
 
 
 def _tar_folder(folder: Path) -> bytes:
@@ -688,7 +808,8 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
 
     ``on_event(kind, run_name, payload)`` hears ``preparing`` (run_name: the preparation stage, before any run),
     ``start``, ``progress`` (the iteration, every
-    :data:`PROGRESS_EVERY`), ``checkpoint`` (Ray), ``finished``, ``failed``, ``busy`` and ``skipped``; with
+    :data:`PROGRESS_EVERY`), ``checkpoint`` (Ray), ``finished``, ``failed``, ``busy``, ``skipped`` and ``silent`` (a
+    local worker alive but quiet for :data:`SILENT_WARN_S`; payload ``{"silent_s", "pid", "stacks"}``); with
     ``stream_rows``, also ``row`` after every iteration of every run, its payload the metrics row (a dict: the
     columns of metrics.csv, ``goal_error`` None on a random command), for a logger such as
     ``wandb.log(row, step=row["iteration"])``.

@@ -263,3 +263,131 @@ def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stac
     error = record.data["runs"]["tiny/seed0"]["error"]
     assert error.startswith("worker process was killed by SIGSEGV before reporting; its stack is in ")
     assert str(log) in error
+
+
+class _HungProcess:
+    """A local worker's process that is alive and silent until it is killed."""
+
+    pid = None
+
+    def __init__(self):
+        self.alive = True
+        self.exitcode = None
+
+    def is_alive(self) -> bool:
+        return self.alive
+
+    def kill(self) -> None:
+        self.alive = False
+        self.exitcode = -9
+
+    def join(self, timeout: float | None = None) -> None:
+        pass
+
+
+def test_a_silent_worker_is_reported_once_then_stopped_as_hung_so_the_grid_ends(tmp_path, monkeypatch):
+    """A worker that is alive but sends nothing (a hang in C code, a lost queue) used to keep the driver waiting
+    forever, the log silent: it is now reported after SILENT_WARN_S, killed and failed after SILENT_STOP_S."""
+    import queue
+    import time
+
+    from pemj import grid
+    from pemj.grid import _run_local_loop
+
+    monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
+    monkeypatch.setattr(grid, "SILENT_STOP_S", 0.3)
+    monkeypatch.setattr(grid, "STACK_WAIT_S", 0.0)
+    specs = plan_grid([TINY], 1, iterations=10)
+    record = GridRecord(tmp_path, specs, "local", 1)
+    heard = []
+    hung = _HungProcess()
+    _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name, payload)),
+                    None, queue.Queue(), [], {"tiny/seed0": (hung, time.perf_counter())}, set())
+    assert [(kind, name) for kind, name, _ in heard] == [("silent", "tiny/seed0"), ("failed", "tiny/seed0")]
+    assert heard[0][2]["stacks"] is None and heard[0][2]["silent_s"] >= 0.0
+    assert not hung.alive
+    error = record.data["runs"]["tiny/seed0"]["error"]
+    assert error.startswith("worker process sent no progress for ") and "was stopped as hung" in error
+    assert error.endswith("the same command resumes the run from its last checkpoint")
+
+
+def test_the_grid_log_line_for_a_silent_worker_names_it_its_pid_and_its_stacks():
+    from pemj.cli import silent_run_message
+    from pemj.grid import SILENT_STOP_S
+
+    line = silent_run_message("exp0/seed3", {"silent_s": 300.0, "pid": 4242, "stacks": "/g/exp0/seed3.crash.log"})
+    assert line == ("pemj: run exp0/seed3 has sent no progress for 5.0 min; its worker (pid 4242) is alive; its "
+                    f"stacks are in /g/exp0/seed3.crash.log; it is stopped as hung after {SILENT_STOP_S / 60:.0f} "
+                    "min of silence")
+    assert "stacks" not in silent_run_message("exp0/seed3", {"silent_s": 300.0, "pid": 4242, "stacks": None})
+
+
+def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_on(tmp_path):
+    """STACK_SIGNAL makes a worker inside crash_log write every thread's stack and continue (no exit); a worker
+    whose crash log does not exist yet (its handler not set) is not signalled, since the signal would end it."""
+    import subprocess
+    import sys
+    import time
+
+    from pemj.grid import ask_for_stacks, crash_log_path
+
+    log = crash_log_path(tmp_path / "exp0" / "seed0")
+    assert not ask_for_stacks(_HungProcess(), log)
+    waiting = ("import pathlib, sys, time\n"
+               "from pemj.grid import crash_log\n"
+               "with crash_log(pathlib.Path(sys.argv[1])):\n"
+               "    print('ready', flush=True)\n"
+               "    time.sleep(float(sys.argv[2]))\n"
+               "print('went on', flush=True)\n")
+    worker = subprocess.Popen([sys.executable, "-c", waiting, str(log), "3"], stdout=subprocess.PIPE, text=True)
+    try:
+        assert worker.stdout.readline() == "ready\n"
+        assert ask_for_stacks(worker, log)
+        deadline = time.monotonic() + 30
+        while 'File "<string>", line' not in log.read_text() and time.monotonic() < deadline:
+            time.sleep(0.05)
+        assert log.read_text().startswith("Current thread ")  # the stack where it waits (line 4 or 5)
+        assert worker.wait(timeout=60) == 0
+        assert worker.stdout.read() == "went on\n"
+    finally:
+        worker.kill()
+        worker.stdout.close()
+    assert log.is_file()
+
+
+def test_a_worker_found_ended_is_failed_even_while_the_others_keep_talking(tmp_path, monkeypatch):
+    """The driver reads the queue for an ended worker's last report; the other workers' progress, relayed on the
+    way, must not keep it reading (a fast worker talks more often than the read's timeout)."""
+    import queue
+
+    from pemj import grid
+    from pemj.grid import _run_local_loop
+
+    class Chatty(queue.Queue):
+        def get(self, block=True, timeout=None):
+            return ("progress", "tiny/seed1", 10)
+
+    monkeypatch.setattr(grid, "DRAIN_S", 0.2)
+    specs = plan_grid([TINY], 1, iterations=10)
+    record = GridRecord(tmp_path, specs, "local", 1)
+    heard = []
+    _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name)), None,
+                    Chatty(), [], {"tiny/seed0": (_EndedProcess(-6), 0.0)}, set())
+    assert heard[-1] == ("failed", "tiny/seed0") and ("progress", "tiny/seed1") in heard
+    assert record.data["runs"]["tiny/seed0"]["error"].startswith("worker process was killed by SIGABRT")
+
+
+def test_a_stuck_driver_writes_its_threads_stacks_to_stderr():
+    """If the driver's own loop stops (where no worker check can run), faulthandler's timer writes its stacks."""
+    import subprocess
+    import sys
+
+    stuck = ("import time\n"
+             "from pemj import grid\n"
+             "grid.DRIVER_SILENT_S = 0.2\n"
+             "with grid._driver_watchdog() as tick:\n"
+             "    tick()\n"
+             "    time.sleep(1.0)\n")
+    ended = subprocess.run([sys.executable, "-c", stuck], capture_output=True, text=True, timeout=120)
+    assert ended.returncode == 0
+    assert "Timeout (0:00:00.200000)!" in ended.stderr and "line 6" in ended.stderr
