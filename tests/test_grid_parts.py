@@ -333,20 +333,24 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     assert not ask_for_stacks(_HungProcess(), log)
-    waiting = ("import pathlib, sys, time\n"
+    waiting = ("import pathlib, sys\n"
                "from pemj.grid import crash_log\n"
                "with crash_log(pathlib.Path(sys.argv[1])):\n"
                "    print('ready', flush=True)\n"
-               "    time.sleep(float(sys.argv[2]))\n"
+               "    sys.stdin.readline()\n"
                "print('went on', flush=True)\n")
-    worker = subprocess.Popen([sys.executable, "-c", waiting, str(log), "3"], stdout=subprocess.PIPE, text=True)
+    worker = subprocess.Popen([sys.executable, "-c", waiting, str(log)], stdin=subprocess.PIPE,
+                              stdout=subprocess.PIPE, text=True)
     try:
         assert worker.stdout.readline() == "ready\n"
         assert ask_for_stacks(worker, log)
-        deadline = time.monotonic() + 30
+        deadline = time.monotonic() + 60
         while 'File "<string>", line' not in log.read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
-        assert log.read_text().startswith("Current thread ")  # the stack where it waits (line 4 or 5)
+        stack = log.read_text()  # where it waits: printing (line 4) or reading (line 5)
+        assert stack.startswith("Current thread ") and 'File "<string>", line' in stack
+        worker.stdin.write("go on\n")
+        worker.stdin.close()
         assert worker.wait(timeout=60) == 0
         assert worker.stdout.read() == "went on\n"
     finally:
@@ -381,13 +385,22 @@ def test_a_stuck_driver_writes_its_threads_stacks_to_stderr():
     """If the driver's own loop stops (where no worker check can run), faulthandler's timer writes its stacks."""
     import subprocess
     import sys
+    import time
 
     stuck = ("import time\n"
              "from pemj import grid\n"
              "grid.DRIVER_SILENT_S = 0.2\n"
              "with grid._driver_watchdog() as tick:\n"
              "    tick()\n"
-             "    time.sleep(1.0)\n")
-    ended = subprocess.run([sys.executable, "-c", stuck], capture_output=True, text=True, timeout=120)
-    assert ended.returncode == 0
-    assert "Timeout (0:00:00.200000)!" in ended.stderr and "line 6" in ended.stderr
+             "    time.sleep(120)\n")
+    driver = subprocess.Popen([sys.executable, "-c", stuck], stderr=subprocess.PIPE, text=True)
+    written = []
+    try:
+        deadline = time.monotonic() + 120
+        while not any("line 6" in line for line in written) and time.monotonic() < deadline:
+            written.append(driver.stderr.readline())
+    finally:
+        driver.kill()
+        driver.wait(timeout=60)
+        driver.stderr.close()
+    assert "Timeout (0:00:00.200000)!\n" in written and any("line 6" in line for line in written)
