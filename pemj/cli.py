@@ -829,7 +829,8 @@ def _cmd_grid(args: argparse.Namespace) -> int:
 
     specs = plan_grid(args.configs, args.seeds, args.iterations, [*args.sets, *_shortcut_sets(args)], args.compress)
     with _GridProgress(specs) as progress:
-        data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event)
+        data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event,
+                        driver_watchdog=True)
     failed = {name: run for name, run in data["runs"].items() if run.get("status") != "finished"}
     print(f"pemj: grid {args.out}: {len(specs) - len(failed)} of {len(specs)} runs finished "
           f"(wall {data['wall_s']:.0f} s, sum of this session's run times {data['run_wall_s_sum']:.0f} s)")
@@ -944,8 +945,9 @@ class _GridProgress:
         self.bar.last_print_n += amount
 
     def on_event(self, kind: str, name: str, payload) -> None:
-        """The grid's event callback: ``kind`` is start, progress, finished, skipped, failed or busy (another
-        process writes the run's folder), and ``preparing`` (``name``: a preparation stage) before the runs."""
+        """The grid's event callback: ``kind`` is start, progress, finished, skipped, failed, busy (another
+        process writes the run's folder) or silent (a worker quiet for minutes: one line), and ``preparing``
+        (``name``: a preparation stage) before the runs."""
         if kind != "skipped":
             self._say_skips()
         if kind == "preparing":

@@ -241,6 +241,7 @@ def _local_worker(spec: RunSpec, folder: str, messages: Any, stream_rows: bool =
             messages.put(("progress", spec.name, iteration))
 
     with crash_log(crash_log_path(Path(folder))):
+        messages.put(("armed", spec.name, os.getpid()))  # the driver may now ask it for its stacks
         try:
             result = execute_run(spec, Path(folder), progress)
         except KeyboardInterrupt:  # the driver stopped the grid: the run is marked interrupted; end quietly
@@ -257,10 +258,11 @@ def crash_log_path(folder: Path) -> Path:
 def crash_log(path: Path) -> Iterator[None]:
     """While inside, a fatal signal writes every thread's Python stack to ``path`` (appended), and so does
     :data:`STACK_SIGNAL`, after which the process goes on; the file is removed on the way out if nothing was
-    written to it. The file exists from the moment the handlers are set (a driver signals only a worker whose
-    log exists: before, the signal's default action would end the process)."""
+    written to it. :data:`STACK_SIGNAL` is ignored from the moment before its handler is set and stays ignored after
+    (a late request must not end the process by the signal's default action); call it in the main thread."""
     path.parent.mkdir(parents=True, exist_ok=True)
     with open(path, "a") as handle:
+        signal.signal(STACK_SIGNAL, signal.SIG_IGN)
         faulthandler.enable(file=handle, all_threads=True)
         faulthandler.register(STACK_SIGNAL, file=handle, all_threads=True)
         try:
@@ -273,9 +275,10 @@ def crash_log(path: Path) -> Iterator[None]:
             path.unlink()
 
 
-def worker_exit_error(exitcode: int | None, crash_log_file: Path) -> str:
+def worker_exit_error(exitcode: int | None, crash_log_file: Path, since: int = 0) -> str:
     """The one-line error of a local worker that ended without reporting: the signal that killed it (a negative
-    ``exitcode``) or its exit code, where its stack was logged (if it was), and how to go on."""
+    ``exitcode``) or its exit code, where its stack was logged (if the log grew past ``since`` bytes, its size
+    when the worker started), and how to go on."""
     if exitcode is not None and exitcode < 0:
         try:
             how = f"was killed by {signal.Signals(-exitcode).name}"
@@ -283,16 +286,16 @@ def worker_exit_error(exitcode: int | None, crash_log_file: Path) -> str:
             how = f"was killed by signal {-exitcode}"
     else:
         how = f"exited with code {exitcode}"
-    logged = crash_log_file.is_file() and crash_log_file.stat().st_size > 0
-    where = f"; its stack is in {crash_log_file}" if logged else ""
+    where = f"; its stack is in {crash_log_file}" if _file_size(crash_log_file) > since else ""
     return (f"worker process {how} before reporting{where}; the same command resumes the run from its last "
             "checkpoint")
 
 
-def ask_for_stacks(process: Any, crash_log_file: Path) -> bool:
-    """Ask a live local worker to write its threads' stacks into ``crash_log_file`` (:data:`STACK_SIGNAL`); only
-    once its crash log exists, that is once the handler is set. Returns whether the signal was sent."""
-    if process.pid is None or not crash_log_file.is_file():
+def ask_for_stacks(process: Any, armed: bool) -> bool:
+    """Ask a live local worker to write its threads' stacks into its crash log (:data:`STACK_SIGNAL`); only once it
+    said its handler is set (``armed``: its ``armed`` message), since before the signal would end it. Returns
+    whether the signal was sent."""
+    if not armed or process.pid is None:
         return False
     try:
         os.kill(process.pid, STACK_SIGNAL)
@@ -301,10 +304,10 @@ def ask_for_stacks(process: Any, crash_log_file: Path) -> bool:
     return True
 
 
-def silent_worker_error(silent_s: float, crash_log_file: Path) -> str:
-    """The one-line error of a worker stopped after :data:`SILENT_STOP_S` without a message."""
-    logged = crash_log_file.is_file() and crash_log_file.stat().st_size > 0
-    where = f"; its stacks are in {crash_log_file}" if logged else ""
+def silent_worker_error(silent_s: float, crash_log_file: Path, since: int = 0) -> str:
+    """The one-line error of a worker stopped after :data:`SILENT_STOP_S` without a message (its stacks named if
+    its crash log grew past ``since`` bytes)."""
+    where = f"; its stacks are in {crash_log_file}" if _file_size(crash_log_file) > since else ""
     return (f"worker process sent no progress for {silent_s / 60.0:.1f} min and was stopped as hung{where}; the same "
             "command resumes the run from its last checkpoint")
 
@@ -443,8 +446,10 @@ def _sigterm_raises() -> Iterator[None]:
 
 
 def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
-              on_event: Callable[[str, str, Any], None], stream_rows: bool = False) -> None:
-    """Run the specs as separate spawned processes, at most ``workers`` at once."""
+              on_event: Callable[[str, str, Any], None], stream_rows: bool = False,
+              driver_watchdog: bool = False) -> None:
+    """Run the specs as separate spawned processes, at most ``workers`` at once (``driver_watchdog``:
+    :func:`_driver_watchdog`)."""
     context = multiprocessing.get_context("spawn")
     messages = context.Queue()
     pending = list(specs)
@@ -452,7 +457,7 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
     finished: set[str] = set()
     try:
         _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished,
-                        stream_rows)
+                        stream_rows, driver_watchdog)
     except BaseException:
         # No run may go on writing once the driver is gone: SIGTERM stops each worker's run at the end of its
         # iteration, marked interrupted (pemj.loop.InterruptAtIterationEnd); one that does not end is killed.
@@ -470,72 +475,128 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
 
 
 def _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished,
-                    stream_rows=False) -> None:
-    """The body of :func:`run_local`: start workers, relay their events, detect the ones that died, and the ones that
-    went silent (:func:`_watch_silent_workers`)."""
-    heard: dict[str, float] = {}
-    warned: set[str] = set()
-    with _driver_watchdog() as tick:
-        _relay_local_workers(out, workers, record, on_event, context, messages, pending, active, finished,
-                             stream_rows, heard, warned, tick)
+                    stream_rows=False, driver_watchdog=False) -> None:
+    """The body of :func:`run_local`: start workers, relay their events, detect the ones that died and the ones
+    that went silent (:class:`_LocalRuns`); with ``driver_watchdog``, the driver's own stacks if this loop stops
+    (:func:`_driver_watchdog`)."""
+    runs = _LocalRuns(out, record, on_event, active, finished)
+    with _driver_watchdog() if driver_watchdog else contextlib.nullcontext(lambda: None) as tick:
+        while pending or active:
+            tick()
+            while pending and len(active) < workers:
+                spec = pending.pop(0)
+                runs.log_sizes[spec.name] = _file_size(crash_log_path(out / spec.folder))
+                process = context.Process(target=_local_worker,
+                                          args=(spec, str(out / spec.folder), messages, stream_rows),
+                                          name=f"pemj-{spec.name}", daemon=False)
+                process.start()
+                active[spec.name] = (process, time.perf_counter())
+                record.update(spec.name, status="running", ran_this_session=True)
+                on_event("start", spec.name, None)
+            with contextlib.suppress(queue.Empty):
+                runs.take(*messages.get(timeout=POLL_SECONDS))
+            for name, (process, began) in list(active.items()):
+                if process.is_alive():
+                    continue
+                process.join()
+                if name not in finished:
+                    runs.drain_until_report(messages, name)
+                if name not in finished:
+                    runs.end_unreported(name, worker_exit_error(process.exitcode, crash_log_path(out / name),
+                                                                runs.log_sizes.get(name, 0)), began)
+                del active[name]
+            runs.watch_silent()
 
 
-def _relay_local_workers(out, workers, record, on_event, context, messages, pending, active, finished, stream_rows,
-                         heard, warned, tick) -> None:
-    """:func:`_run_local_loop`'s loop; ``tick()`` once a pass tells the driver's watchdog that it is not stuck."""
-    while pending or active:
-        tick()
-        while pending and len(active) < workers:
-            spec = pending.pop(0)
-            process = context.Process(target=_local_worker, args=(spec, str(out / spec.folder), messages, stream_rows),
-                                      name=f"pemj-{spec.name}", daemon=False)
-            process.start()
-            active[spec.name] = (process, time.perf_counter())
-            record.update(spec.name, status="running", ran_this_session=True)
-            on_event("start", spec.name, None)
-        try:
-            kind, name, payload = messages.get(timeout=POLL_SECONDS)
-            heard[name] = time.perf_counter()
-            warned.discard(name)
-            if kind in ("progress", "row"):
-                on_event(kind, name, payload)
-            else:
-                finished.add(name)
-                record.update(name, **payload)
-                on_event(payload["status"], name, payload)
-        except queue.Empty:
-            pass
-        for name, (process, began) in list(active.items()):
-            if process.is_alive():
+def _file_size(path: Path) -> int:
+    try:
+        return path.stat().st_size
+    except OSError:
+        return 0
+
+
+@dataclass
+class _LocalRuns:
+    """The local driver's bookkeeping of its workers: which runs ended (``finished``, reported or not), when each
+    was last heard from, which were warned as silent, which set their stack handler (``armed``), and each crash
+    log's size when its worker started (so that an old log's stacks are not taken for a new crash's)."""
+
+    out: Path
+    record: GridRecord
+    on_event: Callable[[str, str, Any], None]
+    active: dict[str, tuple[Any, float]]
+    finished: set[str]
+    heard: dict[str, float] = field(default_factory=dict)
+    warned: set[str] = field(default_factory=set)
+    armed: set[str] = field(default_factory=set)
+    log_sizes: dict[str, int] = field(default_factory=dict)
+
+    def take(self, kind: str, name: str, payload: Any) -> None:
+        """One message from a worker: ``armed``, ``progress``, ``row`` or ``done`` (its report)."""
+        self.heard[name] = time.perf_counter()
+        self.warned.discard(name)
+        if kind == "armed":
+            self.armed.add(name)
+        elif kind in ("progress", "row"):
+            self.on_event(kind, name, payload)
+        elif name not in self.finished:  # a report after the driver ended the run itself changes nothing
+            self._end(name, payload)
+
+    def _end(self, name: str, payload: dict[str, Any]) -> None:
+        self.finished.add(name)
+        self.record.update(name, **payload)
+        self.on_event(payload["status"], name, payload)
+
+    def drain_until_report(self, messages: Any, name: str) -> None:
+        """Read what is queued until the ended worker ``name``'s report, relaying every other message on the way,
+        for at most :data:`DRAIN_S` (others' progress must not keep the driver here)."""
+        deadline = time.monotonic() + DRAIN_S
+        with contextlib.suppress(queue.Empty):
+            while name not in self.finished and time.monotonic() < deadline:
+                self.take(*messages.get(timeout=1.0))
+
+    def end_unreported(self, name: str, error: str, began: float) -> None:
+        """End a run whose worker is gone without a report: finished if its run.json says so (the report was lost
+        or is late), else failed with ``error``, in run.json too."""
+        log = RunLog(self.out / name)
+        wall_s = time.perf_counter() - began
+        if log.phase() == "finished":
+            payload = {"status": "finished", "error": None, "wall_s": wall_s,
+                       "iterations": log.read_info().get("iterations_done")}
+        else:
+            log.mark_failed(error)
+            payload = {"status": "failed", "error": error, "wall_s": wall_s, "iterations": None}
+        self._end(name, payload)
+
+    def watch_silent(self) -> None:
+        """Live workers that sent nothing for :data:`SILENT_WARN_S` (since their last message, else their start):
+        asked for their stacks and reported once (``on_event("silent", name, {"silent_s", "pid", "stacks"})``,
+        ``stacks`` the crash log or None); after :data:`SILENT_STOP_S`, asked again, killed and their runs ended
+        (:meth:`end_unreported`), so that a hung worker never keeps the grid from ending. A worker that reported
+        and whose process does not exit is killed after :data:`SILENT_STOP_S`, its run left as it reported."""
+        now = time.perf_counter()
+        for name, (process, began) in list(self.active.items()):
+            silent = now - self.heard.get(name, began)
+            if silent < SILENT_WARN_S or not process.is_alive():
                 continue
-            process.join()
-            if name not in finished:
-                try:  # what is still queued: every worker's rows and progress are relayed, not dropped
-                    deadline = time.monotonic() + DRAIN_S  # others' progress must not keep the loop here
-                    while time.monotonic() < deadline:
-                        kind, other, payload = messages.get(timeout=1.0)
-                        heard[other] = time.perf_counter()
-                        warned.discard(other)
-                        if kind in ("progress", "row"):
-                            on_event(kind, other, payload)
-                            continue
-                        finished.add(other)
-                        record.update(other, **payload)
-                        on_event(payload["status"], other, payload)
-                        if other == name:
-                            break
-                except queue.Empty:
-                    pass
-            if name not in finished:
-                error = worker_exit_error(process.exitcode, crash_log_path(out / name))
-                RunLog(out / name).mark_failed(error)
-                payload = {"status": "failed", "error": error, "wall_s": time.perf_counter() - began,
-                           "iterations": None}
-                finished.add(name)
-                record.update(name, **payload)
-                on_event("failed", name, payload)
-            del active[name]
-        _watch_silent_workers(out, record, on_event, active, finished, heard, warned)
+            log = crash_log_path(self.out / name)
+            if name in self.finished:
+                if silent >= SILENT_STOP_S:
+                    process.kill()
+                    process.join(timeout=WORKER_STOP_S)
+                    del self.active[name]
+            elif silent >= SILENT_STOP_S:
+                ask_for_stacks(process, name in self.armed)
+                time.sleep(STACK_WAIT_S)
+                process.kill()
+                process.join(timeout=WORKER_STOP_S)
+                self.end_unreported(name, silent_worker_error(silent, log, self.log_sizes.get(name, 0)), began)
+                del self.active[name]
+            elif name not in self.warned:
+                self.warned.add(name)
+                asked = ask_for_stacks(process, name in self.armed)
+                self.on_event("silent", name, {"silent_s": silent, "pid": process.pid,
+                                               "stacks": str(log) if asked else None})
 
 
 @contextlib.contextmanager
@@ -543,7 +604,9 @@ def _driver_watchdog() -> Iterator[Callable[[], None]]:
     """While inside, if the driver's own loop stops for :data:`DRIVER_SILENT_S` (a hang in the driver, where no
     worker check runs), faulthandler writes every driver thread's stack to stderr, and again each
     :data:`DRIVER_SILENT_S` after. Yields ``tick``, which the loop calls once a pass (it re-arms the timer at
-    most every :data:`DRIVER_TICK_S`). Without a stderr that has a file descriptor, ``tick`` does nothing."""
+    most every :data:`DRIVER_TICK_S`). Without a stderr that has a file descriptor, ``tick`` does nothing.
+    faulthandler has one timer per process, so this replaces any other and cancels it on the way out: ``pemj
+    grid`` arms it (``run_grid(driver_watchdog=True)``), the API does not."""
     try:
         stderr = sys.stderr if sys.stderr is not None and sys.stderr.fileno() >= 0 else None
     except (AttributeError, OSError, ValueError):
@@ -561,37 +624,6 @@ def _driver_watchdog() -> Iterator[Callable[[], None]]:
     finally:
         if stderr is not None:
             faulthandler.cancel_dump_traceback_later()
-
-
-def _watch_silent_workers(out: Path, record: GridRecord, on_event: Callable[[str, str, Any], None],
-                          active: dict[str, tuple[Any, float]], finished: set[str], heard: dict[str, float],
-                          warned: set[str]) -> None:
-    """Live workers that sent nothing for :data:`SILENT_WARN_S` (since their last message, else their start): asked
-    for their stacks and reported once (``on_event("silent", name, {"silent_s", "pid", "stacks"})``, ``stacks`` the
-    crash log or None); after :data:`SILENT_STOP_S`, asked again, killed and their runs failed, so that a hung
-    worker never keeps the grid from ending."""
-    now = time.perf_counter()
-    for name, (process, began) in list(active.items()):
-        silent = now - heard.get(name, began)
-        if silent < SILENT_WARN_S or not process.is_alive():
-            continue
-        log = crash_log_path(out / name)
-        if silent >= SILENT_STOP_S:
-            ask_for_stacks(process, log)
-            time.sleep(STACK_WAIT_S)
-            process.kill()
-            process.join(timeout=WORKER_STOP_S)
-            error = silent_worker_error(silent, log)
-            RunLog(out / name).mark_failed(error)
-            payload = {"status": "failed", "error": error, "wall_s": now - began, "iterations": None}
-            finished.add(name)
-            record.update(name, **payload)
-            on_event("failed", name, payload)
-            del active[name]
-        elif name not in warned:
-            warned.add(name)
-            asked = ask_for_stacks(process, log)
-            on_event("silent", name, {"silent_s": silent, "pid": process.pid, "stacks": str(log) if asked else None})
 
 
 def _tar_folder(folder: Path) -> bytes:
@@ -803,7 +835,7 @@ def _yaml_value(value: Any) -> str:
 
 def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, backend: str = "local",
              address: str | None = None, on_event: Callable[[str, str, Any], None] | None = None,
-             stream_rows: bool = False) -> dict[str, Any]:
+             stream_rows: bool = False, driver_watchdog: bool = False) -> dict[str, Any]:
     """Run every spec not yet finished; returns grid.json's content.
 
     ``on_event(kind, run_name, payload)`` hears ``preparing`` (run_name: the preparation stage, before any run),
@@ -813,6 +845,9 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
     ``stream_rows``, also ``row`` after every iteration of every run, its payload the metrics row (a dict: the
     columns of metrics.csv, ``goal_error`` None on a random command), for a logger such as
     ``wandb.log(row, step=row["iteration"])``.
+
+    ``driver_watchdog`` (local backend; ``pemj grid`` sets it): if the driver's own loop stops for
+    :data:`DRIVER_SILENT_S`, its stacks go to stderr (:func:`_driver_watchdog`: it takes faulthandler's one timer).
 
     Bad arguments, a run this machine cannot do (:func:`pemj.loop.check_requirements`: ``cae.device``
     cuda without a GPU, ``run.tensorboard`` without the package) and an unreachable Ray cluster fail
@@ -855,7 +890,7 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
                 if todo:
                     inputs = prepare_inputs(todo, on_event)
                     if backend == "local":
-                        run_local(todo, out, workers, record, on_event, stream_rows)
+                        run_local(todo, out, workers, record, on_event, stream_rows, driver_watchdog)
                     else:
                         run_ray(todo, out, inputs, record, on_event, stream_rows)
         except BaseException:

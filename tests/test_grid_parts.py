@@ -268,9 +268,8 @@ def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stac
 class _HungProcess:
     """A local worker's process that is alive and silent until it is killed."""
 
-    pid = None
-
-    def __init__(self):
+    def __init__(self, pid: int | None = None):
+        self.pid = pid
         self.alive = True
         self.exitcode = None
 
@@ -285,30 +284,126 @@ class _HungProcess:
         pass
 
 
+def _local_runs(tmp_path, active, finished=None):
+    from pemj.grid import _LocalRuns
+
+    specs = plan_grid([TINY], 1, iterations=10)
+    record = GridRecord(tmp_path, specs, "local", 1)
+    heard = []
+    runs = _LocalRuns(tmp_path, record, lambda kind, name, payload: heard.append((kind, name, payload)), active,
+                      set() if finished is None else finished)
+    return runs, record, heard
+
+
 def test_a_silent_worker_is_reported_once_then_stopped_as_hung_so_the_grid_ends(tmp_path, monkeypatch):
     """A worker that is alive but sends nothing (a hang in C code, a lost queue) used to keep the driver waiting
-    forever, the log silent: it is now reported after SILENT_WARN_S, killed and failed after SILENT_STOP_S."""
-    import queue
+    forever, the log silent: it is now reported once after SILENT_WARN_S, then killed and failed after
+    SILENT_STOP_S. The times are given, not waited for."""
     import time
+
+    from pemj import grid
+
+    monkeypatch.setattr(grid, "STACK_WAIT_S", 0.0)
+    hung = _HungProcess()
+    runs, record, heard = _local_runs(tmp_path, {"tiny/seed0": (hung, time.perf_counter() - grid.SILENT_WARN_S - 1)})
+    for _ in range(3):
+        runs.watch_silent()
+    assert [(kind, name) for kind, name, _ in heard] == [("silent", "tiny/seed0")]
+    assert heard[0][2]["stacks"] is None and heard[0][2]["silent_s"] > grid.SILENT_WARN_S
+    runs.heard["tiny/seed0"] = time.perf_counter() - grid.SILENT_STOP_S - 1
+    runs.watch_silent()
+    assert [(kind, name) for kind, name, _ in heard] == [("silent", "tiny/seed0"), ("failed", "tiny/seed0")]
+    assert not hung.alive and not runs.active
+    error = record.data["runs"]["tiny/seed0"]["error"]
+    assert error.startswith("worker process sent no progress for ") and "was stopped as hung" in error
+    assert error.endswith("the same command resumes the run from its last checkpoint")
+
+
+def test_a_whole_silent_loop_ends_with_the_hung_run_failed(tmp_path, monkeypatch):
+    import queue
 
     from pemj import grid
     from pemj.grid import _run_local_loop
 
     monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
-    monkeypatch.setattr(grid, "SILENT_STOP_S", 0.3)
+    monkeypatch.setattr(grid, "SILENT_STOP_S", 0.0)
     monkeypatch.setattr(grid, "STACK_WAIT_S", 0.0)
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
     heard = []
-    hung = _HungProcess()
-    _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name, payload)),
-                    None, queue.Queue(), [], {"tiny/seed0": (hung, time.perf_counter())}, set())
-    assert [(kind, name) for kind, name, _ in heard] == [("silent", "tiny/seed0"), ("failed", "tiny/seed0")]
-    assert heard[0][2]["stacks"] is None and heard[0][2]["silent_s"] >= 0.0
-    assert not hung.alive
-    error = record.data["runs"]["tiny/seed0"]["error"]
-    assert error.startswith("worker process sent no progress for ") and "was stopped as hung" in error
-    assert error.endswith("the same command resumes the run from its last checkpoint")
+    _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name)), None,
+                    queue.Queue(), [], {"tiny/seed0": (_HungProcess(), 0.0)}, set())
+    assert heard == [("failed", "tiny/seed0")]
+
+
+def test_a_worker_that_reported_but_does_not_exit_is_killed_and_its_run_left_as_reported(tmp_path):
+    import time
+
+    from pemj import grid
+
+    lingering = _HungProcess()
+    began = time.perf_counter() - grid.SILENT_STOP_S - 1
+    runs, record, heard = _local_runs(tmp_path, {"tiny/seed0": (lingering, began)})
+    runs.take("done", "tiny/seed0", {"status": "finished", "error": None, "wall_s": 1.0, "iterations": 10})
+    runs.heard["tiny/seed0"] = began
+    runs.watch_silent()
+    assert [kind for kind, _, _ in heard] == ["finished"] and not lingering.alive and not runs.active
+    assert record.data["runs"]["tiny/seed0"]["status"] == "finished"
+
+
+def test_only_a_worker_that_set_its_handler_is_sent_the_stack_signal(tmp_path, monkeypatch):
+    """Before its handler is set (still importing, or a crash log left by an earlier worker), SIGUSR1 would end
+    a worker: the driver signals only after the worker's ``armed`` message."""
+    import time
+
+    from pemj import grid
+
+    sent = []
+    monkeypatch.setattr(grid.os, "kill", lambda pid, signum: sent.append((pid, signum)))
+    worker = _HungProcess(pid=4242)
+    runs, _, heard = _local_runs(tmp_path, {"tiny/seed0": (worker, time.perf_counter() - grid.SILENT_WARN_S - 1)})
+    runs.watch_silent()
+    assert sent == [] and heard[-1][2]["stacks"] is None
+    runs.take("armed", "tiny/seed0", 4242)
+    runs.heard["tiny/seed0"] = time.perf_counter() - grid.SILENT_WARN_S - 1
+    runs.watch_silent()
+    assert sent == [(4242, grid.STACK_SIGNAL)] and heard[-1][2]["stacks"].endswith("seed0.crash.log")
+
+
+def test_a_late_report_after_the_driver_ended_a_run_changes_nothing(tmp_path):
+    runs, record, heard = _local_runs(tmp_path, {})
+    runs.end_unreported("tiny/seed0", "worker process was killed by SIGKILL before reporting", 0.0)
+    runs.take("done", "tiny/seed0", {"status": "finished", "error": None, "wall_s": 1.0, "iterations": 10})
+    assert [kind for kind, _, _ in heard] == ["failed"]
+    assert record.data["runs"]["tiny/seed0"]["status"] == "failed"
+
+
+def test_an_ended_worker_whose_run_finished_is_recorded_finished_though_its_report_was_lost(tmp_path):
+    from pemj.runlog import RunLog
+
+    folder = tmp_path / "tiny" / "seed0"
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text("{}\n")
+    RunLog(folder).write_info({"status": "finished", "iterations_done": 10})
+    runs, record, heard = _local_runs(tmp_path, {})
+    runs.end_unreported("tiny/seed0", "worker process exited with code 0 before reporting", 0.0)
+    assert [kind for kind, _, _ in heard] == ["finished"]
+    assert record.data["runs"]["tiny/seed0"]["status"] == "finished"
+    assert RunLog(folder).read_info()["status"] == "finished"
+
+
+def test_an_old_crash_log_is_not_named_for_a_new_crash(tmp_path):
+    from pemj.grid import crash_log_path, silent_worker_error, worker_exit_error
+
+    log = crash_log_path(tmp_path / "exp0" / "seed0")
+    log.parent.mkdir(parents=True)
+    log.write_text("Fatal Python error: Segmentation fault\n")
+    size = log.stat().st_size
+    assert "its stack is in" not in worker_exit_error(-9, log, since=size)
+    assert "its stacks are in" not in silent_worker_error(1800.0, log, since=size)
+    with open(log, "a") as handle:
+        handle.write("Current thread 0x1 (most recent call first):\n")
+    assert f"its stack is in {log}" in worker_exit_error(-6, log, since=size)
 
 
 def test_the_grid_log_line_for_a_silent_worker_names_it_its_pid_and_its_stacks():
@@ -323,8 +418,8 @@ def test_the_grid_log_line_for_a_silent_worker_names_it_its_pid_and_its_stacks()
 
 
 def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_on(tmp_path):
-    """STACK_SIGNAL makes a worker inside crash_log write every thread's stack and continue (no exit); a worker
-    whose crash log does not exist yet (its handler not set) is not signalled, since the signal would end it."""
+    """STACK_SIGNAL makes a worker inside crash_log write every thread's stack and continue (no exit); after
+    the block a late one is ignored, not fatal."""
     import subprocess
     import sys
     import time
@@ -332,18 +427,18 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
     from pemj.grid import ask_for_stacks, crash_log_path
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
-    assert not ask_for_stacks(_HungProcess(), log)
-    waiting = ("import pathlib, sys\n"
-               "from pemj.grid import crash_log\n"
+    waiting = ("import os, pathlib, sys\n"
+               "from pemj.grid import STACK_SIGNAL, crash_log\n"
                "with crash_log(pathlib.Path(sys.argv[1])):\n"
                "    print('ready', flush=True)\n"
                "    sys.stdin.readline()\n"
+               "os.kill(os.getpid(), STACK_SIGNAL)\n"
                "print('went on', flush=True)\n")
     worker = subprocess.Popen([sys.executable, "-c", waiting, str(log)], stdin=subprocess.PIPE,
                               stdout=subprocess.PIPE, text=True)
     try:
         assert worker.stdout.readline() == "ready\n"
-        assert ask_for_stacks(worker, log)
+        assert ask_for_stacks(worker, armed=True)
         deadline = time.monotonic() + 60
         while 'File "<string>", line' not in log.read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
@@ -398,7 +493,10 @@ def test_a_stuck_driver_writes_its_threads_stacks_to_stderr():
     try:
         deadline = time.monotonic() + 120
         while not any("line 6" in line for line in written) and time.monotonic() < deadline:
-            written.append(driver.stderr.readline())
+            line = driver.stderr.readline()
+            if not line:  # it ended: nothing more will come
+                break
+            written.append(line)
     finally:
         driver.kill()
         driver.wait(timeout=60)
