@@ -25,10 +25,14 @@ VALID = ("egl", "osmesa", "glfw")
 """Values of ``MUJOCO_GL`` pemj accepts (glfw needs a display)."""
 PACKAGES = "apt-get install libegl1 libegl-mesa0 libgl1-mesa-dri (EGL) or libosmesa6 (OSMesa)"
 """What to install on Debian/Ubuntu when no backend works."""
-LLVMPIPE_THREADS = "1"
-"""Mesa's software rasteriser renders a 64×64 frame faster on one thread than on two (1,327 vs
-863 frames/s on the 2-core machine, results/world/README.md), and the frames are the same bytes;
-``LP_NUM_THREADS`` is set to this unless the user set it."""
+LLVMPIPE_THREADS = "0"
+"""Rasteriser threads of Mesa's llvmpipe; ``LP_NUM_THREADS`` is set to this unless the user set it. 0 rasterises in
+the calling thread: the frames are the same bytes as with 1 or 2 (``tests/test_gl.py``; arm3's exp0/seed4 resumed
+from iteration 1500 gave the same 5000 metrics rows with 0 and 1), and a 64×64 frame is no slower (1,747 / 1,719 /
+2,047 µs with 0 / 1 / 2 under load, docs/world.md; 466–792 against 320–380 frames/s with 0 against 1 beside a
+2-worker grid, 2026-12-22). It replaced 1 after three workers of arm3's grid died of heap corruption inside
+``mjr_render`` at random (results/bodies/README.md): with 0 there is no rasteriser thread to race with. That the
+thread caused them is not shown."""
 PROBE_TIMEOUT_S = 60.0
 """Seconds a probe subprocess may take (llvmpipe start-up is well under one)."""
 

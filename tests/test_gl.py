@@ -79,3 +79,31 @@ def test_broken_requested_backend_is_reported():
     result = _run(code, MUJOCO_GL="osmesa")
     assert result.returncode == 0, result.stderr
     assert "MUJOCO_GL=osmesa is set but no osmesa context can be created (simulated failure)" in result.stdout
+
+
+@pytest.mark.gl
+def test_llvmpipe_gives_the_same_frames_on_any_number_of_rasteriser_threads():
+    """pemj sets LP_NUM_THREADS to LLVMPIPE_THREADS (0: no rasteriser thread) unless the user set it; the frames of
+    poses that turn the view (arm3) are the same bytes with 0, 1 and 2 threads."""
+    code = ("import hashlib, os\n"
+            "import numpy as np\n"
+            "from pemj.config import build_config\n"
+            "from pemj.sim import Body\n"
+            "config = build_config([], ['sim.scene=scene_v3_arm3.xml'])\n"
+            "commands = np.random.default_rng(7).random((6, 3))\n"
+            "with Body(config.sim, render=True) as body:\n"
+            "    frames = []\n"
+            "    for command in commands:\n"
+            "        move = body.move(command)\n"
+            "        frames.append(body.render_states(move, np.linspace(0, len(move.positions) - 1, 4).astype(int)))\n"
+            "frames = np.concatenate(frames)\n"
+            "digest = hashlib.sha256(frames.tobytes()).hexdigest()\n"
+            "print(os.environ['LP_NUM_THREADS'], digest, int(frames.std() > 5))\n")
+    seen = {}
+    for threads in (None, "1", "2"):
+        result = _run(code, LP_NUM_THREADS=threads)
+        assert result.returncode == 0, result.stderr[-2000:]
+        count, digest, varied = result.stdout.split()
+        assert count == (threads or gl.LLVMPIPE_THREADS) and varied == "1"
+        seen[count] = digest
+    assert len(set(seen.values())) == 1, seen
