@@ -57,8 +57,9 @@ SILENT_WARN_S = 300.0
 it reports every :data:`PROGRESS_EVERY`) is reported as silent, once per silence, and asked for its threads' stacks
 (:data:`STACK_SIGNAL`, into its crash log)."""
 SILENT_STOP_S = 1800.0
-"""A local worker silent for this long is taken as hung: it is killed and its run is failed, so that the grid goes on
-with the other runs and ends instead of waiting forever; the same command resumes the run from its checkpoint."""
+"""A local worker silent for this long is taken as hung: it is killed and its run is failed (recorded finished if
+its run.json says it finished), so that the grid goes on with the other runs and ends instead of waiting forever;
+the same command resumes the run from its checkpoint."""
 DRAIN_S = 5.0
 """Seconds the driver reads the queue for the last report of a worker it found ended (what it sent before it
 ended is in the pipe already); the other workers' messages read meanwhile are relayed."""
@@ -469,8 +470,9 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
             if process.is_alive():
                 process.kill()
                 process.join(timeout=5)
-            record.update(name, status="interrupted", error="the grid was stopped; run the same command again "
-                                                            "to continue it")
+            if name not in finished:  # a run that reported stays as it reported
+                record.update(name, status="interrupted", error="the grid was stopped; run the same command "
+                                                                "again to continue it")
         raise
 
 
@@ -560,9 +562,13 @@ class _LocalRuns:
         or is late), else failed with ``error``, in run.json too."""
         log = RunLog(self.out / name)
         wall_s = time.perf_counter() - began
-        if log.phase() == "finished":
-            payload = {"status": "finished", "error": None, "wall_s": wall_s,
-                       "iterations": log.read_info().get("iterations_done")}
+        try:  # whatever the folder holds, one unreadable run must not stop the grid
+            done = log.phase() == "finished"
+            iterations = log.read_info().get("iterations_done") if done else None
+        except Exception:
+            done = False
+        if done:
+            payload = {"status": "finished", "error": None, "wall_s": wall_s, "iterations": iterations}
         else:
             log.mark_failed(error)
             payload = {"status": "failed", "error": error, "wall_s": wall_s, "iterations": None}
@@ -882,6 +888,9 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
         record = GridRecord(out, specs, backend, workers)
         for spec in specs:
             if spec.name in finished:
+                if spec.compress:  # a worker lost between its run's end and the compression left it undone
+                    with contextlib.suppress(PemjError):
+                        RunLog(out / spec.folder).compress_metrics()
                 record.update(spec.name, status="finished", ran_this_session=False)
                 on_event("skipped", spec.name, None)
         started = time.perf_counter()

@@ -234,14 +234,20 @@ def test_a_worker_killed_by_a_signal_leaves_its_stack_and_a_one_line_error(tmp_p
 
 def test_a_worker_that_ends_cleanly_leaves_no_crash_log(tmp_path):
     import faulthandler
+    import signal
 
-    from pemj.grid import crash_log, crash_log_path
+    from pemj.grid import STACK_SIGNAL, crash_log, crash_log_path
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     was_enabled = faulthandler.is_enabled()
-    with crash_log(log):
-        assert faulthandler.is_enabled()
-    assert not log.exists()
+    disposition = signal.getsignal(STACK_SIGNAL)
+    try:
+        with crash_log(log):
+            assert faulthandler.is_enabled()
+        assert not log.exists()
+        assert signal.getsignal(STACK_SIGNAL) == signal.SIG_IGN  # a late request is ignored, not fatal
+    finally:
+        signal.signal(STACK_SIGNAL, disposition)  # this process's children must not inherit the ignore
     if was_enabled:
         faulthandler.enable()
 
@@ -427,8 +433,9 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
     from pemj.grid import ask_for_stacks, crash_log_path
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
-    waiting = ("import os, pathlib, sys\n"
+    waiting = ("import os, pathlib, signal, sys\n"
                "from pemj.grid import STACK_SIGNAL, crash_log\n"
+               "signal.signal(STACK_SIGNAL, signal.SIG_DFL)\n"
                "with crash_log(pathlib.Path(sys.argv[1])):\n"
                "    print('ready', flush=True)\n"
                "    sys.stdin.readline()\n"
@@ -442,7 +449,7 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
         deadline = time.monotonic() + 60
         while 'File "<string>", line' not in log.read_text() and time.monotonic() < deadline:
             time.sleep(0.05)
-        stack = log.read_text()  # where it waits: printing (line 4) or reading (line 5)
+        stack = log.read_text()  # where it waits: printing (line 5) or reading (line 6)
         assert stack.startswith("Current thread ") and 'File "<string>", line' in stack
         worker.stdin.write("go on\n")
         worker.stdin.close()
@@ -502,3 +509,24 @@ def test_a_stuck_driver_writes_its_threads_stacks_to_stderr():
         driver.wait(timeout=60)
         driver.stderr.close()
     assert "Timeout (0:00:00.200000)!\n" in written and any("line 6" in line for line in written)
+
+
+def test_a_finished_run_left_uncompressed_is_compressed_when_a_compressing_grid_skips_it(tmp_path):
+    """A worker lost after its run finished but before --compress gzipped its metrics (its run is then recorded
+    finished): the next grid with --compress finds it finished and compresses it."""
+    import yaml
+
+    from pemj.config import config_to_dict
+    from pemj.grid import run_grid
+    from pemj.runlog import RunLog
+
+    spec = plan_grid([TINY], 1, iterations=10, compress=True)[0]
+    folder = tmp_path / spec.folder
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text(yaml.safe_dump(config_to_dict(spec.config())))
+    RunLog(folder).write_info({"status": "finished", "iterations_done": 10})
+    (folder / "metrics.csv").write_text("iteration\n0\n")
+    heard = []
+    run_grid([spec], tmp_path, 1, on_event=lambda kind, name, payload: heard.append(kind))
+    assert heard == ["skipped"]
+    assert (folder / "metrics.csv.gz").is_file() and not (folder / "metrics.csv").exists()
