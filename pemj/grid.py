@@ -22,8 +22,9 @@ import faulthandler
 import io
 import json
 import multiprocessing
+import multiprocessing.connection
 import os
-import queue
+import pickle
 import signal
 import socket
 import sys
@@ -61,8 +62,12 @@ SILENT_STOP_S = 1800.0
 its run.json says it finished), so that the grid goes on with the other runs and ends instead of waiting forever;
 the same command resumes the run from its checkpoint."""
 DRAIN_S = 5.0
-"""Seconds the driver reads the queue for the last report of a worker it found ended (what it sent before it
-ended is in the pipe already); the other workers' messages read meanwhile are relayed."""
+"""Seconds the driver reads the pipe of a worker it found ended for what it sent last (its report): what it sent
+before it ended is in the pipe already, so the read ends at the pipe's end of file at once, unless a process the
+worker left behind holds the pipe open."""
+MESSAGES_PER_READ = 100
+"""Most messages the driver reads from one worker's pipe in one pass, so that a worker sending a row every
+iteration cannot keep the driver from the others."""
 DRIVER_SILENT_S = SILENT_WARN_S
 """Seconds the local driver's own loop may stop before its threads' stacks are written to stderr
 (:func:`_driver_watchdog`): the loop passes every :data:`POLL_SECONDS` or so."""
@@ -231,23 +236,36 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
         return {"status": "failed", "error": message, "wall_s": time.perf_counter() - started, "iterations": None}
 
 
-def _local_worker(spec: RunSpec, folder: str, messages: Any, stream_rows: bool = False) -> None:
-    """Body of one local worker process: runs the spec and reports through ``messages`` (with ``stream_rows``,
-    every metrics row too)."""
+DRIVER_GONE = "its grid's driver ended"
+"""Why a local worker's run stopped when its pipe to the driver broke (the driver was killed): the run is marked
+interrupted with this cause, resumable, and the worker exits instead of running on with no one to report to."""
+
+
+def _local_worker(spec: RunSpec, folder: str, channel: Any, stream_rows: bool = False) -> None:
+    """Body of one local worker process: runs the spec and reports through ``channel``, the sending end of its
+    own pipe to the driver (:class:`_Mailbox`), with ``stream_rows`` every metrics row too. Each message is written
+    whole from this thread, so a worker that dies can garble no pipe but its own. If the driver is gone (the pipe
+    is broken), the run stops at the end of its iteration, interrupted (:data:`DRIVER_GONE`)."""
+
+    def send(message: tuple[str, str, Any]) -> None:
+        try:
+            channel.send(message)
+        except OSError as error:  # BrokenPipeError: no driver reads the pipe any more
+            raise Terminated(DRIVER_GONE) from error
 
     def progress(iteration: int, row: dict) -> None:
         if stream_rows:
-            messages.put(("row", spec.name, dict(row)))
+            send(("row", spec.name, dict(row)))
         if iteration % PROGRESS_EVERY == 0:
-            messages.put(("progress", spec.name, iteration))
+            send(("progress", spec.name, iteration))
 
     with crash_log(crash_log_path(Path(folder))):
-        messages.put(("armed", spec.name, os.getpid()))  # the driver may now ask it for its stacks
         try:
+            send(("armed", spec.name, os.getpid()))  # the driver may now ask it for its stacks
             result = execute_run(spec, Path(folder), progress)
-        except KeyboardInterrupt:  # the driver stopped the grid: the run is marked interrupted; end quietly
+            send(("done", spec.name, result))
+        except KeyboardInterrupt:  # the driver stopped the grid or is gone: the run is marked interrupted
             return
-        messages.put(("done", spec.name, result))
 
 
 def crash_log_path(folder: Path) -> Path:
@@ -452,31 +470,38 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
     """Run the specs as separate spawned processes, at most ``workers`` at once (``driver_watchdog``:
     :func:`_driver_watchdog`)."""
     context = multiprocessing.get_context("spawn")
-    messages = context.Queue()
+    mailbox = _Mailbox(context)
     pending = list(specs)
     active: dict[str, tuple[Any, float]] = {}
     finished: set[str] = set()
     try:
-        _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished,
+        _run_local_loop(specs, out, workers, record, on_event, context, mailbox, pending, active, finished,
                         stream_rows, driver_watchdog)
     except BaseException:
         # No run may go on writing once the driver is gone: SIGTERM stops each worker's run at the end of its
         # iteration, marked interrupted (pemj.loop.InterruptAtIterationEnd); one that does not end is killed.
+        # The pipes are read meanwhile, so that no worker waits on a full one, and a report that comes is kept.
         for process, _ in active.values():
             process.terminate()
         deadline = time.monotonic() + WORKER_STOP_S
+        while time.monotonic() < deadline and any(process.is_alive() for process, _ in active.values()):
+            for kind, name, payload in mailbox.receive(POLL_SECONDS):
+                if kind == "done" and name in active and name not in finished:
+                    finished.add(name)
+                    record.update(name, **payload)
         for name, (process, _) in active.items():
-            process.join(timeout=max(deadline - time.monotonic(), 0.0))
             if process.is_alive():
                 process.kill()
-                process.join(timeout=5)
+            process.join(timeout=5)
             if name not in finished:  # a run that reported stays as it reported
                 record.update(name, status="interrupted", error="the grid was stopped; run the same command "
                                                                 "again to continue it")
+        mailbox.close_all()
         raise
+    mailbox.close_all()
 
 
-def _run_local_loop(specs, out, workers, record, on_event, context, messages, pending, active, finished,
+def _run_local_loop(specs, out, workers, record, on_event, context, mailbox, pending, active, finished,
                     stream_rows=False, driver_watchdog=False) -> None:
     """The body of :func:`run_local`: start workers, relay their events, detect the ones that died and the ones
     that went silent (:class:`_LocalRuns`); with ``driver_watchdog``, the driver's own stacks if this loop stops
@@ -488,26 +513,97 @@ def _run_local_loop(specs, out, workers, record, on_event, context, messages, pe
             while pending and len(active) < workers:
                 spec = pending.pop(0)
                 runs.log_sizes[spec.name] = _file_size(crash_log_path(out / spec.folder))
+                channel = mailbox.open(spec.name)
                 process = context.Process(target=_local_worker,
-                                          args=(spec, str(out / spec.folder), messages, stream_rows),
+                                          args=(spec, str(out / spec.folder), channel, stream_rows),
                                           name=f"pemj-{spec.name}", daemon=False)
-                process.start()
+                try:
+                    process.start()
+                finally:
+                    channel.close()  # the worker holds its own copy: the pipe ends when the worker does
                 active[spec.name] = (process, time.perf_counter())
                 record.update(spec.name, status="running", ran_this_session=True)
                 on_event("start", spec.name, None)
-            with contextlib.suppress(queue.Empty):
-                runs.take(*messages.get(timeout=POLL_SECONDS))
+            for message in mailbox.receive(POLL_SECONDS):
+                runs.take(*message)
             for name, (process, began) in list(active.items()):
                 if process.is_alive():
                     continue
                 process.join()
-                if name not in finished:
-                    runs.drain_until_report(messages, name)
+                for message in mailbox.drain(name, DRAIN_S):
+                    runs.take(*message)
                 if name not in finished:
                     runs.end_unreported(name, worker_exit_error(process.exitcode, crash_log_path(out / name),
                                                                 runs.log_sizes.get(name, 0)), began)
                 del active[name]
             runs.watch_silent()
+
+
+class _Mailbox:
+    """The local driver's ends of one pipe per worker (:func:`multiprocessing.Pipe`, one way).
+
+    A pipe each, not one queue for all: a queue's write lock is shared by every process that writes it, so a
+    worker killed while its sender thread held the lock would silence every other worker for the rest of the
+    grid; and a worker whose pipe breaks knows the driver is gone (:func:`_local_worker`). A worker that dies in
+    the middle of a message garbles only its own pipe, which then reads as ended.
+    """
+
+    def __init__(self, context: Any) -> None:
+        self._context = context
+        self._readers: dict[str, Any] = {}
+
+    def open(self, name: str) -> Any:
+        """A new pipe for the worker of run ``name``; returns its sending end, for the worker (the driver closes its
+        own copy once the worker has started)."""
+        self.close(name)
+        reader, writer = self._context.Pipe(duplex=False)
+        self._readers[name] = reader
+        return writer
+
+    def receive(self, timeout: float) -> list[tuple[str, str, Any]]:
+        """The messages that came within ``timeout`` seconds (at most :data:`MESSAGES_PER_READ` from each worker),
+        in each worker's order; a pipe found ended (its worker gone) is closed."""
+        readers = {reader: name for name, reader in self._readers.items()}
+        if not readers:
+            time.sleep(timeout)
+            return []
+        messages = []
+        for reader in multiprocessing.connection.wait(list(readers), timeout):
+            messages.extend(self._read(readers[reader], MESSAGES_PER_READ))
+        return messages
+
+    def drain(self, name: str, timeout: float) -> list[tuple[str, str, Any]]:
+        """Everything left in the pipe of the ended worker ``name``, read to its end of file (at most ``timeout``
+        seconds, should a process it left behind hold the pipe open); the pipe is closed after."""
+        deadline = time.monotonic() + timeout
+        messages = []
+        while name in self._readers:
+            reader = self._readers[name]
+            if not reader.poll(max(deadline - time.monotonic(), 0.0)):
+                break
+            messages.extend(self._read(name, MESSAGES_PER_READ))
+        self.close(name)
+        return messages
+
+    def _read(self, name: str, most: int) -> list[tuple[str, str, Any]]:
+        reader = self._readers[name]
+        messages = []
+        try:
+            while len(messages) < most and reader.poll(0):
+                messages.append(reader.recv())
+        except (EOFError, OSError, pickle.UnpicklingError):  # the worker is gone, perhaps in mid-message
+            self.close(name)
+        return messages
+
+    def close(self, name: str) -> None:
+        """Close the driver's end of ``name``'s pipe, if it is open."""
+        reader = self._readers.pop(name, None)
+        if reader is not None:
+            reader.close()
+
+    def close_all(self) -> None:
+        for name in list(self._readers):
+            self.close(name)
 
 
 def _file_size(path: Path) -> int:
@@ -548,14 +644,6 @@ class _LocalRuns:
         self.finished.add(name)
         self.record.update(name, **payload)
         self.on_event(payload["status"], name, payload)
-
-    def drain_until_report(self, messages: Any, name: str) -> None:
-        """Read what is queued until the ended worker ``name``'s report, relaying every other message on the way,
-        for at most :data:`DRAIN_S` (others' progress must not keep the driver here)."""
-        deadline = time.monotonic() + DRAIN_S
-        with contextlib.suppress(queue.Empty):
-            while name not in self.finished and time.monotonic() < deadline:
-                self.take(*messages.get(timeout=1.0))
 
     def end_unreported(self, name: str, error: str, began: float) -> None:
         """End a run whose worker is gone without a report: finished if its run.json says so (the report was lost

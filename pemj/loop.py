@@ -486,7 +486,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
             _loop(experiment, log, progress, on_checkpoint, interrupt)
     except KeyboardInterrupt as stop:
         log.close()
-        cause = "SIGTERM" if isinstance(stop, Terminated) else "SIGINT"
+        cause = str(stop) or ("SIGTERM" if isinstance(stop, Terminated) else "SIGINT")  # a stop may name its cause
         log.update_info(status="interrupted", error=f"interrupted ({cause}); continue it with pemj run --resume")
         raise
     except Exception as error:

@@ -1,5 +1,6 @@
 """The grid: local processes and Ray, resume, failures, and a report from the folders."""
 
+import contextlib
 import json
 from pathlib import Path
 
@@ -223,6 +224,43 @@ def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cac
     fresh = tmp_path / "fresh"
     start_run(build_config(list(spec.config_files), list(spec.sets)), fresh)
     assert (folder / "metrics.csv").read_bytes() == (fresh / "metrics.csv").read_bytes()
+
+
+def test_a_worker_whose_driver_is_killed_stops_its_run_interrupted_instead_of_running_on(tmp_path, tiny_cache):
+    """SIGKILL to the driver alone (an OOM kill, `kill -9`): its worker used to run on, orphaned, holding the run
+    folder; now its next message finds the pipe broken, and the run stops at the end of that iteration, marked
+    interrupted and resumable, and its worker exits."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pemj.grid import DRIVER_GONE
+
+    iterations = 5000
+    out = tmp_path / "grid"
+    info = out / "tiny" / "seed0" / "run.json"
+    command = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "1", "--iterations",
+               str(iterations), "--workers", "1", "--out", str(out)]
+    process = subprocess.Popen(command, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, start_new_session=True)
+    try:
+        deadline = time.monotonic() + 300
+        while time.monotonic() < deadline and process.poll() is None:
+            if info.is_file() and json.loads(info.read_text()).get("iterations_done", 0) >= 20:
+                break
+            time.sleep(0.02)
+        os.kill(process.pid, signal.SIGKILL)
+        process.wait()
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline and json.loads(info.read_text()).get("status") == "running":
+            time.sleep(0.1)
+        run = json.loads(info.read_text())
+        assert run["status"] == "interrupted", run
+        assert DRIVER_GONE in run["error"] and run["iterations_done"] < iterations
+    finally:
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(process.pid, signal.SIGKILL)
 
 
 def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path, tiny_cache, take_sigint_as_ctrl_c):

@@ -119,27 +119,85 @@ class _EndedProcess:
         pass
 
 
-def test_a_worker_that_ends_before_its_report_is_read_loses_no_row_of_any_worker(tmp_path):
+def _mailbox(sent: dict[str, list], left_open: tuple[str, ...] = ()):
+    """A driver's mailbox whose workers (run names) sent these messages, then ended (their pipes closed) unless
+    named in ``left_open``; returns it and the open sending ends."""
+    import multiprocessing
+
+    from pemj.grid import _Mailbox
+
+    mailbox = _Mailbox(multiprocessing.get_context("spawn"))
+    writers = {}
+    for name, messages in sent.items():
+        writer = mailbox.open(name)
+        for message in messages:
+            writer.send(message)
+        if name in left_open:
+            writers[name] = writer
+        else:
+            writer.close()
+    return mailbox, writers
+
+
+_FINISHED = {"status": "finished", "error": None, "wall_s": 1.0, "iterations": 10}
+
+
+def test_a_worker_that_ends_before_its_report_is_read_loses_no_row(tmp_path):
     """A worker process can exit before the driver has read its last messages (under load it often does); the
-    driver then reads what is queued until that worker's report, relaying every row and progress on the way,
-    its own and the other workers' (they were dropped, and a listener such as a logger lost rows)."""
-    import queue
+    driver then reads its pipe to the end, relaying every row and progress before its report (they were dropped,
+    and a listener such as a logger lost rows), and the live worker's messages are relayed too, in its order."""
+    from pemj.grid import _run_local_loop
+
+    specs = plan_grid([TINY], 2, iterations=10)
+    record = GridRecord(tmp_path, specs, "local", 2)
+    mailbox, writers = _mailbox({
+        "tiny/seed0": [("row", "tiny/seed0", {"iteration": 8}), ("row", "tiny/seed0", {"iteration": 9}),
+                       ("done", "tiny/seed0", _FINISHED)],
+        "tiny/seed1": [("row", "tiny/seed1", {"iteration": 0}), ("progress", "tiny/seed1", 1),
+                       ("row", "tiny/seed1", {"iteration": 1})]}, left_open=("tiny/seed1",))
+    heard = []
+    active = {"tiny/seed0": (_EndedProcess(0), 0.0), "tiny/seed1": (_HungProcess(), 0.0)}
+    live = active["tiny/seed1"][0]
+
+    def on_event(kind, name, payload):
+        heard.append((kind, name))
+        if (kind, name) == ("finished", "tiny/seed0"):  # the live worker ends once the ended one is recorded
+            live.alive = False
+            live.exitcode = 0
+            writers["tiny/seed1"].send(("done", "tiny/seed1", _FINISHED))
+            writers["tiny/seed1"].close()
+
+    _run_local_loop(specs, tmp_path, 2, record, on_event, None, mailbox, [], active, set())
+    assert [event for event in heard if event[1] == "tiny/seed0"] == [
+        ("row", "tiny/seed0"), ("row", "tiny/seed0"), ("finished", "tiny/seed0")]
+    assert [event for event in heard if event[1] == "tiny/seed1"] == [
+        ("row", "tiny/seed1"), ("progress", "tiny/seed1"), ("row", "tiny/seed1"), ("finished", "tiny/seed1")]
+    assert {record.data["runs"][name]["status"] for name in ("tiny/seed0", "tiny/seed1")} == {"finished"}
+
+
+def test_a_worker_dead_in_mid_message_silences_only_its_own_pipe(tmp_path):
+    """With one queue for all, a worker killed while it held the queue's write lock would have silenced every
+    other worker; now a garbled message ends only its own pipe: the other's messages still come."""
+    import os
+    import struct
 
     from pemj.grid import _run_local_loop
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
-    messages = queue.Queue()
-    for item in [("row", "tiny/seed1", {"iteration": 0}), ("row", "tiny/seed0", {"iteration": 9}),
-                 ("progress", "tiny/seed1", 1), ("row", "tiny/seed1", {"iteration": 1}),
-                 ("done", "tiny/seed0", {"status": "finished", "error": None, "wall_s": 1.0, "iterations": 10})]:
-        messages.put(item)
+    mailbox, writers = _mailbox({"tiny/seed0": [("progress", "tiny/seed0", 10)],
+                                 "tiny/seed1": [("progress", "tiny/seed1", 10), ("done", "tiny/seed1", _FINISHED)]},
+                                left_open=("tiny/seed0",))
+    os.write(writers["tiny/seed0"].fileno(), struct.pack("!i", 1000) + b"half a message")  # 14 bytes of 1000
+    writers["tiny/seed0"].close()
     heard = []
     _run_local_loop(specs, tmp_path, 2, record, lambda kind, name, payload: heard.append((kind, name)), None,
-                    messages, [], {"tiny/seed0": (_EndedProcess(0), 0.0)}, set())
-    assert heard == [("row", "tiny/seed1"), ("row", "tiny/seed0"), ("progress", "tiny/seed1"),
-                     ("row", "tiny/seed1"), ("finished", "tiny/seed0")]
-    assert record.data["runs"]["tiny/seed0"]["status"] == "finished"
+                    mailbox, [], {"tiny/seed0": (_EndedProcess(-9), 0.0), "tiny/seed1": (_EndedProcess(0), 0.0)},
+                    set())
+    assert ("progress", "tiny/seed0") in heard and ("failed", "tiny/seed0") in heard
+    assert ("progress", "tiny/seed1") in heard and ("finished", "tiny/seed1") in heard
+    assert record.data["runs"]["tiny/seed0"]["error"].startswith("worker process was killed by SIGKILL")
+    assert record.data["runs"]["tiny/seed1"]["status"] == "finished"
 
 
 def test_bad_arguments_fail_before_anything_is_written(tmp_path):
@@ -253,8 +311,6 @@ def test_a_worker_that_ends_cleanly_leaves_no_crash_log(tmp_path):
 
 
 def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stack_is(tmp_path):
-    import queue
-
     from pemj.grid import _run_local_loop, crash_log_path
 
     specs = plan_grid([TINY], 1, iterations=10)
@@ -264,7 +320,7 @@ def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stac
     log.write_text("Fatal Python error: Segmentation fault\n")
     heard = []
     _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name, payload)),
-                    None, queue.Queue(), [], {"tiny/seed0": (_EndedProcess(-11), 0.0)}, set())
+                    None, _mailbox({"tiny/seed0": []})[0], [], {"tiny/seed0": (_EndedProcess(-11), 0.0)}, set())
     assert [(kind, name) for kind, name, _ in heard] == [("failed", "tiny/seed0")]
     error = record.data["runs"]["tiny/seed0"]["error"]
     assert error.startswith("worker process was killed by SIGSEGV before reporting; its stack is in ")
@@ -326,8 +382,6 @@ def test_a_silent_worker_is_reported_once_then_stopped_as_hung_so_the_grid_ends(
 
 
 def test_a_whole_silent_loop_ends_with_the_hung_run_failed(tmp_path, monkeypatch):
-    import queue
-
     from pemj import grid
     from pemj.grid import _run_local_loop
 
@@ -338,7 +392,8 @@ def test_a_whole_silent_loop_ends_with_the_hung_run_failed(tmp_path, monkeypatch
     record = GridRecord(tmp_path, specs, "local", 1)
     heard = []
     _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name)), None,
-                    queue.Queue(), [], {"tiny/seed0": (_HungProcess(), 0.0)}, set())
+                    _mailbox({"tiny/seed0": []}, left_open=("tiny/seed0",))[0], [],
+                    {"tiny/seed0": (_HungProcess(), 0.0)}, set())
     assert heard == [("failed", "tiny/seed0")]
 
 
@@ -461,26 +516,26 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
     assert log.is_file()
 
 
-def test_a_worker_found_ended_is_failed_even_while_the_others_keep_talking(tmp_path, monkeypatch):
-    """The driver reads the queue for an ended worker's last report; the other workers' progress, relayed on the
-    way, must not keep it reading (a fast worker talks more often than the read's timeout)."""
-    import queue
+def test_a_worker_found_ended_is_failed_even_if_its_pipe_stays_open(tmp_path, monkeypatch):
+    """The driver reads an ended worker's pipe to its end for its last report; a process the worker left behind
+    holding the pipe open must not keep it reading (DRAIN_S)."""
+    import time
 
     from pemj import grid
     from pemj.grid import _run_local_loop
 
-    class Chatty(queue.Queue):
-        def get(self, block=True, timeout=None):
-            return ("progress", "tiny/seed1", 10)
-
     monkeypatch.setattr(grid, "DRAIN_S", 0.2)
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
+    mailbox, writers = _mailbox({"tiny/seed0": [("progress", "tiny/seed0", 10)]}, left_open=("tiny/seed0",))
     heard = []
+    began = time.monotonic()
     _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name)), None,
-                    Chatty(), [], {"tiny/seed0": (_EndedProcess(-6), 0.0)}, set())
-    assert heard[-1] == ("failed", "tiny/seed0") and ("progress", "tiny/seed1") in heard
+                    mailbox, [], {"tiny/seed0": (_EndedProcess(-6), 0.0)}, set())
+    assert time.monotonic() - began < 30
+    assert heard == [("progress", "tiny/seed0"), ("failed", "tiny/seed0")]
     assert record.data["runs"]["tiny/seed0"]["error"].startswith("worker process was killed by SIGABRT")
+    writers["tiny/seed0"].close()
 
 
 def test_a_stuck_driver_writes_its_threads_stacks_to_stderr():
