@@ -27,6 +27,7 @@ import os
 import pickle
 import signal
 import socket
+import struct
 import sys
 import tarfile
 import time
@@ -65,9 +66,6 @@ DRAIN_S = 5.0
 """Seconds the driver reads the pipe of a worker it found ended for what it sent last (its report): what it sent
 before it ended is in the pipe already, so the read ends at the pipe's end of file at once, unless a process the
 worker left behind holds the pipe open."""
-MESSAGES_PER_READ = 100
-"""Most messages the driver reads from one worker's pipe in one pass, so that a worker sending a row every
-iteration cannot keep the driver from the others."""
 DRIVER_SILENT_S = SILENT_WARN_S
 """Seconds the local driver's own loop may stop before its threads' stacks are written to stderr
 (:func:`_driver_watchdog`): the loop passes every :data:`POLL_SECONDS` or so."""
@@ -243,15 +241,12 @@ interrupted with this cause, resumable, and the worker exits instead of running 
 
 def _local_worker(spec: RunSpec, folder: str, channel: Any, stream_rows: bool = False) -> None:
     """Body of one local worker process: runs the spec and reports through ``channel``, the sending end of its
-    own pipe to the driver (:class:`_Mailbox`), with ``stream_rows`` every metrics row too. Each message is written
-    whole from this thread, so a worker that dies can garble no pipe but its own. If the driver is gone (the pipe
-    is broken), the run stops at the end of its iteration, interrupted (:data:`DRIVER_GONE`)."""
+    own pipe to the driver (:class:`_Mailbox`, :func:`send_message`), with ``stream_rows`` every metrics row too.
+    If the driver is gone (the pipe is broken), the run stops at the end of its iteration, interrupted
+    (:data:`DRIVER_GONE`)."""
 
     def send(message: tuple[str, str, Any]) -> None:
-        try:
-            channel.send(message)
-        except OSError as error:  # BrokenPipeError: no driver reads the pipe any more
-            raise Terminated(DRIVER_GONE) from error
+        send_message(channel, message)
 
     def progress(iteration: int, row: dict) -> None:
         if stream_rows:
@@ -493,6 +488,10 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
             if process.is_alive():
                 process.kill()
             process.join(timeout=5)
+            for kind, _, payload in mailbox.drain(name, DRAIN_S):  # what it sent as it ended
+                if kind == "done" and name not in finished:
+                    finished.add(name)
+                    record.update(name, **payload)
             if name not in finished:  # a run that reported stays as it reported
                 record.update(name, status="interrupted", error="the grid was stopped; run the same command "
                                                                 "again to continue it")
@@ -537,71 +536,121 @@ def _run_local_loop(specs, out, workers, record, on_event, context, mailbox, pen
                                                                 runs.log_sizes.get(name, 0)), began)
                 del active[name]
             runs.watch_silent()
+            mailbox.keep_only(active)
+
+
+_FRAME = struct.Struct("!Q")
+"""Each message on a worker's pipe: its pickle's length in bytes (unsigned 64-bit, big-endian), then the pickle."""
+READ_BYTES = 1 << 16
+"""Most bytes the driver reads from one worker's pipe in one go (a pipe's buffer on Linux), so that a worker sending
+a row every iteration cannot keep the driver from the others."""
+
+
+def send_message(channel: Any, message: tuple[str, str, Any]) -> None:
+    """Write ``message`` to a worker's pipe (``channel``: its sending end, a :class:`multiprocessing.connection.
+    Connection`) as one frame (:data:`_FRAME`), from the calling thread; raises :class:`~pemj.errors.Terminated`
+    (:data:`DRIVER_GONE`) if no one reads the pipe any more. Blocks while the pipe is full (64 KiB on Linux: the
+    driver reads it within :data:`POLL_SECONDS` unless it is busy, or a slow listener holds it)."""
+    data = pickle.dumps(message, protocol=pickle.HIGHEST_PROTOCOL)
+    frame = memoryview(_FRAME.pack(len(data)) + data)
+    try:
+        while frame:
+            frame = frame[os.write(channel.fileno(), frame):]
+    except OSError as error:  # BrokenPipeError: the driver's end is closed, the driver gone
+        raise Terminated(DRIVER_GONE) from error
 
 
 class _Mailbox:
-    """The local driver's ends of one pipe per worker (:func:`multiprocessing.Pipe`, one way).
+    """The local driver's ends of one pipe per worker (:func:`multiprocessing.Pipe`, one way), read without
+    blocking.
 
     A pipe each, not one queue for all: a queue's write lock is shared by every process that writes it, so a
     worker killed while its sender thread held the lock would silence every other worker for the rest of the
-    grid; and a worker whose pipe breaks knows the driver is gone (:func:`_local_worker`). A worker that dies in
-    the middle of a message garbles only its own pipe, which then reads as ended.
+    grid; and a worker whose pipe breaks knows the driver is gone (:func:`send_message`). The driver reads what
+    the pipe holds and cuts it into frames itself, so half a message (a worker killed while writing one) never
+    makes it wait: it is dropped when the pipe ends. A frame that cannot be unpickled ends its pipe too.
     """
 
     def __init__(self, context: Any) -> None:
         self._context = context
         self._readers: dict[str, Any] = {}
+        self._pending: dict[str, bytearray] = {}
 
     def open(self, name: str) -> Any:
         """A new pipe for the worker of run ``name``; returns its sending end, for the worker (the driver closes its
-        own copy once the worker has started)."""
+        own copy once the worker has started, so that the pipe ends when the worker does)."""
         self.close(name)
         reader, writer = self._context.Pipe(duplex=False)
         self._readers[name] = reader
+        self._pending[name] = bytearray()
         return writer
 
     def receive(self, timeout: float) -> list[tuple[str, str, Any]]:
-        """The messages that came within ``timeout`` seconds (at most :data:`MESSAGES_PER_READ` from each worker),
-        in each worker's order; a pipe found ended (its worker gone) is closed."""
+        """The messages that came within ``timeout`` seconds (at most :data:`READ_BYTES` of each worker's), in each
+        worker's order; a pipe found ended (its worker gone) is closed."""
         readers = {reader: name for name, reader in self._readers.items()}
         if not readers:
             time.sleep(timeout)
             return []
         messages = []
         for reader in multiprocessing.connection.wait(list(readers), timeout):
-            messages.extend(self._read(readers[reader], MESSAGES_PER_READ))
+            messages.extend(self._read(readers[reader]))
         return messages
 
     def drain(self, name: str, timeout: float) -> list[tuple[str, str, Any]]:
-        """Everything left in the pipe of the ended worker ``name``, read to its end of file (at most ``timeout``
-        seconds, should a process it left behind hold the pipe open); the pipe is closed after."""
+        """Everything left in the pipe of the ended worker ``name``, read to its end (at most ``timeout`` seconds,
+        should a process it left behind hold the pipe open); the pipe is closed after."""
         deadline = time.monotonic() + timeout
         messages = []
         while name in self._readers:
-            reader = self._readers[name]
-            if not reader.poll(max(deadline - time.monotonic(), 0.0)):
+            left = deadline - time.monotonic()
+            if left <= 0 or not multiprocessing.connection.wait([self._readers[name]], left):
                 break
-            messages.extend(self._read(name, MESSAGES_PER_READ))
+            messages.extend(self._read(name))
         self.close(name)
         return messages
 
-    def _read(self, name: str, most: int) -> list[tuple[str, str, Any]]:
-        reader = self._readers[name]
-        messages = []
-        try:
-            while len(messages) < most and reader.poll(0):
-                messages.append(reader.recv())
-        except (EOFError, OSError, pickle.UnpicklingError):  # the worker is gone, perhaps in mid-message
+    def keep_only(self, names: Iterable[str]) -> None:
+        """Close the pipes of every worker not in ``names`` (the live ones): a worker the driver killed sends
+        nothing that counts any more."""
+        keep = set(names)
+        for name in [name for name in self._readers if name not in keep]:
             self.close(name)
+
+    def _read(self, name: str) -> list[tuple[str, str, Any]]:
+        """Read what ``name``'s pipe holds (it is ready: this does not block) and return its whole frames."""
+        try:
+            chunk = os.read(self._readers[name].fileno(), READ_BYTES)
+        except OSError:
+            chunk = b""
+        if not chunk:  # the pipe's end: its worker and every copy of its sending end are gone
+            self.close(name)
+            return []
+        pending = self._pending[name]
+        pending += chunk
+        messages = []
+        while len(pending) >= _FRAME.size:
+            (length,) = _FRAME.unpack_from(pending)
+            if len(pending) < _FRAME.size + length:
+                break
+            data = bytes(pending[_FRAME.size:_FRAME.size + length])
+            del pending[:_FRAME.size + length]
+            try:
+                messages.append(pickle.loads(data))
+            except Exception:  # a frame no driver can read: nothing more from this pipe can be trusted
+                self.close(name)
+                break
         return messages
 
     def close(self, name: str) -> None:
-        """Close the driver's end of ``name``'s pipe, if it is open."""
+        """Close the driver's end of ``name``'s pipe, if it is open (a partial frame left in it is dropped)."""
         reader = self._readers.pop(name, None)
+        self._pending.pop(name, None)
         if reader is not None:
             reader.close()
 
     def close_all(self) -> None:
+        """Close every pipe."""
         for name in list(self._readers):
             self.close(name)
 

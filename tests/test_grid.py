@@ -226,6 +226,15 @@ def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cac
     assert (folder / "metrics.csv").read_bytes() == (fresh / "metrics.csv").read_bytes()
 
 
+def _alive(pid: int) -> bool:
+    """Whether process ``pid`` runs (a zombie, ended but not yet reaped by its new parent, does not)."""
+    try:
+        status = Path(f"/proc/{pid}/status").read_text()
+    except OSError:
+        return False
+    return "\nState:\tZ" not in status
+
+
 def test_a_worker_whose_driver_is_killed_stops_its_run_interrupted_instead_of_running_on(tmp_path, tiny_cache):
     """SIGKILL to the driver alone (an OOM kill, `kill -9`): its worker used to run on, orphaned, holding the run
     folder; now its next message finds the pipe broken, and the run stops at the end of that iteration, marked
@@ -237,6 +246,7 @@ def test_a_worker_whose_driver_is_killed_stops_its_run_interrupted_instead_of_ru
     import time
 
     from pemj.grid import DRIVER_GONE
+    from pemj.runlog import RunLock
 
     iterations = 5000
     out = tmp_path / "grid"
@@ -250,14 +260,19 @@ def test_a_worker_whose_driver_is_killed_stops_its_run_interrupted_instead_of_ru
             if info.is_file() and json.loads(info.read_text()).get("iterations_done", 0) >= 20:
                 break
             time.sleep(0.02)
+        assert info.is_file(), "the run never started"
+        worker = RunLock(info.parent).holder()["pid"]
         os.kill(process.pid, signal.SIGKILL)
         process.wait()
         deadline = time.monotonic() + 120
-        while time.monotonic() < deadline and json.loads(info.read_text()).get("status") == "running":
+        while time.monotonic() < deadline and RunLock(info.parent).holder() is not None:
             time.sleep(0.1)
         run = json.loads(info.read_text())
         assert run["status"] == "interrupted", run
         assert DRIVER_GONE in run["error"] and run["iterations_done"] < iterations
+        while time.monotonic() < deadline and _alive(worker):
+            time.sleep(0.1)
+        assert not _alive(worker), f"worker {worker} runs on"
     finally:
         with contextlib.suppress(ProcessLookupError):
             os.killpg(process.pid, signal.SIGKILL)

@@ -124,14 +124,14 @@ def _mailbox(sent: dict[str, list], left_open: tuple[str, ...] = ()):
     named in ``left_open``; returns it and the open sending ends."""
     import multiprocessing
 
-    from pemj.grid import _Mailbox
+    from pemj.grid import _Mailbox, send_message
 
     mailbox = _Mailbox(multiprocessing.get_context("spawn"))
     writers = {}
     for name, messages in sent.items():
         writer = mailbox.open(name)
         for message in messages:
-            writer.send(message)
+            send_message(writer, message)
         if name in left_open:
             writers[name] = writer
         else:
@@ -146,7 +146,7 @@ def test_a_worker_that_ends_before_its_report_is_read_loses_no_row(tmp_path):
     """A worker process can exit before the driver has read its last messages (under load it often does); the
     driver then reads its pipe to the end, relaying every row and progress before its report (they were dropped,
     and a listener such as a logger lost rows), and the live worker's messages are relayed too, in its order."""
-    from pemj.grid import _run_local_loop
+    from pemj.grid import _run_local_loop, send_message
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
@@ -164,7 +164,7 @@ def test_a_worker_that_ends_before_its_report_is_read_loses_no_row(tmp_path):
         if (kind, name) == ("finished", "tiny/seed0"):  # the live worker ends once the ended one is recorded
             live.alive = False
             live.exitcode = 0
-            writers["tiny/seed1"].send(("done", "tiny/seed1", _FINISHED))
+            send_message(writers["tiny/seed1"], ("done", "tiny/seed1", _FINISHED))
             writers["tiny/seed1"].close()
 
     _run_local_loop(specs, tmp_path, 2, record, on_event, None, mailbox, [], active, set())
@@ -179,16 +179,15 @@ def test_a_worker_dead_in_mid_message_silences_only_its_own_pipe(tmp_path):
     """With one queue for all, a worker killed while it held the queue's write lock would have silenced every
     other worker; now a garbled message ends only its own pipe: the other's messages still come."""
     import os
-    import struct
 
-    from pemj.grid import _run_local_loop
+    from pemj.grid import _FRAME, _run_local_loop
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
     mailbox, writers = _mailbox({"tiny/seed0": [("progress", "tiny/seed0", 10)],
                                  "tiny/seed1": [("progress", "tiny/seed1", 10), ("done", "tiny/seed1", _FINISHED)]},
                                 left_open=("tiny/seed0",))
-    os.write(writers["tiny/seed0"].fileno(), struct.pack("!i", 1000) + b"half a message")  # 14 bytes of 1000
+    os.write(writers["tiny/seed0"].fileno(), _FRAME.pack(1000) + b"half a message")  # 14 bytes of 1000
     writers["tiny/seed0"].close()
     heard = []
     _run_local_loop(specs, tmp_path, 2, record, lambda kind, name, payload: heard.append((kind, name)), None,
@@ -390,11 +389,12 @@ def test_a_whole_silent_loop_ends_with_the_hung_run_failed(tmp_path, monkeypatch
     monkeypatch.setattr(grid, "STACK_WAIT_S", 0.0)
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
+    mailbox, writers = _mailbox({"tiny/seed0": []}, left_open=("tiny/seed0",))  # alive, silent
     heard = []
     _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name)), None,
-                    _mailbox({"tiny/seed0": []}, left_open=("tiny/seed0",))[0], [],
-                    {"tiny/seed0": (_HungProcess(), 0.0)}, set())
+                    mailbox, [], {"tiny/seed0": (_HungProcess(), 0.0)}, set())
     assert heard == [("failed", "tiny/seed0")]
+    writers["tiny/seed0"].close()
 
 
 def test_a_worker_that_reported_but_does_not_exit_is_killed_and_its_run_left_as_reported(tmp_path):
@@ -516,18 +516,21 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
     assert log.is_file()
 
 
-def test_a_worker_found_ended_is_failed_even_if_its_pipe_stays_open(tmp_path, monkeypatch):
+def test_a_worker_found_ended_is_failed_even_if_its_pipe_stays_open_with_half_a_message(tmp_path, monkeypatch):
     """The driver reads an ended worker's pipe to its end for its last report; a process the worker left behind
-    holding the pipe open must not keep it reading (DRAIN_S)."""
+    holding the pipe open must not keep it reading (DRAIN_S), not even with half a message in it (a worker killed
+    while writing), which a blocking read would wait on for ever."""
+    import os
     import time
 
     from pemj import grid
-    from pemj.grid import _run_local_loop
+    from pemj.grid import _FRAME, _run_local_loop
 
     monkeypatch.setattr(grid, "DRAIN_S", 0.2)
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
     mailbox, writers = _mailbox({"tiny/seed0": [("progress", "tiny/seed0", 10)]}, left_open=("tiny/seed0",))
+    os.write(writers["tiny/seed0"].fileno(), _FRAME.pack(10_000) + b"x" * 5000)
     heard = []
     began = time.monotonic()
     _run_local_loop(specs, tmp_path, 1, record, lambda kind, name, payload: heard.append((kind, name)), None,
@@ -585,3 +588,45 @@ def test_a_finished_run_left_uncompressed_is_compressed_when_a_compressing_grid_
     run_grid([spec], tmp_path, 1, on_event=lambda kind, name, payload: heard.append(kind))
     assert heard == ["skipped"]
     assert (folder / "metrics.csv.gz").is_file() and not (folder / "metrics.csv").exists()
+
+
+def test_a_worker_whose_pipe_is_broken_stops_as_interrupted_by_its_drivers_end():
+    """send_message into a pipe no driver reads any more (the driver was killed) raises Terminated, which stops
+    the run at the end of its iteration, marked interrupted, instead of letting the worker run on orphaned."""
+    import multiprocessing
+
+    from pemj.errors import Terminated
+    from pemj.grid import DRIVER_GONE, send_message
+
+    reader, writer = multiprocessing.Pipe(duplex=False)
+    reader.close()
+    with pytest.raises(Terminated, match=DRIVER_GONE):
+        send_message(writer, ("progress", "tiny/seed0", 10))
+    writer.close()
+
+
+def test_a_message_larger_than_a_pipe_comes_whole_and_a_killed_workers_pipe_is_closed(tmp_path):
+    """A message over the pipe's 64 KiB (a large row) is written by the worker while the driver reads, in pieces
+    that the driver puts together; and a worker the silence check killed has its pipe closed at once, so nothing
+    it sent is relayed after its run ended."""
+    import threading
+
+    from pemj.grid import send_message
+
+    mailbox, writers = _mailbox({"tiny/seed0": [], "tiny/seed1": []}, left_open=("tiny/seed0", "tiny/seed1"))
+    big = ("row", "tiny/seed0", {"goals": "g" * 200_000})
+    sender = threading.Thread(target=send_message, args=(writers["tiny/seed0"], big))
+    sender.start()
+    got = []
+    for _ in range(200):
+        got.extend(mailbox.receive(0.05))
+        if got:
+            break
+    sender.join(timeout=30)
+    assert got == [big]
+    send_message(writers["tiny/seed1"], ("progress", "tiny/seed1", 10))
+    mailbox.keep_only({"tiny/seed0"})
+    assert mailbox.receive(0.05) == []
+    for writer in writers.values():
+        writer.close()
+    mailbox.close_all()
