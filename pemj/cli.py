@@ -999,9 +999,12 @@ def silent_run_message(name: str, payload: dict) -> str:
     from pemj.grid import SILENT_STOP_S
 
     stacks = f"; its stacks are in {payload['stacks']}" if payload.get("stacks") else ""
-    return (f"pemj: run {name} has sent no progress for {payload['silent_s'] / 60.0:.1f} min; its worker (pid "
-            f"{payload['pid']}) is alive{stacks}; it is stopped as hung after {SILENT_STOP_S / 60.0:.0f} min of "
-            "silence")
+    if payload.get("node"):  # a Ray task: where it runs, alive or not, the driver cannot see
+        worker = f"its Ray task (pid {payload.get('pid')} on {payload['node']}) is still running"
+    else:
+        worker = f"its worker (pid {payload.get('pid')}) is alive"
+    return (f"pemj: run {name} has sent no progress for {payload['silent_s'] / 60.0:.1f} min; {worker}{stacks}; it "
+            f"is stopped as hung after {SILENT_STOP_S / 60.0:.0f} min of silence")
 
 
 def _iterations_of(spec) -> int:

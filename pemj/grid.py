@@ -795,10 +795,11 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
     """Body of one Ray task: rebuild the folder and the cache locally, run, return the folder.
 
     ``inputs`` maps cache-relative paths to object-store references of the files' bytes.
-    ``messages`` is a ``ray.util.queue.Queue``: the task puts ("progress", name, iteration) every
-    :data:`PROGRESS_EVERY` iterations and ("checkpoint", name, (iteration, folder archive)) after
-    every checkpoint, so the driver's copy of the folder is never more than one checkpoint behind
-    and a grid whose driver is killed resumes there.
+    ``messages`` is a ``ray.util.queue.Queue``: the task puts ("started", name, {"pid", "node"}) when it
+    begins (the driver's silence check counts from then, not while the task waits for a CPU), ("progress",
+    name, iteration) every :data:`PROGRESS_EVERY` iterations and ("checkpoint", name, (iteration, folder
+    archive)) after every checkpoint, so the driver's copy of the folder is never more than one checkpoint
+    behind and a grid whose driver is killed resumes there.
     """
     import tempfile
 
@@ -806,6 +807,7 @@ def _ray_task(spec: RunSpec, folder_archive: bytes, inputs: dict[str, Any],
 
     from pemj.cache import cache_dir
 
+    messages.put(("started", spec.name, {"pid": os.getpid(), "node": socket.gethostname()}))
     cache = cache_dir()
     for name, reference in inputs.items():
         target = cache / name
@@ -852,6 +854,7 @@ def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: Gr
         record.update(spec.name, status="running", ran_this_session=True)
         on_event("start", spec.name, None)
     finished: set[str] = set()
+    silence = _Silence()
 
     def drain() -> None:
         while True:
@@ -861,12 +864,20 @@ def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: Gr
                 return
             if name in finished:
                 continue
-            if kind in ("progress", "row"):
+            silence.heard(name, time.perf_counter())
+            if kind == "started":
+                silence.where[name] = payload
+            elif kind in ("progress", "row"):
                 on_event(kind, name, payload)
             else:
                 iteration, archive = payload
                 _replace_folder(archive, out / name)
                 on_event("checkpoint", name, iteration)
+
+    def end(spec: RunSpec, result: dict[str, Any]) -> None:
+        finished.add(spec.name)
+        record.update(spec.name, **result)
+        on_event(result["status"], spec.name, result)
 
     remaining = list(futures)
     while remaining:
@@ -881,10 +892,57 @@ def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: Gr
                 cause = getattr(error, "cause", None) or error
                 result = {"status": "failed", "error": f"{type(cause).__name__}: {cause}".splitlines()[0],
                           "wall_s": None, "iterations": None}
-            finished.add(spec.name)
-            record.update(spec.name, **result)
-            on_event(result["status"], spec.name, result)
+            end(spec, result)
+        warn, stop = silence.check(time.perf_counter(), [futures[future].name for future in remaining])
+        for name in warn:
+            on_event("silent", name, {"silent_s": silence.silent_s(name, time.perf_counter()), "stacks": None,
+                                      **silence.where.get(name, {})})
+        for future in [future for future in remaining if futures[future].name in stop]:
+            spec = futures[future]
+            ray.cancel(future, force=True)
+            remaining.remove(future)
+            end(spec, {"status": "failed", "error": silent_task_error(silence.silent_s(spec.name,
+                                                                                         time.perf_counter())),
+                       "wall_s": None, "iterations": None})
     messages.shutdown(force=True)
+
+
+@dataclass
+class _Silence:
+    """Which of a Ray grid's started tasks have been quiet too long (:data:`SILENT_WARN_S`: warned once per
+    silence; :data:`SILENT_STOP_S`: stopped). A task counts from its first message ("started"), so one queued for a
+    CPU on a busy cluster is never taken for a hung one. ``where``: each task's pid and node, from that message."""
+
+    last: dict[str, float] = field(default_factory=dict)
+    warned: set[str] = field(default_factory=set)
+    where: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def heard(self, name: str, now: float) -> None:
+        self.last[name] = now
+        self.warned.discard(name)
+
+    def silent_s(self, name: str, now: float) -> float:
+        return now - self.last.get(name, now)
+
+    def check(self, now: float, running: Iterable[str]) -> tuple[list[str], list[str]]:
+        """Of the ``running`` runs, those to report as silent now and those to stop as hung."""
+        warn, stop = [], []
+        for name in running:
+            if name not in self.last:
+                continue
+            silent = now - self.last[name]
+            if silent >= SILENT_STOP_S:
+                stop.append(name)
+            elif silent >= SILENT_WARN_S and name not in self.warned:
+                self.warned.add(name)
+                warn.append(name)
+        return warn, stop
+
+
+def silent_task_error(silent_s: float) -> str:
+    """The one-line error of a Ray task cancelled after :data:`SILENT_STOP_S` without a message."""
+    return (f"Ray task sent no progress for {silent_s / 60.0:.1f} min and was cancelled as hung; the same command "
+            "resumes the run from its last checkpoint")
 
 
 @contextlib.contextmanager

@@ -630,3 +630,91 @@ def test_a_message_larger_than_a_pipe_comes_whole_and_a_killed_workers_pipe_is_c
     for writer in writers.values():
         writer.close()
     mailbox.close_all()
+
+
+def _fake_ray(monkeypatch, messages: list):
+    """A stand-in for Ray's API as run_ray uses it: tasks that never end, a queue holding ``messages``; returns
+    the list of futures cancelled (future, force)."""
+    import sys
+    import time
+    import types
+
+    class Empty(Exception):
+        pass
+
+    class Queue:
+        def __init__(self):
+            self.items = list(messages)
+
+        def get_nowait(self):
+            if not self.items:
+                raise Empty
+            return self.items.pop(0)
+
+        def shutdown(self, force=False):
+            pass
+
+    cancelled = []
+    passes = []
+
+    def wait(remaining, num_returns=1, timeout=None):
+        passes.append(1)
+        assert len(passes) < 3000, "the grid never stopped its silent task"  # about 30 s: fail, never hang
+        time.sleep(0.01)
+        return [], list(remaining)
+
+    task = types.SimpleNamespace(remote=lambda spec, *args: f"future of {spec.name}")
+    ray = types.ModuleType("ray")
+    ray.put = lambda data: data
+    ray.remote = lambda **options: (lambda function: task)
+    ray.wait = wait
+    ray.cancel = lambda future, force=False: cancelled.append((future, force))
+    util = types.ModuleType("ray.util")
+    queue_module = types.ModuleType("ray.util.queue")
+    queue_module.Empty, queue_module.Queue = Empty, Queue
+    ray.util = util
+    util.queue = queue_module
+    for name, module in [("ray", ray), ("ray.util", util), ("ray.util.queue", queue_module)]:
+        monkeypatch.setitem(sys.modules, name, module)
+    return cancelled
+
+
+def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tmp_path, monkeypatch):
+    """The Ray backend had no silence check: a task hung on its node kept the grid waiting forever. A started
+    task quiet for SILENT_WARN_S is now reported once, with its pid and node, and after SILENT_STOP_S cancelled
+    (force) and its run failed; the times are given, not waited for."""
+    from pemj import grid
+    from pemj.cli import silent_run_message
+
+    monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
+    monkeypatch.setattr(grid, "SILENT_STOP_S", 0.3)
+    cancelled = _fake_ray(monkeypatch, [("started", "tiny/seed0", {"pid": 4242, "node": "node-7"})])
+    specs = plan_grid([TINY], 1, iterations=10)
+    record = GridRecord(tmp_path, specs, "ray", 1)
+    heard = []
+    grid.run_ray(specs, tmp_path, {}, record, lambda kind, name, payload: heard.append((kind, name, payload)))
+    assert [(kind, name) for kind, name, _ in heard] == [("start", "tiny/seed0"), ("silent", "tiny/seed0"),
+                                                         ("failed", "tiny/seed0")]
+    line = silent_run_message("tiny/seed0", heard[1][2])
+    assert "its Ray task (pid 4242 on node-7) is still running" in line
+    assert cancelled == [("future of tiny/seed0", True)]
+    error = record.data["runs"]["tiny/seed0"]["error"]
+    assert error.startswith("Ray task sent no progress for ") and "cancelled as hung" in error
+
+
+def test_a_ray_task_waiting_for_a_cpu_is_not_taken_for_a_hung_one():
+    """Silence counts from a task's "started" message: one queued on a busy cluster has sent nothing and is left
+    alone however long it waits; a started one is warned once per silence, and again after it spoke."""
+    from pemj import grid
+    from pemj.grid import _Silence
+
+    silence = _Silence()
+    silence.heard("exp0/seed1", 0.0)
+    late = grid.SILENT_WARN_S + 1
+    running = ["exp0/seed0", "exp0/seed1"]  # seed0 never started
+    assert silence.check(late, running) == (["exp0/seed1"], [])
+    assert silence.check(late + 1, running) == ([], [])  # once per silence
+    silence.heard("exp0/seed1", late + 2)
+    assert silence.check(2 * late + 2, running) == (["exp0/seed1"], [])  # a new silence, warned again
+    assert silence.check(late + 2 + grid.SILENT_STOP_S, running) == ([], ["exp0/seed1"])
+    assert silence.check(1e9, ["exp0/seed0"]) == ([], [])
