@@ -901,9 +901,9 @@ def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: Gr
             spec = futures[future]
             ray.cancel(future, force=True)
             remaining.remove(future)
-            end(spec, {"status": "failed", "error": silent_task_error(silence.silent_s(spec.name,
-                                                                                         time.perf_counter())),
-                       "wall_s": None, "iterations": None})
+            error = silent_task_error(silence.silent_s(spec.name, time.perf_counter()))
+            RunLog(out / spec.folder).mark_failed(error)  # the driver's copy, as of the task's last checkpoint
+            end(spec, {"status": "failed", "error": error, "wall_s": None, "iterations": None})
     messages.shutdown(force=True)
 
 

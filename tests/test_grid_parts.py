@@ -692,7 +692,14 @@ def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tm
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "ray", 1)
     heard = []
+    from pemj.runlog import RunLog
+
+    folder = tmp_path / "tiny" / "seed0"  # the driver's copy, as of the task's last checkpoint
+    folder.mkdir(parents=True)
+    (folder / "config.yaml").write_text("{}\n")
+    RunLog(folder).write_info({"status": "running", "iterations_done": 5})
     grid.run_ray(specs, tmp_path, {}, record, lambda kind, name, payload: heard.append((kind, name, payload)))
+    assert RunLog(folder).read_info()["status"] == "failed"
     assert [(kind, name) for kind, name, _ in heard] == [("start", "tiny/seed0"), ("silent", "tiny/seed0"),
                                                          ("failed", "tiny/seed0")]
     line = silent_run_message("tiny/seed0", heard[1][2])
