@@ -1006,27 +1006,42 @@ def _flat_settings(resolved: dict[str, Any]) -> dict[str, Any]:
 
 
 def check_coherent(specs: list[RunSpec], out: Path) -> None:
-    """Refuse to start a run whose resolved config differs, in anything but its seed, from a run of the same
-    experiment already in ``out`` (finished or partial): e.g. a grid begun before a new config key existed,
-    continued by a pemj whose default for it differs, would otherwise mix two kinds of runs silently."""
+    """Refuse a grid whose resolved config differs, in anything but the seed, from a run already in ``out``: a run
+    it would start, from a run of the same experiment there (finished or partial), and a run it would resume or
+    skip, from that run's own. Otherwise a grid begun before a new config key existed, continued by a pemj whose
+    default for it differs, would mix two kinds of runs silently; and one given other settings for runs that are
+    there (``--iterations 100`` on runs of 60) would skip or resume them as they were and say the new settings ran."""
     existing: dict[str, tuple[str, dict[str, Any]]] = {}
+    known: dict[str, dict[str, Any]] = {}
     for spec in specs:
         log = RunLog(out / spec.folder)
-        if spec.experiment not in existing and log.phase() != "new":
-            config = config_from_dict(log.read_config(), str(out / spec.folder / "config.yaml"))
-            existing[spec.experiment] = (spec.folder, _flat_settings(config_to_dict(config)))
-    for spec in specs:
-        if spec.experiment not in existing or RunLog(out / spec.folder).phase() != "new":
+        if log.phase() == "new":
             continue
-        folder, before = existing[spec.experiment]
-        now = _flat_settings(spec.resolved)
-        changed = sorted(key for key in set(before) | set(now) if before.get(key) != now.get(key))
-        if changed:
-            shown = ", ".join(f"{key}={before.get(key)!r} there, {now.get(key)!r} now" for key in changed[:3])
-            fix = " ".join(f"--set {key}={_yaml_value(before.get(key))}" for key in changed[:3])
-            raise PemjError(f"{out / spec.folder} would not match {out / folder}, which ran with other settings "
-                            f"({shown}{', ...' if len(changed) > 3 else ''}); add {fix} to continue the grid as it "
-                            "began, or pass another --out")
+        config = config_from_dict(log.read_config(), str(out / spec.folder / "config.yaml"))
+        settings = _flat_settings(config_to_dict(config))
+        existing.setdefault(spec.experiment, (spec.folder, settings))
+        known[spec.name] = settings
+    for spec in specs:
+        if spec.experiment in existing and spec.name not in known:
+            folder, before = existing[spec.experiment]
+            _refuse_other_settings(out, spec, before, f"{out / spec.folder} would not match {out / folder}, which "
+                                                      "ran with other settings")
+    for spec in specs:
+        if spec.name in known:
+            _refuse_other_settings(out, spec, known[spec.name],
+                                   f"{out / spec.folder} ran with other settings than this grid's")
+
+
+def _refuse_other_settings(out: Path, spec: RunSpec, before: dict[str, Any], what: str) -> None:
+    """A one-line PemjError (``what``, the first three settings that differ and the ``--set`` that continues the
+    grid as it began) if ``spec``'s settings differ from ``before``."""
+    now = _flat_settings(spec.resolved)
+    changed = sorted(key for key in set(before) | set(now) if before.get(key) != now.get(key))
+    if changed:
+        shown = ", ".join(f"{key}={before.get(key)!r} there, {now.get(key)!r} now" for key in changed[:3])
+        fix = " ".join(f"--set {key}={_yaml_value(before.get(key))}" for key in changed[:3])
+        raise PemjError(f"{what} ({shown}{', ...' if len(changed) > 3 else ''}); add {fix} to continue the grid as "
+                        "it began, or pass another --out")
 
 
 def _yaml_value(value: Any) -> str:

@@ -410,3 +410,11 @@ def test_a_grid_continued_with_other_settings_is_refused_before_anything_runs(tm
     assert not (out / "tiny" / "seed1").exists()
     assert main([*base, "--seeds", "2"]) == 0
     assert RunLog(out / "tiny" / "seed1").phase() == "finished"
+    capsys.readouterr()
+    rows = (out / "tiny" / "seed0" / "metrics.csv").read_bytes()
+    longer = ["grid", "--configs", TINY, "--iterations", "5", "--workers", "1", "--out", str(out), "--seeds", "2"]
+    assert main(longer) == 2  # the finished runs of 3 iterations are not "the grid's 5 iterations, finished"
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "ran with other settings than this grid's" in err[0], err
+    assert "run.iterations=3 there, 5 now" in err[0]
+    assert (out / "tiny" / "seed0" / "metrics.csv").read_bytes() == rows
