@@ -378,11 +378,18 @@ _RANGE_TEST = {POSITIVE: lambda v: v > 0, NON_NEGATIVE: lambda v: v >= 0, PROBAB
                OPEN_UNIT: lambda v: 0 < v < 1, HALF_OPEN_UNIT: lambda v: 0 <= v < 1, ANY_FINITE: lambda v: True}
 
 
+SECONDS_PER_ITERATION = 0.06
+"""A full-memory iteration of the paper's loop on a 2-core laptop CPU, rounded (README's benchmarks: 40–85 ms):
+what the refusal of too many iterations quotes."""
+
+
 def _check_value(key: str, value: Any) -> None:
     """Choice and range checks that types alone cannot express (:data:`_CHOICES`, :data:`RANGES`)."""
     if key == "run.iterations" and isinstance(value, int) and value > MAX_ITERATIONS:
-        raise PemjError(f"run.iterations {value:,} cannot finish (at 60 ms an iteration that is "
-                        f"{value * 0.06 / 86400 / 365:,.0f} years); at most {MAX_ITERATIONS:,}")
+        days = value * SECONDS_PER_ITERATION / 86400
+        span = f"{days / 365:,.1f} years" if days >= 365 else f"{days:,.0f} days"
+        raise PemjError(f"run.iterations {value:,} is too many (at {SECONDS_PER_ITERATION * 1000:.0f} ms an "
+                        f"iteration that is {span}); at most {MAX_ITERATIONS:,}")
     if key in _CHOICES and value not in _CHOICES[key]:
         raise PemjError(f"{key} must be one of {', '.join(_CHOICES[key])}, not {value!r}")
     if key not in RANGES:

@@ -707,6 +707,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "motor_names": list(experiment.motor_names),
                 "gl_backend": backend() if needs_gl(config) else None,
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
+                "scene_hash": _current_scene_hash(config),
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
                 "update_path": experiment.learner.update_path,
                 "numerics": numerics_record(),
@@ -726,6 +727,42 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         raise
     finally:
         lock.release()
+
+
+def _scene_matters(config: Config) -> bool:
+    """Whether the run's world comes from its scene files: the physical world simulates the scene's body, and a
+    scanned dataset is the scene's frames (a dataset given as a file or the authors' folder is not)."""
+    return config.sim.world == "gantry" or not (config.dataset.path or config.dataset.authors_folder)
+
+
+def _current_scene_hash(config: Config) -> str | None:
+    """The hash of the run's scene files as they are now (:func:`pemj.dataset.scene_hash`), where they matter."""
+    if not _scene_matters(config):
+        return None
+    from pemj.dataset import scene_hash
+
+    return scene_hash(config.sim)
+
+
+def check_same_scene(config: Config, info: dict[str, Any], folder: str | Path) -> None:
+    """Refuse, in one line, to resume a run whose scene files changed since it started (an edited MJCF, a gain
+    changed): the rest of the run would go on in another world, with a rescan and a new CAE, and say nothing.
+    Compared with run.json's ``scene_hash``; a run made before that field with its scanned dataset's."""
+    if not _scene_matters(config):
+        return
+    recorded = info.get("scene_hash")
+    if recorded is None and not (config.dataset.path or config.dataset.authors_folder):
+        recorded = info.get("dataset_scene_hash")
+    if recorded is None:
+        return
+    try:
+        now = _current_scene_hash(config)
+    except OSError:  # a scene file gone: the world's own check says so, in its words
+        return
+    if now != recorded:
+        raise PemjError(f"the files of {config.sim.scene} changed since {folder} started (scene hash {recorded} "
+                        f"then, {now} now), so resuming would go on in another world; restore them as they were, "
+                        "or start a new run")
 
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
@@ -755,6 +792,7 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return {**info, "ran": False}  # it finished while this call waited for its lock
         check_requirements(config)
+        check_same_scene(config, info, folder)
         experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
         log.update_info(stage_times_s_last_session=dict(experiment.stage_seconds))
         try:

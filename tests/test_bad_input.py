@@ -175,9 +175,9 @@ ARGUMENTS_AND_FILES = [
     (["run", "--config", "huge.yaml"], "a pemj config is a few kB"),
     (["run", "--config", "/dev/zero"], "is not a regular file"),
     (["run", "--config", "a_folder"], "is not a regular file"),
-    (["run", "--config", TINY, "--iterations", "20000000", "--out", "out"], "cannot finish"),
+    (["run", "--config", TINY, "--iterations", "20000000", "--out", "out"], "an iteration that is 14 days"),
     (["run", "--config", TINY, "--set", "run.iterations=1e20", "--out", "out"], "must be an integer"),
-    (["config", "--set", "run.iterations=100000000000"], "cannot finish"),
+    (["config", "--set", "run.iterations=100000000000"], "that is 190.3 years"),
     (["run", "--config", TINY, "--set", "sim.scene=no-such-scene.xml", "--out", "out"], "scene file"),
     (["run", "--config", TINY, "--set", "dataset.test_size=100000", "--out", "out"], "must be smaller than the scan's"),
     (["run", "--config", TINY, "--set", "cae.weights=missing.pt", "--out", "out"], "missing.pt does not exist"),
@@ -501,3 +501,38 @@ def test_a_corrupt_cached_cae_is_refused_before_the_plan(workdir, capsys):
     before = _tree(workdir)
     status, err = _run_cli(RUN, capsys)
     _assert_refused(status, err, "is corrupt or truncated", workdir, before)
+
+
+@pytest.mark.gl
+def test_a_run_whose_scene_files_changed_is_not_resumed_in_another_world(tiny_cache, tmp_path, capsys):
+    """An MJCF edited between a run's start and its resume (a gain changed in the body the scene includes) used to
+    be taken silently: the resume rescanned, trained a new CAE and finished the run in another world. It is now
+    refused in one line, and resumes once the files are as they were."""
+    import shutil
+
+    from pemj.config import build_config
+    from pemj.loop import start_run
+
+    mjcf = tmp_path / "mjcf"
+    shutil.copytree(ROOT / "mjcf", mjcf, ignore=shutil.ignore_patterns("__pycache__", "*.py"))
+    folder = tmp_path / "run"
+
+    def stop_at_ten(iteration, row):
+        if iteration == 10:
+            raise KeyboardInterrupt
+
+    config = build_config([TINY], [f"sim.scene={mjcf / 'scene_v3.xml'}", "run.iterations=20"])
+    with pytest.raises(KeyboardInterrupt):
+        start_run(config, folder, stop_at_ten)
+    body = mjcf / "gantry.xml"
+    original = body.read_text()
+    assert 'kp="' in original
+    body.write_text(original.replace('kp="', 'kp="1', 1))
+    rows = (folder / "metrics.csv").read_bytes()
+    capsys.readouterr()
+    assert main(["run", "--resume", str(folder), "--no-plots"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "changed since" in err[0] and "another world" in err[0], err
+    assert (folder / "metrics.csv").read_bytes() == rows
+    body.write_text(original)
+    assert main(["run", "--resume", str(folder), "--no-plots"]) == 0
