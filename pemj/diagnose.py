@@ -212,15 +212,24 @@ def reference_levels(world: World) -> dict[str, float]:
             "inverse_mean": float(((positions[world.test] - mean_position) ** 2).sum(axis=1).mean())}
 
 
+FINAL_SCORES = 3
+"""How many of the offline models' last test scores make their final MSE (their mean: the score of one evaluation
+wobbles with the last minibatches)."""
+EVAL_EVERY = 50
+"""Updates between the offline models' test scores, by default."""
+
+
 def offline_forward(world: World, models_config: ModelsConfig, seed: int, memory_size: int = 1000,
-                    updates: int = 1500, eval_every: int = 50,
+                    updates: int = 1500, eval_every: int = EVAL_EVERY,
                     progress: Progress | None = None) -> dict[str, Any]:
     """Train F and I offline on a uniform memory (module doc); their test MSE every ``eval_every``.
 
     The memory holds ``memory_size`` distinct training samples whose positions lie in the
     commanded range [0, 1]^N; each update adds 16 more, drawn afresh. Returns ``{"updates": [...],
     "forward_mse": [...], "inverse_mse": [...], "untrained_forward", "final_forward",
-    "final_inverse", "memory_size", "seconds"}``; "final" is the mean of the last three scores.
+    "final_inverse", "memory_size", "seconds"}``; "final" is the mean of the last :data:`FINAL_SCORES` scores of
+    trained models (the untrained one at update 0 is left out, which matters only for fewer than
+    ``FINAL_SCORES × eval_every`` updates; with none, the untrained score).
     """
     from pemj.training import OnlineLearner
 
@@ -248,14 +257,15 @@ def offline_forward(world: World, models_config: ModelsConfig, seed: int, memory
         learner.update(world.positions[batch], world.codes[batch])
         if progress is not None:
             progress(update + 1, updates)
+    last = slice(0 if len(steps) == 1 else max(1, len(steps) - FINAL_SCORES), None)  # trained scores, if any
     return {"updates": steps, "forward_mse": forward, "inverse_mse": inverse,
-            "untrained_forward": forward[0], "final_forward": float(np.mean(forward[-3:])),
-            "final_inverse": float(np.mean(inverse[-3:])), "memory_size": int(memory_size),
+            "untrained_forward": forward[0], "final_forward": float(np.mean(forward[last])),
+            "final_inverse": float(np.mean(inverse[last])), "memory_size": int(memory_size),
             "seconds": round(time.perf_counter() - began, 2)}
 
 
 def diagnose(world: World, models_config: ModelsConfig, seed: int = 0, memory_size: int = 1000,
-             updates: int = 1500, eval_every: int = 50, progress: Progress | None = None) -> dict[str, Any]:
+             updates: int = 1500, eval_every: int = EVAL_EVERY, progress: Progress | None = None) -> dict[str, Any]:
     """All three measurements, the references and the verdict (module doc) as one JSON-able dict."""
     seeds = Seeds(seed)
     profile = code_distance_profile(world, seeds.generator("diagnose.pairs"))
@@ -369,8 +379,10 @@ def references_path(models_config: ModelsConfig, memory_size: int, updates: int,
     from pemj import numerics
 
     arithmetic = "portable" if numerics.portable() else f"native:{numerics.cpu_info()['model']}"
-    settings = json.dumps([dataclasses.asdict(models_config), memory_size, updates, arithmetic], sort_keys=True,
-                          default=str)
+    fields = [dataclasses.asdict(models_config), memory_size, updates, arithmetic]
+    if 0 < updates < FINAL_SCORES * EVAL_EVERY:  # their final MSE once counted the untrained model: a new file
+        fields.append("final over trained scores")
+    settings = json.dumps(fields, sort_keys=True, default=str)
     return cache_dir() / "references" / f"{key}-{hashlib.sha256(settings.encode()).hexdigest()[:12]}.json"
 
 

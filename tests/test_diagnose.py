@@ -50,6 +50,21 @@ def test_smooth_world_is_learnable():
     assert result["offline"]["final_forward"] < result["offline"]["untrained_forward"]
 
 
+def test_the_final_offline_mse_never_counts_the_untrained_models():
+    """With fewer updates than three scores' worth, the last three scores once included the untrained one at update
+    0, and the reference level came out near the mean of trained and untrained (a 7× level read as 200×)."""
+    from pemj.diagnose import offline_forward
+
+    world = _grid_world(_smooth)
+    few = offline_forward(world, ModelsConfig(), seed=0, memory_size=100, updates=50, eval_every=50)
+    assert few["updates"] == [0, 50]
+    assert few["final_forward"] == few["forward_mse"][1] and few["final_inverse"] == few["inverse_mse"][1]
+    many = offline_forward(world, ModelsConfig(), seed=0, memory_size=100, updates=200, eval_every=50)
+    assert many["final_forward"] == float(np.mean(many["forward_mse"][-3:]))
+    none = offline_forward(world, ModelsConfig(), seed=0, memory_size=100, updates=0, eval_every=50)
+    assert none["final_forward"] == none["untrained_forward"]
+
+
 def test_noise_world_is_not_learnable():
     result = diagnose(_grid_world(_noise), ModelsConfig(), seed=0, memory_size=300, updates=300, eval_every=50)
     assert result["affine_inverse"]["r2"] < 0.2
