@@ -192,8 +192,8 @@ class Body:
         try:
             self.model = mujoco.MjModel.from_xml_path(str(path))
         except ValueError as error:
-            message = str(error).strip().splitlines()
-            raise PemjError(f"scene {path} does not compile: {message[0] if message else error}") from None
+            message = " ".join(line.strip() for line in str(error).strip().splitlines() if line.strip())
+            raise PemjError(f"scene {path} does not compile: {message or error}") from None  # every line, on one
         self.scene_file = path
         self._read_actuators()
         apply_camera_geometry(self.model, path)

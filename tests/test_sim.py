@@ -175,6 +175,12 @@ def test_bad_scene_is_reported(tmp_path):
     broken.write_text("<mujoco><worldbody><body name='b'><joint name='x' type='slide'/>")
     with pytest.raises(PemjError, match="does not compile"):
         Gantry(SimConfig(scene=str(broken)), render=False)
+    mismatched = tmp_path / "mismatched.xml"
+    mismatched.write_text("<mujoco>\n<worldbody>\n<body>\n</worldbody>\n</mujoco>\n")
+    with pytest.raises(PemjError, match="does not compile") as refused:
+        Gantry(SimConfig(scene=str(mismatched)), render=False)
+    message = str(refused.value)  # MuJoCo's whole text, on one line: what is wrong and where
+    assert "\n" not in message and "MISMATCHED_ELEMENT" in message and "Line number=3" in message
     unnamed = tmp_path / "unnamed.xml"
     unnamed.write_text("<mujoco><worldbody><body><joint type='slide'/><geom size='0.1'/></body></worldbody></mujoco>")
     with pytest.raises(PemjError, match="no camera named 'down'"):
