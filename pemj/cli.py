@@ -665,7 +665,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     ensure_backend(required=False)  # chosen before mujoco loads; a world that renders requires it (pemj.loop)
     from pemj.config import build_config, config_from_dict
-    from pemj.loop import check_requirements, check_world, resume_run, start_run
+    from pemj.loop import check_requirements, check_same_scene, check_world, resume_run, start_run
     from pemj.plots import plot_run
     from pemj.preparation import check_inputs
     from pemj.runlog import RunLog
@@ -703,8 +703,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 0
     check_requirements(config)
     check_inputs(config)
-    if args.resume:
-        RunLog(folder).read_metrics()  # a damaged metrics file is refused before the plan
+    if args.resume:  # refused before the plan: a damaged metrics file, a checkpoint that does not fit it, a scene
+        RunLog(folder).read_metrics()  # changed since the run began
+        RunLog(folder).load_checkpoint()
+        check_same_scene(config, info, folder)
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
     close, update = _progress_bar(config.run.iterations, start, _world_label(config.sim.world, config.sim.scene),
                                   config.memory.capacity)

@@ -20,6 +20,7 @@ uninterrupted one.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import fcntl
 import gzip
@@ -583,6 +584,10 @@ class RunLog:
         identity = payload.pop("run_identity", None)
         if identity is not None:  # checkpoints written before the identity existed carry none
             mismatch = self._identity_mismatch(identity, payload.get("iteration"))
+            if mismatch and mismatch.startswith(METRICS_FILE):  # the rows are what changed, most likely
+                raise PemjError(f"{self.folder / METRICS_FILE} does not match {path} ({mismatch}); restore "
+                                f"{METRICS_FILE} if you can, or delete {CHECKPOINT_FILE} to restart the run from "
+                                "iteration 0")
             if mismatch:
                 raise PemjError(f"{path} does not belong to this run ({mismatch}); delete it to restart the run "
                                 "from iteration 0")
@@ -647,9 +652,24 @@ class RunLog:
                 return "the folder has no config.yaml"
             if hashlib.sha256(config).hexdigest() != identity["config_sha256"]:
                 return "it was written by a run with another config or seed"
-        if self._metrics_digest(int(iteration)) != identity.get("rows_sha256"):
-            return f"metrics.csv's first {iteration} rows are not the ones it was written after"
-        return None
+        digest = self._metrics_digest(int(iteration))
+        if digest == identity.get("rows_sha256"):
+            return None
+        if digest is None:
+            return (f"{METRICS_FILE} holds {self._whole_rows(int(iteration))} whole rows and the checkpoint was "
+                    f"written after {iteration}: {METRICS_FILE} was cut or damaged")
+        return (f"{METRICS_FILE}'s first {iteration} rows are not the ones the checkpoint was written after: "
+                f"{METRICS_FILE} was edited or damaged, or the checkpoint is another run's")
+
+    def _whole_rows(self, most: int) -> int:
+        """How many whole rows (ending in a newline) metrics.csv holds after its header, counting up to ``most``."""
+        rows = 0
+        with contextlib.suppress(FileNotFoundError), open(self.folder / METRICS_FILE, "rb") as handle:
+            for index, line in enumerate(handle):
+                if not line.endswith(b"\n") or index > most:
+                    break
+                rows = index
+        return rows
 
     def save_arrays(self, name: str, arrays: Mapping[str, np.ndarray]) -> None:
         buffer = io.BytesIO()

@@ -125,8 +125,14 @@ def test_a_checkpoint_of_another_run_or_with_its_iteration_edited_is_refused_in_
     rows = (tmp_path / "ours" / "metrics.csv").read_text().splitlines(keepends=True)
     rows[3] = rows[3].replace(",", ",1", 1)
     (tmp_path / "ours" / "metrics.csv").write_text("".join(rows))
-    with pytest.raises(PemjError, match="first 20 rows are not the ones it was written after"):
+    with pytest.raises(PemjError, match="first 20 rows are not the ones the checkpoint was written after: "
+                                        "metrics.csv was edited or damaged"):
         resume_run(tmp_path / "ours", inputs=inputs, gantry=_gantry(config))
+    for cut in (20, 7):  # cut inside row 20 or row 7: 19 or 6 whole rows before the checkpoint's 20
+        (tmp_path / "ours" / "metrics.csv").write_text("".join(rows[:cut]) + rows[cut][:5])
+        with pytest.raises(PemjError, match=f"metrics.csv holds {cut - 1} whole rows and the checkpoint was "
+                                            "written after 20: metrics.csv was cut or damaged"):
+            resume_run(tmp_path / "ours", inputs=inputs, gantry=_gantry(config))
 
 
 def test_a_resume_starts_from_the_checkpoint_even_when_run_json_lags_and_clears_stale_temporaries(fake_parts,
