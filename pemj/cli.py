@@ -696,9 +696,10 @@ def _cmd_run(args: argparse.Namespace) -> int:
         check_world(config)
         info, start, finished_before = {}, 0, False
     if finished_before:  # a finished run is left as it is: nothing is written, the figures are not redrawn
-        print(f"pemj: {folder} had already finished its {start} iterations; nothing was run (its figures are in "
-              f"{folder / 'figures'}; redraw them with 'pemj plot {folder}'; to run it longer, start a new run "
-              f"with --iterations N and another --out)")
+        figures = (f"its figures are in {folder / 'figures'}; redraw them with 'pemj plot {folder}'"
+                   if (folder / "figures").is_dir() else f"it has no figures yet; draw them with 'pemj plot {folder}'")
+        print(f"pemj: {folder} had already finished its {start} iterations; nothing was run ({figures}; to run it "
+              "longer, start a new run with --iterations N and another --out)")
         print(_final_mse_line(folder, info))
         return 0
     check_requirements(config)
@@ -830,9 +831,14 @@ def _cmd_grid(args: argparse.Namespace) -> int:
     from pemj.grid import plan_grid, run_grid
 
     specs = plan_grid(args.configs, args.seeds, args.iterations, [*args.sets, *_shortcut_sets(args)], args.compress)
-    with _GridProgress(specs) as progress:
-        data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event,
-                        driver_watchdog=True)
+    try:
+        with _GridProgress(specs) as progress:
+            data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event,
+                            driver_watchdog=True)
+    except KeyboardInterrupt as stop:  # the workers are stopped and their runs marked: say how to go on
+        how = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+        raise type(stop)(f"grid {args.out} {how}; its unfinished runs are marked interrupted; the same command "
+                         "continues it from their last checkpoints") from None
     failed = {name: run for name, run in data["runs"].items() if run.get("status") != "finished"}
     print(f"pemj: grid {args.out}: {len(specs) - len(failed)} of {len(specs)} runs finished "
           f"(wall {data['wall_s']:.0f} s, sum of this session's run times {data['run_wall_s_sum']:.0f} s)")

@@ -81,6 +81,11 @@ class Experiment:
         return self.curves[key][:, :window].mean(axis=1)
 
 
+def _count(number: int, noun: str) -> str:
+    """``number`` and ``noun``, plural unless it is 1 ("1 experiment", "4 experiments")."""
+    return f"{number} {noun}{'' if number == 1 else 's'}"
+
+
 def describe_config(config: dict[str, Any]) -> str:
     """The paper's three factors of a run's resolved config (config.yaml): goal SOM moving or fixed
     (``goals.fixed``), adaptive or fixed σ (``monitor.fixed_noise``, ``monitor.fixed_sigma``), and the share of
@@ -873,8 +878,8 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
     for name, other in (beside or {}).items():
         read_beside(name, Path(other))  # refused in one line before anything is written
     say(f"read the finished runs of {grid_dir}{f' and {against}' if against is not None else ''}: "
-        f"{sum(len(e.seeds) for e in experiments.values())} runs in "
-        f"{len(experiments)} experiments" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
+        f"{_count(sum(len(e.seeds) for e in experiments.values()), 'run')} in "
+        f"{_count(len(experiments), 'experiment')}" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
         + "; drawing the figures")
     recover_folder_swap(final_out)
     out = staging_folder(final_out)
@@ -900,7 +905,8 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         tables[key] = sorted(rows, key=lambda row: row["final"])
 
     lines = [f"# pemj grid report: {grid_dir.name}", "",
-             f"Runs: {sum(len(e.seeds) for e in experiments.values())} finished in {len(experiments)} experiments"
+             f"Runs: {sum(len(e.seeds) for e in experiments.values())} finished in "
+             f"{_count(len(experiments), 'experiment')}"
              + (f"; left out: {', '.join(left_out)}" if left_out else "") + ".",
              f"Final MSE = mean over the last {FINAL_WINDOW} iterations of a run; initial = first {INITIAL_WINDOW}.",
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "

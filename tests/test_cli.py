@@ -218,7 +218,9 @@ def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_
 
     monkeypatch.setattr(pemj.runlog.RunLock, "acquire", no_lock)
     assert main(["run", "--resume", str(folder), "--no-plots"]) == 0
-    assert "had already finished its 3 iterations" in capsys.readouterr().out
+    out = capsys.readouterr().out
+    assert "had already finished its 3 iterations" in out
+    assert f"it has no figures yet; draw them with 'pemj plot {folder}'" in out  # none were drawn: not "are in"
 
     def refused(run_dir):
         raise PermissionError(errno.EROFS, "Read-only file system", str(Path(run_dir) / "figures" / "mse.png"))

@@ -335,7 +335,10 @@ def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_sa
         time.sleep(0.05)
     process.send_signal(signal.SIGTERM)
     assert process.wait(timeout=90) == 143, process.stderr.read()[-2000:]
-    assert "Traceback" not in process.stderr.read(), "the workers end quietly"
+    err = process.stderr.read()
+    assert "Traceback" not in err, "the workers end quietly"
+    assert err.strip().splitlines()[-1] == (f"pemj: grid {out} terminated (SIGTERM); its unfinished runs are marked "
+                                            "interrupted; the same command continues it from their last checkpoints")
     time.sleep(3)
     with pytest.raises(ProcessLookupError):
         os.killpg(process.pid, 0)  # no worker of the grid's process group is left
