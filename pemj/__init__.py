@@ -42,7 +42,7 @@ def _register_gymnasium_env() -> None:
         register(id=GYMNASIUM_ENV_ID, entry_point="pemj.gym_env:GantryCameraEnv")
     for env_id, scene in GYMNASIUM_BODY_ENV_IDS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point="pemj.gym_env:GantryCameraEnv", kwargs={"scene": scene})
+            register(id=env_id, entry_point="pemj.gym_env:body_camera_env", kwargs={"body_scene": scene})
 
 
 _register_gymnasium_env()

@@ -246,3 +246,28 @@ class GantryCameraEnv(gymnasium.Env):
             self._view.close()
             self._view = None
         self.gantry.close()
+
+
+def body_camera_env(*, body_scene: str, scene: str | None = None, config: Config | None = None,
+                    config_files: Sequence[str | Path] = (), overrides: Mapping[str, Any] | Sequence[str] = (),
+                    **options: Any) -> GantryCameraEnv:
+    """The environment of a shipped body's id (``pemj/Arm3Camera-v0`` …, :data:`pemj.GYMNASIUM_BODY_ENV_IDS`):
+    :class:`GantryCameraEnv` on ``body_scene``. Another scene asked of such an id (``scene=``, ``sim.scene`` in
+    ``overrides``, a ``config`` or config file whose scene is another) is refused in one line instead of giving
+    a world the id does not name; ``pemj/GantryCamera-v0`` takes any scene."""
+    from pemj.config import SimConfig, build_config, override_sets
+
+    from pemj import GYMNASIUM_ENV_ID
+
+    given = [scene] if scene is not None else []
+    given += [item.split("=", 1)[1].strip() for item in override_sets(overrides)
+              if item.split("=", 1)[0].strip() == "sim.scene"]
+    files_scene = (config if config is not None else build_config(list(config_files))).sim.scene
+    if files_scene != SimConfig().scene:
+        given.append(files_scene)
+    other = [name for name in given if Path(name).name != Path(body_scene).name]
+    if other:
+        raise PemjError(f"this environment id is the body of {body_scene}, not {other[0]}; for another scene make "
+                        f"{GYMNASIUM_ENV_ID} with scene={other[0]!r}")
+    return GantryCameraEnv(config=config, config_files=config_files, overrides=overrides, scene=body_scene,
+                           **options)

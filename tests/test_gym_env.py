@@ -72,6 +72,18 @@ def test_each_body_has_an_environment_that_passes_the_checker_and_is_seeded(gym,
     assert len(set(headings)) == 3
 
 
+def test_a_body_id_refuses_another_scene_instead_of_giving_another_body(gym):
+    """``gym.make("pemj/Arm3Camera-v0", scene="scene_v3.xml")`` once gave the gantry under the arm's id, and
+    ``overrides={"sim.scene": …}`` was silently replaced by the arm: either is now one line naming the id to use."""
+    from pemj.errors import PemjError
+
+    for options in ({"scene": "scene_v3.xml"}, {"overrides": {"sim.scene": "scene_v3_arm7.xml"}},
+                    {"overrides": ["sim.scene=scene_v3.xml"]}):
+        with pytest.raises(PemjError, match=r"this environment id is the body of scene_v3_arm3.xml, not .*; for "
+                                            r"another scene make pemj/GantryCamera-v0 with scene="):
+            gym.make("pemj/Arm3Camera-v0", **options)
+
+
 @pytest.mark.gl
 def test_the_same_seed_gives_the_same_observations_and_another_seed_others(gym):
     def episode(seed):
