@@ -146,6 +146,9 @@ def numerics_side_by_side(recorded: dict[str, Any], rerun: dict[str, Any]) -> li
     def facts(info: dict[str, Any]) -> dict[str, str]:
         record = info.get("numerics")
         found = {f"version {k}": str(v) for k, v in (info.get("versions") or {}).items() if k != "platform"}
+        scene = info.get("scene_hash") or info.get("dataset_scene_hash")  # an edited MJCF is another world
+        if scene:
+            found["scene files (hash)"] = str(scene)
         if not record:
             found["numerics"] = "not recorded (made before pemj recorded its numerics)"
             cpu = (info.get("update_path") or {}).get("cpu")

@@ -5,6 +5,7 @@ says how a CPU is simulated)."""
 import csv
 import gzip
 import hashlib
+import json
 import os
 import shutil
 import subprocess
@@ -64,6 +65,9 @@ def test_verify_names_the_first_differing_row_of_a_perturbed_run(finished_run, t
     with gzip.open(perturbed / "metrics.csv.gz", "wt", newline="") as handle:  # a compressed run reads the same
         csv.writer(handle, lineterminator="\n").writerows(rows)
     (perturbed / "metrics.csv").unlink()
+    info = json.loads((perturbed / "run.json").read_text())
+    assert info["scene_hash"] == info["dataset_scene_hash"]
+    (perturbed / "run.json").write_text(json.dumps({**info, "scene_hash": "0123456789abcdef"}))  # an edited MJCF
     done = _pemj("verify", str(perturbed), "--iterations", "10", cwd=tmp_path)
     assert done.returncode == 1, done.stderr[-2000:]
     first, *table = done.stdout.strip().splitlines()
@@ -72,6 +76,8 @@ def test_verify_names_the_first_differing_row_of_a_perturbed_run(finished_run, t
     largest = float(first.rsplit(":", 1)[1])
     assert largest == pytest.approx(1e-3, rel=1e-2)
     assert any(line.split()[:1] == ["numerics"] for line in table) and any("torch capability" in line for line in table)
+    scene = [line for line in table if "scene files (hash)" in line]
+    assert len(scene) == 1 and "0123456789abcdef" in scene[0] and scene[0].endswith("<- differs")
 
 
 @pytest.mark.gl
