@@ -1185,6 +1185,9 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     encoder = ensure_cae(config, dataset, _preparation("cae"))
     world = World.of(dataset, encoder.encode, config.sim.motor_range_mm)
     result = diagnose(world, config.models, args.seed, args.memory, args.updates, progress=_preparation("offline"))
+    if result["offline"]["memory_size"] < args.memory:
+        print(f"pemj: diagnose: --memory {args.memory} is more than this scan's reachable training samples allow; "
+              f"the offline models used a memory of {result['offline']['memory_size']}", file=sys.stderr)
     title = args.title or (config.dataset.authors_folder or config.dataset.path or config.sim.scene)
     result["source"] = {"scene": config.sim.scene, "scene_hash": dataset.manifest.get("scene_hash"),
                         "dataset": config.dataset.path, "jpeg_folder": config.dataset.authors_folder,

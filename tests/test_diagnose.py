@@ -110,6 +110,13 @@ def test_cli_diagnose_writes_table_figure_and_json(tiny_cache, tmp_path):
     assert set(data["criteria"]) == {"forward_ratio", "affine_r2"}
     assert "| affine inverse R² (test) |" in (out / "diagnostics.md").read_text()
     assert (out / "learnability.png").stat().st_size > 10_000
+    assert "--memory" not in result.stderr
+    large = _pemj("diagnose", "--config", TINY, "--updates", "20", "--memory", "100000", "--out", str(tmp_path / "d2"),
+                  cwd=tmp_path)
+    used = json.loads((tmp_path / "d2" / "diagnostics.json").read_text())["offline"]["memory_size"]
+    assert large.returncode == 0 and used < 256
+    assert (f"pemj: diagnose: --memory 100000 is more than this scan's reachable training samples allow; the "
+            f"offline models used a memory of {used}") in large.stderr  # said, not done quietly
 
 
 @pytest.mark.parametrize("args, message", [
