@@ -1125,7 +1125,18 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
     if path.exists() and not path.is_file():
         raise PemjError(f"--weights {path} is a folder; pass a file")
     if path.is_file() and not args.force:
-        model, metadata = load_cae(path, {"architecture": config.cae.architecture, "code_size": config.cae.code_size})
+        from pemj.cae import dataset_fingerprint
+
+        expected = {"architecture": config.cae.architecture, "code_size": config.cae.code_size}
+        _, metadata = load_cae(path, expected)
+        wanted = {"epochs": config.cae.epochs, "seed": config.cae.seed,  # what this command would train; the
+                  "dataset_fingerprint": dataset_fingerprint(dataset)}  # cache's file names say it already
+        other = [f"{key} {metadata.get(key)!r}, not {value!r}" for key, value in wanted.items()
+                 if args.weights and metadata.get(key) is not None and metadata.get(key) != value]
+        if other:
+            raise PemjError(f"{path} exists and was trained with other settings ({'; '.join(other)}); add --force "
+                            "to retrain it, or pass another --weights")
+        model, metadata = load_cae(path, expected)
         print(f"pemj: {path} exists; kept it (--force retrains)")
     else:
         path.parent.mkdir(parents=True, exist_ok=True)

@@ -224,6 +224,15 @@ def test_cli_train_cae_finds_or_trains_and_writes_figures(tiny_cache, tmp_path):
     assert history["epochs"] == 1 and len(history["history"]["val_loss"]) == 1
     for name in ("loss_curve.png", "reconstructions.png"):
         assert (tmp_path / "new" / name).stat().st_size > 5_000
+    again = subprocess.run([*command, "--epochs", "1", "--weights", str(weights), "--out", str(tmp_path / "again")],
+                           capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and "exists; kept it" in again.stdout, again.stderr
+    other = subprocess.run([*command, "--epochs", "3", "--weights", str(weights), "--out", str(tmp_path / "other")],
+                           capture_output=True, text=True, timeout=300)  # not the CAE it asks for: not kept
+    assert other.returncode == 2 and "Traceback" not in other.stderr
+    assert other.stderr.strip() == (f"pemj: error: {weights} exists and was trained with other settings (epochs 1, "
+                                    "not 3); add --force to retrain it, or pass another --weights")
+    assert not (tmp_path / "other").exists()
     bad = subprocess.run([*command, "--out", str(weights)], capture_output=True, text=True, timeout=300)
     assert bad.returncode == 2 and "is a file" in bad.stderr and "Traceback" not in bad.stderr
 
