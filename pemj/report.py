@@ -28,7 +28,7 @@ from typing import Any, Callable, Collection, Sequence
 import numpy as np
 
 from pemj.errors import PemjError
-from pemj.files import recover_folder_swap, staging_folder, swap_in_folder
+from pemj.files import check_can_create, recover_folder_swap, staging_folder, swap_in_folder
 from pemj.grid import run_folders
 from pemj.runlog import GANTRY_AXES, MEMORY_FAR_SPACE, RunLog, desk_points
 
@@ -739,6 +739,7 @@ def _check_report_folder(out: Path) -> None:
     the report replaces the whole folder."""
     if out.exists() and not out.is_dir():
         raise PemjError(f"--out {out} is a file, not a folder; pass a new folder for the report")
+    check_can_create(out, "--out")  # a file above it, a read-only parent: refused before anything is drawn
     if out.is_dir() and any(out.iterdir()):
         try:
             ours = "claims" in json.loads((out / "report.json").read_text())
@@ -883,6 +884,7 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         + "; drawing the figures")
     recover_folder_swap(final_out)
     out = staging_folder(final_out)
+    out.parent.mkdir(parents=True, exist_ok=True)  # --out may name folders that do not exist yet
     out.mkdir()
     figures = [plot_all_experiments(experiments, key, label, out / f"mse_{label}.png") for key, label in MODELS]
     figures += [plot_experiment(e, out / f"{name}.png") for name, e in experiments.items()]

@@ -46,7 +46,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from pemj.errors import PemjError
-from pemj.files import recover_folder_swap, staging_folder, swap_in_folder
+from pemj.files import check_can_create, recover_folder_swap, staging_folder, swap_in_folder
 from pemj.grid import run_folders
 from pemj.report import (ALPHA, FINAL_WINDOW, INITIAL_WINDOW, MODELS, REFERENCE_LINES, Experiment, _draw_references,
                          _fmt, _limit_y_after_start, _pyplot, _save, _with_holm, change_tests, claim_lines, hedges_g,
@@ -584,6 +584,7 @@ def check_out(out: Path, worlds: list[tuple[str, Path]]) -> None:
     """OUT must be new, empty or a report this command wrote; never a grid folder (module doc)."""
     if out.exists() and not out.is_dir():
         raise PemjError(f"--out {out} is a file, not a folder; pass a new folder for the report")
+    check_can_create(out, "--out")  # a file above it, a read-only parent
     for name, folder in worlds:
         if out.resolve() == folder.resolve() or folder.resolve() in out.resolve().parents:
             raise PemjError(f"--out {out} lies in the grid folder of --worlds {name}={folder}; pass a folder "

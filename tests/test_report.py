@@ -442,3 +442,6 @@ def test_a_report_of_some_experiments_into_its_own_folder_stands_beside_another_
     assert main(["report", str(grid), "--out", str(taken)]) == 2
     assert "holds other files" in capsys.readouterr().err
     assert (taken / "notes.txt").read_text() == "mine"
+    nested = tmp_path.parent / f"{tmp_path.name}-new" / "reports" / "four"  # folders that do not exist yet
+    assert main(["report", str(grid), "--experiments", "exp0", "exp4", "--out", str(nested)]) == 0
+    assert (nested / "report.md").is_file()

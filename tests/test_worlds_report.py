@@ -222,6 +222,8 @@ BAD_WORLDS = [
      "the exp0 runs have 60 iterations in gantry and 300 in lookup"),
     (["--worlds", GANTRY, LOOKUP], "--worlds needs --out DIR"),
     (["--worlds", GANTRY, LOOKUP, "--out", "a_file"], "--out a_file is a file"),
+    (["--worlds", GANTRY, LOOKUP, "--out", "a_file/r"], "--out a_file/r lies under a_file, which is a file"),
+    (["{root}/gantry", "--out", "a_file/r"], "--out a_file/r lies under a_file, which is a file"),
     (["--worlds", GANTRY, LOOKUP, "--out", "taken"], "--out taken holds other files"),
     (["--worlds", GANTRY, LOOKUP, "--out", "{root}/gantry/report"], "lies in the grid folder of --worlds gantry"),
     (["--worlds", GANTRY, LOOKUP, "--seeds", "0", "--out", "r"], "--seeds must be at least 1"),
