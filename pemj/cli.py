@@ -1267,6 +1267,11 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     import importlib
 
     args.sets = [*args.sets, *_shortcut_sets(args)]
+    if args.repeats < 1:
+        raise PemjError(f"--repeats must be at least 1, not {args.repeats}")
+    if args.iterations is not None and (args.part != "loop" or args.iterations < 1):
+        raise PemjError(f"--iterations goes with 'bench loop' and must be at least 1, not {args.iterations}"
+                        if args.part == "loop" else f"--iterations is for 'bench loop', not 'bench {args.part}'")
     name = f"pemj.bench_{args.part}"
     try:
         module = importlib.import_module(name)
