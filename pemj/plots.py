@@ -26,6 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
+from pemj.errors import PemjError
 from pemj.runlog import GOALS_FILE, VIDEO_FILE, RunLog, desk_points
 
 FIGURE_DPI = 110
@@ -713,6 +714,8 @@ def plot_run(folder: str | Path) -> list[Path]:
     log = RunLog(folder)
     info = log.read_info()
     metrics = log.read_metrics()
+    if not len(next(iter(metrics.values()), ())):  # a run that failed or was stopped before its first row
+        raise PemjError(f"{folder} has no metrics row yet ({log.state()}); there is nothing to plot")
     config = config_from_dict(log.read_config())
     monitor, motor_range_mm = config.monitor, config.sim.motor_range_mm
     out = Path(folder) / "figures"

@@ -200,6 +200,7 @@ ARGUMENTS_AND_FILES = [
     (["verify", "nowhere"], "is not a pemj run folder"),
     (["verify", "no_metrics"], "holds no metrics.csv or metrics.csv.gz"),
     (["verify", "no_rows"], "has no complete metrics row yet"),
+    (["plot", "no_rows"], "has no metrics row yet"),
     (["verify", "no_rows", "--iterations", "0"], "--iterations must be at least 1"),
     (["verify", "preparing"], "stopped while it prepared"),
 ]
