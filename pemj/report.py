@@ -81,6 +81,18 @@ class Experiment:
         return self.curves[key][:, :window].mean(axis=1)
 
 
+def short_runs_note(experiments: dict[str, Experiment]) -> str:
+    """A warning, or "": runs shorter than the initial and final windows together, whose final MSE is the mean of
+    fewer iterations and overlaps their initial one (so "change over a run" measures little or nothing)."""
+    shortest = min((experiment.curves["forward_mse"].shape[1] for experiment in experiments.values()), default=0)
+    if shortest >= INITIAL_WINDOW + FINAL_WINDOW:
+        return ""
+    return (f" **These runs are short**: the shortest has {shortest} iterations, fewer than the {INITIAL_WINDOW} + "
+            f"{FINAL_WINDOW} of the two windows, so its final MSE is the mean of its last "
+            f"{min(FINAL_WINDOW, shortest)} and overlaps its initial one; the changes over a run and the verdicts "
+            "read little from them.")
+
+
 def _count(number: int, noun: str) -> str:
     """``number`` and ``noun``, plural unless it is 1 ("1 experiment", "4 experiments")."""
     return f"{number} {noun}{'' if number == 1 else 's'}"
@@ -882,6 +894,8 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         f"{_count(sum(len(e.seeds) for e in experiments.values()), 'run')} in "
         f"{_count(len(experiments), 'experiment')}" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
         + "; drawing the figures")
+    if short_runs_note(experiments):
+        say(short_runs_note(experiments).strip().replace("**", ""))
     recover_folder_swap(final_out)
     out = staging_folder(final_out)
     out.parent.mkdir(parents=True, exist_ok=True)  # --out may name folders that do not exist yet
@@ -910,7 +924,8 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
              f"Runs: {sum(len(e.seeds) for e in experiments.values())} finished in "
              f"{_count(len(experiments), 'experiment')}"
              + (f"; left out: {', '.join(left_out)}" if left_out else "") + ".",
-             f"Final MSE = mean over the last {FINAL_WINDOW} iterations of a run; initial = first {INITIAL_WINDOW}.",
+             f"Final MSE = mean over the last {FINAL_WINDOW} iterations of a run; initial = first {INITIAL_WINDOW}."
+             + short_runs_note(experiments),
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
              "Welch, because it does not assume equal variances, and the experiments' spreads differ widely "
              "(the CI columns)." + _rank_test_note(experiments), ""]

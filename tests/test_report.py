@@ -445,3 +445,18 @@ def test_a_report_of_some_experiments_into_its_own_folder_stands_beside_another_
     nested = tmp_path.parent / f"{tmp_path.name}-new" / "reports" / "four"  # folders that do not exist yet
     assert main(["report", str(grid), "--experiments", "exp0", "exp4", "--out", str(nested)]) == 0
     assert (nested / "report.md").is_file()
+
+
+def test_a_report_of_short_runs_says_its_windows_overlap():
+    """Runs shorter than the initial and final windows together (a 40-iteration smoke grid, a 200-iteration
+    example) have a final MSE that overlaps their initial one: the report says so instead of reading "0 ± 0"
+    changes as a result."""
+    from pemj.report import FINAL_WINDOW, INITIAL_WINDOW, Experiment, short_runs_note
+
+    def runs(length):
+        return {"exp0": Experiment("exp0", [0, 1], {"forward_mse": np.ones((2, length))})}
+
+    assert short_runs_note(runs(INITIAL_WINDOW + FINAL_WINDOW)) == ""
+    note = short_runs_note(runs(40))
+    assert note.startswith(" **These runs are short**: the shortest has 40 iterations, fewer than the "
+                           f"{INITIAL_WINDOW} + {FINAL_WINDOW}") and "its last 40" in note
