@@ -115,26 +115,29 @@ def rows_to_verify(folder: str | Path, iterations: int = DEFAULT_ITERATIONS) -> 
 
 def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
                progress: Callable[[int, dict], None] | None = None, preparation: Any | None = None,
-               workdir: str | Path | None = None) -> Verification:
+               workdir: str | Path | None = None, goal_selector: Any | None = None) -> Verification:
     """Rerun the first ``iterations`` iterations of the run in ``folder`` (at most as many as it holds rows)
     with its own settings, in a temporary folder under ``workdir`` (default: the system's), and compare the
-    metrics row by row. ``progress`` and ``preparation`` are :func:`pemj.loop.start_run`'s."""
+    metrics row by row. ``progress``, ``preparation`` and ``goal_selector`` are :func:`pemj.loop.start_run`'s:
+    a run made with a Python goal selector is verified with the same factory (run.json's ``goal_selector``)."""
     from pemj.config import config_from_dict
-    from pemj.loop import start_run
+    from pemj.loop import goal_selector_name, start_run
     from pemj.runlog import RunLog
 
     folder = Path(folder)
     log = RunLog(folder)
     recorded = log.read_info()
-    if recorded.get("goal_selector"):
-        raise PemjError(f"{folder} was run with the Python goal selector {recorded['goal_selector']}; "
-                        "verify it from Python with that rule")
+    if recorded.get("goal_selector") != goal_selector_name(goal_selector):
+        if recorded.get("goal_selector") is None:
+            raise PemjError(f"{folder} was run with the paper's goal selection; verify it without goal_selector")
+        raise PemjError(f"{folder} was run with the Python goal selector {recorded['goal_selector']}; verify it "
+                        "from Python with pemj.verify.verify_run(folder, goal_selector=<that factory>)")
     count = rows_to_verify(folder, iterations)
     config = config_from_dict(log.read_config(), str(folder / "config.yaml"))
     config = dataclasses.replace(config, run=dataclasses.replace(config.run, iterations=count, tensorboard=False))
     scratch = Path(tempfile.mkdtemp(prefix="pemj-verify-", dir=workdir))
     try:
-        rerun = start_run(config, scratch / "run", progress, preparation)
+        rerun = start_run(config, scratch / "run", progress, preparation, goal_selector=goal_selector)
         identical, first, largest = compare_metrics(folder, scratch / "run", count)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)

@@ -177,6 +177,11 @@ def test_a_custom_goal_selector_drives_the_loop_is_recorded_and_resumes_bit_for_
     assert (tmp_path / "cut" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
     with pytest.raises(PemjError, match="paper's goal selection"):
         api.resume_experiment(_finished_run(tmp_path / "paper"), goal_selector=ConstantGoal)
+    from pemj.verify import verify_run
+
+    with pytest.raises(PemjError, match=r"verify it from Python with pemj.verify.verify_run\(folder, goal_selector="):
+        verify_run(tmp_path / "whole", iterations=6)
+    assert verify_run(tmp_path / "whole", iterations=6, goal_selector=ConstantGoal).identical  # what it points to
 
 
 @pytest.mark.gl
