@@ -1127,16 +1127,15 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
     if path.is_file() and not args.force:
         from pemj.cae import dataset_fingerprint
 
-        expected = {"architecture": config.cae.architecture, "code_size": config.cae.code_size}
-        _, metadata = load_cae(path, expected)
-        wanted = {"epochs": config.cae.epochs, "seed": config.cae.seed,  # what this command would train; the
-                  "dataset_fingerprint": dataset_fingerprint(dataset)}  # cache's file names say it already
-        other = [f"{key} {metadata.get(key)!r}, not {value!r}" for key, value in wanted.items()
-                 if args.weights and metadata.get(key) is not None and metadata.get(key) != value]
-        if other:
-            raise PemjError(f"{path} exists and was trained with other settings ({'; '.join(other)}); add --force "
-                            "to retrain it, or pass another --weights")
-        model, metadata = load_cae(path, expected)
+        model, metadata = load_cae(path, {"architecture": config.cae.architecture, "code_size": config.cae.code_size})
+        if args.weights:  # the cache's file names already say what this command would train
+            wanted = {"epochs": config.cae.epochs, "seed": config.cae.seed,
+                      "dataset_fingerprint": dataset_fingerprint(dataset)}
+            other = [f"{key} {metadata[key]!r}, not {value!r}" for key, value in wanted.items()
+                     if metadata.get(key) is not None and metadata[key] != value]
+            if other:
+                raise PemjError(f"{path} exists and was trained with other settings ({'; '.join(other)}); add "
+                                "--force to retrain it, or pass another --weights")
         print(f"pemj: {path} exists; kept it (--force retrains)")
     else:
         path.parent.mkdir(parents=True, exist_ok=True)
@@ -1269,9 +1268,10 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     args.sets = [*args.sets, *_shortcut_sets(args)]
     if args.repeats < 1:
         raise PemjError(f"--repeats must be at least 1, not {args.repeats}")
-    if args.iterations is not None and (args.part != "loop" or args.iterations < 1):
-        raise PemjError(f"--iterations goes with 'bench loop' and must be at least 1, not {args.iterations}"
-                        if args.part == "loop" else f"--iterations is for 'bench loop', not 'bench {args.part}'")
+    if args.iterations is not None and args.part != "loop":
+        raise PemjError(f"--iterations is for 'bench loop', not 'bench {args.part}'")
+    if args.iterations is not None and args.iterations < 1:
+        raise PemjError(f"--iterations must be at least 1, not {args.iterations}")
     name = f"pemj.bench_{args.part}"
     try:
         module = importlib.import_module(name)

@@ -245,20 +245,17 @@ def _local_worker(spec: RunSpec, folder: str, channel: Any, stream_rows: bool = 
     If the driver is gone (the pipe is broken), the run stops at the end of its iteration, interrupted
     (:data:`DRIVER_GONE`)."""
 
-    def send(message: tuple[str, str, Any]) -> None:
-        send_message(channel, message)
-
     def progress(iteration: int, row: dict) -> None:
         if stream_rows:
-            send(("row", spec.name, dict(row)))
+            send_message(channel, ("row", spec.name, dict(row)))
         if iteration % PROGRESS_EVERY == 0:
-            send(("progress", spec.name, iteration))
+            send_message(channel, ("progress", spec.name, iteration))
 
     with crash_log(crash_log_path(Path(folder))):
         try:
-            send(("armed", spec.name, os.getpid()))  # the driver may now ask it for its stacks
+            send_message(channel, ("armed", spec.name, os.getpid()))  # the driver may now ask for its stacks
             result = execute_run(spec, Path(folder), progress)
-            send(("done", spec.name, result))
+            send_message(channel, ("done", spec.name, result))
         except KeyboardInterrupt:  # the driver stopped the grid or is gone: the run is marked interrupted
             return
 
@@ -476,22 +473,23 @@ def run_local(specs: list[RunSpec], out: Path, workers: int, record: GridRecord,
         # No run may go on writing once the driver is gone: SIGTERM stops each worker's run at the end of its
         # iteration, marked interrupted (pemj.loop.InterruptAtIterationEnd); one that does not end is killed.
         # The pipes are read meanwhile, so that no worker waits on a full one, and a report that comes is kept.
+        def keep_report(kind: str, name: str, payload: Any) -> None:
+            if kind == "done" and name in active and name not in finished:
+                finished.add(name)
+                record.update(name, **payload)
+
         for process, _ in active.values():
             process.terminate()
         deadline = time.monotonic() + WORKER_STOP_S
         while time.monotonic() < deadline and any(process.is_alive() for process, _ in active.values()):
-            for kind, name, payload in mailbox.receive(POLL_SECONDS):
-                if kind == "done" and name in active and name not in finished:
-                    finished.add(name)
-                    record.update(name, **payload)
+            for message in mailbox.receive(POLL_SECONDS):
+                keep_report(*message)
         for name, (process, _) in active.items():
             if process.is_alive():
                 process.kill()
             process.join(timeout=5)
-            for kind, _, payload in mailbox.drain(name, DRAIN_S):  # what it sent as it ended
-                if kind == "done" and name not in finished:
-                    finished.add(name)
-                    record.update(name, **payload)
+            for message in mailbox.drain(name, DRAIN_S):  # what it sent as it ended
+                keep_report(*message)
             if name not in finished:  # a run that reported stays as it reported
                 record.update(name, status="interrupted", error="the grid was stopped; run the same command "
                                                                 "again to continue it")
@@ -893,15 +891,16 @@ def run_ray(specs: list[RunSpec], out: Path, inputs: dict[str, Path], record: Gr
                 result = {"status": "failed", "error": f"{type(cause).__name__}: {cause}".splitlines()[0],
                           "wall_s": None, "iterations": None}
             end(spec, result)
-        warn, stop = silence.check(time.perf_counter(), [futures[future].name for future in remaining])
+        now = time.perf_counter()
+        warn, stop = silence.check(now, [futures[future].name for future in remaining])
         for name in warn:
-            on_event("silent", name, {"silent_s": silence.silent_s(name, time.perf_counter()), "stacks": None,
+            on_event("silent", name, {"silent_s": silence.silent_s(name, now), "stacks": None,
                                       **silence.where.get(name, {})})
         for future in [future for future in remaining if futures[future].name in stop]:
             spec = futures[future]
             ray.cancel(future, force=True)
             remaining.remove(future)
-            error = silent_task_error(silence.silent_s(spec.name, time.perf_counter()))
+            error = silent_task_error(silence.silent_s(spec.name, now))
             RunLog(out / spec.folder).mark_failed(error)  # the driver's copy, as of the task's last checkpoint
             end(spec, {"status": "failed", "error": error, "wall_s": None, "iterations": None})
     messages.shutdown(force=True)

@@ -259,12 +259,11 @@ def body_camera_env(*, body_scene: str, scene: str | None = None, config: Config
 
     from pemj import GYMNASIUM_ENV_ID
 
+    sets = override_sets(overrides)
+    resolved = config if config is not None else build_config(list(config_files), sets)
     given = [scene] if scene is not None else []
-    given += [item.split("=", 1)[1].strip() for item in override_sets(overrides)
-              if item.split("=", 1)[0].strip() == "sim.scene"]
-    files_scene = (config if config is not None else build_config(list(config_files))).sim.scene
-    if files_scene != SimConfig().scene:
-        given.append(files_scene)
+    if resolved.sim.scene != SimConfig().scene or any(item.split("=", 1)[0].strip() == "sim.scene" for item in sets):
+        given.append(resolved.sim.scene)  # set by a config, a config file or an override (even to the default)
     other = [name for name in given if Path(name).name != Path(body_scene).name]
     if other:
         raise PemjError(f"this environment id is the body of {body_scene}, not {other[0]}; for another scene make "

@@ -729,10 +729,15 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         lock.release()
 
 
+def _dataset_given(config: Config) -> bool:
+    """Whether the run's frames come from a dataset file or the authors' folder, not a scan of its scene."""
+    return bool(config.dataset.path or config.dataset.authors_folder)
+
+
 def _scene_matters(config: Config) -> bool:
     """Whether the run's world comes from its scene files: the physical world simulates the scene's body, and a
-    scanned dataset is the scene's frames (a dataset given as a file or the authors' folder is not)."""
-    return config.sim.world == "gantry" or not (config.dataset.path or config.dataset.authors_folder)
+    scanned dataset is the scene's frames."""
+    return config.sim.world == "gantry" or not _dataset_given(config)
 
 
 def _current_scene_hash(config: Config) -> str | None:
@@ -751,7 +756,7 @@ def check_same_scene(config: Config, info: dict[str, Any], folder: str | Path) -
     if not _scene_matters(config):
         return
     recorded = info.get("scene_hash")
-    if recorded is None and not (config.dataset.path or config.dataset.authors_folder):
+    if recorded is None and not _dataset_given(config):
         recorded = info.get("dataset_scene_hash")
     if recorded is None:
         return

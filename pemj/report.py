@@ -894,8 +894,9 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         f"{_count(sum(len(e.seeds) for e in experiments.values()), 'run')} in "
         f"{_count(len(experiments), 'experiment')}" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
         + "; drawing the figures")
-    if short_runs_note(experiments):
-        say(short_runs_note(experiments).strip().replace("**", ""))
+    short = short_runs_note(experiments)
+    if short:
+        say(short.strip().replace("**", ""))
     recover_folder_swap(final_out)
     out = staging_folder(final_out)
     out.parent.mkdir(parents=True, exist_ok=True)  # --out may name folders that do not exist yet
@@ -925,7 +926,7 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
              f"{_count(len(experiments), 'experiment')}"
              + (f"; left out: {', '.join(left_out)}" if left_out else "") + ".",
              f"Final MSE = mean over the last {FINAL_WINDOW} iterations of a run; initial = first {INITIAL_WINDOW}."
-             + short_runs_note(experiments),
+             + short,
              "Pairwise tests: Welch's t-test on final MSE, Holm-corrected over all pairs; 95 % t-intervals. "
              "Welch, because it does not assume equal variances, and the experiments' spreads differ widely "
              "(the CI columns)." + _rank_test_note(experiments), ""]
