@@ -64,4 +64,23 @@ def main(args: argparse.Namespace) -> int:
         print(f"  {part:<11} {value * 1e3:7.2f} ms  {100 * value / median:5.1f} %")
     print(f"per iteration (means of the last repeat): {work['move_samples']:.1f} samples along the move, "
           f"{work['frames_rendered']:.1f} frames rendered, {work['training_samples']:.0f} training samples")
+    if experiment.competence is not None and experiment.competence.measurements:
+        _competence_projection(config, experiment, parts, median, full, work)
     return 0
+
+
+def _competence_projection(config, experiment, parts, median, full, work) -> None:
+    """The competence evaluation's cost per measurement and its share of a whole run of ``full`` iterations
+    (a short bench run over-weights it: its measurement at iteration 0 counts against few iterations)."""
+    import statistics
+
+    iterations = config.run.iterations
+    competence = statistics.median(p["competence"] for p in parts)
+    per_measurement = competence * iterations / experiment.competence.measurements
+    loop_only = median - competence
+    count = experiment.competence.evaluations_in_run(full, work["move_samples"])
+    share = count * per_measurement / (full * loop_only + count * per_measurement)
+    e = config.evaluation
+    print(f"competence: {len(experiment.test_goals)} goals, {per_measurement * 1e3:.0f} ms a measurement; a "
+          f"{full}-iteration run at {work['move_samples']:.0f} samples an iteration makes {count:.0f} (every "
+          f"{e.every} iterations and every {e.every_samples:,} samples): {100 * share:.1f} % of its time")

@@ -304,6 +304,36 @@ class RunConfig:
 
 
 @dataclass(frozen=True)
+class EvaluationConfig:
+    """Competence by execution (docs/competence.md): the field's measure of exploration beside the paper's MSE.
+
+    A fixed, seeded set of outcome test goals is spread over the desk cells the body's camera can look into
+    (:mod:`pemj.outcome_goals`); at each evaluation the inverse model's command for every goal is executed (the
+    body placed at the settled pose of that command), its frame rendered and encoded, and the distance to the goal
+    measured in code units and in mm on the desk. The rows go to ``competence.csv`` in the run folder; metrics.csv
+    is byte for byte the same with and without it."""
+
+    competence: bool = True
+    """Measure competence during the run (false: no competence.csv; the metrics are the same either way)."""
+    every: int = 100
+    """Iterations between evaluations on the iteration schedule (also at iteration 0 and at the end)."""
+    every_samples: int = 40_000
+    """Samples observed (path samples offered to the memory) between evaluations on the sample schedule: each
+    method then has exact points at the same numbers of samples, whatever its samples per iteration."""
+    goals: int = 300
+    """Outcome test goals, one per chosen desk cell (at most the number of reachable cells; the field's measure
+    wants at least 200: docs/competence.md says how the number was chosen)."""
+    cell_mm: float = 25.0
+    """Side of the desk cells the goals are spread over, mm (Rolf, Steil & Gienger 2010 grade reaching on a grid
+    of targets over the reachable space)."""
+    candidates: int = 200_000
+    """Uniform random commands whose look points tell which cells the body can reach, and among which each
+    chosen cell's pose is drawn."""
+    seed: int = 36
+    """The goal set's own seed (it is the same for every run of a body, whatever ``run.seed``)."""
+
+
+@dataclass(frozen=True)
 class Config:
     """Everything a run needs, one frozen tree."""
 
@@ -316,6 +346,7 @@ class Config:
     monitor: MonitorConfig = field(default_factory=MonitorConfig)
     selection: SelectionConfig = field(default_factory=SelectionConfig)
     run: RunConfig = field(default_factory=RunConfig)
+    evaluation: EvaluationConfig = field(default_factory=EvaluationConfig)
 
 
 GOAL_RULES = ("paper", "random", "learning_progress", "prediction_error")
@@ -353,13 +384,14 @@ RANGES: dict[str, str] = {
         "monitor.mse_buffer_size", "monitor.mse_update_period", "monitor.pe_buffer_initial", "monitor.pe_buffer_min",
         "monitor.pe_buffer_max", "monitor.min_errors_for_slope", "monitor.valence_scale", "monitor.valence_t_scale",
         "monitor.valence_fraction_scale", "selection.progress_window", "selection.progress_temperature",
-        "run.iterations", "run.checkpoint_every")},
+        "run.iterations", "run.checkpoint_every", "evaluation.every", "evaluation.every_samples",
+        "evaluation.goals", "evaluation.cell_mm", "evaluation.candidates")},
     **{key: NON_NEGATIVE for key in (
         "dataset.test_seed", "dataset.sample_seed", "cae.seed", "cae.train_threads", "goals.pretrain_iterations",
         "monitor.switch_threshold",
         "monitor.switch_t", "monitor.switch_fraction", "monitor.min_dwell", "monitor.fixed_sigma",
         "monitor.sigma_initial", "monitor.sigma_min", "monitor.sigma_max", "run.seed", "run.video_frames",
-        "run.reference_updates")},
+        "run.reference_updates", "evaluation.seed")},
     **{key: PROBABILITY for key in ("memory.offer_probability", "monitor.random_goal_probability",
                                     "selection.progress_epsilon", "run.greedy_probability")},
     "models.rho": OPEN_UNIT,
@@ -627,11 +659,20 @@ A resolved config (config.yaml) holds every key, so a section without one predat
 :func:`config_from_dict` fills in this value, and a resumed old run goes on as it started."""
 
 
+LEGACY_SECTIONS: dict[str, dict[str, Any]] = {"evaluation": {"competence": False}}
+"""Sections added after run folders were first written, with the values that reproduce those runs: a run made
+before the competence evaluation resumes and verifies without it (no competence.csv appears halfway)."""
+
+
 def config_from_dict(data: Mapping[str, Any], source: str = "a resolved config") -> Config:
     """Rebuild a :class:`Config` from :func:`config_to_dict` output (e.g. a run folder's config.yaml).
 
-    Keys of :data:`LEGACY_DEFAULTS` missing from a section that is present get their legacy value."""
+    Keys of :data:`LEGACY_DEFAULTS` missing from a section that is present get their legacy value; a section of
+    :data:`LEGACY_SECTIONS` that is missing altogether gets its legacy values."""
     data = {name: dict(section) if isinstance(section, Mapping) else section for name, section in data.items()}
+    if data and "sim" in data:
+        for name, values in LEGACY_SECTIONS.items():
+            data.setdefault(name, dict(values))
     for (name, key), value in LEGACY_DEFAULTS.items():
         if isinstance(data.get(name), dict):
             data[name].setdefault(key, value)

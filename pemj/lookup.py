@@ -209,6 +209,22 @@ class LookupWorld:
         commands = np.asarray(commands, dtype=np.float64).reshape(-1, 2)
         return np.clip(commands, 0.0, 1.0) * self.config.motor_range_mm
 
+    def views_at(self, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the camera would look, (k, 2) mm, and its heading, (k,) degrees (always 0), after a move to each
+        normalised command (k, 2), as :meth:`pemj.sim.Body.views_at`."""
+        looks = self.look_at(commands)
+        return looks, np.zeros(len(looks))
+
+    def render_commands(self, commands: np.ndarray) -> np.ndarray:
+        """The frame a move to each normalised command (k, 2) ends on, (k, 64, 64) uint8: the frame of its grid
+        point (the command in mm, truncated to whole mm, rounded to the grid, as :meth:`move`'s last sample)."""
+        targets = np.asarray(commands, dtype=np.float64).reshape(-1, 2)
+        if not np.all(np.isfinite(targets)):
+            raise PemjError("look-up world commands must be finite")
+        points = np.stack([truncate_mm(self.normalised_to_mm(target)) for target in targets]).reshape(-1, 2)
+        cells = np.rint(round_to_grid(points, self.grid_step_mm) / self.grid_step_mm).astype(np.int64)
+        return self.frames[self.table[cells[:, 0], cells[:, 1]]]
+
     def normalise(self, p_mm: Sequence[float] | np.ndarray) -> np.ndarray:
         """:meth:`mm_to_normalised`, by the name :class:`pemj.sim.Body` gives it."""
         return self.mm_to_normalised(p_mm)

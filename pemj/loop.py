@@ -36,6 +36,7 @@ from typing import Any, Callable
 import numpy as np
 
 from pemj import numerics
+from pemj.competence import CompetenceRecord, execute
 from pemj.config import Config, config_to_dict
 from pemj.errors import PemjError, Terminated
 from pemj.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
@@ -46,7 +47,8 @@ from pemj.runlog import GANTRY_AXES, GOALS_FILE, MEMORY_FAR_SPACE, RUN_FILE, VID
 from pemj.seeding import Seeds
 from pemj.selection import goal_selector_factory, observer, wants_current_errors
 
-TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging")
+TIMED_PARTS = ("physics", "rendering", "encoding", "training", "goal_som", "evaluation", "monitoring", "logging",
+               "competence")
 """Where an iteration's wall time goes; reported in run.json and by ``pemj bench loop``."""
 
 Progress = Callable[[int, dict[str, Any]], None]
@@ -189,6 +191,16 @@ class Experiment:
         self.goal_history: list[tuple[int, np.ndarray, np.ndarray]] = []
         every = config.run.iterations // config.run.video_frames if config.run.video_frames else 0
         self.video_every = max(every, 1) if config.run.video_frames else 0
+        self.competence: CompetenceRecord | None = None
+        """The competence evaluations (:mod:`pemj.competence`), with ``evaluation.competence``."""
+        self.test_goals = None
+        if config.evaluation.competence:
+            from pemj.outcome_goals import build_test_goals
+
+            self.test_goals = inputs.test_goals if inputs.test_goals is not None else build_test_goals(
+                self.gantry, config.evaluation)
+            self.test_goal_codes = self.encoder.encode(self.test_goals.frames)
+            self.competence = CompetenceRecord(config.evaluation, config.run.iterations)
 
     def memory_far_share(self) -> float | None:
         """Share of test points whose look point lies farther than :data:`pemj.diagnose.MEMORY_FAR_MM` from every
@@ -270,6 +282,8 @@ class Experiment:
 
         range_mm = config.sim.motor_range_mm
         path_mm = float(np.sum(np.linalg.norm(np.diff(move.look_mm, axis=0), axis=1)))
+        if self.competence is not None:
+            self.competence.experience.add(n_samples, len(plan), path_mm, getattr(move, "duration_s", 0.0))
         row = {
             "iteration": t,
             "forward_mse": forward_mse,
@@ -318,6 +332,19 @@ class Experiment:
         errors = np.linalg.norm(goals - self.learner.predict_forward(commands), axis=1).astype(np.float64)
         return self.selector.select(slopes, current_errors=errors)
 
+    def evaluate_competence(self) -> bool:
+        """Measure competence (:mod:`pemj.competence`) if a schedule asks for it after the iterations done so far;
+        True when it did. Draws no random number and leaves the world and the models as they were."""
+        if self.competence is None:
+            return False
+        points = self.competence.due(self.iteration)
+        if not points:
+            return False
+        commands = self.learner.predict_inverse(self.test_goal_codes)
+        reach = execute(commands, self.gantry, self.encoder.encode, self.test_goals, self.test_goal_codes)
+        self.competence.add(self.iteration, points, reach)
+        return True
+
     def close(self) -> None:
         """Free the camera's GL context (before interpreter exit, where OSMesa cannot free it)."""
         self.gantry.close()
@@ -352,6 +379,7 @@ class Experiment:
             "timings": dict(self.timings.seconds),
             "work_counts": dict(self.work.counts),
             "update_path": self.learner.update_path,
+            **({"competence": self.competence.state()} if self.competence is not None else {}),
         }
 
     def restore(self, state: dict[str, Any]) -> None:
@@ -375,6 +403,10 @@ class Experiment:
         self.goal_history = list(state["goal_history"])
         self.timings.seconds.update(state["timings"])
         self.work.counts.update(state.get("work_counts", {}))
+        if self.competence is not None:
+            if "competence" not in state:
+                raise KeyError("competence (the checkpoint was written by a run without the competence evaluation)")
+            self.competence.restore(state["competence"])
 
     def save_arrays(self, log: RunLog) -> None:
         if self.goal_history:
@@ -470,6 +502,7 @@ def run_experiment(experiment: Experiment, log: RunLog, progress: Progress | Non
     else:
         experiment.record_goals()
     log.open_metrics(keep_rows=experiment.iteration)
+    _competence(experiment, log, start=True)
     started = time.perf_counter()
     already = experiment.timings.seconds.copy()
     scalars = None
@@ -589,6 +622,7 @@ def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
     while experiment.iteration < config.run.iterations:
         interrupt.check()
         row = experiment.step()
+        _competence(experiment, log)
         clock = time.perf_counter()
         log.append_metrics(row)
         due = experiment.iteration % config.run.checkpoint_every == 0 or experiment.iteration == config.run.iterations
@@ -600,6 +634,17 @@ def _loop(experiment: Experiment, log: RunLog, progress: Progress | None,
         if due and on_checkpoint is not None:
             on_checkpoint(experiment.iteration)
         experiment.timings.add("logging", clock)
+
+
+def _competence(experiment: Experiment, log: RunLog, start: bool = False) -> None:
+    """Evaluate competence when a schedule asks for it, and write competence.csv (timed as ``competence``); at the
+    ``start`` of a session, also write the rows the checkpoint holds (a resume cuts the file back to them)."""
+    clock = time.perf_counter()
+    if experiment.competence is None:
+        return
+    if experiment.evaluate_competence() or start:
+        experiment.competence.write(log.folder)
+    experiment.timings.add("competence", clock)
 
 
 def needs_gl(config: Config) -> bool:

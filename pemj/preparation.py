@@ -29,10 +29,10 @@ class RunInputs:
     ``dataset``: :class:`pemj.dataset.Dataset` (frames (N, 64, 64) uint8, positions in mm, test indices);
     ``encoder``: :class:`pemj.cae.FrozenEncoder` (frames → codes (N, code_size) float32);
     ``reference``: :func:`pemj.diagnose.run_references` of this world (MSE units of the run);
-    ``files``: the cache files these came from (dataset, CAE, references), those that exist, for
-    shipping to workers on other machines; ``stage_seconds``: wall seconds :func:`prepare` spent on each
+    ``files``: the cache files these came from (dataset, CAE, references, outcome test goals), those that exist,
+    for shipping to workers on other machines; ``stage_seconds``: wall seconds :func:`prepare` spent on each
     stage (``dataset``: loading or scanning, ``cae``: finding, loading or training, ``references``: loading or
-    computing), empty for inputs given from outside.
+    computing, ``test_goals``: loading or building), empty for inputs given from outside.
     """
 
     dataset: Any
@@ -40,6 +40,9 @@ class RunInputs:
     reference: dict[str, Any]
     files: tuple[Path, ...] = ()
     stage_seconds: dict[str, float] = field(default_factory=dict)
+    test_goals: Any = None
+    """:class:`pemj.outcome_goals.TestGoals` of the world, with ``evaluation.competence`` (None: the experiment
+    builds them from the world it is given, uncached)."""
 
 
 def world_key(dataset: Any, encoder: Any) -> str:
@@ -131,5 +134,37 @@ def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs
     scanned = not (config.dataset.path or config.dataset.authors_folder)
     candidates = ((cache_path(config),) if scanned else ()) + (
         Path(encoder.metadata.get("cae_file") or cae_cache_path(config, dataset)), references_path(*settings, key))
+    goals = None
+    if config.evaluation.competence:
+        stage("test_goals")
+        began_goals = time.perf_counter()
+        goals, goals_file = prepare_test_goals(config, dataset)
+        candidates += (goals_file,)
+        seconds["test_goals"] = time.perf_counter() - began_goals
     return RunInputs(dataset, encoder, reference, tuple(path for path in candidates if path.is_file()),
-                     {name: round(value, 3) for name, value in seconds.items()})
+                     {name: round(value, 3) for name, value in seconds.items()}, goals)
+
+
+def prepare_test_goals(config: Config, dataset: Any) -> tuple[Any, Path]:
+    """The outcome test goals of ``config``'s world (:mod:`pemj.outcome_goals`) and their cache file: in the
+    gantry world, the body's (keyed by its scene files' hash; built on a body of its own, which needs GL); in
+    the look-up world, those of a :class:`~pemj.lookup.LookupWorld` over ``dataset`` (keyed by its fingerprint)."""
+    from pemj import outcome_goals
+
+    if config.sim.world == "lookup":
+        from pemj.cae import dataset_fingerprint
+        from pemj.lookup import LookupWorld
+
+        key = dataset_fingerprint(dataset)
+        path = outcome_goals.cache_path(config, key)
+        return outcome_goals.ensure_test_goals(config, LookupWorld(config.sim, dataset, config.dataset.grid_step_mm),
+                                               key), path
+    from pemj.dataset import scene_hash
+    from pemj.sim import Body
+
+    key = scene_hash(config.sim)
+    path = outcome_goals.cache_path(config, key)
+    if path.is_file():
+        return outcome_goals.load_test_goals(path), path
+    with Body(config.sim, render=True) as body:
+        return outcome_goals.ensure_test_goals(config, body, key), path

@@ -562,13 +562,35 @@ class Body:
             headings[row] = heading_deg(rotation)
         return looks, headings
 
+    def settled_qpos(self, commands: np.ndarray) -> np.ndarray:
+        """The pose each normalised command (k, N) (clamped) settles in, (k, nq) float64 (m, rad): the actuated
+        joints at the position actuators' targets, every other joint at ``qpos0``.
+
+        A position servo with no load on its joint (the bodies move in the desk's plane, so gravity does no work
+        on their joints, docs/bodies.md) comes to rest where its spring force is zero, which is the target: a
+        move that settles ends within ``sim.settle_position_mm``/``_deg`` of this pose."""
+        commands = np.asarray(commands, dtype=np.float64).reshape(-1, self.motor_size)
+        qpos = np.repeat(self.model.qpos0[None], len(commands), axis=0)
+        qpos[:, self._qadr] = (self._low + np.clip(commands, 0.0, 1.0) * self._span) / self._scale
+        return qpos
+
     def look_at(self, commands: np.ndarray) -> np.ndarray:
         """Where the camera would look at each normalised command (k, N) (clamped; the body at rest there),
         (k, 2) float64 mm: for the figures of where the inverse model sends its goals."""
-        commands = np.asarray(commands, dtype=np.float64).reshape(-1, self.motor_size)
-        qpos = np.repeat(self.model.qpos0[None], len(commands), axis=0)
-        qpos[:, self._qadr] = np.array([self.command_to_joint(c) for c in commands]) / self._scale
-        return self._views(qpos)[0]
+        return self.views_at(commands)[0]
+
+    def views_at(self, commands: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Where the camera would look, (k, 2) float64 mm, and its heading, (k,) degrees, at the settled pose of
+        each normalised command (k, N) (:meth:`settled_qpos`); the simulation is not touched."""
+        return self._views(self.settled_qpos(commands))
+
+    def render_commands(self, commands: np.ndarray) -> np.ndarray:
+        """The frame at the settled pose of each normalised command (k, N) (:meth:`settled_qpos`),
+        (k, 64, 64) uint8, drawn on the second ``MjData``: the simulation's state is not touched, so a run that
+        asks for these frames goes on exactly as one that does not."""
+        if self.camera is None:
+            raise PemjError("this body was made with render=False; it cannot render")
+        return self.camera.render_poses(self._probe, self.settled_qpos(commands))
 
     def drive(self, target: Sequence[float]) -> bool:
         """The scan's fast path: drive to ``target`` (N,) joint units without samples; True if it settled.

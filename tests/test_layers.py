@@ -13,10 +13,11 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 
 LAYERS: dict[str, set[str]] = {
     "common": {"config", "errors", "seeding", "cache", "files", "numerics", "speed_figures"},
-    "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env"},
+    "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env", "outcome_goals"},
     "learning": {"models", "training", "epoch", "cae", "memory", "goals"},
     "motivation": {"monitor", "selection"},
-    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard", "verify"},
+    "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard", "verify",
+                   "competence"},
     "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "worlds_report", "cli", "__main__", "api"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop", "bench_costs"},
 }

@@ -1,0 +1,202 @@
+"""Competence by execution (pemj.competence) and the outcome test goals (pemj.outcome_goals), docs/competence.md."""
+
+import dataclasses
+
+import numpy as np
+import pytest
+
+from pemj.config import EvaluationConfig, SimConfig, build_config
+
+SMALL = EvaluationConfig(goals=40, candidates=4000, cell_mm=25.0, seed=3)
+"""A small goal set: the arithmetic is the same as the default's, only fewer goals and candidates."""
+
+
+def _flat_codes(frames):
+    """A deterministic stand-in encoder: each frame's pixels in [0, 1], (k, 4096) float32."""
+    return np.asarray(frames, dtype=np.float32).reshape(len(frames), -1) / 255.0
+
+
+@pytest.fixture(scope="module")
+def fake_gantry():
+    from pemj.sim import Body
+
+    with Body(SimConfig(), fake_camera=True) as body:
+        yield body
+
+
+def test_an_oracle_inverse_model_scores_zero(fake_gantry):
+    from pemj.competence import execute
+    from pemj.outcome_goals import build_test_goals
+
+    goals = build_test_goals(fake_gantry, SMALL)
+    codes = _flat_codes(goals.frames)
+    reach = execute(goals.commands, fake_gantry, _flat_codes, goals, codes)
+    assert np.all(reach.look_error_mm == 0.0) and np.all(reach.code_distance == 0.0)
+    summary = reach.summary()
+    assert summary["look_error_mm_mean"] == 0.0 and summary["code_distance_mean"] == 0.0
+    assert summary["reached_25mm"] == 1.0 and summary["goals"] == SMALL.goals
+    wrong = execute(np.full_like(goals.commands, 0.5), fake_gantry, _flat_codes, goals, codes)
+    assert wrong.look_error_mm.mean() > 100.0, "a constant command is graded as far from most goals"
+    assert wrong.look_error_mm.mean() == pytest.approx(goals.baseline_mm["centre"], rel=1e-12)
+
+
+def test_every_goal_is_within_reach_and_the_cells_are_spread(fake_gantry):
+    from pemj.outcome_goals import build_test_goals
+
+    goals = build_test_goals(fake_gantry, SMALL)
+    assert np.all((goals.commands >= 0.0) & (goals.commands <= 1.0)), "a goal's own command is a valid command"
+    assert np.all(goals.look_mm >= 0.0) and np.all(goals.look_mm <= SimConfig().motor_range_mm), \
+        "on the gantry every goal lies inside the commanded range (0-750 mm)"
+    assert np.array_equal(np.floor(goals.look_mm / SMALL.cell_mm).astype(int), goals.cells)
+    assert len(np.unique(goals.cells, axis=0)) == SMALL.goals, "one goal per chosen cell"
+    assert goals.reachable_cells.min() == 0 and goals.reachable_cells.max() == 29, "750 mm of travel in 25 mm cells"
+    assert len(goals.reachable_cells) > 0.95 * 30 * 30, "4,000 candidates miss few of the 900 cells"
+    again = build_test_goals(fake_gantry, SMALL)
+    assert np.array_equal(goals.commands, again.commands), "the set is fixed by its seed"
+    other = build_test_goals(fake_gantry, dataclasses.replace(SMALL, seed=4))
+    assert not np.array_equal(goals.commands, other.commands)
+
+
+def test_farthest_point_order_covers_evenly():
+    from pemj.outcome_goals import farthest_point_order
+
+    grid = np.stack(np.meshgrid(np.arange(10.0), np.arange(10.0)), axis=-1).reshape(-1, 2)
+    chosen = grid[farthest_point_order(grid, 4, 0)]
+    assert {tuple(p) for p in chosen} == {(0.0, 0.0), (9.0, 9.0), (0.0, 9.0), (9.0, 0.0)}
+
+
+def test_goal_file_round_trip(fake_gantry, tmp_path):
+    from pemj.outcome_goals import build_test_goals, load_test_goals, save_test_goals
+
+    goals = build_test_goals(fake_gantry, SMALL)
+    loaded = load_test_goals(save_test_goals(goals, tmp_path / "goals.npz"))
+    for name in ("commands", "look_mm", "heading_deg", "frames", "cells", "reachable_cells"):
+        assert np.array_equal(getattr(goals, name), getattr(loaded, name))
+    assert loaded.baseline_mm == goals.baseline_mm
+    (tmp_path / "bad.npz").write_bytes(b"not a file of goals")
+    from pemj.errors import PemjError
+
+    with pytest.raises(PemjError, match="damaged"):
+        load_test_goals(tmp_path / "bad.npz")
+
+
+def test_heading_difference_wraps():
+    from pemj.competence import heading_difference_deg
+
+    assert heading_difference_deg(np.array([179.0, -170.0, 10.0]), np.array([-179.0, 170.0, 10.0])).tolist() \
+        == pytest.approx([2.0, 20.0, 0.0])
+
+
+def test_look_up_world_goals_reach_their_frames(fake_dataset):
+    from pemj.competence import execute
+    from pemj.lookup import LookupWorld
+    from pemj.outcome_goals import build_test_goals
+
+    sim = dataclasses.replace(SimConfig(), motor_range_mm=60.0)
+    world = LookupWorld(sim, fake_dataset, 5.0)
+    goals = build_test_goals(world, dataclasses.replace(SMALL, cell_mm=10.0, goals=20))
+    codes = _flat_codes(goals.frames)
+    reach = execute(goals.commands, world, _flat_codes, goals, codes)
+    assert np.all(reach.look_error_mm == 0.0) and np.all(reach.code_distance == 0.0)
+
+
+# --- in the loop ------------------------------------------------------------------------------------------
+
+ITERATIONS = 30
+
+
+@pytest.fixture(scope="module")
+def fake_parts(fake_run_inputs):
+    config = build_config([], [f"run.iterations={ITERATIONS}", "run.checkpoint_every=10", "run.video_frames=3",
+                               "cae.epochs=1", "sim.motor_range_mm=60.0", "dataset.grid_max_mm=60.0",
+                               "dataset.test_size=20", "evaluation.every=10", "evaluation.every_samples=200",
+                               "evaluation.goals=20", "evaluation.candidates=2000", "evaluation.cell_mm=10.0"])
+    return config, fake_run_inputs(config)
+
+
+def _run(config, inputs, folder, **kwargs):
+    from pemj.loop import start_run
+    from pemj.sim import Gantry
+
+    return start_run(config, folder, inputs=inputs, gantry=Gantry(config.sim, fake_camera=True), **kwargs)
+
+
+def test_the_evaluation_leaves_metrics_byte_identical(fake_parts, tmp_path):
+    from pemj.competence import read_competence
+
+    config, inputs = fake_parts
+    _run(config, inputs, tmp_path / "with")
+    off = dataclasses.replace(config, evaluation=dataclasses.replace(config.evaluation, competence=False))
+    _run(off, inputs, tmp_path / "without")
+    assert (tmp_path / "with" / "metrics.csv").read_bytes() == (tmp_path / "without" / "metrics.csv").read_bytes()
+    assert not (tmp_path / "without" / "competence.csv").exists()
+    table = read_competence(tmp_path / "with")
+    iterations = table["iteration"][table["schedule"] == "iterations"]
+    assert iterations.tolist() == [0, 10, 20, 30]
+    samples = table["budget"][table["schedule"] == "samples"]
+    assert samples[0] == 0 and np.all(np.diff(samples) == 200)
+    observed = table["samples_observed"][table["schedule"] == "samples"]
+    assert np.all(observed >= samples), "a sample-schedule point comes once its budget is spent"
+    from pemj.runlog import RunLog
+
+    metrics = RunLog(tmp_path / "with").read_metrics()
+    done = table["schedule"] == "iterations"
+    assert table["samples_observed"][done][-1] == metrics["samples"].sum(), "samples observed = samples offered"
+    assert table["memory_writes"][done][-1] <= table["samples_observed"][done][-1]
+
+
+def test_an_evaluation_draws_nothing_and_moves_nothing(fake_parts):
+    from pemj.loop import Experiment
+    from pemj.sim import Gantry
+
+    config, inputs = fake_parts
+    experiment = Experiment(config, inputs, Gantry(config.sim, fake_camera=True))
+    for _ in range(3):
+        experiment.step()
+    body, rng = experiment.gantry.state(), experiment.command_rng.bit_generator.state
+    learner = experiment.learner.state()
+    experiment.competence.last_iteration_evaluated = -1
+    experiment.iteration = 0  # make the iteration schedule due
+    assert experiment.evaluate_competence()
+    assert np.array_equal(body, experiment.gantry.state())
+    assert rng == experiment.command_rng.bit_generator.state
+    after = experiment.learner.state()
+    import torch
+
+    flat = [(k, v) for k, v in learner.items() if isinstance(v, torch.Tensor)]
+    assert all(torch.equal(v, after[k]) for k, v in flat)
+    experiment.close()
+
+
+class Interrupt(Exception):
+    """Stands for a kill between two checkpoints."""
+
+
+def test_a_resumed_run_has_the_competence_rows_of_an_uninterrupted_one(fake_parts, tmp_path):
+    from pemj.loop import resume_run
+    from pemj.sim import Gantry
+
+    config, inputs = fake_parts
+    _run(config, inputs, tmp_path / "whole")
+
+    def interrupt(iteration):
+        if iteration == 20:
+            raise Interrupt
+
+    with pytest.raises(Interrupt):
+        _run(config, inputs, tmp_path / "cut", on_checkpoint=interrupt)
+    resume_run(tmp_path / "cut", inputs=inputs, gantry=Gantry(config.sim, fake_camera=True))
+    for name in ("metrics.csv", "competence.csv"):
+        assert (tmp_path / "cut" / name).read_bytes() == (tmp_path / "whole" / name).read_bytes(), name
+    whole = np.load(tmp_path / "whole" / "competence_goals.npz")
+    cut = np.load(tmp_path / "cut" / "competence_goals.npz")
+    assert np.array_equal(whole["look_error_mm"], cut["look_error_mm"])
+
+
+def test_a_run_from_before_the_evaluation_resumes_without_it():
+    from pemj.config import config_from_dict, config_to_dict
+
+    data = config_to_dict(build_config([], []))
+    data.pop("evaluation")
+    assert config_from_dict(data).evaluation.competence is False
+    assert build_config([], []).evaluation.competence is True
