@@ -1041,12 +1041,18 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         result = verify_run(folder, rows, update, _preparation)
     finally:
         close()
+    competence = f" and {result.competence_rows} competence rows" if result.competence_rows else ""
     if result.identical:
-        print(f"identical: {result.rows} rows")
+        print(f"identical: {result.rows} rows{competence}")
         return 0
-    row, column, ours, theirs = result.first
-    print(f"differs: row {row} (iteration {row}), column {column}: the run has {ours}, the rerun {theirs}; "
-          f"largest relative difference over the {result.rows} rows: {result.largest_relative:.3g}")
+    if result.first is None:
+        iteration, column, ours, theirs = result.competence_first
+        print(f"differs: the metrics are identical ({result.rows} rows), competence.csv is not: at iteration "
+              f"{iteration}, column {column}: the run has {ours}, the rerun {theirs}")
+    else:
+        row, column, ours, theirs = result.first
+        print(f"differs: row {row} (iteration {row}), column {column}: the run has {ours}, the rerun {theirs}; "
+              f"largest relative difference over the {result.rows} rows: {result.largest_relative:.3g}")
     print("\n".join(numerics_side_by_side(result.recorded, result.rerun)))
     return 1
 

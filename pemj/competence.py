@@ -127,6 +127,10 @@ class CompetenceRecord:
     last_iteration_evaluated: int = -1
     measurements: int = 0
     """Evaluations made (a point of both schedules at once is one measurement and two rows)."""
+    goal_look_mm: np.ndarray | None = None
+    """(n, 2) where each test goal looks, mm, for the desk maps (written beside the per-goal errors)."""
+    baseline_mm: dict[str, float] = field(default_factory=dict)
+    """The trivial policies' mean errors over the goals (:class:`pemj.outcome_goals.TestGoals`)."""
 
     def evaluations_in_run(self, iterations: int, samples_per_iteration: float) -> float:
         """How many measurements a run of ``iterations`` makes at ``samples_per_iteration``: both schedules' points
@@ -188,7 +192,10 @@ class CompetenceRecord:
                                 code_distance=np.stack(self.per_goal_code),
                                 iteration=np.array([row["iteration"] for row in self.rows]),
                                 schedule=np.array([row["schedule"] for row in self.rows]),
-                                budget=np.array([row["budget"] for row in self.rows]))
+                                budget=np.array([row["budget"] for row in self.rows]),
+                                **({} if self.goal_look_mm is None else {"goal_look_mm": self.goal_look_mm}),
+                                **{f"baseline_{name}_mm": np.float64(value)
+                                   for name, value in self.baseline_mm.items()})
             atomic_write_bytes(folder / PER_GOAL_FILE, arrays.getvalue())
 
 

@@ -200,7 +200,9 @@ class Experiment:
             self.test_goals = inputs.test_goals if inputs.test_goals is not None else build_test_goals(
                 self.gantry, config.evaluation)
             self.test_goal_codes = self.encoder.encode(self.test_goals.frames)
-            self.competence = CompetenceRecord(config.evaluation, config.run.iterations)
+            self.competence = CompetenceRecord(config.evaluation, config.run.iterations,
+                                               goal_look_mm=self.test_goals.look_mm,
+                                               baseline_mm=dict(self.test_goals.baseline_mm))
 
     def memory_far_share(self) -> float | None:
         """Share of test points whose look point lies farther than :data:`pemj.diagnose.MEMORY_FAR_MM` from every

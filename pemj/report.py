@@ -964,6 +964,12 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
                              f"{_fmt(references[name] / baseline if baseline else float('nan'), 3)} |")
         lines += ["", f"![{label} MSE](mse_{label}.png)"]
     lines += _summary_lines(experiments)
+    from pemj.competence_report import competence_section
+
+    say("the competence in the outcome space, where the runs measured it")
+    competence_lines, competence = competence_section(experiments, out)
+    if competence_lines:
+        lines += [""] + competence_lines
     for key, label in MODELS:
         lines += ["", f"## Change over a run, {label} MSE", "",
                   "Final − initial MSE per run; one-sample t-test against 0, Holm-corrected over the experiments.",
@@ -987,7 +993,7 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
                                                  "changes": changes, "exploration": exploration, "left_out": left_out,
                                                  "references": references,
                                                  "summaries": {name: e.summaries for name, e in experiments.items()},
-                                                 "final_window": FINAL_WINDOW,
+                                                 "final_window": FINAL_WINDOW, "competence": competence,
                                                  "initial_window": INITIAL_WINDOW}, indent=2) + "\n")
     say(f"writing {final_out}")
     swap_in_folder(final_out)

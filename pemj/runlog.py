@@ -536,7 +536,8 @@ class RunLog:
 
     def compress_metrics(self) -> Path:
         """Replace metrics.csv by metrics.csv.gz (gzip level 9, no timestamp: the same rows give the
-        same bytes); a no-op when only the .gz exists. For finished runs: a run goes on appending to
+        same bytes), and competence.csv by competence.csv.gz where the run has one; a no-op when only the .gz
+        exists. For finished runs: a run goes on appending to
         metrics.csv, so resuming needs it uncompressed."""
         source, target = self.folder / METRICS_FILE, self.folder / METRICS_GZ_FILE
         if not source.is_file():
@@ -545,6 +546,9 @@ class RunLog:
             raise PemjError(f"{source} does not exist; nothing to compress")
         atomic_write_bytes(target, gzip.compress(source.read_bytes(), compresslevel=9, mtime=0))
         source.unlink()
+        from pemj.competence import compress_competence
+
+        compress_competence(self.folder)
         return target
 
     # --- checkpoints and arrays ----------------------------------------------------------------

@@ -42,6 +42,10 @@ class Verification:
     largest_relative: float
     recorded: dict[str, Any]
     rerun: dict[str, Any]
+    competence_rows: int = 0
+    """competence.csv rows compared (0: the run has none, made before the evaluation or with it off)."""
+    competence_first: tuple[int, str, str, str] | None = None
+    """The first differing competence cell: (iteration, column, run's value, rerun's value)."""
 
 
 def _metrics_text(folder: Path) -> tuple[list[str], list[list[str]]]:
@@ -88,6 +92,31 @@ def compare_metrics(recorded: Path, rerun: Path, rows: int) -> tuple[bool, tuple
                 first = first or (index, column, a, b)
                 largest = max(largest, _relative(a, b))
     return first is None, first, largest
+
+
+def compare_competence(recorded: Path, rerun: Path, iterations: int) -> tuple[int, tuple[int, str, str, str] | None]:
+    """Compare the competence rows of the run in ``recorded`` made within its first ``iterations`` iterations with
+    the rerun's (:mod:`pemj.competence`), as text: (rows compared, first difference or None). A rerun cut at a
+    point off the iteration schedule has one more row (its final evaluation), which the run cannot have."""
+    from pemj.competence import COLUMNS, read_competence_rows
+
+    ours = read_competence_rows(recorded)
+    if ours is None:
+        return 0, None
+    theirs = read_competence_rows(rerun) or [list(COLUMNS)]
+    keyed = {tuple(row[:3]): row for row in theirs[1:]}
+    compared = 0
+    for row in ours[1:]:
+        if float(row[0]) > iterations:
+            continue
+        compared += 1
+        other = keyed.get(tuple(row[:3]))
+        if other is None:
+            return compared, (int(float(row[0])), "schedule", f"{row[1]} {row[2]}", "no such evaluation")
+        for column, a, b in zip(COLUMNS, row, other):
+            if a != b:
+                return compared, (int(float(row[0])), column, a, b)
+    return compared, None
 
 
 def version_differences(recorded: dict[str, Any]) -> list[str]:
@@ -139,9 +168,11 @@ def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
     try:
         rerun = start_run(config, scratch / "run", progress, preparation, goal_selector=goal_selector)
         identical, first, largest = compare_metrics(folder, scratch / "run", count)
+        competence_rows, competence_first = compare_competence(folder, scratch / "run", count)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
-    return Verification(folder, count, identical, first, largest, recorded, rerun)
+    return Verification(folder, count, identical and competence_first is None, first, largest, recorded, rerun,
+                        competence_rows, competence_first)
 
 
 def numerics_side_by_side(recorded: dict[str, Any], rerun: dict[str, Any]) -> list[str]:

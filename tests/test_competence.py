@@ -1,6 +1,7 @@
 """Competence by execution (pemj.competence) and the outcome test goals (pemj.outcome_goals), docs/competence.md."""
 
 import dataclasses
+import json
 
 import numpy as np
 import pytest
@@ -200,3 +201,63 @@ def test_a_run_from_before_the_evaluation_resumes_without_it():
     data.pop("evaluation")
     assert config_from_dict(data).evaluation.competence is False
     assert build_config([], []).evaluation.competence is True
+
+
+# --- the report ----------------------------------------------------------------------------------------------
+
+def _fake_competence_run(folder, seed, level, samples_per_iteration, rng):
+    """A finished 300-iteration run folder (tests/test_report.py's fake) with competence rows whose reach error
+    falls to ``level`` mm, observed at ``samples_per_iteration``."""
+    from test_report import _fake_run
+
+    from pemj.competence import CompetenceRecord, Reach
+
+    _fake_run(folder, seed, 2.0, 1.0, rng)
+    settings = EvaluationConfig(every=100, every_samples=10_000, goals=30)
+    record = CompetenceRecord(settings, 300, goal_look_mm=rng.uniform(0, 750, (30, 2)),
+                              baseline_mm={"centre": 300.0, "random": 400.0})
+    for iteration in range(0, 301):
+        if iteration:
+            record.experience.add(samples_per_iteration, 5, 100.0, 1.0)
+        points = record.due(iteration)
+        if points:
+            scale = level + (400.0 - level) * np.exp(-iteration / 60.0)
+            errors = np.abs(rng.normal(scale, 0.1 * scale, 30))
+            record.add(iteration, points, Reach(np.zeros((30, 2)), errors, errors / 1000.0, np.zeros(30)))
+    record.write(folder)
+
+
+def test_pemj_report_shows_the_competence_section(tmp_path):
+    import subprocess
+    import sys
+
+    rng = np.random.default_rng(0)
+    for name, level, samples in (("exp4", 60.0, 80), ("random_motor", 150.0, 400)):
+        for seed in range(4):
+            _fake_competence_run(tmp_path / "grid" / name / f"seed{seed}", seed, level, samples, rng)
+    done = subprocess.run([sys.executable, "-m", "pemj", "report", str(tmp_path / "grid")], capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 0, done.stderr
+    text = (tmp_path / "grid" / "report" / "report.md").read_text()
+    assert "## Competence in the outcome space" in text
+    assert "### At iteration 300" in text and "### At 20,000 samples observed" in text, \
+        "equal samples: the largest budget every run reached (80 × 300 = 24,000 samples)"
+    assert "| exp4 beats the baseline random_motor | **holds** |" in text
+    for figure in ("competence_curves.png", "competence_iqm.png", "competence_improvement.png",
+                   "competence_map.png"):
+        assert (tmp_path / "grid" / "report" / figure).is_file(), figure
+    saved = json.loads((tmp_path / "grid" / "report" / "report.json").read_text())["competence"]
+    assert saved["equal_samples_budget"] == 20_000
+    iqm = saved["budgets"]["at iteration 300"]["iqm"]
+    assert iqm["exp4"]["low"] <= iqm["exp4"]["iqm"] <= iqm["exp4"]["high"] < iqm["random_motor"]["low"]
+
+
+def test_claim_verdicts_say_how_many_hold():
+    from pemj.competence_report import _comparison_verdict, claim_verdict
+
+    assert _comparison_verdict(-1.0, 0.01) == "holds" and _comparison_verdict(-1.0, 0.2) == "direction only"
+    assert _comparison_verdict(1.0, 0.2) == "not shown" and _comparison_verdict(1.0, 0.01) == "fails"
+    parts = [{"comparison": f"c{k}", "verdict": "holds"} for k in range(13)] + [
+        {"comparison": "c13", "verdict": "not shown"}]
+    assert claim_verdict(parts) == "13 of 14 hold; not shown: c13"
+    assert claim_verdict(parts[:13]) == "holds"

@@ -18,7 +18,8 @@ LAYERS: dict[str, set[str]] = {
     "motivation": {"monitor", "selection"},
     "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard", "verify",
                    "competence"},
-    "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "worlds_report", "cli", "__main__", "api"},
+    "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "worlds_report", "cli", "__main__", "api",
+                     "competence_report"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop", "bench_costs"},
 }
 """Each module of pemj/ in exactly one layer. ``pemj/__init__.py`` is in none: it is the package's front

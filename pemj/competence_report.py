@@ -1,0 +1,472 @@
+"""The competence section of a grid's report: the field's measure beside the paper's MSE (docs/competence.md).
+
+For every experiment whose runs hold ``competence.csv`` (:mod:`pemj.competence`), this reads the look-point error
+(mm on the desk, lower is better) of the inverse model's executed commands over the outcome test goals, and
+compares the experiments on two budgets:
+
+- **equal iterations**: the last point of the iteration schedule (the run's end, as the paper's MSE is read);
+- **equal samples**: the largest number of samples observed that every run of every experiment reached, on the
+  sample schedule (a uniform motor babbler observes about 5× more samples an iteration than a goal babbler, so
+  it gets there far earlier).
+
+At each, the statistics the field reports: the interquartile mean over seeds with stratified bootstrap 95 %
+intervals and the probability of improvement P(X better than Y) with its interval, both from rliable
+(Agarwal et al., NeurIPS 2021), beside Welch's t-tests with the Holm correction. The paper's claims and "exp4
+beats B" for each baseline are then judged in this measure, with :data:`VERDICT_TEXT`'s wording.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from pemj.errors import PemjError
+
+MEASURE = "look_error_mm_mean"
+"""The primary competence measure: the mean over the test goals of the executed look point's error, mm."""
+MEASURE_LABEL = "mean reach error (mm on the desk)"
+SHARE = "reached_50mm"
+"""The secondary measure: the share of goals reached within 50 mm (two desk cells)."""
+BOOTSTRAP_REPS = 2000
+"""Bootstrap resamples of rliable's interval estimates (its examples use 2,000 for the probability of improvement)."""
+REPORT_SEED = 36
+"""The bootstrap's seed: the same runs give the same intervals."""
+ALPHA = 0.05
+
+
+@dataclass
+class CompetenceRuns:
+    """One experiment's competence records over its seeds.
+
+    ``iterations`` (p,): the iteration schedule's points; ``by_iteration[column]`` (seeds, p). ``budgets`` (q,):
+    the sample schedule's points that every seed reached; ``by_samples[column]`` (seeds, q). ``final_per_goal``
+    (seeds, goals): each goal's look error at the last iteration point; ``per_goal_at`` maps a sample budget to the
+    same at that point. ``goal_look_mm`` (goals, 2) and ``baseline_mm`` from the runs' per-goal files, when they
+    hold them."""
+
+    name: str
+    seeds: list[int]
+    iterations: np.ndarray
+    by_iteration: dict[str, np.ndarray]
+    budgets: np.ndarray
+    by_samples: dict[str, np.ndarray]
+    final_per_goal: np.ndarray | None
+    samples_per_goal: list[dict[int, np.ndarray]] = field(default_factory=list)
+    goal_look_mm: np.ndarray | None = None
+    baseline_mm: dict[str, float] = field(default_factory=dict)
+
+    def at_budget(self, budget: int, column: str = MEASURE) -> np.ndarray:
+        """(seeds,) values of ``column`` at the sample budget ``budget``."""
+        index = int(np.flatnonzero(self.budgets == budget)[0])
+        return self.by_samples[column][:, index]
+
+    def final(self, column: str = MEASURE) -> np.ndarray:
+        """(seeds,) values of ``column`` at the last iteration point."""
+        return self.by_iteration[column][:, -1]
+
+
+COLUMNS_READ = ("goals", MEASURE, SHARE, "code_distance_mean", "look_error_mm_median", "look_error_mm_p90",
+                "heading_error_deg_mean", "samples_observed", "memory_writes", "path_mm", "motion_s")
+
+
+def load_competence(experiments: dict[str, Any]) -> dict[str, CompetenceRuns]:
+    """The competence records of each experiment of :func:`pemj.report.load_grid` whose every run holds them; an
+    experiment with some runs lacking them is left out whole (a comparison on fewer seeds would not say so)."""
+    from pemj.competence import PER_GOAL_FILE, read_competence
+
+    found = {}
+    for name, experiment in experiments.items():
+        tables = [read_competence(folder) for folder in experiment.folders]
+        if not tables or any(table is None for table in tables):
+            continue
+        per_iteration, per_samples, finals, samples_goals = [], [], [], []
+        looks, baseline = None, {}
+        for folder, table in zip(experiment.folders, tables):
+            done = table["schedule"] == "iterations"
+            per_iteration.append({column: table[column][done] for column in ("iteration", *COLUMNS_READ)})
+            spent = table["schedule"] == "samples"
+            per_samples.append({column: table[column][spent] for column in ("budget", *COLUMNS_READ)})
+            arrays_path = Path(folder) / PER_GOAL_FILE
+            if arrays_path.is_file():
+                with np.load(arrays_path) as arrays:
+                    errors = arrays["look_error_mm"].astype(np.float64)
+                    finals.append(errors[np.flatnonzero(done)[-1]])
+                    samples_goals.append({int(b): errors[i]
+                                          for i, b in zip(np.flatnonzero(spent), table["budget"][spent])})
+                    if "goal_look_mm" in arrays.files:
+                        looks = arrays["goal_look_mm"]
+                        baseline = {"centre": float(arrays["baseline_centre_mm"]),
+                                    "random": float(arrays["baseline_random_mm"])}
+        points = {len(run["iteration"]) for run in per_iteration}
+        if len(points) != 1:
+            raise PemjError(f"the runs of {name} hold different competence schedules; report runs of one "
+                            "evaluation.every and --iterations only")
+        reached = min(len(run["budget"]) for run in per_samples)
+        found[name] = CompetenceRuns(
+            name=name, seeds=list(experiment.seeds), iterations=per_iteration[0]["iteration"],
+            by_iteration={column: np.stack([run[column] for run in per_iteration]) for column in COLUMNS_READ},
+            budgets=per_samples[0]["budget"][:reached],
+            by_samples={column: np.stack([run[column][:reached] for run in per_samples]) for column in COLUMNS_READ},
+            final_per_goal=np.stack(finals) if len(finals) == len(tables) else None,
+            samples_per_goal=samples_goals if len(samples_goals) == len(tables) else [],
+            goal_look_mm=looks, baseline_mm=baseline)
+    return found
+
+
+def equal_samples_budget(runs: dict[str, CompetenceRuns]) -> int | None:
+    """The largest sample budget every run of every experiment reached (None without a common one)."""
+    budgets = [set(r.budgets.astype(int).tolist()) for r in runs.values()]
+    common = set.intersection(*budgets) if budgets else set()
+    return max(common) if common else None
+
+
+# --- rliable -----------------------------------------------------------------------------------------------
+
+def _rng() -> np.random.RandomState:
+    """The bootstrap's generator, seeded (rliable passes a RandomState to arch, which warns that it prefers a
+    Generator; the warning is silenced where rliable is called, :func:`_quiet`)."""
+    return np.random.RandomState(REPORT_SEED)
+
+
+def _quiet() -> Any:
+    """A context that hides arch's FutureWarning about rliable's RandomState (the intervals are the same)."""
+    import warnings
+
+    context = warnings.catch_warnings()
+    context.__enter__()
+    warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
+    return context
+
+
+def iqm_intervals(values: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
+    """rliable's interquartile mean over seeds with its stratified bootstrap 95 % interval, per experiment
+    (``values``: name → (seeds,) errors); also the plain mean."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    scores = {name: np.asarray(v, dtype=np.float64).reshape(-1, 1) for name, v in values.items()}
+    quiet = _quiet()
+    try:
+        points, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]),
+                                                       reps=BOOTSTRAP_REPS, random_state=_rng())
+    finally:
+        quiet.__exit__(None, None, None)
+    return {name: {"iqm": float(points[name][0]), "low": float(intervals[name][0, 0]),
+                   "high": float(intervals[name][1, 0]), "mean": float(np.mean(values[name])),
+                   "n": int(len(values[name]))} for name in values}
+
+
+def probability_better(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
+    """P(X better than Y) for errors (lower is better): rliable's probability of improvement of −X over −Y (the
+    Mann–Whitney U statistic / (n m)), with its stratified bootstrap 95 % interval."""
+    from rliable import library as rly
+    from rliable import metrics
+
+    pair = {"x,y": (-np.asarray(x, dtype=np.float64).reshape(-1, 1), -np.asarray(y, dtype=np.float64).reshape(-1, 1))}
+    quiet = _quiet()
+    try:
+        points, intervals = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=BOOTSTRAP_REPS,
+                                                       random_state=_rng())
+    finally:
+        quiet.__exit__(None, None, None)
+    low, high = np.asarray(intervals["x,y"], dtype=np.float64).reshape(-1)
+    return {"p": float(points["x,y"]), "low": float(low), "high": float(high)}
+
+
+# --- claims ------------------------------------------------------------------------------------------------
+
+VERDICT_TEXT = (
+    "How a verdict is reached in this measure. Each claim is a set of comparisons \"a beats b\": a's mean reach "
+    f"error is lower (Welch's t-test, Holm-corrected over every pair of the grid at that budget, α = {ALPHA}). A "
+    "comparison **holds** when a's error is lower and p(Holm) < α; it is **direction only** when a's error is "
+    "lower but p(Holm) ≥ α; it is **not shown** when a's error is higher but not significantly (the data say "
+    "neither that a beats b nor that b beats a); it **fails** when b's error is significantly lower. A claim "
+    "**holds** when every comparison holds; otherwise its verdict says how many of its comparisons hold and names "
+    "the others.")
+
+
+def _comparison_verdict(difference: float, p_holm: float) -> str:
+    significant = bool(np.isfinite(p_holm) and p_holm < ALPHA)
+    if difference < 0:
+        return "holds" if significant else "direction only"
+    return "fails" if significant else "not shown"
+
+
+def claim_verdict(parts: list[dict[str, Any]]) -> str:
+    """A claim's verdict from its comparisons (:data:`VERDICT_TEXT`): "holds", or "k of n hold; …" naming the rest."""
+    held = [p for p in parts if p["verdict"] == "holds"]
+    if len(held) == len(parts):
+        return "holds"
+    rest = "; ".join(f"{verdict}: {', '.join(p['comparison'] for p in parts if p['verdict'] == verdict)}"
+                     for verdict in ("direction only", "not shown", "fails")
+                     if any(p["verdict"] == verdict for p in parts))
+    return f"{len(held)} of {len(parts)} hold; {rest}"
+
+
+class _Finals:
+    """An experiment's values at one budget, with the ``final(key)`` that :func:`pemj.report.pairwise_tests` reads."""
+
+    def __init__(self, values: np.ndarray) -> None:
+        self.values = values
+
+    def final(self, key: str) -> np.ndarray:
+        return self.values
+
+
+def judge(values: dict[str, np.ndarray]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+    """(claims, pairwise tests) in the competence measure at one budget (``values``: name → (seeds,) errors): the
+    paper's three claims where their experiments are present, then "exp4 beats B" and "exp0 beats B" for every
+    baseline B (an experiment that is not exp0–exp7)."""
+    from pemj.report import _pair, is_paper_experiment, pairwise_tests
+
+    tests = pairwise_tests({name: _Finals(np.asarray(v)) for name, v in values.items()}, MEASURE)
+    names = list(values)
+
+    def beats(a: str, b: str) -> dict[str, Any]:
+        row = _pair(tests, a, b)
+        return {"comparison": f"{a} beats {b}", "mean_a": row["mean_a"], "mean_b": row["mean_b"],
+                "difference": row["difference"], "p_holm": row["p_holm"],
+                "probability_better": probability_better(values[a], values[b]),
+                "verdict": _comparison_verdict(row["difference"], row["p_holm"])}
+
+    claims = []
+    if "exp3" in names and len(names) > 1:
+        parts = [beats(other, "exp3") for other in names if other != "exp3" and is_paper_experiment(other)]
+        if parts:
+            claims.append({"claim": "experiment 3 learns slowest", "details": parts})
+    if "exp4" in names and len(names) > 1:
+        parts = [beats("exp4", other) for other in names if other != "exp4" and is_paper_experiment(other)]
+        if parts:
+            claims.append({"claim": "experiment 4 learns best (among the paper's experiments here)",
+                           "details": parts})
+    if {"exp0", "exp4", "exp7"} <= set(names):
+        claims.append({"claim": "experiments 0 and 4 beat experiment 7",
+                       "details": [beats("exp0", "exp7"), beats("exp4", "exp7")]})
+    for baseline in [name for name in names if not is_paper_experiment(name)]:
+        for paper in [name for name in ("exp4", "exp0") if name in names]:
+            claims.append({"claim": f"{paper} beats the baseline {baseline}", "details": [beats(paper, baseline)]})
+    for claim in claims:
+        claim["verdict"] = claim_verdict(claim["details"])
+    return claims, tests
+
+
+# --- figures -----------------------------------------------------------------------------------------------
+
+def _colours(names: list[str]) -> dict[str, Any]:
+    from pemj.report import _pyplot
+
+    palette = _pyplot().get_cmap("tab10")
+    return {name: palette(k % 10) for k, name in enumerate(names)}
+
+
+def plot_curves(runs: dict[str, CompetenceRuns], path: Path, samples_budget: int | None) -> Path:
+    """Mean reach error and share reached within 50 mm, mean over seeds with 95 % t-bands, against iterations
+    (top) and samples observed (bottom); the trivial policies' errors as dashed lines."""
+    from pemj.report import _save, mean_and_halfwidth
+
+    plt = _pyplot_()
+    colours = _colours(list(runs))
+    figure, axes = plt.subplots(2, 2, figsize=(12, 8.5))
+    for row, (axis_name, x_label) in enumerate((("iterations", "iteration"), ("samples", "samples observed"))):
+        for col, (column, label) in enumerate(((MEASURE, MEASURE_LABEL), (SHARE, "share of goals within 50 mm"))):
+            axis = axes[row, col]
+            for name, r in runs.items():
+                x = r.iterations if axis_name == "iterations" else r.budgets
+                data = r.by_iteration[column] if axis_name == "iterations" else r.by_samples[column]
+                mean, half = mean_and_halfwidth(data)
+                axis.plot(x, mean, color=colours[name], label=f"{name} (n={len(r.seeds)})", linewidth=1.4)
+                if np.isfinite(half).any():
+                    low, high = mean - half, mean + half
+                    if column == SHARE:  # a share's band stops at 0 and 1
+                        low, high = np.clip(low, 0.0, 1.0), np.clip(high, 0.0, 1.0)
+                    axis.fill_between(x, low, high, color=colours[name], alpha=0.18, linewidth=0)
+            baseline = next((r.baseline_mm for r in runs.values() if r.baseline_mm), {})
+            if column == MEASURE:
+                for key, text in (("centre", "constant command 0.5"), ("random", "uniform random command")):
+                    if key in baseline:
+                        axis.axhline(baseline[key], color="grey", linestyle="--" if key == "centre" else ":",
+                                     linewidth=1, label=f"{text}: {baseline[key]:.0f} mm")
+            if axis_name == "samples" and samples_budget is not None:
+                axis.axvline(samples_budget, color="black", linewidth=0.8, alpha=0.6,
+                             label=f"equal-samples budget {samples_budget:,}")
+            axis.set_xlabel(x_label)
+            axis.set_ylabel(label)
+            axis.grid(alpha=0.3)
+            if axis_name == "samples":
+                axis.set_xscale("log")
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    extra = [(h, lab) for h, lab in zip(*axes[1, 0].get_legend_handles_labels()) if lab not in labels]
+    figure.legend(handles + [h for h, _ in extra], labels + [lab for _, lab in extra], loc="lower center",
+                  ncol=4, fontsize=8, frameon=False)
+    figure.suptitle("Competence by execution over the outcome test goals (mean over seeds, 95 % bands)")
+    figure.tight_layout(rect=(0, 0.08, 1, 0.96))
+    return _save(figure, path)
+
+
+def _pyplot_() -> Any:
+    from pemj.report import _pyplot
+
+    return _pyplot()
+
+
+def plot_desk_map(runs: dict[str, CompetenceRuns], path: Path) -> Path | None:
+    """One panel per experiment: each test goal at its look point on the desk, coloured by its reach error at the
+    run's end (mean over seeds, mm); None when the runs do not hold the goals' look points."""
+    from pemj.report import _save
+
+    shown = {name: r for name, r in runs.items() if r.final_per_goal is not None and r.goal_look_mm is not None}
+    if not shown:
+        return None
+    plt = _pyplot_()
+    columns = min(4, len(shown))
+    rows = int(np.ceil(len(shown) / columns))
+    figure, axes = plt.subplots(rows, columns, figsize=(3.6 * columns + 1.2, 3.5 * rows + 0.6), squeeze=False)
+    high = max(float(np.percentile(r.final_per_goal.mean(axis=0), 95)) for r in shown.values())
+    image = None
+    for axis, (name, r) in zip(axes.flat, shown.items()):
+        errors = r.final_per_goal.mean(axis=0)
+        image = axis.scatter(r.goal_look_mm[:, 0], r.goal_look_mm[:, 1], c=errors, s=max(6.0, 5000.0 / len(errors)),
+                             cmap="magma_r", vmin=0, vmax=high, marker="s")
+        axis.set_title(f"{name}: mean {errors.mean():.0f} mm", fontsize=9)
+        axis.set_aspect("equal")
+        axis.set_xlabel("x, mm", fontsize=8)
+        axis.set_ylabel("y, mm", fontsize=8)
+        axis.tick_params(labelsize=7)
+    for axis in list(axes.flat)[len(shown):]:
+        axis.set_visible(False)
+    figure.colorbar(image, ax=axes.ravel().tolist(), shrink=0.85, label="reach error at the end, mm (mean over seeds)")
+    figure.suptitle("Where each method's reach error is large (each square: one test goal, where it looks)")
+    return _save(figure, path)
+
+
+def plot_rliable(budgets: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
+    """rliable's interval-estimate figure: the IQM reach error with stratified bootstrap 95 % intervals, one panel
+    per budget (equal iterations, equal samples)."""
+    from rliable import plot_utils
+
+    from pemj.report import _save
+
+    names = list(next(iter(budgets.values())))
+    points, intervals = {}, {}
+    for name in names:
+        points[name], intervals[name] = [], []
+    for label, values in budgets.items():
+        estimates = iqm_intervals(values)
+        for name in names:
+            points[name].append(estimates[name]["iqm"])
+            intervals[name].append(np.array([estimates[name]["low"], estimates[name]["high"]]))
+    point_estimates = {name: np.array(points[name]) for name in names}
+    interval_estimates = {name: np.stack(intervals[name], axis=1) for name in names}
+    figure, _ = plot_utils.plot_interval_estimates(point_estimates, interval_estimates,
+                                                   metric_names=[f"IQM reach error, mm: {label}" for label in budgets],
+                                                   algorithms=names, xlabel="mm (lower is better)",
+                                                   subfigure_width=4.2, row_height=0.45)
+    return _save(figure, path)
+
+
+def plot_improvement(pairs: dict[str, dict[str, float]], path: Path) -> Path:
+    """rliable's probability-of-improvement figure, P(X better than Y) with 95 % intervals, one row per pair."""
+    from rliable import plot_utils
+
+    from pemj.report import _save
+
+    estimates = {pair: value["p"] for pair, value in pairs.items()}
+    intervals = {pair: np.array([value["low"], value["high"]]) for pair, value in pairs.items()}
+    axis = plot_utils.plot_probability_of_improvement(estimates, intervals, figsize=(5, 0.45 * len(pairs) + 1.2),
+                                                      xlabel="P(X has the lower reach error than Y)")
+    return _save(axis.figure, path)
+
+
+# --- the section -------------------------------------------------------------------------------------------
+
+def _fmt(value: float, digits: int = 3) -> str:
+    return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}g}"
+
+
+def competence_section(experiments: dict[str, Any], out: Path) -> tuple[list[str], dict[str, Any]]:
+    """The report's competence section (markdown lines) and its report.json part, with its figures in ``out``;
+    ([], {}) when no experiment's runs hold competence records."""
+    runs = load_competence(experiments)
+    if not runs:
+        return [], {}
+    try:
+        import rliable  # noqa: F401
+    except ImportError:
+        return (["## Competence in the outcome space", "",
+                 "The runs hold competence records, but rliable, which gives the field's statistics, is not "
+                 "installed: `pip install 'pemj[stats]'` and report again.", ""], {})
+    budget = equal_samples_budget(runs)
+    final_iteration = int(next(iter(runs.values())).iterations[-1])
+    at = {f"at iteration {final_iteration:,}": {name: r.final() for name, r in runs.items()}}
+    if budget is not None and budget > 0:
+        at[f"at {budget:,} samples observed"] = {name: r.at_budget(budget) for name, r in runs.items()}
+    lines = ["## Competence in the outcome space (the field's measure)", "",
+             f"Each run's inverse model was executed on {_goal_count(runs)} outcome test goals spread over the desk "
+             "cells the body can look into (docs/competence.md): its command for each goal, the body settled there, "
+             "the frame encoded. The measure is the mean distance between where the camera then looks and where the "
+             "goal view looks (mm; lower is better). Budgets: equal iterations (the run's end) and equal samples "
+             "observed (the largest number every run reached"
+             + (f": {budget:,}" if budget is not None else ": none in common") + "). Statistics: rliable's "
+             "interquartile mean (IQM) over seeds with stratified bootstrap 95 % intervals, the probability of "
+             "improvement P(X better than Y) with its interval, and Welch's t-tests, Holm-corrected.", ""]
+    baseline = next((r.baseline_mm for r in runs.values() if r.baseline_mm), {})
+    if baseline:
+        lines += [f"Trivial policies on the same goals: the constant command 0.5 misses by "
+                  f"{baseline['centre']:.0f} mm on average, a uniform random command by {baseline['random']:.0f} mm.",
+                  ""]
+    figures = {"curves": plot_curves(runs, out / "competence_curves.png", budget).name}
+    desk = plot_desk_map(runs, out / "competence_map.png")
+    if desk is not None:
+        figures["map"] = desk.name
+    figures["iqm"] = plot_rliable(at, out / "competence_iqm.png").name
+    record: dict[str, Any] = {"equal_samples_budget": budget, "final_iteration": final_iteration, "budgets": {},
+                              "baseline_mm": baseline, "figures": figures}
+    for label, values in at.items():
+        estimates = iqm_intervals(values)
+        claims, tests = judge(values)
+        share_column = {name: (r.final(SHARE) if label.startswith("at iteration") else r.at_budget(budget, SHARE))
+                        for name, r in runs.items()}
+        iterations_used = {name: (np.full(len(r.seeds), final_iteration) if label.startswith("at iteration")
+                                  else _iteration_at_budget(r, budget)) for name, r in runs.items()}
+        lines += [f"### {label[0].upper()}{label[1:]}", "",
+                  "| experiment | n | IQM reach error, mm | 95 % CI | mean | within 50 mm | iterations used |",
+                  "|---|---|---|---|---|---|---|"]
+        for name, e in sorted(estimates.items(), key=lambda item: item[1]["iqm"]):
+            lines.append(f"| {name} | {e['n']} | {e['iqm']:.1f} | [{e['low']:.1f}, {e['high']:.1f}] | "
+                         f"{e['mean']:.1f} | {100 * np.mean(share_column[name]):.0f} % | "
+                         f"{np.mean(iterations_used[name]):,.0f} |")
+        lines += ["", "| claim | verdict | comparisons: a − b (mm), p (Holm), P(a better than b) [95 % CI] |",
+                  "|---|---|---|"]
+        for claim in claims:
+            parts = "; ".join(f"{p['comparison']}: {p['difference']:+.1f}, p {_fmt(p['p_holm'])}, "
+                              f"P {p['probability_better']['p']:.2f} [{p['probability_better']['low']:.2f}, "
+                              f"{p['probability_better']['high']:.2f}] ({p['verdict']})" for p in claim["details"])
+            lines.append(f"| {claim['claim']} | **{claim['verdict']}** | {parts} |")
+        lines.append("")
+        record["budgets"][label] = {"iqm": estimates, "claims": claims, "tests": tests}
+    pairs = {f"{p['comparison'].split(' beats ')[0]},{p['comparison'].split(' beats ')[1]}": p["probability_better"]
+             for claim in record["budgets"][next(iter(at))]["claims"] for p in claim["details"]}
+    if pairs:
+        figures["improvement"] = plot_improvement(pairs, out / "competence_improvement.png").name
+    lines += [VERDICT_TEXT, "", f"![competence curves]({figures['curves']})", "", f"![IQM]({figures['iqm']})", ""]
+    if "improvement" in figures:
+        lines += [f"![probability of improvement, at the run's end]({figures['improvement']})", ""]
+    if "map" in figures:
+        lines += [f"![reach error on the desk]({figures['map']})", ""]
+    return lines, record
+
+
+def _goal_count(runs: dict[str, CompetenceRuns]) -> str:
+    counts = sorted({int(r.by_iteration["goals"][0, 0]) for r in runs.values()})
+    return " or ".join(f"{count:,}" for count in counts)
+
+
+def _iteration_at_budget(runs: CompetenceRuns, budget: int) -> np.ndarray:
+    """(seeds,) iterations each seed had run when it reached ``budget`` samples (from the iteration schedule's
+    samples observed, interpolated)."""
+    observed = runs.by_iteration["samples_observed"]
+    return np.array([np.interp(budget, row, runs.iterations) for row in observed])
+
