@@ -45,11 +45,12 @@ def test_verify_says_identical_for_a_finished_run_and_leaves_nothing_behind(fini
     before = sorted(path.name for path in finished_run.iterdir())
     done = _pemj("verify", str(finished_run), "--iterations", "8", cwd=tmp_path)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.strip() == "identical: 8 rows"
+    assert done.stdout.strip() == "identical: 8 rows and 2 competence rows", \
+        "the competence rows within the first 8 iterations: iteration 0 on both schedules"
     assert sorted(path.name for path in finished_run.iterdir()) == before
     assert not list(tmp_path.iterdir())
     done = _pemj("verify", str(finished_run), "--iterations", "500", cwd=tmp_path)
-    assert done.stdout.strip() == f"identical: {ITERATIONS} rows", "at most the rows the run holds"
+    assert done.stdout.strip().startswith(f"identical: {ITERATIONS} rows and "), "at most the rows the run holds"
 
 
 @pytest.mark.gl
