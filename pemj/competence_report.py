@@ -183,27 +183,10 @@ VERDICT_TEXT = (
     f"error is lower (Welch's t-test, Holm-corrected over every pair of the grid at that budget, α = {ALPHA}). A "
     "comparison **holds** when a's error is lower and p(Holm) < α; it is **direction only** when a's error is "
     "lower but p(Holm) ≥ α; it is **not shown** when a's error is higher but not significantly (the data say "
-    "neither that a beats b nor that b beats a); it **fails** when b's error is significantly lower. A claim "
-    "**holds** when every comparison holds; otherwise its verdict says how many of its comparisons hold and names "
-    "the others.")
-
-
-def _comparison_verdict(difference: float, p_holm: float) -> str:
-    significant = bool(np.isfinite(p_holm) and p_holm < ALPHA)
-    if difference < 0:
-        return "holds" if significant else "direction only"
-    return "fails" if significant else "not shown"
-
-
-def claim_verdict(parts: list[dict[str, Any]]) -> str:
-    """A claim's verdict from its comparisons (:data:`VERDICT_TEXT`): "holds", or "k of n hold; …" naming the rest."""
-    held = [p for p in parts if p["verdict"] == "holds"]
-    if len(held) == len(parts):
-        return "holds"
-    rest = "; ".join(f"{verdict}: {', '.join(p['comparison'] for p in parts if p['verdict'] == verdict)}"
-                     for verdict in ("direction only", "not shown", "fails")
-                     if any(p["verdict"] == verdict for p in parts))
-    return f"{len(held)} of {len(parts)} hold; {rest}"
+    "neither that a beats b nor that b beats a); it **does not hold** when b's error is significantly lower. A "
+    "claim holds when every comparison holds, does not hold when one does not, and is otherwise partly shown (some "
+    "hold) or not shown (none does); its "
+    "verdict says how many of its comparisons hold and names the others (the paper's MSE is judged the same way).")
 
 
 class _Finals:
@@ -220,7 +203,7 @@ def judge(values: dict[str, np.ndarray]) -> tuple[list[dict[str, Any]], list[dic
     """(claims, pairwise tests) in the competence measure at one budget (``values``: name → (seeds,) errors): the
     paper's three claims where their experiments are present, then "exp4 beats B" and "exp0 beats B" for every
     baseline B (an experiment that is not exp0–exp7)."""
-    from pemj.report import _pair, is_paper_experiment, pairwise_tests
+    from pemj.report import _pair, _verdict, claim_verdict, is_paper_experiment, pairwise_tests
 
     tests = pairwise_tests({name: _Finals(np.asarray(v)) for name, v in values.items()}, MEASURE)
     names = list(values)
@@ -230,7 +213,7 @@ def judge(values: dict[str, np.ndarray]) -> tuple[list[dict[str, Any]], list[dic
         return {"comparison": f"{a} beats {b}", "mean_a": row["mean_a"], "mean_b": row["mean_b"],
                 "difference": row["difference"], "p_holm": row["p_holm"],
                 "probability_better": probability_better(values[a], values[b]),
-                "verdict": _comparison_verdict(row["difference"], row["p_holm"])}
+                "verdict": _verdict(row["difference"] < 0, bool(np.isfinite(row["p_holm"]) and row["p_holm"] < ALPHA))}
 
     claims = []
     if "exp3" in names and len(names) > 1:

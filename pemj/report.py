@@ -11,8 +11,10 @@ Statistics, and why:
 * Pairwise comparisons: Welch's t-test on final MSE (no equal-variance assumption; with 5 seeds
   a rank test cannot reach significance after correction: the smallest two-sided
   Mann–Whitney p for 5 vs 5 is 0.008, times 28 pairs > 0.05), Holm-corrected over all pairs.
-* Claims of the paper are judged at α = 0.05 after correction: "holds" (right direction and
-  significant), "direction only" (right direction, not significant), "does not hold".
+* Claims of the paper are judged at α = 0.05 after correction, comparison by comparison: "holds" (right
+  direction and significant), "direction only (not significant)", "not shown (wrong sign, not significant)",
+  "does not hold" (the other side significantly better); a claim that is not wholly shown says how many of its
+  comparisons hold and names the others (:func:`claim_verdict`).
 """
 
 from __future__ import annotations
@@ -353,10 +355,38 @@ def _pair(tests: list[dict[str, Any]], a: str, b: str) -> dict[str, Any] | None:
     return None
 
 
+HOLDS = "holds"
+DIRECTION_ONLY = "direction only (not significant)"
+NOT_SHOWN = "not shown (wrong sign, not significant)"
+DOES_NOT_HOLD = "does not hold"
+VERDICTS = (HOLDS, DIRECTION_ONLY, NOT_SHOWN, DOES_NOT_HOLD)
+"""A comparison's verdict (:data:`VERDICT_RULE`)."""
+
+
 def _verdict(right_direction: bool, significant: bool) -> str:
-    if right_direction and significant:
-        return "holds"
-    return "direction only (not significant)" if right_direction else "does not hold"
+    """A comparison's verdict from the sign of its difference and its significance after the Holm correction."""
+    if right_direction:
+        return HOLDS if significant else DIRECTION_ONLY
+    return DOES_NOT_HOLD if significant else NOT_SHOWN
+
+
+def claim_verdict(parts: list[dict[str, Any]], extreme: bool = True) -> str:
+    """A claim's verdict from its comparisons (:data:`VERDICT_RULE`): "holds" when every comparison holds (and, for
+    "learns best" or "slowest", ``extreme``: the experiment is the one at the extreme); "does not hold (…)" when a
+    comparison goes significantly the other way; otherwise "partly shown (…)" when some hold, "not shown (…)" when
+    none does. The brackets say how many of the
+    comparisons hold and name the others by verdict."""
+    held = sum(part["verdict"] == HOLDS for part in parts)
+    if held == len(parts) and extreme:
+        return HOLDS
+    named = {verdict: [p["comparison"] for p in parts if p["verdict"] == verdict] for verdict in VERDICTS[1:]}
+    others = "; ".join(f"{verdict.split(' (')[0]}: {', '.join(names)}" for verdict, names in named.items() if names)
+    if not extreme:
+        others = "; ".join(filter(None, ["not the extreme experiment", others]))
+    count = f"{held} of {len(parts)} comparisons hold" + (f"; {others}" if others else "")
+    if any(part["verdict"] == DOES_NOT_HOLD for part in parts):
+        return f"{DOES_NOT_HOLD} ({count})"
+    return f"{'partly shown' if held else 'not shown'} ({count})"
 
 
 def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]],
@@ -388,7 +418,7 @@ def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[
             "exp3_forward_final_minus_initial_mean": rise["change"],
             "exp3_runs_with_rising_forward_mse": rise["rising_runs"],
             "exp3_rise_p_holm": rise["p_holm"],
-            "verdict": _verdict(slowest == "exp3", all(p["verdict"] == "holds" for p in parts)),
+            "verdict": claim_verdict(parts, extreme=slowest == "exp3"),
         })
     if {"exp4"} <= names and len(names) > 1:
         parts = [lower("exp4", other, key) for key, _ in MODELS for other in experiments if other != "exp4"]
@@ -397,15 +427,14 @@ def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[
             "claim": "experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best",
             "details": parts,
             "lowest_final": best,
-            "verdict": _verdict(all(b == "exp4" for b in best.values()), all(p["verdict"] == "holds" for p in parts)),
+            "verdict": claim_verdict(parts, extreme=all(b == "exp4" for b in best.values())),
         })
     if {"exp0", "exp4", "exp7"} <= names:
         parts = [lower(a, "exp7", key) for key, _ in MODELS for a in ("exp0", "exp4")]
         claims.append({
             "claim": "experiments 0 and 4 beat experiment 7 (fixed goals, fixed noise, greedy)",
             "details": parts,
-            "verdict": _verdict(all(p["verdict"] != "does not hold" for p in parts),
-                                all(p["verdict"] == "holds" for p in parts)),
+            "verdict": claim_verdict(parts),
         })
     return claims
 
@@ -661,33 +690,36 @@ VERDICT_RULE = (
     "How a verdict is reached. Each claim is a set of pairwise comparisons of final MSE (Welch's t-test, "
     f"Holm-corrected over all pairs of the grid, α = {ALPHA}). A comparison **holds** when the difference has "
     "the claimed sign and p(Holm) < α; it is **direction only** when the sign is the claimed one but p(Holm) ≥ α "
-    "(the data do not rule out no difference: more seeds, or a larger effect, would be needed); it **does not "
-    "hold** when the sign is the other one. A claim **holds** when every one of its comparisons holds (and, for "
-    "'learns best' or 'learns slowest', the experiment is also the one with the lowest, or highest, final MSE); "
-    "it is **direction only** when its direction is right (every comparison in the claimed direction, or the "
-    "named experiment at the extreme) but not every comparison holds; otherwise it does not hold. Each claim "
-    "below lists its comparisons, so which ones hold and which fail significance can be read there.")
+    "(the data do not rule out no difference: more seeds, or a larger effect, would be needed); it is **not "
+    "shown** when the sign is the other one but p(Holm) ≥ α (the data say neither that the claim holds nor that "
+    "the other side is better); it **does not hold** when the other side is significantly better. A claim "
+    "**holds** when every one of its comparisons holds (and, for 'learns best' or 'learns slowest', the "
+    "experiment is also the one with the lowest, or highest, final MSE); it **does not hold** when any comparison "
+    "does not; otherwise it is **partly shown** when some of its comparisons hold, and **not shown** when none "
+    "does. Either way its verdict says how many of its comparisons hold and "
+    "names the others.")
 """The rule that turns the pairwise tests into the claims' verdicts (:func:`judge_claims`), for the report."""
 
 
-VERDICTS = ("holds", "direction only (not significant)", "does not hold")
-"""A comparison's or a claim's verdict (:data:`VERDICT_RULE`)."""
 
 
 def headline_lines(claims: list[dict[str, Any]]) -> list[str]:
-    """The report's headline: each claim's verdict and, by name, which of its comparisons hold, which point the
-    claimed way but fail significance (direction only), and which point the other way."""
+    """The report's headline: each claim's verdict, how many of its comparisons hold, and by name which hold,
+    which point the claimed way but fail significance (direction only), which point the other way but not
+    significantly (not shown), and which do not hold."""
     lines = ["## Headline", ""]
     for claim in claims:
         groups = {verdict: [part["comparison"] for part in claim["details"] if part["verdict"] == verdict]
                   for verdict in VERDICTS}
-        lines.append(f"- **{claim['claim']}: {claim['verdict']}.** "
-                     + "; ".join(f"{verdict}: {', '.join(groups[verdict])}" for verdict in VERDICTS
-                                 if groups[verdict]) + ".")
+        held = len(groups[HOLDS])
+        lines.append(f"- **{claim['claim']}: {claim['verdict'].split(' (')[0]}.** {held} of {len(claim['details'])} "
+                     "comparisons hold. " + "; ".join(f"{verdict}: {', '.join(groups[verdict])}" for verdict in VERDICTS
+                                                      if groups[verdict]) + ".")
     if not claims:
         lines.append("- No claim could be judged.")
     lines += ["", "*Direction only* means the difference has the claimed sign, but after the Holm correction "
-              f"p ≥ {ALPHA}: these seeds do not rule out no difference.", ""]
+              f"p ≥ {ALPHA}: these seeds do not rule out no difference. *Not shown* means the sign is the other one, "
+              "but not significantly: neither side is shown better.", ""]
     return lines
 
 
@@ -707,6 +739,11 @@ def above_mean_lines(tables: dict[str, list[dict[str, Any]]], references: dict[s
     return lines + [""]
 
 
+def _short(verdict: str) -> str:
+    """A claim's verdict without its bracket of counts (:func:`claim_verdict`)."""
+    return verdict.split(" (")[0]
+
+
 def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[str]:
     """Each claim's verdict beside the verdicts another grid's report gave it (``GRID/report/report.json``),
     claim by claim and comparison by comparison; a claim or comparison the other report lacks shows "–"."""
@@ -718,12 +755,13 @@ def beside_lines(claims: list[dict[str, Any]], beside: dict[str, Path]) -> list[
     moved, moved_parts = [], []
     for claim in claims:
         theirs = [others[name].get(claim["claim"]) for name in names]
-        lines.append(f"| **{claim['claim']}** | **{claim['verdict']}** | "
-                     + " | ".join(("–" if not other else f"**{other['verdict']}**"
-                                   + (" (≠)" if other["verdict"] != claim["verdict"] else "")) for other in theirs)
+        ours = _short(claim["verdict"])
+        lines.append(f"| **{claim['claim']}** | **{ours}** | "
+                     + " | ".join(("–" if not other else f"**{_short(other['verdict'])}**"
+                                   + (" (≠)" if _short(other["verdict"]) != ours else "")) for other in theirs)
                      + " |")
         moved += [f"{claim['claim']} ({name})" for name, other in zip(names, theirs)
-                  if other and other["verdict"] != claim["verdict"]]
+                  if other and _short(other["verdict"]) != ours]
         for part in claim["details"]:
             cells = []
             for other in theirs:
@@ -775,7 +813,25 @@ def read_beside(name: str, grid: Path) -> list[dict[str, Any]]:
     except (ValueError, AttributeError, UnicodeDecodeError) as error:
         raise PemjError(f"--beside {name}={grid}: {path} is not a pemj report ({type(error).__name__}); "
                         f"write it again with pemj report {grid}") from None
-    return claims
+    return [rejudged(claim) for claim in claims]
+
+
+def rejudged(claim: dict[str, Any]) -> dict[str, Any]:
+    """A claim of a written report with its verdicts worded as this pemj words them (:data:`VERDICT_RULE`), from
+    its comparisons' differences and p(Holm): a report written before "not shown" existed called a wrong-sign
+    difference that is not significant "does not hold". Every comparison is "a < b" (a claimed lower)."""
+    parts = []
+    for part in claim["details"]:
+        p_holm = part.get("p_holm")
+        significant = p_holm is not None and np.isfinite(p_holm) and p_holm < ALPHA
+        parts.append({**part, "verdict": _verdict(part["difference"] < 0, bool(significant))}
+                     if part.get("difference") is not None else dict(part))
+    extreme = True
+    if "lowest_final" in claim:
+        extreme = all(best == "exp4" for best in claim["lowest_final"].values())
+    if "highest_final_forward" in claim:
+        extreme = claim["highest_final_forward"] == "exp3"
+    return {**claim, "details": parts, "verdict": claim_verdict(parts, extreme)}
 
 
 def is_paper_experiment(name: str) -> bool:
@@ -856,8 +912,7 @@ def judge_baselines(experiments: dict[str, Experiment], tests: dict[str, list[di
                               "p_holm": row["p_holm"],
                               "verdict": _verdict(row["difference"] < 0, row["p_holm"] < ALPHA)})
             claims.append({"claim": f"{paper} beats the baseline {baseline}", "details": parts,
-                           "verdict": _verdict(all(p["verdict"] != "does not hold" for p in parts),
-                                               all(p["verdict"] == "holds" for p in parts))})
+                           "verdict": claim_verdict(parts)})
     return claims
 
 
@@ -1006,12 +1061,13 @@ def verdict_summary(report_dir: str | Path) -> list[str]:
     claims = json.loads((Path(report_dir) / "report.json").read_text()).get("claims", [])
     lines = []
     for claim in claims:
-        counts = {verdict: 0 for verdict in ("holds", "direction only (not significant)", "does not hold")}
+        counts = {verdict: 0 for verdict in VERDICTS}
         for part in claim["details"]:
             counts[part["verdict"]] = counts.get(part["verdict"], 0) + 1
-        lines.append(f"{claim['claim']}: {claim['verdict']} ({counts['holds']} of {len(claim['details'])} "
-                     f"comparisons hold, {counts['direction only (not significant)']} direction only, "
-                     f"{counts['does not hold']} do not)")
+        verdict = claim["verdict"].split(" (")[0]
+        lines.append(f"{claim['claim']}: {verdict} ({counts[HOLDS]} of {len(claim['details'])} "
+                     f"comparisons hold, {counts[DIRECTION_ONLY]} direction only, {counts[NOT_SHOWN]} not shown, "
+                     f"{counts[DOES_NOT_HOLD]} do not)")
     return lines or ["no claim could be judged (the grid lacks exp0, exp3, exp4 or exp7)"]
 
 

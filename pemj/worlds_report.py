@@ -50,7 +50,8 @@ from pemj.files import check_can_create, recover_folder_swap, staging_folder, sw
 from pemj.grid import run_folders
 from pemj.report import (ALPHA, FINAL_WINDOW, INITIAL_WINDOW, MODELS, REFERENCE_LINES, Experiment, _draw_references,
                          _fmt, _limit_y_after_start, _pyplot, _save, _with_holm, change_tests, claim_lines, hedges_g,
-                         judge_claims, load_grid, mean_and_halfwidth, pairwise_tests, references_of)
+                         judge_claims, load_grid, mean_and_halfwidth, pairwise_tests, references_of,
+                         _verdict, claim_verdict)
 from pemj.runlog import RunLog
 
 WORLD_COLUMNS = ("samples", "memory_size", "path_mm", "amplitude_mm", "command_x", "command_y", "position_x",
@@ -302,17 +303,13 @@ def falling_claim(experiments: dict[str, Experiment], changes: dict[str, list[di
         row = next(row for row in changes[key] if row["experiment"] == "exp0")
         falls = row["change"] < 0
         significant = bool(np.isfinite(row["p_holm"]) and row["p_holm"] < ALPHA)
-        verdict = "holds" if falls and significant else ("direction only (not significant)" if falls
-                                                          else "does not hold")
+        verdict = _verdict(falls, significant)
         parts.append({"comparison": f"exp0 final < initial ({key})",
                       "mean_a": float(experiments["exp0"].final(key).mean()),
                       "mean_b": float(experiments["exp0"].initial(key).mean()), "difference": row["change"],
                       "hedges_g": float("nan"), "p_holm": row["p_holm"], "verdict": verdict})
-    verdicts = {part["verdict"] for part in parts}
-    verdict = ("holds" if verdicts == {"holds"} else "does not hold" if "does not hold" in verdicts
-               else "direction only (not significant)")
     return {"claim": "experiment 0 (moving goals, adaptive noise, no greedy) has falling MSE in both models",
-            "details": parts, "verdict": verdict}
+            "details": parts, "verdict": claim_verdict(parts)}
 
 
 def claims_of(world: World, experiments: Sequence[str]) -> dict[str, Any]:
@@ -799,7 +796,9 @@ def _markdown(worlds: list[World], experiments: Sequence[str], seeds: Sequence[i
     lines += ["", "## The paper's claims in each world", "",
               f"Judged on {', '.join(experiments)} only: pairwise Welch tests of final MSE, Holm-corrected over "
               f"these experiments' {claims[a]['pairs']} pairs (the full grid report corrects over all its pairs), "
-              "at α = 0.05: \"holds\" (right direction, significant), \"direction only\", \"does not hold\"."]
+              "at α = 0.05, worded as in the grid report (docs/competence.md): a comparison holds, is direction only, "
+              "is not shown (wrong sign, not significant) or does not hold; a claim holds, is partly shown, not "
+              "shown, or does not hold."]
     by_claim: dict[str, list[str]] = {}
     for world in worlds:
         for claim in claims[world.name]["claims"]:

@@ -92,7 +92,8 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
 
     assert _smoke_test_note(build_config([])) is None, "the default world is a real one"
     assert (folder / "figures" / "mse.png").stat().st_size > 5_000
-    assert info["figures_s"] > 0 and set(info["stage_times_s"]) == {"dataset", "cae", "references"}
+    assert info["figures_s"] > 0 and set(info["stage_times_s"]) == {"dataset", "cae", "references",
+                                                                          "test_goals"}
 
     def everything():
         return {path.relative_to(folder): (path.read_bytes(), path.stat().st_mtime_ns)

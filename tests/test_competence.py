@@ -253,11 +253,16 @@ def test_pemj_report_shows_the_competence_section(tmp_path):
 
 
 def test_claim_verdicts_say_how_many_hold():
-    from pemj.competence_report import _comparison_verdict, claim_verdict
+    from pemj.report import _verdict, claim_verdict
 
-    assert _comparison_verdict(-1.0, 0.01) == "holds" and _comparison_verdict(-1.0, 0.2) == "direction only"
-    assert _comparison_verdict(1.0, 0.2) == "not shown" and _comparison_verdict(1.0, 0.01) == "fails"
+    assert _verdict(True, True) == "holds" and _verdict(True, False) == "direction only (not significant)"
+    assert _verdict(False, False) == "not shown (wrong sign, not significant)"
+    assert _verdict(False, True) == "does not hold"
     parts = [{"comparison": f"c{k}", "verdict": "holds"} for k in range(13)] + [
-        {"comparison": "c13", "verdict": "not shown"}]
-    assert claim_verdict(parts) == "13 of 14 hold; not shown: c13"
+        {"comparison": "c13", "verdict": "direction only (not significant)"}]
+    assert claim_verdict(parts) == "partly shown (13 of 14 comparisons hold; direction only: c13)"
     assert claim_verdict(parts[:13]) == "holds"
+    assert claim_verdict(parts[:13], extreme=False) == "partly shown (13 of 13 comparisons hold; not the " \
+        "extreme experiment)"
+    wrong = parts[:2] + [{"comparison": "c2", "verdict": "does not hold"}]
+    assert claim_verdict(wrong) == "does not hold (2 of 3 comparisons hold; does not hold: c2)"

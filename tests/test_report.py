@@ -311,8 +311,8 @@ def test_report_against_refuses_a_grid_without_the_papers_runs_or_with_the_same_
 def test_the_headline_names_each_claims_comparisons_and_the_report_says_who_ends_above_the_mean(grid):
     text = build_report(grid).read_text()
     headline = text.split("## Headline", 1)[1].split("\n## ", 1)[0]
-    assert ("- **experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best: holds.** "
-            "holds: exp4 < exp0") in headline
+    assert ("- **experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best: holds.** 6 of 6 comparisons "
+            "hold. holds: exp4 < exp0") in headline
     assert "*Direction only* means the difference has the claimed sign, but after the Holm correction" in headline
     assert "## Against predicting the mean" in text  # the fake runs record no reference levels: no lines
 

@@ -157,7 +157,7 @@ def test_worlds_report_through_the_cli(grids, tmp_path, capsys):
                 for world in ("gantry", "lookup")}
     beat_seven = "experiments 0 and 4 beat experiment 7 (fixed goals, fixed noise, greedy)"
     assert verdicts["gantry"]["experiment 4 (moving goals, adaptive noise, greedy 3 %) learns best"] == "holds"
-    assert verdicts["gantry"][beat_seven] == "holds" and verdicts["lookup"][beat_seven] == "does not hold"
+    assert verdicts["gantry"][beat_seven] == "holds" and verdicts["lookup"][beat_seven].startswith("does not hold (")
     assert report["claims"]["gantry"]["pairs"] == 6
     assert "| experiment 2 performs like experiment 3, slightly better (paper §3) | not judged | not judged | " \
            "needs exp2 |" in text
