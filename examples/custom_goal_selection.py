@@ -12,9 +12,9 @@ import argparse
 import tempfile
 from pathlib import Path
 
-import numpy as np
+import pemj  # first: it pins the numeric kernels before NumPy loads (README, "Reproducible to the bit")
 
-import pemj
+import numpy as np  # noqa: E402
 
 FINAL_ROWS = 10
 """The final forward MSE is the mean over this many last iterations."""

@@ -8,15 +8,16 @@ configs/tiny.yaml, ``--seeds`` seeds, ``--iterations`` each). Needs pandas and m
 """
 
 import argparse
+import sys
 import tempfile
 from pathlib import Path
 
-import matplotlib
+import pemj  # first: it pins the numeric kernels before NumPy loads (README, "Reproducible to the bit")
+
+import matplotlib  # noqa: E402
 
 matplotlib.use("Agg")
 import matplotlib.pyplot as plt  # noqa: E402
-
-import pemj  # noqa: E402
 
 
 def plot_forward_mse(table, path: Path) -> Path:
@@ -44,6 +45,10 @@ def main() -> None:
     parser.add_argument("--iterations", type=int, help="iterations of the small grid's runs (default: the configs')")
     parser.add_argument("--figure", default="forward_mse.png", help="where to write the figure")
     args = parser.parse_args()
+    try:  # checked before the grid runs, not after it
+        import pandas  # noqa: F401
+    except ImportError:
+        sys.exit("grid_dataframe.py needs pandas: pip install 'pemj[pandas]'")
     with tempfile.TemporaryDirectory() as scratch:
         grid = Path(args.grid) if args.grid else Path(scratch) / "grid"
         if not args.grid:

@@ -9,10 +9,10 @@ learner would pretrain on. Needs ``pip install 'pemj[gym]'``.
 
 import argparse
 
-import gymnasium as gym
-import numpy as np
+import pemj  # first: it pins the numeric kernels before NumPy loads (README, "Reproducible to the bit")
 
-import pemj
+import gymnasium as gym  # noqa: E402
+import numpy as np  # noqa: E402
 
 COVERAGE_CELLS = 10
 """The workspace is cut into COVERAGE_CELLS × COVERAGE_CELLS cells to measure coverage."""

@@ -15,7 +15,7 @@ from pathlib import Path
 from typing import Any, Callable, Sequence
 
 from pemj import speed_figures
-from pemj.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, PemjError, Terminated
+from pemj.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, PemjError, Terminated
 
 Handler = Callable[[argparse.Namespace], int]
 _HANDLERS: dict[str, Handler] = {}
@@ -178,6 +178,9 @@ def _parser() -> argparse.ArgumentParser:
     verify.add_argument("run_dir", metavar="RUN_DIR", help="a run folder (made by pemj run or pemj grid, or committed)")
     verify.add_argument("--iterations", type=int, default=200,
                         help="how many of its first iterations to rerun (default 200; at most the rows it holds)")
+    command("numerics", "print the environment that gives a program the portable numerics, whatever it imports first",
+            "As shell lines: eval \"$(pemj numerics)\" before starting a program that must import NumPy (or SciPy, "
+            "torch, numba) before pemj; its runs then reproduce on other CPUs as pemj's own do.")
     config = command("config", "print the resolved configuration as YAML, every key with its documentation",
                      "The output is a valid override file for --config.")
     _add_config_arguments(config)
@@ -665,7 +668,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     ensure_backend(required=False)  # chosen before mujoco loads; a world that renders requires it (pemj.loop)
     from pemj.config import build_config, config_from_dict
-    from pemj.loop import check_requirements, check_same_scene, check_world, resume_run, start_run
+    from pemj.loop import check_checkpoint, check_requirements, check_same_scene, check_world, resume_run, start_run
     from pemj.plots import plot_run
     from pemj.preparation import check_inputs
     from pemj.runlog import RunLog
@@ -706,7 +709,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     check_inputs(config)
     if args.resume:  # refused before the plan: a damaged metrics file, a checkpoint that does not fit it, a scene
         RunLog(folder).read_metrics()  # changed since the run began
-        RunLog(folder).load_checkpoint()
+        check_checkpoint(folder, config)
         check_same_scene(config, info, folder)
     preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
     close, update = _progress_bar(config.run.iterations, start, _world_label(config.sim.world, config.sim.scene),
@@ -1017,6 +1020,14 @@ def silent_run_message(name: str, payload: dict) -> str:
 
 def _iterations_of(spec) -> int:
     return spec.config().run.iterations
+
+
+@_command("numerics")
+def _cmd_numerics(args: argparse.Namespace) -> int:
+    from pemj.numerics import shell_exports
+
+    print("\n".join(shell_exports()))
+    return 0
 
 
 @_command("verify")
@@ -1347,13 +1358,20 @@ def run_console() -> None:
     of a string (a lazy import that builds a dataclass does one), whose flag for an unhandled
     interrupt outlives the handling.
 
+    Output into a pipe whose reader has gone (``pemj numerics | head -1``) ends the command quietly with
+    :data:`~pemj.errors.EXIT_BROKEN_PIPE`, as a shell's own tools do, instead of a traceback.
+
     A crash in C code (MuJoCo, Mesa, BLAS, numba) prints every thread's Python stack on stderr (faulthandler)
     instead of a bare "Segmentation fault", so that it says where it happened.
     """
     import faulthandler
 
     faulthandler.enable(all_threads=True)
-    status = main()
+    try:
+        status = main()
+    except BrokenPipeError:  # the reader went away (pemj … | head): stop quietly, as other Unix tools do
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(EXIT_BROKEN_PIPE) from None
     if status in (EXIT_INTERRUPTED, EXIT_TERMINATED):
         sys.stdout.flush()
         sys.stderr.flush()

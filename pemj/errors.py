@@ -11,6 +11,8 @@ EXIT_INTERRUPTED = 130
 """Exit status after Ctrl-C (SIGINT), 128 + 2 as shells report a process ended by it."""
 EXIT_TERMINATED = 143
 """Exit status after SIGTERM (kill, timeout, Slurm, systemd), 128 + 15."""
+EXIT_BROKEN_PIPE = 141
+"""The exit status when stdout's reader went away (128 + SIGPIPE, as the shell reports a tool killed by it)."""
 
 
 class Terminated(KeyboardInterrupt):

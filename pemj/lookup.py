@@ -172,9 +172,15 @@ class LookupWorld:
         missing = np.argwhere(reach == NO_FRAME)
         if missing.size:
             x, y = missing[0] * step
+            held = np.argwhere(self.table != NO_FRAME) * step
+            spacing = [np.diff(np.unique(held[:, axis])) for axis in range(2)]
+            coarser = min((float(d.min()) for d in spacing if d.size), default=step)
+            hint = (f"its frames lie on a {coarser:g} mm grid: set dataset.grid_step_mm={coarser:g}"
+                    if coarser > step + GRID_TOLERANCE_MM else
+                    "use a dataset that covers sim.motor_range_mm or lower it")
             raise PemjError(f"the dataset has no frame at ({x:g}, {y:g}) mm, which the look-up world reaches "
                             f"(0..{self.config.motor_range_mm:g} mm on a {step:g} mm grid, {len(missing)} points "
-                            "missing); use a dataset that covers sim.motor_range_mm or lower it")
+                            f"missing); {hint}")
 
     @property
     def position_mm(self) -> np.ndarray:

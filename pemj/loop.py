@@ -384,6 +384,10 @@ class Experiment:
             **({"competence": self.competence.state()} if self.competence is not None else {}),
         }
 
+    STATE_FIELDS = ("iteration", "learner", "goal_som", "memory", "selector", "goal_buffers", "mse_monitor",
+                    "command_rng", "gantry", "window", "previous_command", "video", "goal_history", "timings")
+    """What :meth:`restore` needs of a checkpoint (:meth:`state` writes these and more)."""
+
     def restore(self, state: dict[str, Any]) -> None:
         self.iteration = int(state["iteration"])
         self.learner.restore(state["learner"])
@@ -647,6 +651,21 @@ def _competence(experiment: Experiment, log: RunLog, start: bool = False) -> Non
     if experiment.evaluate_competence() or start:
         experiment.competence.write(log.folder)
     experiment.timings.add("competence", clock)
+
+
+def check_checkpoint(folder: str | Path, config: Config) -> None:
+    """Refuse in one line, before a resume's plan, a checkpoint that cannot be restored: damaged, another run's, or
+    lacking a field the experiment restores (e.g. written by hand, or by a pemj that kept less); a run with the
+    competence evaluation also needs its competence record. A folder without a checkpoint passes."""
+    log = RunLog(folder)
+    state = log.load_checkpoint()
+    if state is None:
+        return
+    needed = Experiment.STATE_FIELDS + (("competence",) if config.evaluation.competence else ())
+    missing = [name for name in needed if name not in state]
+    if missing:
+        raise PemjError(f"{Path(folder) / 'checkpoint.npz'} lacks {', '.join(missing)}, so the run cannot go on from "
+                        "it; delete it to restart the run from iteration 0")
 
 
 def needs_gl(config: Config) -> bool:

@@ -117,24 +117,33 @@ class PinState:
 _STATE: PinState | None = None
 
 
+CPUINFO_FIELDS = {"vendor_id": "vendor", "model name": "model", "cpu family": "family", "model": "model_number",
+                  "stepping": "stepping", "microcode": "microcode", "flags": "flags"}
+"""The fields of ``/proc/cpuinfo`` recorded (its name → the record's): the marketing name alone cannot tell a
+Zen 1 EPYC from a Zen 3, the family, model number and stepping can, and the microcode says which revision ran."""
+
+
 def cpu_info() -> dict[str, Any]:
-    """``{"machine", "vendor", "model", "isa"}`` of this CPU (``/proc/cpuinfo`` where it exists); ``isa``
-    lists the :data:`RECORDED_FLAGS` present."""
+    """``{"machine", "vendor", "model", "family", "model_number", "stepping", "microcode", "isa"}`` of this CPU
+    (``/proc/cpuinfo``'s first processor where it exists; "unknown" for a field it lacks); ``isa`` lists the
+    :data:`RECORDED_FLAGS` present."""
     fields: dict[str, str] = {}
     try:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if not line.strip() and fields:
+                break  # the end of the first processor's block
             key, _, value = line.partition(":")
             key = key.strip()
-            if key in ("vendor_id", "model name", "flags") and key not in fields:
+            if key in CPUINFO_FIELDS and key not in fields:
                 fields[key] = value.strip()
-            if len(fields) == 3:
-                break
     except OSError:
         pass
     flags = set(fields.get("flags", "").split())
-    return {"machine": platform.machine(), "vendor": fields.get("vendor_id", "unknown"),
-            "model": fields.get("model name", platform.processor() or "unknown"),
-            "isa": [flag for flag in RECORDED_FLAGS if flag in flags], "_flags": flags}
+    found = {name: fields.get(key, "unknown") for key, name in CPUINFO_FIELDS.items() if key != "flags"}
+    if found["model"] == "unknown":
+        found["model"] = platform.processor() or "unknown"
+    return {"machine": platform.machine(), **found, "isa": [flag for flag in RECORDED_FLAGS if flag in flags],
+            "_flags": flags}
 
 
 def _unsupported_reason() -> str | None:
@@ -177,12 +186,13 @@ def pin() -> PinState:
         return _STATE
     replaced = {name: os.environ[name] for name, value in PORTABLE_ENVIRONMENT.items()
                 if os.environ.get(name, value) != value}
+    preset = all(os.environ.get(name) == value for name, value in PORTABLE_ENVIRONMENT.items())
     os.environ.update(PORTABLE_ENVIRONMENT)
     _STATE = PinState(mode, True, replaced, loaded)
-    if loaded:
+    if loaded and not preset:  # set before the process started (pemj numerics), they were pinned at load
         warnings.warn(f"pemj: {', '.join(loaded)} loaded before pemj, so their kernels could not be pinned "
-                      "(import pemj first for results that reproduce on other CPUs; run.json's numerics "
-                      "records what ran)", stacklevel=2)
+                      "(import pemj first for results that reproduce on other CPUs, or start the program with the "
+                      "environment 'pemj numerics' prints; run.json's numerics records what ran)", stacklevel=2)
     return _STATE
 
 
@@ -319,3 +329,16 @@ def describe(numerics: Mapping[str, Any]) -> str:
                 f"numba {NUMBA_CPU}, NumPy SIMD up to X86_V3): the same bits on any x86-64 CPU with AVX2 and FMA")
     problems = "; ".join(numerics.get("problems") or ["not pinned"])
     return f"NOT portable ({problems}): the same bits only on this CPU kind ({numerics['cpu'].get('model')})"
+
+
+def shell_exports() -> list[str]:
+    """``export NAME=VALUE`` lines that give a program the portable numerics from its start, whatever it imports
+    first (``eval "$(pemj numerics)"``); a comment line where this CPU cannot run them."""
+    import shlex
+
+    reason = _unsupported_reason()
+    if reason is not None:
+        return [f"# {reason}: no environment gives the portable numerics here"]
+    return [f"export {name}={shlex.quote(value)}" for name, value in
+            {MODE_VARIABLE: "portable", **PORTABLE_ENVIRONMENT}.items()]
+

@@ -95,7 +95,10 @@ def check_inputs(config: Config) -> None:
             warnings.simplefilter("ignore")
             ds.check_jpeg_folder(d.authors_folder)
     if c.weights:
-        load_cae(c.weights)
+        expected: dict[str, Any] = {"architecture": c.architecture, "code_size": c.code_size}
+        if scanning:  # the scan's scene is known now; a given dataset's is checked once it is read
+            expected["scene_hash"] = ds.scene_hash(config.sim)
+        load_cae(c.weights, expected)
     elif scanning:
         from pemj.cache import cache_dir
 

@@ -947,7 +947,8 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
         read_beside(name, Path(other))  # refused in one line before anything is written
     say(f"read the finished runs of {grid_dir}{f' and {against}' if against is not None else ''}: "
         f"{_count(sum(len(e.seeds) for e in experiments.values()), 'run')} in "
-        f"{_count(len(experiments), 'experiment')}" + (f" ({len(left_out)} left out: not finished)" if left_out else "")
+        f"{_count(len(experiments), 'experiment')}"
+        + (f" ({len(left_out)} left out: {', '.join(left_out)})" if left_out else "")
         + "; drawing the figures")
     short = short_runs_note(experiments)
     if short:

@@ -20,6 +20,7 @@ def _example(name, *args, cwd):
     result = subprocess.run([sys.executable, str(EXAMPLES / name), *args], cwd=cwd, capture_output=True, text=True,
                             timeout=600, env=os.environ.copy())
     assert result.returncode == 0, result.stderr[-3000:]
+    assert "could not be pinned" not in result.stderr, "every example imports pemj first, so its runs are portable"
     return result.stdout
 
 

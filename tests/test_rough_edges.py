@@ -1,0 +1,135 @@
+"""The rough edges of issue "Rough edges, third round", each through the CLI where a user types it."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from pemj.cli import main
+
+ROOT = Path(__file__).resolve().parents[1]
+TINY = str(ROOT / "configs" / "tiny.yaml")
+
+
+def _cli(argv, capsys) -> tuple[int, str, str]:
+    try:
+        status = main(argv)
+    except SystemExit as exit_:
+        status = exit_.code
+    captured = capsys.readouterr()
+    return status, captured.out, captured.err
+
+
+@pytest.fixture
+def tiny_run(tiny_cache, tmp_path, capsys):
+    """A finished 12-iteration run of the tiny world, with checkpoints every 4 iterations."""
+    folder = tmp_path / "run"
+    status, _, err = _cli(["run", "--config", TINY, "--iterations", "12", "--set", "run.checkpoint_every=4",
+                           "--no-plots", "--out", str(folder)], capsys)
+    assert status == 0, err
+    return folder
+
+
+@pytest.mark.gl
+def test_a_checkpoint_without_its_fields_is_refused_before_the_plan(tiny_run, capsys):
+    from pemj.runlog import CHECKPOINT_FORMAT, _TREE_KEY
+
+    info = json.loads((tiny_run / "run.json").read_text())
+    info["status"] = "interrupted"
+    (tiny_run / "run.json").write_text(json.dumps(info))
+    np.savez(tiny_run / "checkpoint.npz", **{_TREE_KEY: np.array(json.dumps({"format": CHECKPOINT_FORMAT,
+                                                                             "iteration": 4}))})
+    status, out, err = _cli(["run", "--resume", str(tiny_run)], capsys)
+    assert status == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "checkpoint.npz lacks learner, goal_som" in lines[0], err
+    assert "delete it to restart the run from iteration 0" in lines[0] and "plan" not in err
+
+
+@pytest.mark.gl
+def test_a_cae_of_another_code_size_is_refused_before_the_plan(tiny_cache, tmp_path, capsys):
+    from pemj.cae import build_cae, save_cae
+
+    weights = save_cae(build_cae("light", code_size=16), tmp_path / "small.pt")
+    status, out, err = _cli(["run", "--config", TINY, "--set", f"cae.weights={weights}", "--set",
+                             "cae.architecture=light", "--out", str(tmp_path / "out")], capsys)
+    assert status == 2, err
+    lines = err.strip().splitlines()
+    assert len(lines) == 1 and "has code_size 16, this run needs 32" in lines[0], err
+    assert not (tmp_path / "out").exists()
+
+
+def test_report_names_a_damaged_run_as_damaged_on_the_console_too(tmp_path, capsys):
+    from test_report import _fake_run
+
+    rng = np.random.default_rng(0)
+    for name in ("exp0", "exp4"):
+        for seed in range(2):
+            _fake_run(tmp_path / name / f"seed{seed}", seed, 2.0, 1.0, rng)
+    (tmp_path / "exp4" / "seed1" / "metrics.csv").write_text("iteration,forward_mse\nnot,a number\n")
+    status, out, err = _cli(["report", str(tmp_path)], capsys)
+    assert status == 0, err
+    assert "1 left out: exp4/seed1 (damaged)" in err
+    assert "exp4/seed1 (damaged)" in (tmp_path / "report" / "report.md").read_text()
+
+
+@pytest.mark.gl
+def test_a_coarse_jpeg_folder_names_the_grid_step_that_fits_it(tiny_cache, tmp_path, capsys):
+    from pemj.config import build_config
+    from pemj.dataset import ensure_dataset, write_jpeg_folder
+
+    folder = write_jpeg_folder(ensure_dataset(build_config([TINY])), tmp_path / "jpegs")
+    status, out, err = _cli(["run", "--set", "sim.world=lookup", "--set", f"dataset.authors_folder={folder}",
+                             "--iterations", "5", "--out", str(tmp_path / "out")], capsys)
+    assert status == 2, err
+    lines = err.strip().splitlines()
+    assert "no frame at (0, 5) mm" in lines[-1] and "set dataset.grid_step_mm=50" in lines[-1], err
+
+
+def test_every_python_snippet_in_the_docs_imports_pemj_first():
+    import re
+
+    for path in [ROOT / "README.md", *sorted((ROOT / "docs").glob("*.md"))]:
+        for block in re.findall(r"```python\n(.*?)```", path.read_text(), re.S):
+            imports = [line for line in block.splitlines() if line.startswith(("import ", "from "))]
+            assert not imports or imports[0].startswith(("import pemj", "from pemj")), (path.name, imports[0])
+
+
+def test_pemj_numerics_gives_a_program_that_imports_numpy_first_the_portable_kernels(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    from pemj.numerics import _unsupported_reason
+
+    exports = subprocess.run([sys.executable, "-m", "pemj", "numerics"], capture_output=True, text=True, timeout=120)
+    assert exports.returncode == 0, exports.stderr
+    if _unsupported_reason() is not None:
+        assert exports.stdout.startswith("# ")
+        return
+    environment = {**os.environ}
+    for line in exports.stdout.splitlines():
+        name, value = line.removeprefix("export ").split("=", 1)
+        environment[name] = value.strip("'")
+    program = "import numpy, scipy.linalg\nimport pemj\nfrom pemj import numerics\nprint(numerics.record()['pinned'])"
+    done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=300,
+                          env=environment, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "could not be pinned" not in done.stderr and done.stdout.strip() == "True"
+    unpinned = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=300,
+                              env={k: v for k, v in os.environ.items() if k not in environment or k == "PATH"
+                                   or k == "HOME"}, cwd=tmp_path)
+    assert "could not be pinned" in unpinned.stderr and "pemj numerics" in unpinned.stderr
+
+
+def test_run_json_records_which_cpu_ran_it():
+    from pemj.numerics import cpu_info
+
+    info = cpu_info()
+    for field in ("vendor", "model", "family", "model_number", "stepping", "microcode"):
+        assert field in info
+    if Path("/proc/cpuinfo").is_file():
+        assert info["family"] != "unknown" and info["stepping"] != "unknown", info
