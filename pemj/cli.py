@@ -1304,19 +1304,20 @@ _WRITE_ERRORS = {errno.ENOSPC, errno.EDQUOT, errno.EACCES, errno.EPERM, errno.ER
 
 
 def _write_error(error: OSError) -> str:
-    """One line for a refused write: the file, why, and for a full disk the folder's free space. A run's files
+    """One line for a refused write: the file, why, and for a full disk the file system that is full and its free
+    space (a full disk often leaves a few MB, reserved for root or below a block). A run's files
     are written atomically, so what was written before stays whole and a run resumes from its checkpoint."""
     import shutil
+
+    from pemj.files import mount_point
 
     name = Path(error.filename) if error.filename else None
     where = f"{name}" if name else "a file"
     if error.errno in (errno.ENOSPC, errno.EDQUOT):
-        folder = name.parent if name else Path.cwd()
-        while not folder.exists() and folder != folder.parent:
-            folder = folder.parent
-        free = shutil.disk_usage(folder).free
-        return (f"no space left to write {where} ({free / 1e6:,.1f} MB free in {folder}); free some space and run "
-                "the same command again (a run continues with 'pemj run --resume RUN_DIR'; nothing written is lost)")
+        full = "the file system" if name is None else f"the file system at {mount_point(name)}"
+        free = f", {shutil.disk_usage(mount_point(name)).free / 1e6:,.1f} MB free" if name is not None else ""
+        return (f"no space left to write {where} ({full} is full{free}); free some space there and run the same "
+                "command again (a run continues with 'pemj run --resume RUN_DIR'; nothing written is lost)")
     return f"cannot write {where} ({error.strerror}); make it writable or choose another folder"
 
 

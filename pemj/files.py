@@ -26,7 +26,8 @@ def atomic_writer(path: str | Path, prefix: str | None = None) -> Iterator[Binar
     """A binary stream whose content replaces ``path`` when the ``with`` block ends without error.
 
     The parent folder must exist. On an error (or a kill) the target is left as it was and the
-    temporary file is removed (after a kill, a hidden ``.<name>.*.tmp`` may remain beside it).
+    temporary file is removed (after a kill, a hidden ``.<name>.*.tmp`` may remain beside it); an OS error
+    names ``path`` (:func:`naming`).
     ``prefix``: the temporary file's name starts with it instead of ``.<name>.``, for folders whose
     readers take files by name (TensorBoard reads every ``*tfevents*``).
     """
@@ -39,9 +40,30 @@ def atomic_writer(path: str | Path, prefix: str | None = None) -> Iterator[Binar
             os.fsync(stream.fileno())
         os.chmod(tmp, FILE_MODE)
         os.replace(tmp, path)
+    except OSError as error:
+        Path(tmp).unlink(missing_ok=True)
+        raise naming(error, path) from None
     except BaseException:
         Path(tmp).unlink(missing_ok=True)
         raise
+
+
+def naming(error: OSError, path: str | Path) -> OSError:
+    """``error`` with ``path`` as its file where the OS gave none (a full disk refuses a write or an fsync on an
+    open file, whose error names no file), so that the message can say which file could not be written."""
+    if error.filename is None:
+        error.filename = str(path)
+    return error
+
+
+def mount_point(path: str | Path) -> Path:
+    """The mount point of the file system that holds ``path`` (or its nearest existing parent)."""
+    folder = Path(path).resolve()
+    while not folder.exists() and folder != folder.parent:
+        folder = folder.parent
+    while not os.path.ismount(folder) and folder != folder.parent:
+        folder = folder.parent
+    return folder
 
 
 def atomic_write_bytes(path: str | Path, data: bytes) -> None:

@@ -42,7 +42,7 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from pemj.files import atomic_write_bytes, atomic_write_text
+from pemj.files import atomic_write_bytes, atomic_write_text, naming
 from pemj.errors import PemjError
 
 GANTRY_AXES = ("x", "y")
@@ -472,12 +472,18 @@ class RunLog:
         self._writer = csv.writer(self._metrics_handle, lineterminator="\n")
 
     def append_metrics(self, row: Mapping[str, Any]) -> None:
-        self._writer.writerow([_format(row.get(column)) for column in self._columns])
+        try:
+            self._writer.writerow([_format(row.get(column)) for column in self._columns])
+        except OSError as error:
+            raise naming(error, self.folder / METRICS_FILE) from None
 
     def flush_metrics(self) -> None:
         if self._metrics_handle is not None:
-            self._metrics_handle.flush()
-            os.fsync(self._metrics_handle.fileno())
+            try:
+                self._metrics_handle.flush()
+                os.fsync(self._metrics_handle.fileno())
+            except OSError as error:
+                raise naming(error, self.folder / METRICS_FILE) from None
 
     def close(self) -> None:
         if self._metrics_handle is not None:

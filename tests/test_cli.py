@@ -237,7 +237,36 @@ def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_
     monkeypatch.setattr(pemj.plots, "plot_run", full)
     assert main(["plot", str(folder)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
-    assert len(err) == 1 and "no space left to write" in err[0] and "MB free in" in err[0]
+    assert len(err) == 1 and f"no space left to write {folder / 'figures' / 'mse.png'}" in err[0]
+    from pemj.files import mount_point
+
+    assert f"the file system at {mount_point(folder)} is full" in err[0] and "MB free" in err[0]
+
+    def full_without_a_name(run_dir):  # a write or fsync on an open file: the OS names no file
+        with open(Path(run_dir) / "figures" / "note.txt", "w") as handle:
+            raise pemj.files.naming(OSError(errno.ENOSPC, "No space left on device"), handle.name)
+
+    import pemj.files
+
+    monkeypatch.setattr(pemj.plots, "plot_run", full_without_a_name)
+    (folder / "figures").mkdir(exist_ok=True)
+    assert main(["plot", str(folder)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and f"no space left to write {folder / 'figures' / 'note.txt'}" in err[0]
+
+
+def test_a_full_disk_during_an_atomic_write_names_the_file(tmp_path, monkeypatch):
+    import errno
+
+    import pemj.files
+
+    def no_space(fd):
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(pemj.files.os, "fsync", no_space)
+    with pytest.raises(OSError) as raised:
+        pemj.files.atomic_write_text(tmp_path / "run.json", "{}")
+    assert raised.value.filename == str(tmp_path / "run.json") and not list(tmp_path.iterdir())
 
 
 def test_a_resume_that_finds_the_run_finished_by_another_process_says_it_ran_nothing(tmp_path, monkeypatch, capsys):
