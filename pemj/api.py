@@ -33,6 +33,7 @@ rule their configs name (``selection.goal_rule``: the paper's or a baseline's; d
 
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping
@@ -211,10 +212,14 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
     Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
     reports ``preparing`` (before any run; ``run_name`` is then the preparation stage: ``dataset``, ``cae`` or
     ``references``), ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped``, ``failed`` and
-    ``silent`` (a worker alive but quiet for minutes: :data:`pemj.grid.SILENT_WARN_S`); with
+    ``silent`` (a worker alive but quiet for minutes: :data:`pemj.grid.SILENT_WARN_S`); ``preparing`` comes again
+    with the payload (done, total) while a stage works (a scan, a CAE's training); with
     ``stream_rows`` also ``row`` after every iteration of every run, the payload that iteration's metrics row
     (:func:`pemj.grid.run_grid`). ``show_progress``: a bar over the grid's iterations (``tqdm.auto``, a widget in
-    a notebook); None (default) shows one when the caller is interactive (a notebook or a terminal).
+    a notebook); None (default) shows one when the caller is interactive (a notebook or a terminal), and into a log
+    file (stderr not a terminal) writes the command line's plain progress lines instead, every 30 s and at the end.
+    A SIGTERM stops the workers and marks their runs, then ends the program as SIGTERM would, with one line that
+    says how to go on (:func:`_ended_as_terminated`).
 
     The local backend starts each worker with ``spawn``, which imports the calling script again in the worker:
     in a script, call this under ``if __name__ == "__main__":`` (a call outside it is refused in one line).
@@ -224,8 +229,20 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
     if backend == "local":
         _check_main_guard()
     specs = plan_grid([str(path) for path in configs], seeds, iterations, override_sets(overrides), compress)
+    if show_progress is None and not _wants_progress(None) and not sys.stderr.isatty():
+        from pemj.cli import _GridProgress
+
+        with _GridProgress(specs) as lines:  # into a log file: the CLI's plain lines, every 30 s and at the end
+            def log(kind: str, name: str, payload: Any) -> None:
+                lines.on_event(kind, name, payload)
+                if on_event is not None:
+                    on_event(kind, name, payload)
+
+            return _ended_as_terminated(lambda: grid_run(specs, out, workers, backend, address, log, stream_rows),
+                                        out)
     if not _wants_progress(show_progress):
-        return grid_run(specs, out, workers, backend, address, on_event, stream_rows)
+        return _ended_as_terminated(lambda: grid_run(specs, out, workers, backend, address, on_event, stream_rows),
+                                    out)
     from tqdm.auto import tqdm
 
     lengths = {spec.name: spec.config().run.iterations for spec in specs}
@@ -239,7 +256,36 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
             if on_event is not None:
                 on_event(kind, name, payload)
 
-        return grid_run(specs, out, workers, backend, address, listen, stream_rows)
+        return _ended_as_terminated(lambda: grid_run(specs, out, workers, backend, address, listen, stream_rows),
+                                    out)
+
+
+def _ended_as_terminated(grid: Callable[[], dict[str, Any]], out: str | Path) -> dict[str, Any]:
+    """``grid()``, where a SIGTERM, once the grid has stopped its workers and marked their runs, ends the process
+    as SIGTERM ends any Python program that does not handle it: one line on stderr saying how to go on, then
+    killed by the signal (exit status 143 in a shell), not a traceback through pemj's code. Where the program
+    had its own SIGTERM handler, or this is not the main thread, the :class:`~pemj.errors.Terminated` is raised
+    as it is."""
+    import signal
+    import threading
+
+    from pemj.errors import Terminated
+
+    main_thread = threading.current_thread() is threading.main_thread()
+    default = main_thread and signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None)
+    try:
+        return grid()
+    except Terminated:
+        if not default:
+            raise
+        import os
+
+        print(f"pemj: grid {out} terminated (SIGTERM); its unfinished runs are marked interrupted; the same call "
+              "continues it from their last checkpoints", file=sys.stderr, flush=True)
+        sys.stdout.flush()
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        raise
 
 
 def _wants_progress(progress: bool | None) -> bool:

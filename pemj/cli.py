@@ -333,11 +333,15 @@ def _progress_bar(total: int, initial: int, world: str, capacity: int = 1000):
     return close, update
 
 
-def _preparation(stage: str):
-    """A progress callback for building the dataset or CAE; its bar appears only if work is done."""
+def _preparation(stage: str, label: str | None = None):
+    """A progress callback for building the dataset or CAE (``label``: its text, default the stage's); its bar
+    appears only if work is done; into a log file (stderr not a terminal), a plain line every
+    :data:`LOG_LINE_SECONDS` and at the end instead."""
     from tqdm import tqdm
 
     labels = {"dataset": "scanning the dataset", "cae": "pretraining the CAE", "offline": "training F offline"}
+    if label is not None:
+        labels[stage] = label
     holder: dict = {}
     if not sys.stderr.isatty():
         import time
@@ -543,6 +547,9 @@ class _RunPreparation:
               "cae": "finding the CAE by the dataset's fingerprint (or training one)",
               "references": "the reference levels (from the cache, or encoding the frames and training F offline)"}
     """What each preparation stage does, for the heartbeat lines."""
+    FINISHING = {"dataset": "writing the scanned dataset into the cache",
+                 "cae": "saving the trained CAE into the cache", "offline": "caching the reference levels"}
+    """What a stage does once its progress reached 100 % (a 24,964-frame scan takes a while to compress)."""
 
     def __init__(self, config, plan: list[str]) -> None:
         self.config = config
@@ -568,6 +575,8 @@ class _RunPreparation:
                     print(_training_note(self.config), file=sys.stderr, flush=True)
             self.worked[stage] = time.monotonic() - began[0]
             progress(done, total)
+            if done >= total:
+                self.doing = self.FINISHING.get(stage, f"finishing: {self.STAGES.get(stage, stage)}")
 
         return tracked
 
@@ -961,6 +970,11 @@ class _GridProgress:
         (``name``: a preparation stage) before the runs."""
         if kind != "skipped":
             self._say_skips()
+        if kind == "preparing" and payload is not None:  # (done, total) of a stage that works
+            done, total = payload
+            self.doing = (_RunPreparation.FINISHING.get(name, f"finishing {name}") if done >= total else
+                          f"{_RunPreparation.STAGES.get(name, name)}: {done:,}/{total:,} ({done / max(total, 1):.0%})")
+            return
         if kind == "preparing":
             first = self.doing is None
             self.doing = _RunPreparation.STAGES.get(name, name)
@@ -1240,7 +1254,6 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
 
     backend = ensure_backend()
     import numpy as np
-    from tqdm import tqdm
 
     from pemj import dataset as ds
     from pemj.config import build_config
@@ -1259,9 +1272,7 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         data = ds.load_dataset(out, expected_scene_hash=ds.scene_hash(config.sim))
         print(f"pemj: {out} exists and matches the scene; kept it (--force rescans)")
     else:
-        total = len(ds.grid_axis(config.dataset)) ** 2
-        with tqdm(total=total, unit="pt", dynamic_ncols=True, file=sys.stderr, desc=f"scan ({backend})") as bar:
-            data = ds.scan(config.sim, config.dataset, progress=lambda done, _: bar.update(done - bar.n))
+        data = ds.scan(config.sim, config.dataset, progress=_preparation("dataset", f"scanning ({backend})"))
         ds.save_dataset(data, out)
         print(f"pemj: wrote {out} ({len(data):,} frames, test set of {len(data.test_indices)}, "
               f"scan {data.manifest['scan_wall_s']:.1f} s, {out.stat().st_size / 1e6:.1f} MB)")

@@ -327,14 +327,16 @@ def prepare_inputs(specs: list[RunSpec], on_event: Callable[[str, str, Any], Non
                    ) -> dict[str, Path]:
     """Prepare, once and in this process, what the runs read (:func:`pemj.preparation.prepare`: dataset,
     CAE, reference levels), so that the workers find it in the cache instead of all building it at once.
-    ``on_event("preparing", stage, None)`` hears each stage as it begins (``dataset``, ``cae``, ``references``).
+    ``on_event("preparing", stage, None)`` hears each stage as it begins (``dataset``, ``cae``, ``references``),
+    and ``on_event("preparing", stage, (done, total))`` the progress of a stage that works (a scan, a training).
 
     Returns the cache files the runs read, keyed by their path relative to the cache folder.
     """
-    def stage(name: str) -> None:
-        if on_event is not None:
-            on_event("preparing", name, None)
-        return None
+    def stage(name: str) -> Callable[[int, int], None] | None:
+        if on_event is None:
+            return None
+        on_event("preparing", name, None)
+        return lambda done, total: on_event("preparing", name, (done, total))
 
     from pemj.gl import ensure_backend
     from pemj.loop import needs_gl

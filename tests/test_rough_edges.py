@@ -133,3 +133,71 @@ def test_run_json_records_which_cpu_ran_it():
         assert field in info
     if Path("/proc/cpuinfo").is_file():
         assert info["family"] != "unknown" and info["stepping"] != "unknown", info
+
+
+GRID_SCRIPT = """
+import sys
+import pemj
+
+if __name__ == "__main__":
+    pemj.run_grid([sys.argv[1]], sys.argv[2], seeds=2, iterations=int(sys.argv[3]), workers=1)
+    print("grid returned")
+"""
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_run_grid_from_python_into_a_log_file_prints_lines_and_ends_on_sigterm_in_one(tiny_cache, tmp_path):
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    script = tmp_path / "grid_script.py"
+    script.write_text(GRID_SCRIPT)
+    log = tmp_path / "grid.log"
+    with open(log, "w") as handle:
+        done = subprocess.run([sys.executable, str(script), TINY, str(tmp_path / "g1"), "8"], stdout=handle,
+                              stderr=subprocess.STDOUT, timeout=600, cwd=tmp_path)
+    text = log.read_text()
+    assert done.returncode == 0, text
+    assert "pemj: grid: preparing the runs' inputs" in text and "pemj: grid: 16/16 iterations (100%)" in text, text
+    assert "\r" not in text and "grid returned" in text
+    with open(log, "w") as handle:
+        process = subprocess.Popen([sys.executable, str(script), TINY, str(tmp_path / "g2"), "2000"], stdout=handle,
+                                   stderr=subprocess.STDOUT, cwd=tmp_path)
+        deadline = time.time() + 300
+        while time.time() < deadline and not list((tmp_path / "g2").glob("*/seed0/checkpoint.npz")):
+            time.sleep(0.5)
+        process.send_signal(signal.SIGTERM)
+        status = process.wait(timeout=300)
+    text = log.read_text()
+    assert status == -signal.SIGTERM, text
+    assert "Traceback" not in text, text
+    assert "terminated (SIGTERM); its unfinished runs are marked interrupted; the same call continues it" in text
+    assert os.path.isfile(tmp_path / "g2" / "tiny" / "seed0" / "checkpoint.npz")
+
+
+@pytest.mark.gl
+def test_pemj_dataset_into_a_log_file_writes_plain_lines(tmp_path):
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "pemj", "dataset", "--config", TINY, "--out",
+                           str(tmp_path / "tiny.npz")], capture_output=True, text=True, timeout=300, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert "\r" not in done.stderr, "no carriage-return bar in a log"
+    assert "pemj: scanning (" in done.stderr and "256/256 (100%)" in done.stderr, done.stderr
+
+
+def test_a_run_preparation_says_what_it_does_once_a_stage_reached_100_percent():
+    from pemj.cli import _RunPreparation
+    from pemj.config import build_config
+
+    preparation = _RunPreparation(build_config([TINY]), [])
+    progress = preparation("dataset")
+    progress(10, 256)
+    assert preparation.doing == "loading the dataset (or scanning it)"
+    progress(256, 256)
+    assert preparation.doing == "writing the scanned dataset into the cache"
