@@ -11,6 +11,7 @@ import argparse
 import errno
 import os
 import sys
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
@@ -612,6 +613,13 @@ class _Heartbeat:
             self.thread.join(timeout=5)
 
 
+@dataclass
+class _Doing:
+    """Something long that :class:`_Heartbeat` reports on: ``doing`` says what."""
+
+    doing: str
+
+
 def prepare_with_progress(config, prefix: str = "pemj: preparing"):
     """:func:`pemj.preparation.prepare` as ``pemj run`` does it, for the other commands that prepare a world (the
     benchmarks): a bar or a log line for each stage that works (scan, CAE, offline F), the note before a CAE is
@@ -694,6 +702,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         done = int(info.get("iterations_done", 0))
         finished_before = info.get("status") == "finished" and done == config.run.iterations
         start = done if finished_before else RunLog(folder).checkpoint_iteration()
+        if info.get("figures") is False:  # started with --no-plots: the run keeps its own choice
+            args.no_plots = True
     else:
         sets = list(args.sets) + _shortcut_sets(args)
         if args.seed is not None:
@@ -730,6 +740,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     def first_then_update(iteration: int, row: dict) -> None:
         if not prepared:
             heartbeat.stop()
+            if not args.resume:  # so that a resume keeps the run's choice (--no-plots or not)
+                RunLog(folder).update_info(figures=not args.no_plots)
             prepared.append(time.monotonic() - began)
             print(_ready_line(folder, preparation, prepared[0], start, config.run.iterations, bool(args.resume)),
                   file=sys.stderr, flush=True)
@@ -764,7 +776,13 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 0
     if not args.no_plots:
         drawing = time.monotonic()
-        plot_run(folder)
+        print(f"pemj: drawing the figures into {folder / 'figures'}", file=sys.stderr, flush=True)
+        drawer = _Doing("drawing the figures")
+        beat = _Heartbeat(drawer, "pemj: figures")
+        try:
+            plot_run(folder)
+        finally:
+            beat.stop()
         RunLog(folder).update_info(figures_s=round(time.monotonic() - drawing, 3))
     wall = time.monotonic() - began
     loop = float(info.get("wall_s_last_session", 0.0))
@@ -779,7 +797,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
     if smoke:
         print(smoke)
     if args.no_plots:
-        print(f"pemj: no figures drawn (--no-plots); draw them with 'pemj plot {folder}'")
+        why = "the run was started with --no-plots" if args.resume and info.get("figures") is False else "--no-plots"
+        print(f"pemj: no figures drawn ({why}); draw them with 'pemj plot {folder}'")
     else:
         print(f"pemj: figures in {folder / 'figures'}; redraw them with 'pemj plot {folder}'")
     return 0

@@ -86,7 +86,40 @@ def _lookup_world(config: Config) -> Any:
             if body.motor_size != LookupWorld.motor_size:
                 raise PemjError(f"the look-up world is the authors' 2-axis rig; the body of {config.sim.scene} has "
                                 f"{body.motor_size} actuators: use world='gantry' (the MuJoCo world runs every body)")
+        return LookupWorld(config.sim, _scan_announced(config), config.dataset.grid_step_mm)
     return LookupWorld(config.sim, ensure_dataset(config), config.dataset.grid_step_mm)
+
+
+def _scan_announced(config: Config) -> Any:
+    """The scan a look-up world reads, made now (it is not cached): said first as a warning, with its size, the
+    time it takes and how to avoid it, and its progress logged to the ``pemj`` logger (INFO, every
+    :data:`SCAN_LOG_SECONDS`), as a library says what it does."""
+    import logging
+    import time
+    import warnings
+
+    from pemj.dataset import cache_path, ensure_dataset, grid_axis
+    from pemj.speed_figures import SCAN_FRAMES, SCAN_S
+
+    frames = len(grid_axis(config.dataset)) ** 2
+    warnings.warn(f"pemj: the look-up world reads the scan of {config.sim.scene}, which is not cached yet: scanning "
+                  f"its {frames:,} frames now (about {frames * SCAN_S / SCAN_FRAMES / 60:.0f} min on a quiet 2-core "
+                  f"machine, once; then cached in {cache_path(config)}); to use frames you have, pass "
+                  "overrides={'dataset.path': FILE} or {'dataset.authors_folder': DIR}", stacklevel=4)
+    logger = logging.getLogger("pemj")
+    last = [time.monotonic()]
+
+    def progress(done: int, total: int) -> None:
+        if done >= total or time.monotonic() - last[0] >= SCAN_LOG_SECONDS:
+            last[0] = time.monotonic()
+            logger.info("scanning %s for the look-up world: %d/%d frames (%.0f%%)", config.sim.scene, done, total,
+                        100.0 * done / max(total, 1))
+
+    return ensure_dataset(config, progress)
+
+
+SCAN_LOG_SECONDS = 30.0
+"""Seconds between the scan's progress lines on the ``pemj`` logger."""
 
 
 WORLDS: dict[str, Callable[[Config], Any]] = {"gantry": _gantry_world, "lookup": _lookup_world}

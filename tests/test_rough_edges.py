@@ -201,3 +201,43 @@ def test_a_run_preparation_says_what_it_does_once_a_stage_reached_100_percent():
     assert preparation.doing == "loading the dataset (or scanning it)"
     progress(256, 256)
     assert preparation.doing == "writing the scanned dataset into the cache"
+
+
+@pytest.mark.gl
+def test_gym_make_says_when_it_scans_for_the_look_up_world(pemj_cache, caplog):
+    import logging
+
+    gym = pytest.importorskip("gymnasium")
+    import pemj
+
+    with pytest.warns(UserWarning, match=r"not cached yet: scanning its 256 frames now .*dataset\.path"):
+        with caplog.at_level(logging.INFO, logger="pemj"):
+            env = gym.make(pemj.GYMNASIUM_ENV_ID, config_files=[TINY], world="lookup")
+    env.close()
+    assert any("256/256 frames (100%)" in record.getMessage() for record in caplog.records)
+    import warnings
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # cached now: nothing to say
+        gym.make(pemj.GYMNASIUM_ENV_ID, config_files=[TINY], world="lookup").close()
+
+
+@pytest.mark.gl
+def test_a_resume_keeps_the_runs_no_plots_and_drawing_is_said(tiny_cache, tmp_path, capsys):
+    folder = tmp_path / "run"
+    status, out, err = _cli(["run", "--config", TINY, "--iterations", "8", "--set", "run.checkpoint_every=4",
+                             "--no-plots", "--out", str(folder)], capsys)
+    assert status == 0, err
+    assert json.loads((folder / "run.json").read_text())["figures"] is False
+    info = json.loads((folder / "run.json").read_text())
+    info.update(status="interrupted")
+    (folder / "run.json").write_text(json.dumps(info))
+    (folder / "checkpoint.npz").unlink()  # the resume starts again from iteration 0
+    status, out, err = _cli(["run", "--resume", str(folder)], capsys)
+    assert status == 0, err
+    assert not (folder / "figures").exists()
+    assert "no figures drawn (the run was started with --no-plots)" in out
+    other = tmp_path / "drawn"
+    status, out, err = _cli(["run", "--config", TINY, "--iterations", "4", "--out", str(other)], capsys)
+    assert status == 0, err
+    assert f"pemj: drawing the figures into {other / 'figures'}" in err
