@@ -33,8 +33,12 @@ from iteration 1500 gave the same 5000 metrics rows with 0 and 1), and a 64×64 
 2-worker grid, 2026-12-22). It replaced 1 after three workers of arm3's grid died of heap corruption inside
 ``mjr_render`` at random (results/bodies/README.md): with 0 there is no rasteriser thread to race with. That the
 thread caused them is not shown."""
-PROBE_TIMEOUT_S = 60.0
-"""Seconds a probe subprocess may take (llvmpipe start-up is well under one)."""
+PROBE_TIMEOUTS_S = (60.0, 180.0)
+"""Seconds each try of a probe subprocess may take, in turn (llvmpipe start-up is well under one on a quiet machine;
+on one with a load average of 15–37 the first try of 60 s ran out): a probe that gives no answer is tried again
+with more time, and one that never answers is not taken for a missing library (:func:`_choose`)."""
+TIMED_OUT = "no answer"
+"""How :func:`probe` starts its answer for a probe that ran out of time (not a failure of the backend)."""
 
 _PROBE = (
     "import mujoco\n"
@@ -70,15 +74,28 @@ def probe(name: str) -> str | None:
         env.pop("PYOPENGL_PLATFORM", None)
         if not env.get("DISPLAY") and not env.get("WAYLAND_DISPLAY"):
             return "glfw needs a display and DISPLAY is not set"
+    waited = []
+    for timeout in PROBE_TIMEOUTS_S:
+        try:
+            result = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
+                                    text=True, timeout=timeout)
+        except subprocess.TimeoutExpired:
+            waited.append(timeout)
+            continue
+        if result.returncode == 0:
+            return None
+        lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
+        return lines[-1] if lines else f"exit status {result.returncode}"
+    return (f"{TIMED_OUT} in {' + '.join(f'{t:.0f}' for t in waited)} s over {len(waited)} tries"
+            f"{_load_note()}")
+
+
+def _load_note() -> str:
+    """ ", load average N" where the system says it (a probe that does not answer on a loaded machine)."""
     try:
-        result = subprocess.run([sys.executable, "-c", _PROBE], env=env, capture_output=True,
-                                text=True, timeout=PROBE_TIMEOUT_S)
-    except subprocess.TimeoutExpired:
-        return f"no answer in {PROBE_TIMEOUT_S:.0f} s"
-    if result.returncode == 0:
-        return None
-    lines = [line for line in result.stderr.strip().splitlines() if line.strip()]
-    return lines[-1] if lines else f"exit status {result.returncode}"
+        return f", load average {os.getloadavg()[0]:.1f} on {os.cpu_count()} cores"
+    except OSError:
+        return ""
 
 
 def _choose() -> None:
@@ -96,7 +113,12 @@ def _choose() -> None:
             raise PemjError(f"MUJOCO_GL={requested} is not supported; use one of {', '.join(VALID)}, "
                             "or leave it unset to try EGL, then OSMesa")
         failure = probe(requested)
-        if failure is None:
+        if failure is None or failure.startswith(TIMED_OUT):
+            if failure is not None:  # slow, not broken: the camera's first frame will tell
+                import warnings
+
+                warnings.warn(f"pemj: the {requested} probe gave {failure}; the machine is busy, not missing a "
+                              f"library: using {requested}, as MUJOCO_GL asks", stacklevel=3)
             _state["backend"] = requested
             os.environ.update(_environment(requested))
         else:
@@ -112,7 +134,13 @@ def _choose() -> None:
             os.environ.update(_environment(name))
             return
         failures.append(f"{name}: {failure}")
-    _state["error"] = f"no offscreen GL backend works ({'; '.join(failures)}); {PACKAGES}"
+    if any(f.split(": ", 1)[1].startswith(TIMED_OUT) for f in failures):
+        _state["error"] = (f"no offscreen GL backend answered in time ({'; '.join(failures)}): the machine is too "
+                           "busy to tell, which is not a missing library; run the command again when it is less "
+                           "loaded, or set MUJOCO_GL=egl (or osmesa): a backend you name whose probe does not "
+                           "answer is taken as busy and used")
+    else:
+        _state["error"] = f"no offscreen GL backend works ({'; '.join(failures)}); {PACKAGES}"
     os.environ["MUJOCO_GL"] = "disable"
 
 

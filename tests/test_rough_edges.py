@@ -241,3 +241,34 @@ def test_a_resume_keeps_the_runs_no_plots_and_drawing_is_said(tiny_cache, tmp_pa
     status, out, err = _cli(["run", "--config", TINY, "--iterations", "4", "--out", str(other)], capsys)
     assert status == 0, err
     assert f"pemj: drawing the figures into {other / 'figures'}" in err
+
+
+SLOW_PROBE = """
+import os, sys, warnings
+import pemj.gl as gl
+
+gl._PROBE = "import time\\ntime.sleep(30)\\n"
+gl.PROBE_TIMEOUTS_S = (0.3, 0.6)
+try:
+    print("backend:", gl.ensure_backend())
+except Exception as error:
+    print("error:", error)
+"""
+
+
+def test_a_gl_probe_that_does_not_answer_is_not_taken_for_a_missing_library(tmp_path):
+    import os
+    import subprocess
+    import sys
+
+    environment = {k: v for k, v in os.environ.items() if k not in ("MUJOCO_GL", "PYOPENGL_PLATFORM")}
+    done = subprocess.run([sys.executable, "-c", SLOW_PROBE], capture_output=True, text=True, timeout=120,
+                          env=environment, cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    line = done.stdout.strip()
+    assert line.startswith("error: no offscreen GL backend answered in time (egl: no answer in 0 + 1 s over 2 tries")
+    assert "not a missing library" in line and "apt-get install" not in line
+    named = subprocess.run([sys.executable, "-c", SLOW_PROBE], capture_output=True, text=True, timeout=120,
+                           env={**environment, "MUJOCO_GL": "egl"}, cwd=tmp_path)
+    assert named.stdout.strip() == "backend: egl", named.stdout + named.stderr
+    assert "the egl probe gave no answer" in named.stderr and "busy, not missing a library" in named.stderr
