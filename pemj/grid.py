@@ -30,6 +30,7 @@ import socket
 import struct
 import sys
 import tarfile
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -245,19 +246,51 @@ def _local_worker(spec: RunSpec, folder: str, channel: Any, stream_rows: bool = 
     If the driver is gone (the pipe is broken), the run stops at the end of its iteration, interrupted
     (:data:`DRIVER_GONE`)."""
 
+    driver_gone = threading.Event()
+
     def progress(iteration: int, row: dict) -> None:
+        if driver_gone.is_set():  # noticed by the watcher within DRIVER_WATCH_S, whatever the iteration's length
+            raise Terminated(DRIVER_GONE)
         if stream_rows:
             send_message(channel, ("row", spec.name, dict(row)))
         if iteration % PROGRESS_EVERY == 0:
             send_message(channel, ("progress", spec.name, iteration))
 
     with crash_log(crash_log_path(Path(folder))):
+        watcher = watch_driver(channel, driver_gone)
         try:
             send_message(channel, ("armed", spec.name, os.getpid()))  # the driver may now ask for its stacks
             result = execute_run(spec, Path(folder), progress)
             send_message(channel, ("done", spec.name, result))
         except KeyboardInterrupt:  # the driver stopped the grid or is gone: the run is marked interrupted
             return
+        finally:
+            watcher.set()
+
+
+DRIVER_WATCH_S = 0.5
+"""How often a local worker's watcher looks whether its driver is still there (the pipe's reading end open)."""
+
+
+def watch_driver(channel: Any, gone: threading.Event) -> threading.Event:
+    """Start a thread that sets ``gone`` once no one reads ``channel`` any more (the driver ended, even by SIGKILL:
+    the kernel closes its end, and the sending end then polls as an error), looking every :data:`DRIVER_WATCH_S`;
+    the worker stops at the end of the iteration under way (:func:`_local_worker`). Returns an event that stops the
+    thread when set."""
+    import select
+
+    stop = threading.Event()
+    poller = select.poll()
+    poller.register(channel.fileno(), select.POLLERR | select.POLLHUP)
+
+    def watch() -> None:
+        while not stop.is_set():
+            if poller.poll(DRIVER_WATCH_S * 1000):
+                gone.set()
+                return
+
+    threading.Thread(target=watch, name="pemj-driver-watch", daemon=True).start()
+    return stop
 
 
 def crash_log_path(folder: Path) -> Path:

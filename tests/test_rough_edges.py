@@ -272,3 +272,49 @@ def test_a_gl_probe_that_does_not_answer_is_not_taken_for_a_missing_library(tmp_
                            env={**environment, "MUJOCO_GL": "egl"}, cwd=tmp_path)
     assert named.stdout.strip() == "backend: egl", named.stdout + named.stderr
     assert "the egl probe gave no answer" in named.stderr and "busy, not missing a library" in named.stderr
+
+
+@pytest.mark.gl
+@pytest.mark.slow
+def test_grid_workers_stop_within_an_iteration_of_their_driver_being_killed(tiny_cache, tmp_path):
+    """Iterations of seconds (every sample of a random motor move, one every 0.25 mm, rendered and offered to the
+    memory): before, a worker noticed its driver's death at its next progress message, up to 10 iterations later;
+    now within :data:`pemj.grid.DRIVER_WATCH_S`, and it stops at the end of the iteration under way (the bound
+    allows that iteration, the next one if the kill came as one ended, and the process's exit)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from pemj.grid import DRIVER_GONE
+    from pemj.runlog import RunLog
+
+    out = tmp_path / "grid"
+    driver = subprocess.Popen([sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "1",
+                               "--iterations", "400", "--workers", "1", "--set", "selection.command_rule=random_motor",
+                               "--set", "memory.offer_probability=1", "--set", "memory.capacity=1000",
+                               "--set", "sim.sample_spacing_mm=0.25",
+                               "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL, cwd=tmp_path)
+    run = out / "tiny" / "seed0"
+    deadline = time.time() + 300
+    while time.time() < deadline and not (run / "checkpoint.npz").exists():
+        time.sleep(0.2)
+    worker = json.loads((run / ".lock").read_text())["pid"]
+    driver.send_signal(signal.SIGKILL)
+    driver.wait()
+    killed = time.monotonic()
+    while time.monotonic() - killed < 60:
+        try:
+            os.kill(worker, 0)
+        except ProcessLookupError:
+            break
+        time.sleep(0.05)
+    stopped_after = time.monotonic() - killed
+    record = json.loads((run / "run.json").read_text())
+    seconds_per_iteration = sum(record["timings_s"].values()) / max(record["iterations_done"], 1)
+    assert stopped_after < 2 * seconds_per_iteration + 3.0, (stopped_after, seconds_per_iteration)
+    info = RunLog(run).read_info()
+    assert info["status"] == "interrupted" and DRIVER_GONE in info["error"], info
+    print(f"worker stopped {stopped_after:.2f} s after its driver was killed; {seconds_per_iteration:.2f} s an "
+          "iteration")
