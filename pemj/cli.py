@@ -229,20 +229,24 @@ def remaining_seconds(durations: list[float], memory: list[float], total_left: i
     """Seconds the ``total_left`` iterations still to come will take, from the cost model of an iteration
     (docs/learning.md: the update's cost grows with the samples it trains on, the memory's fill): an affine fit
     ``seconds = a + b · memory`` over the iterations so far (``durations`` s, ``memory`` their memory sizes),
-    the memory projected to grow at its recent rate until ``capacity``. Falls back to the mean pace where the
-    memory has not varied yet or the fit is not increasing."""
-    mean = sum(durations) / len(durations)
+    the memory projected to grow at its recent rate until ``capacity``, fitted on the latest
+    :data:`RECENT_ITERATIONS`. Falls back to the mean pace where the memory has not varied yet or the fit is not
+    increasing; never less than the iterations to come at the latest :data:`RECENT_FLOOR` iterations' pace."""
     if total_left <= 0:
         return 0.0
+    durations, memory = durations[-RECENT_ITERATIONS:], memory[-RECENT_ITERATIONS:]
+    mean = sum(durations) / len(durations)
+    latest = durations[-min(len(durations), RECENT_FLOOR):]
+    floor = total_left * sum(latest) / len(latest)  # iterations do not get faster as the memory fills
     if len(durations) < 10 or max(memory) - min(memory) < 1:
-        return total_left * mean
+        return max(total_left * mean, floor)
     count = len(memory)
     m_mean = sum(memory) / count
     slope_num = sum((m - m_mean) * (d - mean) for m, d in zip(memory, durations))
     slope_den = sum((m - m_mean) ** 2 for m in memory)
     slope = slope_num / slope_den
     if slope <= 0:
-        return total_left * mean
+        return max(total_left * mean, floor)
     intercept = mean - slope * m_mean
     recent = memory[-min(count, 50):]
     rate = max((recent[-1] - recent[0]) / max(len(recent) - 1, 1), 0.0)
@@ -252,7 +256,14 @@ def remaining_seconds(durations: list[float], memory: list[float], total_left: i
     filled_sum = filling * now + rate * filling * (filling + 1) / 2
     full = min(capacity, now + rate * filling)
     seconds = total_left * intercept + slope * (filled_sum + (total_left - filling) * full)
-    return max(seconds, 0.0)
+    return max(seconds, floor)
+
+
+RECENT_ITERATIONS = 500
+"""The iterations the time-left model is fitted on: the recent ones, so that it follows a machine whose load
+changes (a fit over the whole session kept promising the pace of its quiet start)."""
+RECENT_FLOOR = 50
+"""The time left is never less than the iterations to come at the mean pace of this many latest iterations."""
 
 
 def _world_label(world: str, scene: str | None = None) -> str:
@@ -410,6 +421,28 @@ def _shipped_caes(config) -> list[Path]:
     return _caes_in(cae.SHIPPED_DIR, config)
 
 
+LOADED_FACTOR = 1.5
+"""A load average above this many times the cores makes the plan say that its quiet-machine figures will be
+exceeded, and by about how much."""
+
+
+def _load_line() -> str | None:
+    """A plan line for a loaded machine: its load average against its cores, and the factor by which the plan's
+    figures (measured on a quiet machine) will likely be exceeded; None on a machine that is not loaded. Under load
+    the stages take longer roughly in proportion to the processes competing for each core (the README's grid
+    measurement: 2–3× with both cores busy; 18× at a load average of 15–37 on 2 cores)."""
+    try:
+        average = os.getloadavg()[0]
+    except OSError:
+        return None
+    cores = os.cpu_count() or 1
+    factor = average / cores
+    if factor < LOADED_FACTOR:
+        return None
+    return (f"pemj:   load        this machine's load average is {average:.1f} on {cores} cores: the times below are "
+            f"a quiet machine's, expect about {factor:.0f}× longer (the progress lines follow the pace measured)")
+
+
 def _about(seconds: float) -> str:
     """A time estimate: ``a few seconds`` below 5 s, else ``about 6 min 12 s``."""
     return "a few seconds" if seconds < 5 else f"about {_duration(seconds)}"
@@ -469,7 +502,9 @@ def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | No
     iterations_line = (f"{start} -> {total} into {folder} (checkpoint every {config.run.checkpoint_every}; "
                        f"{_about((total - start) * ITERATION_S)} at experiment 4's pace on a quiet machine)")
     figures_line = (f"{folder / 'figures'}" if plots else "not drawn (--no-plots); 'pemj plot' draws them")
+    load = _load_line()
     return [f"pemj: plan (cache folder {cache}):",
+            *([load] if load else []),
             f"pemj:   numerics    {_numerics_line()}",
             f"pemj:   dataset     {dataset_line}",
             f"pemj:   CAE         {cae_line}",

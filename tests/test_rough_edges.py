@@ -318,3 +318,26 @@ def test_grid_workers_stop_within_an_iteration_of_their_driver_being_killed(tiny
     assert info["status"] == "interrupted" and DRIVER_GONE in info["error"], info
     print(f"worker stopped {stopped_after:.2f} s after its driver was killed; {seconds_per_iteration:.2f} s an "
           "iteration")
+
+
+def test_the_time_left_follows_a_pace_that_slows_down():
+    from pemj.cli import remaining_seconds
+
+    durations = [0.05] * 400 + [0.5] * 60  # the load rose: iterations ten times slower lately
+    memory = [1000.0] * 460  # a full memory: the cost model has nothing to fit
+    assert remaining_seconds(durations, memory, 1000, 1000) >= 1000 * 0.5, "never less than the latest pace"
+
+
+def test_the_plan_says_when_the_machine_is_loaded(monkeypatch, tmp_path):
+    import os
+
+    from pemj import cli
+    from pemj.config import build_config
+
+    monkeypatch.setattr(os, "getloadavg", lambda: (16.0, 12.0, 8.0))
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    plan = cli._plan(build_config([TINY]), tmp_path / "run", 0, True)
+    line = next(line for line in plan if line.startswith("pemj:   load"))
+    assert "load average is 16.0 on 2 cores" in line and "expect about 8× longer" in line
+    monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
+    assert not any(line.startswith("pemj:   load") for line in cli._plan(build_config([TINY]), tmp_path / "r", 0, True))
