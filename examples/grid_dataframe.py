@@ -53,7 +53,7 @@ def main() -> None:
         grid = Path(args.grid) if args.grid else Path(scratch) / "grid"
         if not args.grid:
             pemj.run_grid(args.configs, grid, seeds=args.seeds, iterations=args.iterations, workers=1)
-        table = pemj.load_grid_metrics(grid, as_frame=True)
+        table = pemj.load_grid_metrics(grid, as_frame=True).reset_index()  # indexed by experiment, seed, iteration
     final = table.sort_values("iteration").groupby(["experiment", "seed"]).tail(1)
     print(final[["experiment", "seed", "iteration", "forward_mse", "inverse_mse"]].to_string(index=False))
     print(f"wrote {plot_forward_mse(table, Path(args.figure))}")

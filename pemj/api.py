@@ -343,10 +343,14 @@ def _check_main_guard() -> None:
 
 
 def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finished_only: bool = True) -> Metrics:
-    """Every run of a grid in one table: columns ``experiment`` and ``seed``, then the metrics.
+    """Every run of a grid in one table: columns ``experiment`` and ``seed``, then the metrics, typed as
+    :func:`load_metrics` types them (counts and indices int64, flags bool); a DataFrame is indexed by
+    ``(experiment, seed, iteration)``, as a run's by ``iteration``.
 
     ``finished_only``: leave out runs that are not finished (killed, failed, still running).
-    Runs with different goal counts share the columns they have; the others are NaN.
+    Runs with different goal counts share the columns they have; the others are missing. A count or flag column
+    with missing values (``goal`` of a random motor babbler, which pursues none) is float64 with NaN in the
+    dict, and pandas' nullable ``Int64`` or ``boolean`` in a DataFrame.
     """
     from pemj.grid import run_folders
     from pemj.runlog import RunLog
@@ -358,7 +362,7 @@ def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finish
     for folder in run_folders(grid_dir):
         if finished_only and RunLog(folder).phase() != "finished":
             continue
-        metrics = RunLog(folder).read_metrics()
+        metrics = typed_metrics(RunLog(folder).read_metrics())
         rows = len(metrics["iteration"])
         seed = int(RunLog(folder).read_info().get("seed", -1))
         tables.append({"experiment": np.full(rows, folder.parent.name, dtype=object),
@@ -367,9 +371,20 @@ def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finish
         raise PemjError(f"{grid_dir} holds no {'finished ' if finished_only else ''}run "
                         "(expected <experiment>/seed<N>/run.json); run 'pemj grid' first")
     names = list(dict.fromkeys(name for table in tables for name in table))
-    columns = {name: np.concatenate([table[name] if name in table else np.full(len(table["seed"]), np.nan)
-                                     for table in tables]) for name in names}
-    return _frame_or_dict(columns, as_frame)
+    columns = {}
+    for name in names:
+        parts = [table[name] if name in table else np.full(len(table["seed"]), np.nan) for table in tables]
+        if len({part.dtype for part in parts}) > 1:  # a count or flag with missing values in some run
+            parts = [part.astype(np.float64) for part in parts]
+        columns[name] = np.concatenate(parts)
+    frame = _frame_or_dict(columns, as_frame)
+    if isinstance(frame, dict):
+        return frame
+    for name in frame.columns:
+        counted = name in INTEGER_COLUMNS or name.startswith("buffer_goal_")
+        if (counted or name in BOOLEAN_COLUMNS) and frame[name].dtype == np.float64 and frame[name].notna().any():
+            frame[name] = frame[name].astype("Int64" if counted else "boolean")
+    return frame.set_index(["experiment", "seed", "iteration"])
 
 
 def build_report(grid_dir: str | Path) -> Path:

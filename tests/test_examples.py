@@ -51,7 +51,8 @@ def test_grid_dataframe_makes_a_small_grid_and_plots_it(tmp_path, tiny_cache):
     pytest.importorskip("pandas")
     out = _example("grid_dataframe.py", "--configs", TINY, "--seeds", "2", "--iterations", "8",
                    "--figure", "mse.png", cwd=tmp_path)
-    assert re.search(r"^ *tiny +0 +7\.0 ", out, re.M) and re.search(r"^ *tiny +1 +7\.0 ", out, re.M)
+    assert re.search(r"^ *tiny +0 +7 ", out, re.M) and re.search(r"^ *tiny +1 +7 ", out, re.M), \
+        "the last iteration of each seed, an integer as load_metrics types it"
     assert (tmp_path / "mse.png").stat().st_size > 10_000
 
 

@@ -341,3 +341,24 @@ def test_the_plan_says_when_the_machine_is_loaded(monkeypatch, tmp_path):
     assert "load average is 16.0 on 2 cores" in line and "expect about 8× longer" in line
     monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
     assert not any(line.startswith("pemj:   load") for line in cli._plan(build_config([TINY]), tmp_path / "r", 0, True))
+
+
+def test_a_grids_frame_keeps_the_types_and_the_index_of_a_runs(tmp_path):
+    pandas = pytest.importorskip("pandas")
+    from test_report import _fake_run
+
+    from pemj import api
+
+    rng = np.random.default_rng(0)
+    for name in ("exp4", "random_motor"):
+        for seed in range(2):
+            _fake_run(tmp_path / name / f"seed{seed}", seed, 2.0, 1.0, rng)
+    frame = api.load_grid_metrics(tmp_path, as_frame=True)
+    assert list(frame.index.names) == ["experiment", "seed", "iteration"]
+    run = api.load_metrics(tmp_path / "exp4" / "seed0", as_frame=True)
+    assert frame.loc[("exp4", 0)]["forward_mse"].equals(run["forward_mse"])
+    assert frame["goal"].dtype == run["goal"].dtype == np.int64
+    assert frame["samples"].dtype == run["samples"].dtype, "a column the runs left empty stays as a run's"
+    columns = api.load_grid_metrics(tmp_path, as_frame=False)
+    assert columns["goal"].dtype == np.int64 and columns["seed"].dtype == np.int64
+    assert isinstance(frame, pandas.DataFrame)
