@@ -255,6 +255,9 @@ def plot_goals(metrics: dict[str, np.ndarray], path: Path, title: str, monitor, 
     from pemj.monitor import switch_threshold
 
     plt = _pyplot()
+    from matplotlib.patches import Rectangle
+    from matplotlib.ticker import FixedLocator, FuncFormatter, NullLocator
+
     columns = int(np.ceil(np.sqrt(n_goals)))
     rows = int(np.ceil(n_goals / columns))
     figure = plt.figure(figsize=(11, 4.2 + 2.0 * rows), layout="constrained")
@@ -274,6 +277,9 @@ def plot_goals(metrics: dict[str, np.ndarray], path: Path, title: str, monitor, 
     def slope_axis(axis) -> None:
         axis.set_yscale("symlog", linthresh=threshold)
         axis.set_ylim(-1.1 * reach, 1.1 * reach)
+        axis.yaxis.set_major_locator(FixedLocator(symlog_ticks(threshold, 1.1 * reach)))
+        axis.yaxis.set_major_formatter(FuncFormatter(lambda value, _: f"{value:g}"))
+        axis.yaxis.set_minor_locator(NullLocator())
         axis.axhspan(-1.1 * reach, -threshold, color="tab:green", alpha=0.08, lw=0)
         axis.axhline(-threshold, color="tab:red", ls="--", lw=0.8)
         axis.axhline(0.0, color="k", lw=0.4)
@@ -291,7 +297,9 @@ def plot_goals(metrics: dict[str, np.ndarray], path: Path, title: str, monitor, 
     own_axis = figure.add_subplot(grid[1, :], sharex=selected_axis)
     slope_axis(own_axis)
     own_axis.plot(t, own, ".", ms=1.5, color="tab:blue", label="the selected goal's slope")
-    own_axis.plot([], [], color="tab:red", ls="--", lw=0.8, label=f"−switch threshold ({-threshold:.3g})")
+    own_axis.plot([], [], color="tab:red", ls="--", lw=0.8, label=f"switch threshold ({-threshold:.3g})")
+    own_axis.add_patch(Rectangle((0, 0), 0, 0, color="tab:green", alpha=0.25, lw=0,
+                                 label=f"a goal is kept while its slope is here (below {-threshold:.3g})"))
     own_axis.set_ylabel("selected goal's\nslope (symlog)")
     own_axis.legend(loc="upper right", fontsize=8)
     for g in range(n_goals):
@@ -546,6 +554,18 @@ def goal_desk_points(goals: dict[str, np.ndarray], motor_range_mm: float) -> np.
     return goals["commands"][..., :2]
 
 
+def symlog_ticks(linear_width: float, reach: float) -> list[float]:
+    """Ticks for a symlog axis linear within ±``linear_width`` and spanning ±``reach``: 0, ±the linear width (the
+    threshold drawn there), and ±powers of ten beyond it, as plain numbers (matplotlib's own labels read
+    "10^0, 0, −10^0" near zero)."""
+    ticks = {0.0, linear_width, -linear_width}
+    power = 10.0 ** np.ceil(np.log10(linear_width * 1.5))
+    while power <= reach:
+        ticks |= {power, -power}
+        power *= 10.0
+    return sorted(ticks)
+
+
 def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray] | None, path: Path,
                      title: str, motor_range_mm: float = 750.0) -> Path:
     """Where the camera looked at the end of each move (colour: iteration), and where it would look at I(goal)
@@ -558,7 +578,7 @@ def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray
     x, y = desk_points(metrics, motor_range_mm)
     points = axis.scatter(x, y, c=t, s=3, cmap="viridis", lw=0,
                           label="where the camera looked after a move (colour: its iteration)")
-    figure.colorbar(points, ax=axis, label="iteration", shrink=0.8)
+    figure.colorbar(points, ax=axis, label="iteration", shrink=0.8, pad=0.04)
     low, high = -0.05, 1.05
     if goals is not None:
         clamped = bool(np.any((goals["commands"][0] <= 0.0) | (goals["commands"][0] >= 1.0)))
@@ -578,7 +598,7 @@ def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray
                           ha="center", va="center", zorder=5,
                           bbox={"boxstyle": "round,pad=0.1", "facecolor": "white", "alpha": 0.85, "lw": 0},
                           arrowprops={"arrowstyle": "-", "color": "darkred", "lw": 0.7, "shrinkA": 4, "shrinkB": 0})
-    figure.legend(*axis.get_legend_handles_labels(), loc="outside lower center", ncol=2, fontsize=7, frameon=False)
+    figure.legend(*axis.get_legend_handles_labels(), loc="outside lower center", ncol=1, fontsize=7, frameon=False)
     low, high = min(low, float(np.nanmin(np.concatenate([x, y]))) - 0.05), max(high, float(np.nanmax(
         np.concatenate([x, y]))) + 0.05)
     axis.set_xlim(low, high)
@@ -588,9 +608,9 @@ def plot_exploration(metrics: dict[str, np.ndarray], goals: dict[str, np.ndarray
     axis.set_ylabel("y where the camera looks, same units")
     to_mm = (lambda p: p * motor_range_mm, lambda mm: mm / motor_range_mm)
     axis.secondary_xaxis("top", functions=to_mm).set_xlabel("x, mm", fontsize=8)
-    axis.secondary_yaxis("right", functions=to_mm).set_ylabel("y, mm", fontsize=8)
-    axis.set_title(f"{title}\nwhere the camera looked after each move, and where the inverse model I sends each "
-                   "goal", fontsize=10)
+    axis.secondary_yaxis("right", functions=to_mm).set_ylabel("y, mm", fontsize=8, labelpad=6)
+    figure.suptitle(f"{title}\nwhere the camera looked after each move,\nand where the inverse model I sends each "
+                    "goal", fontsize=10)
     return _save(figure, path)
 
 

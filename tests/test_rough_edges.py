@@ -362,3 +362,10 @@ def test_a_grids_frame_keeps_the_types_and_the_index_of_a_runs(tmp_path):
     columns = api.load_grid_metrics(tmp_path, as_frame=False)
     assert columns["goal"].dtype == np.int64 and columns["seed"].dtype == np.int64
     assert isinstance(frame, pandas.DataFrame)
+
+
+def test_goal_slope_ticks_are_plain_numbers_around_the_threshold():
+    from pemj.plots import symlog_ticks
+
+    assert symlog_ticks(2.0, 11.0) == [-10.0, -2.0, 0.0, 2.0, 10.0]
+    assert symlog_ticks(0.001, 0.05) == [-0.01, -0.001, 0.0, 0.001, 0.01]
