@@ -43,7 +43,7 @@ from pemj.config import Config, build_config, config_from_dict, config_to_dict
 from pemj.errors import PemjError, Terminated
 from pemj.files import (atomic_write_bytes, atomic_write_text, prepare_folder, recover_folder_swap, staging_folder,
                         swap_in_folder)
-from pemj.runlog import RUN_FILE, Locked, RunLock, RunLog
+from pemj.runlog import RUN_FILE, Locked, RunLock, RunLog, command_line
 
 GRID_FILE = "grid.json"
 CRASH_LOG_SUFFIX = ".crash.log"
@@ -97,6 +97,12 @@ class RunSpec:
     resolved: dict = field(default_factory=dict, compare=False)
     compress: bool = False
     """Gzip the finished run's metrics (metrics.csv → metrics.csv.gz), e.g. for a grid that is committed."""
+    command: str = ""
+    """The command that started the grid, on the driver (``pemj grid …``): what run.json records as ``command``,
+    also where a worker was started otherwise (a Ray worker's own command line is Ray's)."""
+    driver_cache: str = ""
+    """pemj's cache folder on the driver: a run made on another node records its CAE file there, as the driver's
+    copy of the cache names it (the node's own path goes to ``cae.cae_file_on_node``)."""
 
     def config(self) -> Config:
         return config_from_dict(self.resolved, f"the grid's config for {self.folder}")
@@ -186,8 +192,10 @@ def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], ite
     stems = [Path(path).stem for path in config_files]
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
+    from pemj.cache import cache_dir
     from pemj.loop import check_world
 
+    driver_cache = cache_dir()
     specs = []
     for seed in chosen:
         for path, stem in zip(config_files, stems):
@@ -195,8 +203,31 @@ def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], ite
             config = build_config([path], list(sets_of_run))
             check_world(config)
             resolved = config_to_dict(config)
-            specs.append(RunSpec(stem, (path,), sets_of_run, seed, run_folder_name(stem, seed), resolved, compress))
+            specs.append(RunSpec(stem, (path,), sets_of_run, seed, run_folder_name(stem, seed), resolved, compress,
+                                 command_line(), str(driver_cache)))
     return specs
+
+
+def record_driver(spec: RunSpec, folder: Path) -> dict[str, Any] | None:
+    """Make the run's run.json say what the grid's driver would: ``command`` the grid's command (the worker's own,
+    where it differs, as ``worker_command``), and ``cae.cae_file`` the CAE's path in the driver's cache (the
+    node's as ``cae.cae_file_on_node``); returns the updated run.json, or None where nothing changed."""
+    from pemj.cache import cache_dir
+
+    log = RunLog(folder)
+    try:
+        info = log.read_info()
+    except PemjError:
+        return None
+    changes: dict[str, Any] = {}
+    if spec.command and info.get("command") != spec.command:
+        changes.update(command=spec.command, worker_command=info.get("command"))
+    cae = dict(info.get("cae") or {})
+    local = str(cache_dir())
+    if spec.driver_cache and local != spec.driver_cache and str(cae.get("cae_file") or "").startswith(local):
+        cae.update(cae_file=spec.driver_cache + cae["cae_file"][len(local):], cae_file_on_node=cae["cae_file"])
+        changes["cae"] = cae
+    return log.update_info(**changes) if changes else None
 
 
 def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], None] | None = None,
@@ -217,12 +248,19 @@ def execute_run(spec: RunSpec, folder: Path, progress: Callable[[int, dict], Non
         ensure_backend(required=needs_gl(config))
         log = RunLog(folder)
         phase = log.phase()
+
+        def recorded(iteration: int) -> None:  # before any listener ships the folder (the Ray backend)
+            record_driver(spec, folder)
+            if on_checkpoint is not None:
+                on_checkpoint(iteration)
+
         if phase == "finished":
             info = log.read_info()
         elif phase == "new":
-            info = start_run(config, folder, progress, on_checkpoint=on_checkpoint)
+            info = start_run(config, folder, progress, on_checkpoint=recorded)
         else:
-            info = resume_run(folder, progress, on_checkpoint=on_checkpoint)
+            info = resume_run(folder, progress, on_checkpoint=recorded)
+        info = record_driver(spec, folder) or info
         if spec.compress:
             RunLog(folder).compress_metrics()
         return {"status": "finished", "error": None, "wall_s": time.perf_counter() - started,

@@ -369,3 +369,32 @@ def test_goal_slope_ticks_are_plain_numbers_around_the_threshold():
 
     assert symlog_ticks(2.0, 11.0) == [-10.0, -2.0, 0.0, 2.0, 10.0]
     assert symlog_ticks(0.001, 0.05) == [-0.01, -0.001, 0.0, 0.001, 0.01]
+
+
+def test_a_run_made_on_another_node_records_the_grids_command_and_the_drivers_cae_path(tmp_path, monkeypatch):
+    from pemj.grid import RunSpec, record_driver
+    from pemj.runlog import RunLog
+
+    node_cache = tmp_path / "node-cache"
+    monkeypatch.setenv("PEMJ_CACHE", str(node_cache))
+    folder = tmp_path / "exp4" / "seed0"
+    folder.mkdir(parents=True)
+    RunLog(folder).write_info({"command": "/ray/default_worker.py --node-ip-address=10.0.0.2",
+                               "cae": {"cae_file": str(node_cache / "cae" / "cae-paper.pt"), "cae_source": "cached"}})
+    spec = RunSpec("exp4", ("configs/exp4.yaml",), ("run.seed=0",), 0, "exp4/seed0",
+                   command="pemj grid --configs configs/exp4.yaml --seeds 1 --backend ray",
+                   driver_cache="/home/me/.cache/pemj")
+    record_driver(spec, folder)
+    info = RunLog(folder).read_info()
+    assert info["command"] == spec.command and info["worker_command"].startswith("/ray/default_worker.py")
+    assert info["cae"]["cae_file"] == "/home/me/.cache/pemj/cae/cae-paper.pt"
+    assert info["cae"]["cae_file_on_node"] == str(node_cache / "cae" / "cae-paper.pt")
+    assert record_driver(spec, folder) is None, "a second call changes nothing"
+
+
+def test_a_local_grid_plans_its_command_and_cache(tmp_path):
+    from pemj.cache import cache_dir
+    from pemj.grid import plan_grid
+
+    spec = plan_grid([TINY], 1)[0]
+    assert spec.driver_cache == str(cache_dir()) and spec.command
