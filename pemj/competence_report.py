@@ -278,8 +278,9 @@ def plot_curves(runs: dict[str, CompetenceRuns], path: Path, samples_budget: int
             axis.set_xlabel(x_label)
             axis.set_ylabel(label)
             axis.grid(alpha=0.3)
-            if axis_name == "samples":
-                axis.set_xscale("log")
+            positive = [b for r in runs.values() for b in r.budgets if b > 0]
+            if axis_name == "samples" and positive:  # linear up to the first budget (0 is a point), log beyond
+                axis.set_xscale("symlog", linthresh=float(min(positive)))
     handles, labels = axes[0, 0].get_legend_handles_labels()
     extra = [(h, lab) for h, lab in zip(*axes[1, 0].get_legend_handles_labels()) if lab not in labels]
     figure.legend(handles + [h for h, _ in extra], labels + [lab for _, lab in extra], loc="lower center",
