@@ -281,6 +281,7 @@ def plot_curves(runs: dict[str, CompetenceRuns], path: Path, samples_budget: int
             positive = [b for r in runs.values() for b in r.budgets if b > 0]
             if axis_name == "samples" and positive:  # linear up to the first budget (0 is a point), log beyond
                 axis.set_xscale("symlog", linthresh=float(min(positive)))
+                axis.set_xlim(left=0)
     handles, labels = axes[0, 0].get_legend_handles_labels()
     extra = [(h, lab) for h, lab in zip(*axes[1, 0].get_legend_handles_labels()) if lab not in labels]
     figure.legend(handles + [h for h, _ in extra], labels + [lab for _, lab in extra], loc="lower center",
@@ -331,7 +332,6 @@ def plot_rliable(budgets: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
     per budget (equal iterations, equal samples)."""
     from rliable import plot_utils
 
-    from pemj.report import _save
 
     names = list(next(iter(budgets.values())))
     points, intervals = {}, {}
@@ -344,24 +344,33 @@ def plot_rliable(budgets: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
             intervals[name].append(np.array([estimates[name]["low"], estimates[name]["high"]]))
     point_estimates = {name: np.array(points[name]) for name in names}
     interval_estimates = {name: np.stack(intervals[name], axis=1) for name in names}
-    figure, _ = plot_utils.plot_interval_estimates(point_estimates, interval_estimates,
-                                                   metric_names=[f"IQM reach error, mm: {label}" for label in budgets],
-                                                   algorithms=names, xlabel="mm (lower is better)",
-                                                   subfigure_width=4.2, row_height=0.45)
-    return _save(figure, path)
+    figure, _ = plot_utils.plot_interval_estimates(point_estimates, interval_estimates, metric_names=list(budgets),
+                                                   algorithms=names, subfigure_width=4.6, row_height=0.45,
+                                                   xlabel="IQM reach error over seeds, mm (lower is better)")
+    figure.suptitle("rliable: interquartile mean with stratified bootstrap 95 % intervals", fontsize=11, y=1.04)
+    return _save_whole(figure, path)
+
+
+def _save_whole(figure: Any, path: Path) -> Path:
+    """Save one of rliable's figures with everything it draws outside its axes (labels, names) inside the file."""
+    from pemj.report import FIGURE_DPI
+
+    figure.savefig(path, dpi=FIGURE_DPI, bbox_inches="tight")
+    _pyplot_().close(figure)
+    return path
 
 
 def plot_improvement(pairs: dict[str, dict[str, float]], path: Path) -> Path:
     """rliable's probability-of-improvement figure, P(X better than Y) with 95 % intervals, one row per pair."""
     from rliable import plot_utils
 
-    from pemj.report import _save
 
     estimates = {pair: value["p"] for pair, value in pairs.items()}
     intervals = {pair: np.array([value["low"], value["high"]]) for pair, value in pairs.items()}
     axis = plot_utils.plot_probability_of_improvement(estimates, intervals, figsize=(5, 0.45 * len(pairs) + 1.2),
                                                       xlabel="P(X has the lower reach error than Y)")
-    return _save(axis.figure, path)
+    axis.figure.suptitle("rliable: probability of improvement at the run's end, 95 % intervals", fontsize=10, y=1.06)
+    return _save_whole(axis.figure, path)
 
 
 # --- the section -------------------------------------------------------------------------------------------
