@@ -89,6 +89,9 @@ def _parser() -> argparse.ArgumentParser:
     dataset.add_argument("--out", metavar="FILE", help="dataset file to write (default: the cache)")
     dataset.add_argument("--jpeg-folder", metavar="DIR",
                          help="also write the frames in the authors' x{XXX}_y{YYY}.jpeg layout")
+    dataset.add_argument("--authors-pickle", metavar="FILE",
+                         help="also write the frames as the authors' program reads them (compressed_dataset.pkl: "
+                              "a gzip-compressed pickle of image, position and command; tools/authors/)")
     dataset.add_argument("--contact-sheet", metavar="PNG", help="where to write the contact sheet")
     dataset.add_argument("--force", action="store_true", help="rescan even if the file exists")
     dataset.add_argument("--frame", metavar="PNG",
@@ -1319,7 +1322,8 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     check_can_create(out, "--out", "file")
     if args.jpeg_folder:
         check_can_create(args.jpeg_folder, "--jpeg-folder")
-    for option, value in (("--contact-sheet", args.contact_sheet), ("--frame", args.frame)):
+    for option, value in (("--contact-sheet", args.contact_sheet), ("--frame", args.frame),
+                          ("--authors-pickle", args.authors_pickle)):
         if value:
             check_can_create(value, option, "file")
     if out.exists() and not args.force:
@@ -1340,6 +1344,9 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
               f"(frame at x={x:g} mm, y={y:g} mm, 8x)")
     if args.jpeg_folder:
         print(f"pemj: wrote {ds.write_jpeg_folder(data, args.jpeg_folder)} ({len(data):,} JPEG files)")
+    if args.authors_pickle:
+        print(f"pemj: wrote {ds.write_authors_pickle(data, args.authors_pickle)} ({len(data):,} frames in the authors' "
+              "format)")
     return 0
 
 

@@ -367,6 +367,110 @@ def write_jpeg_folder(dataset: Dataset, folder: str | Path) -> Path:
     return folder
 
 
+AUTHORS_PICKLE_NAME = "compressed_dataset.pkl"
+"""The file the authors' program reads from its ``directory_romi_dataset`` (AC §2: their ``romi_dataset_pkl``)."""
+AUTHORS_POSITION = ("utils", "Position")
+"""The class the authors' pickle holds positions as: their ``scripts/utils.py``'s ``Position`` (x, y, z, speed)."""
+AUTHORS_Z_MM, AUTHORS_SPEED = -90, 1400
+"""The z and speed their ``Position()`` starts with (the gantry's fixed height and speed): written as they are."""
+
+
+class _AuthorsPosition:
+    """The authors' ``utils.Position``, as this module writes and reads it: attributes x, y (mm), z, speed."""
+
+    def __init__(self, x: float = 0.0, y: float = 0.0) -> None:
+        self.x, self.y, self.z, self.speed = x, y, AUTHORS_Z_MM, AUTHORS_SPEED
+
+
+def write_authors_pickle(dataset: Dataset, path: str | Path) -> Path:
+    """Write ``dataset`` in the format the authors' program reads (``compressed_dataset.pkl``: a gzip-compressed
+    pickle of a list of ``{"image", "position", "command"}``, the image a (64, 64) uint8 grey frame, position and
+    command their ``utils.Position`` with x, y in mm): one entry per frame, in the dataset's order, position and
+    command both at its grid point (where a frame of the scan belongs, and what their look-up indexes by
+    ``int(x / 5)``). Needs none of their code: the positions are pickled under their class's name
+    (:data:`AUTHORS_POSITION`), which their ``scripts/`` folder provides when they load it. Atomic."""
+    import gzip
+    import pickle
+    import sys
+    import types
+
+    from pemj.files import atomic_writer
+
+    module, name = AUTHORS_POSITION
+    stand_in = types.ModuleType(module)
+    position_class = type(name, (_AuthorsPosition,), {"__module__": module, "__qualname__": name})
+    setattr(stand_in, name, position_class)
+    entries = []
+    for frame, (x, y) in zip(dataset.frames, np.asarray(dataset.grid_mm, dtype=np.float64)):
+        where = position_class(float(x), float(y))
+        entries.append({"image": np.ascontiguousarray(frame, dtype=np.uint8), "position": where,
+                        "command": position_class(float(x), float(y))})
+    Path(path).expanduser().parent.mkdir(parents=True, exist_ok=True)
+    previous = sys.modules.get(module)
+    sys.modules[module] = stand_in  # pickle looks the class up by its module's name while it writes
+    try:
+        with atomic_writer(Path(path).expanduser()) as stream, gzip.GzipFile(fileobj=stream, mode="wb",
+                                                                              mtime=0) as archive:
+            pickle.dump(entries, archive, protocol=4)
+    finally:
+        if previous is None:
+            del sys.modules[module]
+        else:
+            sys.modules[module] = previous
+    return Path(path).expanduser()
+
+
+class _AuthorsUnpickler:
+    """Reads the authors' pickle without their code: their ``utils.Position`` becomes :class:`_AuthorsPosition`,
+    plain containers and NumPy arrays load as usual, and any other class is refused (a pickle can run code)."""
+
+    ALLOWED = {("numpy", "ndarray"), ("numpy", "dtype"), ("numpy.core.multiarray", "_reconstruct"),
+               ("numpy._core.multiarray", "_reconstruct"), ("numpy.core.multiarray", "scalar"),
+               ("numpy._core.multiarray", "scalar"), ("copyreg", "_reconstructor"), ("builtins", "object")}
+
+    @classmethod
+    def load(cls, handle: Any) -> Any:
+        import importlib
+        import pickle
+
+        class Unpickler(pickle.Unpickler):
+            def find_class(self, module: str, name: str) -> Any:
+                if (module, name) == AUTHORS_POSITION:
+                    return _AuthorsPosition
+                if (module, name) in cls.ALLOWED:
+                    return getattr(importlib.import_module(module), name)
+                raise pickle.UnpicklingError(f"{module}.{name} is not part of the authors' dataset format")
+
+        return Unpickler(handle).load()
+
+
+def read_authors_pickle(path: str | Path, dataset_config: DatasetConfig) -> Dataset:
+    """A :class:`Dataset` from a file in the authors' format (:func:`write_authors_pickle`, or theirs): frames
+    (converted to grey where they are colour, with their weights), positions from ``position`` (mm), the grid
+    from it rounded to ``dataset.grid_step_mm``, and the test set drawn as pemj draws it; refused in one line
+    where it is not such a file."""
+    import gzip
+    import pickle
+
+    path = Path(path).expanduser()
+    try:
+        with gzip.open(path, "rb") as handle:
+            entries = _AuthorsUnpickler.load(handle)
+        frames = np.stack([to_gray(np.asarray(entry["image"])) if np.asarray(entry["image"]).ndim == 3
+                           else np.asarray(entry["image"], dtype=np.uint8) for entry in entries])
+        positions = np.array([[float(entry["position"].x), float(entry["position"].y)] for entry in entries])
+    except (OSError, EOFError, pickle.UnpicklingError, KeyError, TypeError, AttributeError, ValueError) as error:
+        raise PemjError(f"{path} is not a dataset in the authors' format ({type(error).__name__}: "
+                        f"{str(error).splitlines()[0] if str(error) else 'damaged'})") from None
+    step = dataset_config.grid_step_mm
+    grid = np.round(positions / step) * step
+    manifest = {"source": "authors_pickle", "path": str(path), "frames": int(len(frames)),
+                "test": {"size": dataset_config.test_size, "seed": dataset_config.test_seed,
+                         "with_replacement": dataset_config.test_with_replacement}}
+    return Dataset(frames=frames, positions_mm=positions, grid_mm=grid,
+                   test_indices=draw_test_indices(len(frames), dataset_config), manifest=manifest)
+
+
 def _mm_text(value: float) -> str:
     """Grid mm as in the authors' names: an integer, zero-padded to 3 digits; else a decimal."""
     return f"{int(round(value)):03d}" if abs(value - round(value)) < 1e-9 else f"{value:g}"
