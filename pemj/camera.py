@@ -379,10 +379,10 @@ class FakeCamera:
 
     def render(self, data: mujoco.MjData) -> np.ndarray:
         """The synthetic frame at ``data``'s carriage position (a gantry's joints ``x``, ``y``), or, on another
-        body, where its camera looks and with its heading (:mod:`pemj.sim`'s definitions), (size, size) uint8."""
+        body, where its camera looks and with its heading (:mod:`pemj.view`'s definitions), (size, size) uint8."""
         if self._qpos is not None:
             return self.frame_at(np.array([data.qpos[i] for i in self._qpos]) * 1000.0)
-        from pemj.sim import heading_deg, look_point_mm
+        from pemj.view import heading_deg, look_point_mm
 
         mujoco.mj_kinematics(self.model, data)
         mujoco.mj_camlight(self.model, data)

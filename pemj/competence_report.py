@@ -24,17 +24,16 @@ from typing import Any
 import numpy as np
 
 from pemj.errors import PemjError
+from pemj.plots import FIGURE_DPI
+from pemj.plots import _pyplot as _pyplot_
+from pemj.statistics import (ALPHA, claim_verdict, comparison_verdict, iqm_intervals, mean_and_halfwidth, oriented,
+                             pairwise_tests, probability_better)
 
 MEASURE = "look_error_mm_mean"
 """The primary competence measure: the mean over the test goals of the executed look point's error, mm."""
 MEASURE_LABEL = "mean reach error (mm on the desk)"
 SHARE = "reached_50mm"
 """The secondary measure: the share of goals reached within 50 mm (two desk cells)."""
-BOOTSTRAP_REPS = 2000
-"""Bootstrap resamples of rliable's interval estimates (its examples use 2,000 for the probability of improvement)."""
-REPORT_SEED = 36
-"""The bootstrap's seed: the same runs give the same intervals."""
-ALPHA = 0.05
 
 
 @dataclass
@@ -123,59 +122,6 @@ def equal_samples_budget(runs: dict[str, CompetenceRuns]) -> int | None:
     return max(common) if common else None
 
 
-# --- rliable -----------------------------------------------------------------------------------------------
-
-def _rng() -> np.random.RandomState:
-    """The bootstrap's generator, seeded (rliable passes a RandomState to arch, which warns that it prefers a
-    Generator; the warning is silenced where rliable is called, :func:`_quiet`)."""
-    return np.random.RandomState(REPORT_SEED)
-
-
-def _quiet() -> Any:
-    """A context that hides arch's FutureWarning about rliable's RandomState (the intervals are the same)."""
-    import warnings
-
-    context = warnings.catch_warnings()
-    context.__enter__()
-    warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
-    return context
-
-
-def iqm_intervals(values: dict[str, np.ndarray]) -> dict[str, dict[str, float]]:
-    """rliable's interquartile mean over seeds with its stratified bootstrap 95 % interval, per experiment
-    (``values``: name → (seeds,) errors); also the plain mean."""
-    from rliable import library as rly
-    from rliable import metrics
-
-    scores = {name: np.asarray(v, dtype=np.float64).reshape(-1, 1) for name, v in values.items()}
-    quiet = _quiet()
-    try:
-        points, intervals = rly.get_interval_estimates(scores, lambda x: np.array([metrics.aggregate_iqm(x)]),
-                                                       reps=BOOTSTRAP_REPS, random_state=_rng())
-    finally:
-        quiet.__exit__(None, None, None)
-    return {name: {"iqm": float(points[name][0]), "low": float(intervals[name][0, 0]),
-                   "high": float(intervals[name][1, 0]), "mean": float(np.mean(values[name])),
-                   "n": int(len(values[name]))} for name in values}
-
-
-def probability_better(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
-    """P(X better than Y) for errors (lower is better): rliable's probability of improvement of −X over −Y (the
-    Mann–Whitney U statistic / (n m)), with its stratified bootstrap 95 % interval."""
-    from rliable import library as rly
-    from rliable import metrics
-
-    pair = {"x,y": (-np.asarray(x, dtype=np.float64).reshape(-1, 1), -np.asarray(y, dtype=np.float64).reshape(-1, 1))}
-    quiet = _quiet()
-    try:
-        points, intervals = rly.get_interval_estimates(pair, metrics.probability_of_improvement, reps=BOOTSTRAP_REPS,
-                                                       random_state=_rng())
-    finally:
-        quiet.__exit__(None, None, None)
-    low, high = np.asarray(intervals["x,y"], dtype=np.float64).reshape(-1)
-    return {"p": float(points["x,y"]), "low": float(low), "high": float(high)}
-
-
 # --- claims ------------------------------------------------------------------------------------------------
 
 VERDICT_TEXT = (
@@ -199,21 +145,24 @@ class _Finals:
         return self.values
 
 
-def judge(values: dict[str, np.ndarray]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
+def judge(values: dict[str, np.ndarray], paper: set[str]) -> tuple[list[dict[str, Any]], list[dict[str, Any]]]:
     """(claims, pairwise tests) in the competence measure at one budget (``values``: name → (seeds,) errors): the
     paper's three claims where their experiments are present, then "exp4 beats B" and "exp0 beats B" for every
-    baseline B (an experiment that is not exp0–exp7)."""
-    from pemj.report import _pair, _verdict, claim_verdict, is_paper_experiment, pairwise_tests
+    baseline B (an experiment not in ``paper``, the paper's exp0–exp7)."""
+
+    def is_paper_experiment(name: str) -> bool:
+        return name in paper
 
     tests = pairwise_tests({name: _Finals(np.asarray(v)) for name, v in values.items()}, MEASURE)
     names = list(values)
 
     def beats(a: str, b: str) -> dict[str, Any]:
-        row = _pair(tests, a, b)
+        row = oriented(tests, a, b)
         return {"comparison": f"{a} beats {b}", "mean_a": row["mean_a"], "mean_b": row["mean_b"],
                 "difference": row["difference"], "p_holm": row["p_holm"],
                 "probability_better": probability_better(values[a], values[b]),
-                "verdict": _verdict(row["difference"] < 0, bool(np.isfinite(row["p_holm"]) and row["p_holm"] < ALPHA))}
+                "verdict": comparison_verdict(row["difference"] < 0,
+                                              bool(np.isfinite(row["p_holm"]) and row["p_holm"] < ALPHA))}
 
     claims = []
     if "exp3" in names and len(names) > 1:
@@ -238,18 +187,21 @@ def judge(values: dict[str, np.ndarray]) -> tuple[list[dict[str, Any]], list[dic
 
 # --- figures -----------------------------------------------------------------------------------------------
 
-def _colours(names: list[str]) -> dict[str, Any]:
-    from pemj.report import _pyplot
+def _save(figure: Any, path: Path) -> Path:
+    """Write ``figure`` to ``path`` and close it."""
+    figure.savefig(path, dpi=FIGURE_DPI)
+    _pyplot_().close(figure)
+    return path
 
-    palette = _pyplot().get_cmap("tab10")
+
+def _colours(names: list[str]) -> dict[str, Any]:
+    palette = _pyplot_().get_cmap("tab10")
     return {name: palette(k % 10) for k, name in enumerate(names)}
 
 
 def plot_curves(runs: dict[str, CompetenceRuns], path: Path, samples_budget: int | None) -> Path:
     """Mean reach error and share reached within 50 mm, mean over seeds with 95 % t-bands, against iterations
     (top) and samples observed (bottom); the trivial policies' errors as dashed lines."""
-    from pemj.report import _save, mean_and_halfwidth
-
     plt = _pyplot_()
     colours = _colours(list(runs))
     figure, axes = plt.subplots(2, 2, figsize=(12, 8.5))
@@ -291,17 +243,9 @@ def plot_curves(runs: dict[str, CompetenceRuns], path: Path, samples_budget: int
     return _save(figure, path)
 
 
-def _pyplot_() -> Any:
-    from pemj.report import _pyplot
-
-    return _pyplot()
-
-
 def plot_desk_map(runs: dict[str, CompetenceRuns], path: Path) -> Path | None:
     """One panel per experiment: each test goal at its look point on the desk, coloured by its reach error at the
     run's end (mean over seeds, mm); None when the runs do not hold the goals' look points."""
-    from pemj.report import _save
-
     shown = {name: r for name, r in runs.items() if r.final_per_goal is not None and r.goal_look_mm is not None}
     if not shown:
         return None
@@ -353,8 +297,6 @@ def plot_rliable(budgets: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
 
 def _save_whole(figure: Any, path: Path) -> Path:
     """Save one of rliable's figures with everything it draws outside its axes (labels, names) inside the file."""
-    from pemj.report import FIGURE_DPI
-
     figure.savefig(path, dpi=FIGURE_DPI, bbox_inches="tight")
     _pyplot_().close(figure)
     return path
@@ -379,9 +321,10 @@ def _fmt(value: float, digits: int = 3) -> str:
     return "n/a" if value is None or not np.isfinite(value) else f"{value:.{digits}g}"
 
 
-def competence_section(experiments: dict[str, Any], out: Path) -> tuple[list[str], dict[str, Any]]:
-    """The report's competence section (markdown lines) and its report.json part, with its figures in ``out``;
-    ([], {}) when no experiment's runs hold competence records."""
+def competence_section(experiments: dict[str, Any], out: Path, paper: set[str]) -> tuple[list[str], dict[str, Any]]:
+    """The report's competence section (markdown lines) and its report.json part, with its figures in ``out``
+    (``paper``: the experiments that are the paper's, exp0–exp7; the others are baselines); ([], {}) when no
+    experiment's runs hold competence records."""
     runs = load_competence(experiments)
     if not runs:
         return [], {}
@@ -419,7 +362,7 @@ def competence_section(experiments: dict[str, Any], out: Path) -> tuple[list[str
                               "baseline_mm": baseline, "figures": figures}
     for label, values in at.items():
         estimates = iqm_intervals(values)
-        claims, tests = judge(values)
+        claims, tests = judge(values, paper)
         share_column = {name: (r.final(SHARE) if label.startswith("at iteration") else r.at_budget(budget, SHARE))
                         for name, r in runs.items()}
         iterations_used = {name: (np.full(len(r.seeds), final_iteration) if label.startswith("at iteration")

@@ -19,7 +19,6 @@ Statistics, and why:
 
 from __future__ import annotations
 
-import itertools
 import json
 import math
 import re
@@ -33,6 +32,11 @@ from pemj.errors import PemjError
 from pemj.files import check_can_create, recover_folder_swap, staging_folder, swap_in_folder
 from pemj.grid import run_folders
 from pemj.runlog import GANTRY_AXES, MEMORY_FAR_SPACE, RunLog, desk_points
+from pemj.statistics import (ALPHA, CONFIDENCE, DIRECTION_ONLY, DOES_NOT_HOLD, HOLDS, NOT_SHOWN,  # noqa: F401
+                             VERDICTS, claim_verdict, hedges_g, holm, mean_and_halfwidth, pairwise_tests)
+from pemj.statistics import comparison_verdict as _verdict
+from pemj.statistics import oriented as _pair
+from pemj.statistics import with_holm as _with_holm
 
 FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
@@ -43,8 +47,6 @@ EXPLORATION_CELLS = 10
 exploration measure: 75 mm squares with the default ``sim.motor_range_mm`` of 750."""
 LATE_WINDOW = 1000
 """Iterations at the end of a run over which late exploration is measured."""
-ALPHA = 0.05
-CONFIDENCE = 0.95
 MODELS = (("forward_mse", "forward"), ("inverse_mse", "inverse"))
 
 
@@ -260,71 +262,6 @@ REFERENCE_LINES = {
 """Reference levels drawn on each MSE figure and listed under each table: (key, label, line style)."""
 
 
-def mean_and_halfwidth(samples: np.ndarray, axis: int = 0) -> tuple[np.ndarray, np.ndarray]:
-    """Mean and 95 % t-interval half-width along ``axis`` (half-width NaN for a single sample)."""
-    from scipy import stats
-
-    samples = np.asarray(samples, dtype=np.float64)
-    n = samples.shape[axis]
-    mean = samples.mean(axis=axis)
-    if n < 2:
-        return mean, np.full_like(mean, np.nan)
-    sem = samples.std(axis=axis, ddof=1) / np.sqrt(n)
-    return mean, sem * stats.t.ppf(0.5 + CONFIDENCE / 2, n - 1)
-
-
-def holm(p_values: list[float]) -> list[float]:
-    """Holm–Bonferroni adjusted p-values, in the input order."""
-    order = np.argsort(p_values)
-    m = len(p_values)
-    adjusted = np.empty(m)
-    running = 0.0
-    for rank, index in enumerate(order):
-        running = max(running, min(1.0, (m - rank) * p_values[index]))
-        adjusted[index] = running
-    return adjusted.tolist()
-
-
-def pairwise_tests(experiments: dict[str, Experiment], key: str) -> list[dict[str, Any]]:
-    """Welch's t-test of final MSE for every pair of experiments, Holm-corrected."""
-    from scipy import stats
-
-    rows = []
-    for a, b in itertools.combinations(experiments, 2):
-        x, y = experiments[a].final(key), experiments[b].final(key)
-        if len(x) < 2 or len(y) < 2:
-            p, t = float("nan"), float("nan")
-        else:
-            result = stats.ttest_ind(x, y, equal_var=False)
-            t, p = float(result.statistic), float(result.pvalue)
-        rows.append({"a": a, "b": b, "mean_a": float(x.mean()), "mean_b": float(y.mean()),
-                     "difference": float(x.mean() - y.mean()), "hedges_g": hedges_g(x, y), "t": t, "p": p})
-    return _with_holm(rows)
-
-
-def hedges_g(x: np.ndarray, y: np.ndarray) -> float:
-    """Standardised mean difference (mean x − mean y) / pooled sd, with Hedges' small-sample factor
-    1 − 3 / (4(n_x + n_y) − 9); NaN when either group has fewer than 2 values or no spread."""
-    nx, ny = len(x), len(y)
-    if nx < 2 or ny < 2:
-        return float("nan")
-    pooled = np.sqrt(((nx - 1) * np.var(x, ddof=1) + (ny - 1) * np.var(y, ddof=1)) / (nx + ny - 2))
-    if pooled == 0:
-        return float("nan")
-    return float((np.mean(x) - np.mean(y)) / pooled * (1.0 - 3.0 / (4.0 * (nx + ny) - 9.0)))
-
-
-def _with_holm(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Add "p_holm" to rows that carry "p", correcting over the rows with a finite p."""
-    valid = [i for i, row in enumerate(rows) if np.isfinite(row["p"])]
-    adjusted = holm([rows[i]["p"] for i in valid]) if valid else []
-    for row in rows:
-        row["p_holm"] = float("nan")
-    for i, p_holm in zip(valid, adjusted):
-        rows[i]["p_holm"] = p_holm
-    return rows
-
-
 def change_tests(experiments: dict[str, Experiment], key: str) -> list[dict[str, Any]]:
     """Does an experiment's MSE fall or rise over a run? Final − initial MSE per run, one-sample
     t-test against 0 (a paired test of final vs initial), Holm-corrected over the experiments."""
@@ -342,51 +279,6 @@ def change_tests(experiments: dict[str, Experiment], key: str) -> list[dict[str,
         rows.append({"experiment": name, "n": len(change), "change": float(mean), "ci95": float(half),
                      "rising_runs": int(np.sum(change > 0)), "t": t, "p": p})
     return _with_holm(rows)
-
-
-def _pair(tests: list[dict[str, Any]], a: str, b: str) -> dict[str, Any] | None:
-    """The test of a vs b, oriented so that ``difference`` = mean(a) − mean(b)."""
-    for row in tests:
-        if (row["a"], row["b"]) == (a, b):
-            return row
-        if (row["a"], row["b"]) == (b, a):
-            return {**row, "a": a, "b": b, "mean_a": row["mean_b"], "mean_b": row["mean_a"],
-                    "difference": -row["difference"], "hedges_g": -row["hedges_g"], "t": -row["t"]}
-    return None
-
-
-HOLDS = "holds"
-DIRECTION_ONLY = "direction only (not significant)"
-NOT_SHOWN = "not shown (wrong sign, not significant)"
-DOES_NOT_HOLD = "does not hold"
-VERDICTS = (HOLDS, DIRECTION_ONLY, NOT_SHOWN, DOES_NOT_HOLD)
-"""A comparison's verdict (:data:`VERDICT_RULE`)."""
-
-
-def _verdict(right_direction: bool, significant: bool) -> str:
-    """A comparison's verdict from the sign of its difference and its significance after the Holm correction."""
-    if right_direction:
-        return HOLDS if significant else DIRECTION_ONLY
-    return DOES_NOT_HOLD if significant else NOT_SHOWN
-
-
-def claim_verdict(parts: list[dict[str, Any]], extreme: bool = True) -> str:
-    """A claim's verdict from its comparisons (:data:`VERDICT_RULE`): "holds" when every comparison holds (and, for
-    "learns best" or "slowest", ``extreme``: the experiment is the one at the extreme); "does not hold (…)" when a
-    comparison goes significantly the other way; otherwise "partly shown (…)" when some hold, "not shown (…)" when
-    none does. The brackets say how many of the
-    comparisons hold and name the others by verdict."""
-    held = sum(part["verdict"] == HOLDS for part in parts)
-    if held == len(parts) and extreme:
-        return HOLDS
-    named = {verdict: [p["comparison"] for p in parts if p["verdict"] == verdict] for verdict in VERDICTS[1:]}
-    others = "; ".join(f"{verdict.split(' (')[0]}: {', '.join(names)}" for verdict, names in named.items() if names)
-    if not extreme:
-        others = "; ".join(filter(None, ["not the extreme experiment", others]))
-    count = f"{held} of {len(parts)} comparisons hold" + (f"; {others}" if others else "")
-    if any(part["verdict"] == DOES_NOT_HOLD for part in parts):
-        return f"{DOES_NOT_HOLD} ({count})"
-    return f"{'partly shown' if held else 'not shown'} ({count})"
 
 
 def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]],
@@ -699,8 +591,6 @@ VERDICT_RULE = (
     "does. Either way its verdict says how many of its comparisons hold and "
     "names the others.")
 """The rule that turns the pairwise tests into the claims' verdicts (:func:`judge_claims`), for the report."""
-
-
 
 
 def headline_lines(claims: list[dict[str, Any]]) -> list[str]:
@@ -1023,7 +913,8 @@ def build_report(grid_dir: str | Path, progress: Callable[[str], None] | None = 
     from pemj.competence_report import competence_section
 
     say("the competence in the outcome space, where the runs measured it")
-    competence_lines, competence = competence_section(experiments, out)
+    competence_lines, competence = competence_section(experiments, out,
+                                                      {name for name in experiments if is_paper_experiment(name)})
     if competence_lines:
         lines += [""] + competence_lines
     for key, label in MODELS:

@@ -46,9 +46,8 @@ import numpy as np  # noqa: E402
 from pemj.assets import scene_path  # noqa: E402
 from pemj.config import SimConfig  # noqa: E402
 from pemj.errors import PemjError  # noqa: E402
+from pemj.view import MM_PER_M, heading_deg, look_point_mm, look_points_mm  # noqa: E402,F401  (re-exported)
 
-MM_PER_M = 1000.0
-"""The MJCF is in metres, pemj talks millimetres."""
 DEG_PER_RAD = 180.0 / math.pi
 """The MJCF's joint values are radians, pemj talks degrees."""
 AXES = ("x", "y")
@@ -145,35 +144,6 @@ class Move:
 
     def __len__(self) -> int:
         return len(self.times_s)
-
-
-def look_point_mm(camera_position: np.ndarray, camera_rotation: np.ndarray) -> np.ndarray:
-    """Where a camera looks: its optical axis (−z of ``camera_rotation`` (3, 3), world from camera) from
-    ``camera_position`` (3,) m, met with the desk plane z = 0; (2,) float64 mm. A camera that looks straight
-    down gives its own x, y (the gantry's carriage position, bit for bit)."""
-    axis = -np.asarray(camera_rotation, dtype=np.float64)[:, 2]
-    if axis[2] >= 0.0:
-        raise PemjError(f"camera '{CAMERA_NAME}' does not look down at the desk (its axis is {axis.round(3).tolist()})")
-    depth = camera_position[2] / -axis[2]
-    return (camera_position[:2] + depth * axis[:2]) * MM_PER_M
-
-
-def look_points_mm(camera_positions: np.ndarray, camera_rotations: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """:func:`look_point_mm` and :func:`heading_deg` of k camera poses at once: positions (k, 3) m and rotations
-    (k, 3, 3) → (k, 2) mm and (k,) degrees, with the same arithmetic element by element."""
-    axis = -np.asarray(camera_rotations, dtype=np.float64)[:, :, 2]
-    if np.any(axis[:, 2] >= 0.0):
-        raise PemjError(f"camera '{CAMERA_NAME}' does not look down at the desk")
-    depth = camera_positions[:, 2] / -axis[:, 2]
-    looks = (camera_positions[:, :2] + depth[:, None] * axis[:, :2]) * MM_PER_M
-    headings = np.degrees(np.arctan2(camera_rotations[:, 1, 0], camera_rotations[:, 0, 0]))
-    return looks, headings
-
-
-def heading_deg(camera_rotation: np.ndarray) -> float:
-    """The world angle of the image's right edge (the camera's +x) in the desk plane, degrees in (−180, 180]."""
-    rotation = np.asarray(camera_rotation, dtype=np.float64)
-    return float(math.degrees(math.atan2(rotation[1, 0], rotation[0, 0])))
 
 
 class Body:

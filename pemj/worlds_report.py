@@ -50,8 +50,9 @@ from pemj.files import check_can_create, recover_folder_swap, staging_folder, sw
 from pemj.grid import run_folders
 from pemj.report import (ALPHA, FINAL_WINDOW, INITIAL_WINDOW, MODELS, REFERENCE_LINES, Experiment, _draw_references,
                          _fmt, _limit_y_after_start, _pyplot, _save, _with_holm, change_tests, claim_lines, hedges_g,
-                         judge_claims, load_grid, mean_and_halfwidth, pairwise_tests, references_of,
-                         _verdict, claim_verdict)
+                         judge_claims, load_grid, mean_and_halfwidth, pairwise_tests, references_of)
+from pemj.statistics import claim_verdict
+from pemj.statistics import comparison_verdict as _verdict
 from pemj.runlog import RunLog
 
 WORLD_COLUMNS = ("samples", "memory_size", "path_mm", "amplitude_mm", "command_x", "command_y", "position_x",

@@ -253,7 +253,8 @@ def test_pemj_report_shows_the_competence_section(tmp_path):
 
 
 def test_claim_verdicts_say_how_many_hold():
-    from pemj.report import _verdict, claim_verdict
+    from pemj.statistics import claim_verdict
+    from pemj.statistics import comparison_verdict as _verdict
 
     assert _verdict(True, True) == "holds" and _verdict(True, False) == "direction only (not significant)"
     assert _verdict(False, False) == "not shown (wrong sign, not significant)"

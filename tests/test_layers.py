@@ -13,13 +13,14 @@ PACKAGE = Path(__file__).resolve().parents[1] / "pemj"
 
 LAYERS: dict[str, set[str]] = {
     "common": {"config", "errors", "seeding", "cache", "files", "numerics", "speed_figures"},
-    "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env", "outcome_goals"},
+    "world": {"assets", "gl", "camera", "textures", "sim", "lookup", "dataset", "gym_env", "outcome_goals",
+              "view"},
     "learning": {"models", "training", "epoch", "cae", "memory", "goals"},
     "motivation": {"monitor", "selection"},
     "experiment": {"preparation", "loop", "runlog", "diagnose", "grid", "replay", "tensorboard", "verify",
                    "competence"},
     "presentation": {"plots", "cae_plots", "diagnose_plots", "report", "worlds_report", "cli", "__main__", "api",
-                     "competence_report"},
+                     "competence_report", "statistics"},
     "benchmarks": {"bench_world", "bench_learning", "bench_loop", "bench_costs"},
 }
 """Each module of pemj/ in exactly one layer. ``pemj/__init__.py`` is in none: it is the package's front
@@ -101,3 +102,24 @@ def test_the_checker_sees_lazy_and_from_imports(tmp_path):
     source = tmp_path / "probe.py"
     source.write_text("def f():\n    import torch.nn\n    from pemj import sim\n    from pemj.monitor import valence\n")
     assert _imports(source) == ({"sim", "monitor"}, {"torch"})
+
+
+def test_no_two_modules_import_each_other_even_through_others():
+    """The import graph between pemj's modules (lazy imports included) has no cycle: each module can be read, and
+    tested, with what it depends on below it (camera and sim once imported each other; their shared geometry is
+    pemj.view now)."""
+    graph = {module: _imports(PACKAGE / f"{module}.py")[0] - {module} for module in MODULES}
+    state: dict[str, str] = {}
+
+    def visit(module: str, path: list[str]) -> None:
+        state[module] = "open"
+        for other in sorted(graph.get(module, ())):
+            if state.get(other) == "open":
+                raise AssertionError(f"import cycle: {' -> '.join(path[path.index(other):] + [other])}")
+            if other not in state:
+                visit(other, path + [other])
+        state[module] = "done"
+
+    for module in MODULES:
+        if module not in state:
+            visit(module, [module])
