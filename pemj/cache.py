@@ -15,13 +15,19 @@ CACHE_ENV = "PEMJ_CACHE"
 DEFAULT_CACHE = Path("~/.cache/pemj")
 
 
+def cache_path() -> Path:
+    """Where the cache folder is (``$PEMJ_CACHE``, or ``~/.cache/pemj``), without creating it."""
+    given = os.environ.get(CACHE_ENV, "").strip()
+    return Path(given or str(DEFAULT_CACHE)).expanduser()
+
+
 def cache_dir() -> Path:
     """The cache folder, created if missing. ``$PEMJ_CACHE`` set but empty counts as unset. A folder that exists
     but is read-only (a complete shared cache) is returned as it is: only a write into it fails, naming it."""
     from pemj.files import prepare_folder
 
     given = os.environ.get(CACHE_ENV, "").strip()
-    folder = Path(given or str(DEFAULT_CACHE)).expanduser()
+    folder = cache_path()
     what = f"the cache folder (${CACHE_ENV})" if given else "the cache folder"
     if folder.is_dir():
         return folder

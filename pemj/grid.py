@@ -192,10 +192,10 @@ def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], ite
     stems = [Path(path).stem for path in config_files]
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
-    from pemj.cache import cache_dir
+    from pemj.cache import cache_path
     from pemj.loop import check_world
 
-    driver_cache = cache_dir()
+    driver_cache = cache_path()  # named, not made: a plan that is refused leaves nothing behind
     specs = []
     for seed in chosen:
         for path, stem in zip(config_files, stems):
@@ -212,7 +212,7 @@ def record_driver(spec: RunSpec, folder: Path) -> dict[str, Any] | None:
     """Make the run's run.json say what the grid's driver would: ``command`` the grid's command (the worker's own,
     where it differs, as ``worker_command``), and ``cae.cae_file`` the CAE's path in the driver's cache (the
     node's as ``cae.cae_file_on_node``); returns the updated run.json, or None where nothing changed."""
-    from pemj.cache import cache_dir
+    from pemj.cache import cache_path
 
     log = RunLog(folder)
     try:
@@ -223,7 +223,7 @@ def record_driver(spec: RunSpec, folder: Path) -> dict[str, Any] | None:
     if spec.command and info.get("command") != spec.command:
         changes.update(command=spec.command, worker_command=info.get("command"))
     cae = dict(info.get("cae") or {})
-    local = str(cache_dir())
+    local = str(cache_path())
     if spec.driver_cache and local != spec.driver_cache and str(cae.get("cae_file") or "").startswith(local):
         cae.update(cae_file=spec.driver_cache + cae["cae_file"][len(local):], cae_file_on_node=cae["cae_file"])
         changes["cae"] = cae

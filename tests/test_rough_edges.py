@@ -393,8 +393,8 @@ def test_a_run_made_on_another_node_records_the_grids_command_and_the_drivers_ca
 
 
 def test_a_local_grid_plans_its_command_and_cache(tmp_path):
-    from pemj.cache import cache_dir
+    from pemj.cache import cache_path
     from pemj.grid import plan_grid
 
     spec = plan_grid([TINY], 1)[0]
-    assert spec.driver_cache == str(cache_dir()) and spec.command
+    assert spec.driver_cache == str(cache_path()) and spec.command
