@@ -348,6 +348,9 @@ def competence_section(experiments: dict[str, Any], out: Path, paper: set[str]) 
              + (f": {budget:,}" if budget is not None else ": none in common") + "). Statistics: rliable's "
              "interquartile mean (IQM) over seeds with stratified bootstrap 95 % intervals, the probability of "
              "improvement P(X better than Y) with its interval, and Welch's t-tests, Holm-corrected.", ""]
+    reach_note = paper_test_reach(next(iter(experiments.values())).folders[0])
+    if reach_note:
+        lines += [reach_note, ""]
     baseline = next((r.baseline_mm for r in runs.values() if r.baseline_mm), {})
     if baseline:
         lines += [f"Trivial policies on the same goals: the constant command 0.5 misses by "
@@ -393,6 +396,31 @@ def competence_section(experiments: dict[str, Any], out: Path, paper: set[str]) 
     if "map" in figures:
         lines += [f"![reach error on the desk]({figures['map']})", ""]
     return lines, record
+
+
+def paper_test_reach(folder: Path) -> str | None:
+    """A line on how many of the paper's test points lie outside what the commands reach, for the run in
+    ``folder``: on a raster scan (the gantry), the test points beyond ``sim.motor_range_mm``; on a motor sample
+    (the arms), none, since its test set is a sample of the commands; None where the dataset was given."""
+    from pemj.config import config_from_dict
+    from pemj.dataset import scan_test_points_mm
+    from pemj.runlog import GANTRY_AXES, RunLog
+
+    log = RunLog(folder)
+    config = config_from_dict(log.read_config())
+    if config.dataset.path or config.dataset.authors_folder:
+        return None
+    if tuple(log.read_info().get("motor_names") or GANTRY_AXES) != GANTRY_AXES:
+        return (f"The paper's test set here is a sample of the body's commands ({config.dataset.test_size} of them): "
+                "every point is within reach, and it is the motor babbler's own distribution.")
+    points = scan_test_points_mm(config.dataset)
+    reach = config.sim.motor_range_mm
+    outside = int(np.sum(np.any(points > reach + 1e-9, axis=1)))
+    edge = int(np.sum(np.any(np.abs(points - reach) <= 1e-9, axis=1) & ~np.any(points > reach + 1e-9, axis=1)))
+    return (f"The paper's test set ({len(points)} points of the scan, up to {config.dataset.grid_max_mm:g} mm) has "
+            f"{outside} ({100 * outside / len(points):.1f} %) beyond the commanded range (0–{reach:g} mm), which no "
+            f"method can reach" + (f", and {edge} on its edge (reached only by a command of exactly 1)" if edge else "")
+            + "; every outcome test goal is within it.")
 
 
 def _goal_count(runs: dict[str, CompetenceRuns]) -> str:

@@ -141,6 +141,15 @@ def grid_axis(dataset_config: DatasetConfig) -> np.ndarray:
     return axis
 
 
+def scan_test_points_mm(dataset_config: DatasetConfig) -> np.ndarray:
+    """The grid points of a raster scan's test set, (test_size, 2) mm, from the settings alone (the scan's frame
+    ``ix · n + iy`` is the point (axis[ix], axis[iy]), :func:`scan`): what the paper's test set asks the models
+    about, whether or not the commands can reach it."""
+    axis = grid_axis(dataset_config)
+    test = draw_test_indices(len(axis) ** 2, dataset_config)
+    return np.stack([axis[test // len(axis)], axis[test % len(axis)]], axis=1)
+
+
 def draw_test_indices(n: int, dataset_config: DatasetConfig) -> np.ndarray:
     """The fixed test set: ``test_size`` indices in [0, n), (test_size,) int64 (see module doc)."""
     size = dataset_config.test_size

@@ -267,3 +267,19 @@ def test_claim_verdicts_say_how_many_hold():
         "extreme experiment)"
     wrong = parts[:2] + [{"comparison": "c2", "verdict": "does not hold"}]
     assert claim_verdict(wrong) == "does not hold (2 of 3 comparisons hold; does not hold: c2)"
+
+
+def test_the_report_counts_the_papers_test_points_out_of_reach():
+    from pemj.config import build_config
+    from pemj.dataset import scan_test_points_mm
+
+    points = scan_test_points_mm(build_config([], []).dataset)
+    assert points.shape == (200, 2) and points.max() <= 785.0
+    beyond = int(np.sum(np.any(points > 750.0, axis=1)))
+    assert 0 < beyond < 200, "the v3 scan reaches 785 mm, the commands 750 mm: some test points lie beyond"
+
+
+def test_the_scans_test_points_are_the_datasets(fake_dataset, small_dataset_config):
+    from pemj.dataset import scan_test_points_mm
+
+    assert np.array_equal(scan_test_points_mm(small_dataset_config), fake_dataset.grid_mm[fake_dataset.test_indices])
