@@ -72,18 +72,22 @@ COLUMNS_READ = ("goals", MEASURE, SHARE, "code_distance_mean", "look_error_mm_me
 
 
 def load_competence(experiments: dict[str, Any]) -> dict[str, CompetenceRuns]:
-    """The competence records of each experiment of :func:`pemj.report.load_grid` whose every run holds them; an
-    experiment with some runs lacking them is left out whole (a comparison on fewer seeds would not say so)."""
+    """The competence records of each experiment of :func:`pemj.report.load_grid`, from the runs that hold them (a
+    run made before the evaluation, or with it off, holds none); an experiment none of whose runs holds them is
+    left out. :attr:`CompetenceRuns.seeds` says which seeds count, and the section names the runs left out."""
     from pemj.competence import PER_GOAL_FILE, read_competence
 
     found = {}
     for name, experiment in experiments.items():
-        tables = [read_competence(folder) for folder in experiment.folders]
-        if not tables or any(table is None for table in tables):
+        held = [(seed, folder, read_competence(folder)) for seed, folder in zip(experiment.seeds, experiment.folders)]
+        held = [(seed, folder, table) for seed, folder, table in held if table is not None]
+        if not held:
             continue
+        seeds = [seed for seed, _, _ in held]
+        tables = [table for _, _, table in held]
         per_iteration, per_samples, finals, samples_goals = [], [], [], []
         looks, baseline = None, {}
-        for folder, table in zip(experiment.folders, tables):
+        for (_, folder, table) in held:
             done = table["schedule"] == "iterations"
             per_iteration.append({column: table[column][done] for column in ("iteration", *COLUMNS_READ)})
             spent = table["schedule"] == "samples"
@@ -105,7 +109,7 @@ def load_competence(experiments: dict[str, Any]) -> dict[str, CompetenceRuns]:
                             "evaluation.every and --iterations only")
         reached = min(len(run["budget"]) for run in per_samples)
         found[name] = CompetenceRuns(
-            name=name, seeds=list(experiment.seeds), iterations=per_iteration[0]["iteration"],
+            name=name, seeds=seeds, iterations=per_iteration[0]["iteration"],
             by_iteration={column: np.stack([run[column] for run in per_iteration]) for column in COLUMNS_READ},
             budgets=per_samples[0]["budget"][:reached],
             by_samples={column: np.stack([run[column][:reached] for run in per_samples]) for column in COLUMNS_READ},
@@ -348,6 +352,12 @@ def competence_section(experiments: dict[str, Any], out: Path, paper: set[str]) 
              + (f": {budget:,}" if budget is not None else ": none in common") + "). Statistics: rliable's "
              "interquartile mean (IQM) over seeds with stratified bootstrap 95 % intervals, the probability of "
              "improvement P(X better than Y) with its interval, and Welch's t-tests, Holm-corrected.", ""]
+    without = {name: len(experiments[name].seeds) - len(r.seeds) for name, r in runs.items()}
+    without.update({name: len(e.seeds) for name, e in experiments.items() if name not in runs})
+    if any(without.values()):
+        lines += ["Runs without competence records (made before the evaluation, or not rerun with it yet), left out "
+                  "of this section: " + ", ".join(f"{name} {count} of {len(experiments[name].seeds)}"
+                                                  for name, count in without.items() if count) + ".", ""]
     reach_note = paper_test_reach(next(iter(experiments.values())).folders[0])
     if reach_note:
         lines += [reach_note, ""]

@@ -283,3 +283,18 @@ def test_the_scans_test_points_are_the_datasets(fake_dataset, small_dataset_conf
     from pemj.dataset import scan_test_points_mm
 
     assert np.array_equal(scan_test_points_mm(small_dataset_config), fake_dataset.grid_mm[fake_dataset.test_indices])
+
+
+def test_a_grid_partly_rerun_with_the_evaluation_reports_the_runs_that_have_it(tmp_path):
+    from test_report import _fake_run
+
+    from pemj.report import build_report
+
+    rng = np.random.default_rng(1)
+    for name, level, samples in (("exp4", 60.0, 80), ("random_motor", 150.0, 400)):
+        for seed in range(3):
+            _fake_competence_run(tmp_path / name / f"seed{seed}", seed, level, samples, rng)
+    _fake_run(tmp_path / "exp4" / "seed3", 3, 2.0, 1.0, rng)  # made before the evaluation
+    text = build_report(tmp_path).read_text()
+    assert "left out of this section: exp4 1 of 4." in text
+    assert "| exp4 | 3 |" in text
