@@ -395,7 +395,9 @@ def competence_section(experiments: dict[str, Any], out: Path, paper: set[str]) 
                               f"{p['probability_better']['high']:.2f}] ({p['verdict']})" for p in claim["details"])
             lines.append(f"| {claim['claim']} | **{claim['verdict']}** | {parts} |")
         lines.append("")
-        record["budgets"][label] = {"iqm": estimates, "claims": claims, "tests": tests}
+        record["budgets"][label] = {"iqm": estimates, "claims": claims, "tests": tests,
+                                    "within_50mm": {name: float(np.mean(v)) for name, v in share_column.items()},
+                                    "iterations_used": {name: float(np.mean(v)) for name, v in iterations_used.items()}}
     pairs = {f"{p['comparison'].split(' beats ')[0]},{p['comparison'].split(' beats ')[1]}": p["probability_better"]
              for claim in record["budgets"][next(iter(at))]["claims"] for p in claim["details"]}
     if pairs:
