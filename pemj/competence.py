@@ -39,7 +39,6 @@ PER_GOAL_FILE = "competence_goals.npz"
 """Each evaluation's per-goal look-point errors (mm) and code distances, for the desk maps."""
 REACH_THRESHOLDS_MM = (25.0, 50.0)
 """A goal counts as reached within these look-point errors (mm): one and two desk cells."""
-SCHEDULES = ("iterations", "samples")
 BUDGET_COLUMNS = ("samples_observed", "memory_writes", "path_mm", "motion_s")
 """The experience spent before an evaluation: path samples offered to the memory, memory writes, the look point's
 path length (mm) and simulated seconds of motion (0 in the look-up world, where nothing moves)."""
@@ -58,10 +57,8 @@ def heading_difference_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
 
 @dataclass(frozen=True)
 class Reach:
-    """One evaluation of every goal: ``commands`` (n, N) executed, ``look_error_mm`` (n,), ``code_distance`` (n,),
-    ``heading_error_deg`` (n,)."""
+    """One evaluation of every goal: ``look_error_mm`` (n,), ``code_distance`` (n,), ``heading_error_deg`` (n,)."""
 
-    commands: np.ndarray
     look_error_mm: np.ndarray
     code_distance: np.ndarray
     heading_error_deg: np.ndarray
@@ -86,8 +83,7 @@ def execute(commands: np.ndarray, world: Any, encode: Callable[[np.ndarray], np.
     commands = np.clip(np.asarray(commands, dtype=np.float64), 0.0, 1.0)
     reached_codes = encode(world.render_commands(commands))
     look, heading = world.views_at(commands)
-    return Reach(commands=commands,
-                 look_error_mm=np.linalg.norm(look - goals.look_mm, axis=1),
+    return Reach(look_error_mm=np.linalg.norm(look - goals.look_mm, axis=1),
                  code_distance=np.linalg.norm(np.asarray(goal_codes, dtype=np.float64) - reached_codes, axis=1),
                  heading_error_deg=heading_difference_deg(heading, goals.heading_deg))
 

@@ -42,9 +42,8 @@ class CompetenceRuns:
 
     ``iterations`` (p,): the iteration schedule's points; ``by_iteration[column]`` (seeds, p). ``budgets`` (q,):
     the sample schedule's points that every seed reached; ``by_samples[column]`` (seeds, q). ``final_per_goal``
-    (seeds, goals): each goal's look error at the last iteration point; ``per_goal_at`` maps a sample budget to the
-    same at that point. ``goal_look_mm`` (goals, 2) and ``baseline_mm`` from the runs' per-goal files, when they
-    hold them."""
+    (seeds, goals): each goal's look error at the last iteration point. ``goal_look_mm`` (goals, 2) and
+    ``baseline_mm`` from the runs' per-goal files, when they hold them."""
 
     name: str
     seeds: list[int]
@@ -53,7 +52,6 @@ class CompetenceRuns:
     budgets: np.ndarray
     by_samples: dict[str, np.ndarray]
     final_per_goal: np.ndarray | None
-    samples_per_goal: list[dict[int, np.ndarray]] = field(default_factory=list)
     goal_look_mm: np.ndarray | None = None
     baseline_mm: dict[str, float] = field(default_factory=dict)
 
@@ -85,7 +83,7 @@ def load_competence(experiments: dict[str, Any]) -> dict[str, CompetenceRuns]:
             continue
         seeds = [seed for seed, _, _ in held]
         tables = [table for _, _, table in held]
-        per_iteration, per_samples, finals, samples_goals = [], [], [], []
+        per_iteration, per_samples, finals = [], [], []
         looks, baseline = None, {}
         for (_, folder, table) in held:
             done = table["schedule"] == "iterations"
@@ -97,8 +95,6 @@ def load_competence(experiments: dict[str, Any]) -> dict[str, CompetenceRuns]:
                 with np.load(arrays_path) as arrays:
                     errors = arrays["look_error_mm"].astype(np.float64)
                     finals.append(errors[np.flatnonzero(done)[-1]])
-                    samples_goals.append({int(b): errors[i]
-                                          for i, b in zip(np.flatnonzero(spent), table["budget"][spent])})
                     if "goal_look_mm" in arrays.files:
                         looks = arrays["goal_look_mm"]
                         baseline = {"centre": float(arrays["baseline_centre_mm"]),
@@ -114,7 +110,6 @@ def load_competence(experiments: dict[str, Any]) -> dict[str, CompetenceRuns]:
             budgets=per_samples[0]["budget"][:reached],
             by_samples={column: np.stack([run[column][:reached] for run in per_samples]) for column in COLUMNS_READ},
             final_per_goal=np.stack(finals) if len(finals) == len(tables) else None,
-            samples_per_goal=samples_goals if len(samples_goals) == len(tables) else [],
             goal_look_mm=looks, baseline_mm=baseline)
     return found
 

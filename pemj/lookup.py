@@ -227,7 +227,7 @@ class LookupWorld:
         targets = np.asarray(commands, dtype=np.float64).reshape(-1, 2)
         if not np.all(np.isfinite(targets)):
             raise PemjError("look-up world commands must be finite")
-        points = np.stack([truncate_mm(self.normalised_to_mm(target)) for target in targets]).reshape(-1, 2)
+        points = truncate_mm(self.normalised_to_mm(targets))
         cells = np.rint(round_to_grid(points, self.grid_step_mm) / self.grid_step_mm).astype(np.int64)
         return self.frames[self.table[cells[:, 0], cells[:, 1]]]
 

@@ -27,7 +27,7 @@ import hashlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -163,12 +163,14 @@ def load_test_goals(path: str | Path) -> TestGoals:
     return goals
 
 
-def ensure_test_goals(config: Config, world: Any, world_key: str) -> TestGoals:
-    """The cached goals of this world and these settings (:func:`cache_path`), built (:func:`build_test_goals`)
-    and cached first when missing."""
+def ensure_test_goals(config: Config, open_world: Callable[[], Any], world_key: str) -> tuple[TestGoals, Path]:
+    """The cached goals of this world and these settings and their file (:func:`cache_path`), built
+    (:func:`build_test_goals`) on the world ``open_world()`` gives (a context manager: a body with its camera is
+    opened only when the goals are not cached) and cached first when missing."""
     path = cache_path(config, world_key)
     if path.is_file():
-        return load_test_goals(path)
-    goals = build_test_goals(world, config.evaluation)
+        return load_test_goals(path), path
+    with open_world() as world:
+        goals = build_test_goals(world, config.evaluation)
     save_test_goals(goals, path)
-    return goals
+    return goals, path

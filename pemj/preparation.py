@@ -158,16 +158,9 @@ def prepare_test_goals(config: Config, dataset: Any) -> tuple[Any, Path]:
         from pemj.cae import dataset_fingerprint
         from pemj.lookup import LookupWorld
 
-        key = dataset_fingerprint(dataset)
-        path = outcome_goals.cache_path(config, key)
-        return outcome_goals.ensure_test_goals(config, LookupWorld(config.sim, dataset, config.dataset.grid_step_mm),
-                                               key), path
+        return outcome_goals.ensure_test_goals(
+            config, lambda: LookupWorld(config.sim, dataset, config.dataset.grid_step_mm), dataset_fingerprint(dataset))
     from pemj.dataset import scene_hash
     from pemj.sim import Body
 
-    key = scene_hash(config.sim)
-    path = outcome_goals.cache_path(config, key)
-    if path.is_file():
-        return outcome_goals.load_test_goals(path), path
-    with Body(config.sim, render=True) as body:
-        return outcome_goals.ensure_test_goals(config, body, key), path
+    return outcome_goals.ensure_test_goals(config, lambda: Body(config.sim, render=True), scene_hash(config.sim))

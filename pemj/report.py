@@ -33,10 +33,8 @@ from pemj.files import check_can_create, recover_folder_swap, staging_folder, sw
 from pemj.grid import run_folders
 from pemj.runlog import GANTRY_AXES, MEMORY_FAR_SPACE, RunLog, desk_points
 from pemj.statistics import (ALPHA, CONFIDENCE, DIRECTION_ONLY, DOES_NOT_HOLD, HOLDS, NOT_SHOWN,  # noqa: F401
-                             VERDICTS, claim_verdict, hedges_g, holm, mean_and_halfwidth, pairwise_tests)
-from pemj.statistics import comparison_verdict as _verdict
-from pemj.statistics import oriented as _pair
-from pemj.statistics import with_holm as _with_holm
+                             VERDICTS, claim_verdict, comparison_verdict, hedges_g, holm, mean_and_halfwidth,
+                             oriented, pairwise_tests, with_holm)
 
 FINAL_WINDOW = 200
 """Iterations averaged for a run's final MSE (the last 4 % of a 5000-iteration run)."""
@@ -278,7 +276,7 @@ def change_tests(experiments: dict[str, Experiment], key: str) -> list[dict[str,
             t, p = float(result.statistic), float(result.pvalue)
         rows.append({"experiment": name, "n": len(change), "change": float(mean), "ci95": float(half),
                      "rising_runs": int(np.sum(change > 0)), "t": t, "p": p})
-    return _with_holm(rows)
+    return with_holm(rows)
 
 
 def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[str, Any]]],
@@ -292,11 +290,11 @@ def judge_claims(experiments: dict[str, Experiment], tests: dict[str, list[dict[
     names = set(experiments)
 
     def lower(a: str, b: str, key: str) -> dict[str, Any]:
-        row = _pair(tests[key], a, b)
+        row = oriented(tests[key], a, b)
         better = row["difference"] < 0
         return {"comparison": f"{a} < {b} ({key})", "mean_a": row["mean_a"], "mean_b": row["mean_b"],
                 "difference": row["difference"], "hedges_g": row["hedges_g"],
-                "p_holm": row["p_holm"], "verdict": _verdict(better, row["p_holm"] < ALPHA)}
+                "p_holm": row["p_holm"], "verdict": comparison_verdict(better, row["p_holm"] < ALPHA)}
 
     if {"exp3"} <= names and len(names) > 1:
         parts = [lower(other, "exp3", key) for key, _ in MODELS for other in experiments if other != "exp3"]
@@ -714,7 +712,7 @@ def rejudged(claim: dict[str, Any]) -> dict[str, Any]:
     for part in claim["details"]:
         p_holm = part.get("p_holm")
         significant = p_holm is not None and np.isfinite(p_holm) and p_holm < ALPHA
-        parts.append({**part, "verdict": _verdict(part["difference"] < 0, bool(significant))}
+        parts.append({**part, "verdict": comparison_verdict(part["difference"] < 0, bool(significant))}
                      if part.get("difference") is not None else dict(part))
     extreme = True
     if "lowest_final" in claim:
@@ -796,11 +794,11 @@ def judge_baselines(experiments: dict[str, Experiment], tests: dict[str, list[di
         for paper in [name for name in ("exp4", "exp0") if name in experiments]:
             parts = []
             for key, _ in MODELS:
-                row = _pair(tests[key], paper, baseline)
+                row = oriented(tests[key], paper, baseline)
                 parts.append({"comparison": f"{paper} < {baseline} ({key})", "mean_a": row["mean_a"],
                               "mean_b": row["mean_b"], "difference": row["difference"], "hedges_g": row["hedges_g"],
                               "p_holm": row["p_holm"],
-                              "verdict": _verdict(row["difference"] < 0, row["p_holm"] < ALPHA)})
+                              "verdict": comparison_verdict(row["difference"] < 0, row["p_holm"] < ALPHA)})
             claims.append({"claim": f"{paper} beats the baseline {baseline}", "details": parts,
                            "verdict": claim_verdict(parts)})
     return claims

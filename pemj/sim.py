@@ -46,14 +46,12 @@ import numpy as np  # noqa: E402
 from pemj.assets import scene_path  # noqa: E402
 from pemj.config import SimConfig  # noqa: E402
 from pemj.errors import PemjError  # noqa: E402
-from pemj.view import MM_PER_M, heading_deg, look_point_mm, look_points_mm  # noqa: E402,F401  (re-exported)
+from pemj.view import CAMERA_NAME, MM_PER_M, heading_deg, look_point_mm, look_points_mm  # noqa: E402,F401
 
 DEG_PER_RAD = 180.0 / math.pi
 """The MJCF's joint values are radians, pemj talks degrees."""
 AXES = ("x", "y")
 """The gantry's actuator (and joint) names, in its order (``mjcf/gantry.xml``)."""
-CAMERA_NAME = "down"
-"""The camera every body carries (docs/bodies.md, "The convention")."""
 DESK_GEOM = "desk"
 """The desk geom of the world (``mjcf/desk_v3.xml``): the point under the camera must stay over its top face."""
 DRIVE_CHECK_STEPS = 5

@@ -49,10 +49,9 @@ from pemj.errors import PemjError
 from pemj.files import check_can_create, recover_folder_swap, staging_folder, swap_in_folder
 from pemj.grid import run_folders
 from pemj.report import (ALPHA, FINAL_WINDOW, INITIAL_WINDOW, MODELS, REFERENCE_LINES, Experiment, _draw_references,
-                         _fmt, _limit_y_after_start, _pyplot, _save, _with_holm, change_tests, claim_lines, hedges_g,
+                         _fmt, _limit_y_after_start, _pyplot, _save, change_tests, claim_lines, hedges_g,
                          judge_claims, load_grid, mean_and_halfwidth, pairwise_tests, references_of)
-from pemj.statistics import claim_verdict
-from pemj.statistics import comparison_verdict as _verdict
+from pemj.statistics import claim_verdict, comparison_verdict, with_holm
 from pemj.runlog import RunLog
 
 WORLD_COLUMNS = ("samples", "memory_size", "path_mm", "amplitude_mm", "command_x", "command_y", "position_x",
@@ -293,7 +292,7 @@ def world_tests(worlds: list[World], experiments: Sequence[str]) -> list[dict[st
                          "mean_a": float(np.mean(a.final(key))), "mean_b": float(np.mean(b.final(key))),
                          "n_paired": len(paired), "paired_seeds": paired, "difference": float(mean),
                          "ci95": float(half), "hedges_g": hedges_g(b.final(key), a.final(key)), "t": t, "p": p})
-    return _with_holm(rows)
+    return with_holm(rows)
 
 
 def falling_claim(experiments: dict[str, Experiment], changes: dict[str, list[dict[str, Any]]]) -> dict[str, Any]:
@@ -304,7 +303,7 @@ def falling_claim(experiments: dict[str, Experiment], changes: dict[str, list[di
         row = next(row for row in changes[key] if row["experiment"] == "exp0")
         falls = row["change"] < 0
         significant = bool(np.isfinite(row["p_holm"]) and row["p_holm"] < ALPHA)
-        verdict = _verdict(falls, significant)
+        verdict = comparison_verdict(falls, significant)
         parts.append({"comparison": f"exp0 final < initial ({key})",
                       "mean_a": float(experiments["exp0"].final(key).mean()),
                       "mean_b": float(experiments["exp0"].initial(key).mean()), "difference": row["change"],

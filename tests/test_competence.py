@@ -223,7 +223,7 @@ def _fake_competence_run(folder, seed, level, samples_per_iteration, rng):
         if points:
             scale = level + (400.0 - level) * np.exp(-iteration / 60.0)
             errors = np.abs(rng.normal(scale, 0.1 * scale, 30))
-            record.add(iteration, points, Reach(np.zeros((30, 2)), errors, errors / 1000.0, np.zeros(30)))
+            record.add(iteration, points, Reach(errors, errors / 1000.0, np.zeros(30)))
     record.write(folder)
 
 

@@ -17,7 +17,6 @@ desk maps. Writes a record of every comparison to --record (JSON).
 from __future__ import annotations
 
 import argparse
-import csv
 import gzip
 import io
 import json
@@ -28,41 +27,31 @@ from pathlib import Path
 import numpy as np
 
 
-def _rows(path: Path) -> list[list[str]]:
-    opener = gzip.open if path.suffix == ".gz" else open
-    with opener(path, "rt", newline="") as handle:
-        return list(csv.reader(handle))
-
-
-def _metrics(folder: Path) -> Path:
-    for name in ("metrics.csv.gz", "metrics.csv"):
-        if (folder / name).is_file():
-            return folder / name
-    raise SystemExit(f"{folder} holds no metrics")
-
-
 def compare(committed: Path, rerun: Path) -> dict:
-    """Compare the committed run's metrics with the rerun's in the committed run's columns, as text."""
-    ours, theirs = _rows(_metrics(committed)), _rows(_metrics(rerun))
-    header = ours[0]
-    missing = [column for column in header if column not in theirs[0]]
-    if missing:
-        return {"identical": False, "why": f"the rerun lacks columns {missing}"}
-    index = [theirs[0].index(column) for column in header]
+    """Compare the committed run's metrics with the rerun's in the committed run's columns, as text
+    (:func:`pemj.verify.compare_metrics`, which reads a run recorded before columns were added on its own)."""
+    from pemj.errors import PemjError
+    from pemj.verify import _metrics_text, compare_metrics
+
+    header, ours = _metrics_text(committed)
+    their_header, theirs = _metrics_text(rerun)
     if len(ours) != len(theirs):
-        return {"identical": False, "why": f"{len(ours) - 1} rows against the rerun's {len(theirs) - 1}"}
-    for number, (a, b) in enumerate(zip(ours[1:], theirs[1:])):
-        cells = [b[i] for i in index]
-        if a != cells:
-            column = next(header[k] for k in range(len(header)) if a[k] != cells[k])
-            return {"identical": False, "why": f"row {number}, column {column}: {a[header.index(column)]} against "
-                                                f"{cells[header.index(column)]}"}
-    return {"identical": True, "rows": len(ours) - 1, "columns_compared": len(header),
-            "columns_of_rerun": len(theirs[0]), "same_file_bytes": _bytes(committed) == _bytes(rerun)}
+        return {"identical": False, "why": f"{len(ours)} rows against the rerun's {len(theirs)}"}
+    try:
+        identical, first, _ = compare_metrics(committed, rerun, len(ours))
+    except PemjError as error:
+        return {"identical": False, "why": str(error)}
+    if not identical:
+        row, column, a, b = first
+        return {"identical": False, "why": f"row {row}, column {column}: {a} against {b}"}
+    return {"identical": True, "rows": len(ours), "columns_compared": len(header),
+            "columns_of_rerun": len(their_header), "same_file_bytes": _bytes(committed) == _bytes(rerun)}
 
 
 def _bytes(folder: Path) -> bytes:
-    path = _metrics(folder)
+    from pemj.runlog import RunLog
+
+    path = RunLog(folder).metrics_path()
     return gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
 
 
