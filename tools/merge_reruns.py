@@ -8,7 +8,8 @@ rerun's folder is copied whole, less its checkpoint. A rerun that differs is not
 
 competence_goals.npz gains the goals' look points and the trivial policies' errors from the body's cached goal set
 where the rerun's pemj did not write them yet (the same arrays a later pemj writes), so the report can draw its
-desk maps. Writes a record of every comparison to --record (JSON).
+desk maps; the committed config.yaml gains the rerun's ``evaluation`` section (appended), so that ``pemj verify``
+reruns the competence rows too. Writes a record of every comparison to --record (JSON).
 
     python tools/merge_reruns.py --reruns /work/grids/gantry --record results/competence/gantry-reruns.json \\
         exp0=results/grid/exp0 exp4=results/grid/exp4 random_motor=results/baselines/random_motor ...
@@ -71,6 +72,21 @@ def _goal_arrays(rerun: Path) -> dict[str, np.ndarray]:
                                               for name, value in goals.baseline_mm.items()}}
 
 
+def _evaluation_settings(rerun: Path, target: Path) -> None:
+    """Append the rerun's ``evaluation`` section to the committed run's config.yaml when it has none, so that the
+    folder's config says how its competence rows were made and ``pemj verify`` reruns them too (a config without the
+    section reads as a run without the evaluation). The rest of the file is kept byte for byte; the metrics do not
+    depend on the section."""
+    import yaml
+
+    config = target / "config.yaml"
+    if "evaluation" in (yaml.safe_load(config.read_text()) or {}):
+        return
+    section = yaml.safe_load((rerun / "config.yaml").read_text())["evaluation"]
+    with open(config, "a") as handle:
+        handle.write(yaml.safe_dump({"evaluation": section}, sort_keys=False))
+
+
 def _competence_files(rerun: Path, target: Path) -> None:
     from pemj.competence import COMPETENCE_FILE, COMPETENCE_GZ_FILE, PER_GOAL_FILE
 
@@ -111,6 +127,7 @@ def main() -> int:
             entry.update(compare(target, rerun))
             if entry["identical"]:
                 _competence_files(rerun, target)
+                _evaluation_settings(rerun, target)
         else:
             target.mkdir(parents=True)
             for item in rerun.iterdir():
