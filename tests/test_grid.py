@@ -322,7 +322,9 @@ def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_sa
     import time
 
     out, reference = tmp_path / "grid", tmp_path / "reference"
-    base = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "2", "--iterations", "60",
+    # 200 iterations, so that neither run can finish while the other is still starting (with 60, one worker that
+    # started a few seconds late under load saw the other run finish before the SIGTERM came)
+    base = [sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "2", "--iterations", "200",
             "--workers", "2"]
     process = subprocess.Popen([*base, "--out", str(out)], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
                                start_new_session=True, text=True)
@@ -355,7 +357,7 @@ def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_sa
     from pemj.loop import start_run
 
     for seed, folder in enumerate(folders):  # the uninterrupted runs, in this process (a grid's run is this run)
-        start_run(build_config([TINY], ["run.iterations=60", f"run.seed={seed}"]), reference / folder.name)
+        start_run(build_config([TINY], ["run.iterations=200", f"run.seed={seed}"]), reference / folder.name)
         assert (folder / "metrics.csv").read_bytes() == (reference / folder.name / "metrics.csv").read_bytes()
 
 
