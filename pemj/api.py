@@ -204,8 +204,9 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
              overrides: Overrides | None = None, workers: int | None = None, backend: str = "local",
              address: str | None = None, compress: bool = False,
              on_event: Callable[[str, str, Any], None] | None = None, stream_rows: bool = False,
-             show_progress: bool | None = None) -> dict[str, Any]:
-    """Every config × seeds into ``out`` (``pemj grid``); returns grid.json's content. ``seeds``: a count N
+             show_progress: bool | None = None, with_configs: Iterable[str | Path] = ()) -> dict[str, Any]:
+    """Every config × seeds into ``out`` (``pemj grid``); returns grid.json's content. ``with_configs``: files
+    layered on every config (``pemj grid --with``). ``seeds``: a count N
     (seeds 0..N−1), the seeds themselves (a list of ints) or a string of seeds and ranges (``"1000-1002,2000"``);
     a ``run.seed`` among ``overrides`` is refused (:func:`pemj.grid.parse_seeds`).
 
@@ -228,7 +229,8 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
 
     if backend == "local":
         _check_main_guard()
-    specs = plan_grid([str(path) for path in configs], seeds, iterations, override_sets(overrides), compress)
+    specs = plan_grid([str(path) for path in configs], seeds, iterations, override_sets(overrides), compress,
+                      [str(path) for path in with_configs])
     if show_progress is None and not _wants_progress(None) and not sys.stderr.isatty():
         from pemj.cli import _GridProgress
 

@@ -146,6 +146,9 @@ def _parser() -> argparse.ArgumentParser:
     grid = command("grid", "run experiments x seeds in parallel (locally or on Ray), resumable",
                    "Run the same command again to resume; finished runs are skipped.")
     grid.add_argument("--configs", nargs="+", required=True, metavar="YAML", help="one config per experiment")
+    grid.add_argument("--with", action="append", default=[], metavar="YAML", dest="with_configs",
+                      help="a config layered on every experiment's (after it, before --set), e.g. "
+                           "configs/authors.yaml; repeatable")
     grid.add_argument("--seeds", default="5", metavar="N|SEEDS",
                       help="a count N: seeds 0..N-1 per experiment (default 5); or the seeds themselves, as "
                            "seeds and ranges, e.g. 1000-1002,2000 (7-7 for seed 7 alone)")
@@ -899,7 +902,8 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 def _cmd_grid(args: argparse.Namespace) -> int:
     from pemj.grid import plan_grid, run_grid
 
-    specs = plan_grid(args.configs, args.seeds, args.iterations, [*args.sets, *_shortcut_sets(args)], args.compress)
+    specs = plan_grid(args.configs, args.seeds, args.iterations, [*args.sets, *_shortcut_sets(args)], args.compress,
+                      args.with_configs)
     try:
         with _GridProgress(specs) as progress:
             data = run_grid(specs, args.out, args.workers, args.backend, args.address, progress.on_event,

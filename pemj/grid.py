@@ -173,8 +173,12 @@ def parse_seeds(seeds: int | str | Iterable[int]) -> list[int]:
 
 
 def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], iterations: int | None = None,
-              sets: Iterable[str] = (), compress: bool = False) -> list[RunSpec]:
+              sets: Iterable[str] = (), compress: bool = False, with_configs: Iterable[str] = ()) -> list[RunSpec]:
     """The runs of a grid, validated up front so that a bad config fails before anything runs.
+
+    ``with_configs``: config files layered on every experiment's own, in order (``pemj grid --with``, as
+    ``pemj run --config EXP --config WITH``), e.g. ``configs/authors.yaml``; the experiment is still named
+    after its own file.
 
     ``seeds``: :func:`parse_seeds`' count or choice. Seed-major order (every experiment's first seed, then
     every second one, ...), so that a grid cut short still covers every experiment. A ``run.seed`` among
@@ -189,6 +193,7 @@ def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], ite
         raise PemjError("a grid sets each run's seed itself; choose the seeds with --seeds (a count, or seeds "
                         "like 1000-1002,2000), not --set run.seed")
     extra = sets + ([f"run.iterations={iterations}"] if iterations is not None else [])
+    shared = tuple(str(Path(path)) for path in with_configs)
     stems = [Path(path).stem for path in config_files]
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
@@ -200,10 +205,10 @@ def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], ite
     for seed in chosen:
         for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])
-            config = build_config([path], list(sets_of_run))
+            config = build_config([path, *shared], list(sets_of_run))
             check_world(config)
             resolved = config_to_dict(config)
-            specs.append(RunSpec(stem, (path,), sets_of_run, seed, run_folder_name(stem, seed), resolved, compress,
+            specs.append(RunSpec(stem, (path, *shared), sets_of_run, seed, run_folder_name(stem, seed), resolved, compress,
                                  command_line(), str(driver_cache)))
     return specs
 

@@ -352,3 +352,32 @@ def test_a_grid_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, t
     assert len(beats) >= 3, err
     first_progress = next(index for index, line in enumerate(err) if "iterations (" in line)
     assert all(err.index(line) < first_progress for line in beats), "no heartbeat once the runs go"
+
+
+@pytest.mark.gl
+def test_grid_with_layers_a_config_on_every_experiment(tiny_cache, tmp_path):
+    """``pemj grid --with FILE`` puts FILE after each experiment's own config (as ``pemj run --config EXP --config
+    FILE``): the runs' config.yaml hold its values, and the experiment keeps its own file's name."""
+    layered = tmp_path / "layer.yaml"
+    layered.write_text("monitor:\n  min_errors_for_slope: 4\nmemory:\n  offer_probability: 0.02\n")
+    assert main(["grid", "--configs", TINY, "--with", str(layered), "--seeds", "1", "--iterations", "2",
+                 "--workers", "1", "--out", str(tmp_path / "grid")]) == 0
+    config = build_config([str(tmp_path / "grid" / "tiny" / "seed0" / "config.yaml")])
+    assert config.monitor.min_errors_for_slope == 4 and config.memory.offer_probability == 0.02
+    assert config.run.iterations == 2 and config.dataset.grid_step_mm == 50.0, "the experiment's own file applies"
+    record = json.loads((tmp_path / "grid" / "grid.json").read_text())
+    assert record["runs"]["tiny/seed0"]["spec"]["config_files"] == [TINY, str(layered)]
+
+
+def test_the_authors_config_switches_on_their_behaviours_on_top_of_an_experiment():
+    """configs/authors.yaml (issue 37) after exp4 or exp7: the look-up world with the authors' flags of
+    docs/fidelity.md, the experiment's own factors untouched."""
+    authors = str(ROOT / "configs" / "authors.yaml")
+    for experiment, greedy, fixed in (("exp4", 0.03, False), ("exp7", 0.03, True)):
+        config = build_config([str(ROOT / "configs" / f"{experiment}.yaml"), authors])
+        assert config.sim.world == "lookup" and config.dataset.test_with_replacement
+        assert config.monitor.authors_switch_bug and config.monitor.authors_skip_updates_on_random
+        assert config.monitor.threshold_units == "absolute" and config.monitor.min_errors_for_slope == 4
+        assert config.goals.authors_two_sample_update and config.models.learning_rate == 0.001
+        assert (ROOT / config.cae.weights).is_file(), "the shipped CAE it names"
+        assert config.run.greedy_probability == greedy and config.goals.fixed == fixed
