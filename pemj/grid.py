@@ -208,8 +208,8 @@ def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], ite
             config = build_config([path, *shared], list(sets_of_run))
             check_world(config)
             resolved = config_to_dict(config)
-            specs.append(RunSpec(stem, (path, *shared), sets_of_run, seed, run_folder_name(stem, seed), resolved, compress,
-                                 command_line(), str(driver_cache)))
+            specs.append(RunSpec(stem, (path, *shared), sets_of_run, seed, run_folder_name(stem, seed), resolved,
+                                 compress, command_line(), str(driver_cache)))
     return specs
 
 

@@ -1,6 +1,7 @@
 """pemj's CAE as the authors' program loads a pretrained one, and the proof that both encode alike (issue 37).
 
-    tools/authors/.venv/bin/python tools/authors/convert_cae.py --authors-code ../shared/authors-code --work runs/authors
+    tools/authors/.venv/bin/python tools/authors/convert_cae.py --authors-code ../shared/authors-code \
+        --work runs/authors
 
 Runs in the harness's virtual environment (TensorFlow, tf-keras), after ``export_cae.py`` (pemj's) wrote
 ``WORK/pemj_cae.npz``. It

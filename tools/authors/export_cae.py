@@ -63,7 +63,8 @@ def main() -> int:
     with torch.inference_mode():
         codes64 = np.concatenate([model64.encoder(frames_to_tensor(frames[i:i + 1024]).double()).numpy()
                                   for i in range(0, len(frames), 1024)])
-    state = {f"param/{name}": tensor.detach().float().numpy() for name, tensor in encoder.model.float().state_dict().items()}
+    weights = encoder.model.float().state_dict()
+    state = {f"param/{name}": tensor.detach().numpy() for name, tensor in weights.items()}
     out = args.work / "pemj_cae.npz"
     np.savez(out, architecture=encoder.model.architecture, code_size=encoder.model.code_size,
              cae_file=str(encoder.metadata.get("cae_file", "")), dataset_sha256=file_sha256(pickle_path),

@@ -8,7 +8,8 @@ from there; nothing of it is copied). ``--work`` must hold ``romi_data/compresse
 its own frames (``pemj dataset --authors-pickle WORK/romi_data/compressed_dataset.pkl``); optionally
 ``pretrained_models/`` with their CAE files, else their program trains its own. Each run goes to
 ``WORK/exp<E>/run_<R>/`` as their driver lays it out, with ``harness.json`` (seeds drawn, wall times, the shims
-applied, the versions) beside their own logs.
+applied, the versions) and ``observed.csv`` (samples, memory sizes and random commands per iteration, read
+without touching their state: :class:`Observer`) beside their own logs.
 
 This file runs in a virtual environment of its own (``requirements.txt``), not pemj's: their program needs
 TensorFlow and Keras 2. It changes none of their files and none of their algorithm; the shims below only let
@@ -18,6 +19,7 @@ today's Python, NumPy, TensorFlow and doepy import their code (README.md lists e
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import json
 import os
@@ -80,6 +82,41 @@ def load_their_program(authors_code: Path) -> types.ModuleType:
     return importlib.import_module("main")
 
 
+OBSERVED_COLUMNS = ("iteration", "wall_s", "samples", "memory_fwd", "memory_inv", "random_command")
+"""``observed.csv``: at the start of each iteration (their ``log_MSE`` call) the wall seconds since the first, the
+samples generated so far (``len(pos)``), the two memories' sizes, and whether the previous iteration's command
+was random (their ``random_cmd_flag``); one more row after the last iteration."""
+
+
+class Observer:
+    """Reads their program's state at each iteration's start without touching it: wraps their ``log_MSE`` (an
+    instance attribute set on the one ``GoalBabbling``), calls it unchanged, draws no random number."""
+
+    def __init__(self, babbling) -> None:
+        self.babbling = babbling
+        self.rows: list[tuple] = []
+        self.began: float | None = None
+        original = babbling.log_MSE
+
+        def observed_log_mse(*args, **kwargs):
+            self.record()
+            return original(*args, **kwargs)
+
+        babbling.log_MSE = observed_log_mse
+
+    def record(self) -> None:
+        now = time.perf_counter()
+        self.began = now if self.began is None else self.began
+        b = self.babbling
+        self.rows.append((int(b.iteration), round(now - self.began, 4), len(b.pos),
+                          len(b.models.memory_fwd.input_variables), len(b.models.memory_inv.input_variables),
+                          int(bool(getattr(b, "random_cmd_flag", False)))))
+
+    def write(self, path: Path) -> None:
+        lines = [",".join(OBSERVED_COLUMNS)] + [",".join(str(value) for value in row) for row in self.rows]
+        path.write_text("\n".join(lines) + "\n")
+
+
 def run_one(program: types.ModuleType, work: Path, experiment: int, run: int, iterations: int) -> dict:
     """One run of their program for the paper's ``experiment``, laid out as their driver lays it out."""
     import numpy as np
@@ -110,15 +147,25 @@ def run_one(program: types.ModuleType, work: Path, experiment: int, run: int, it
     os.chdir(folder)
     babbling.initialise(parameters)
     seed_state = np.random.get_state()  # their initialise reseeds from the clock: record what it drew
+    observer = Observer(babbling)
     began = time.perf_counter()
-    babbling.run_babbling()
+    exit_code = None
+    with (folder / "program.log").open("a") as log, contextlib.redirect_stdout(log):
+        try:
+            babbling.run_babbling()
+        except SystemExit as stop:  # their program exits on a random command at iteration 0 (AC §6.7)
+            exit_code = stop.code
+    observer.record()
     ended = time.perf_counter()
+    observer.write(folder / "observed.csv")
     babbling.clear_session()
-    return {"experiment": experiment, "run": run, "iterations": iterations,
+    done = observer.rows[-1][0]
+    return {"experiment": experiment, "run": run, "iterations": iterations, "iterations_done": done,
+            "exited": exit_code,
             "numpy_seed_after_initialise": {"key_head": [int(k) for k in seed_state[1][:4]], "pos": int(seed_state[2])},
             "wall_s": {"loading": round(prepared - started, 3), "initialise": round(began - prepared, 3),
                        "iterations": round(ended - began, 3)},
-            "s_per_iteration": round((ended - began) / iterations, 4)}
+            "s_per_iteration": round((ended - began) / max(done, 1), 4)}
 
 
 def main() -> int:
@@ -141,6 +188,10 @@ def main() -> int:
 
     records = []
     for run in range(args.first_run, args.first_run + args.runs):
+        finished = work / f"exp{args.experiment}" / f"run_{run}" / "harness.json"
+        if finished.is_file() and json.loads(finished.read_text()).get("iterations") == args.iterations:
+            print(f"harness: exp{args.experiment} run {run}: finished before, left as it is", flush=True)
+            continue  # their program cannot resume: a run killed before its harness.json is run again whole
         record = run_one(program, work, args.experiment, run, args.iterations)
         record.update(shims=shims, versions={"python": platform.python_version(), "numpy": np.__version__,
                                              "tensorflow": tf.__version__},
@@ -148,7 +199,9 @@ def main() -> int:
         folder = work / f"exp{args.experiment}" / f"run_{run}"
         (folder / "harness.json").write_text(json.dumps(record, indent=2) + "\n")
         records.append(record)
-        print(f"harness: exp{args.experiment} run {run}: {record['s_per_iteration'] * 1000:.0f} ms an iteration",
+        ended = f", exited at iteration {record['iterations_done']}" if record["exited"] is not None else ""
+        print(f"harness: exp{args.experiment} run {run}: {record['iterations_done']} iterations, "
+              f"{record['s_per_iteration'] * 1000:.0f} ms an iteration{ended}; their output in {folder}/program.log",
               flush=True)
     return 0
 
