@@ -7,7 +7,8 @@
 sim:
   world: lookup                        # fidelity row 1-2: their simulator, one frame per mm of a Bresenham path
 dataset:
-  test_with_replacement: true          # row 7: np.random.choice(N, 200), seed 10, duplicates possible
+  test_draw: authors                   # row 7: their own draw, np.random.seed(10); np.random.choice(range(N), 200),
+                                       # duplicates possible: on the same file order, their 200 test frames
 cae:
   # The CAE the v3 scan ships with, named, because the test set drawn with replacement changes the training
   # split that names a cached CAE (else one would be trained anew, 40 epochs). Its training split held out

@@ -1,5 +1,5 @@
 # Experiment 1 of the paper's table (AC §9): fixed goals, adaptive noise, greedy random commands 0 %.
-# Overrides only; every other value is the documented default in pemj/config.py.
+# Overrides only; every other value is the documented default in pemj/common/config.py.
 # 5000 iterations (paper §3) is the default run.iterations.
 goals:
   fixed: true            # goal SOM pretrained on dataset codes, never updated

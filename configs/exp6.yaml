@@ -1,5 +1,5 @@
 # Experiment 6 of the paper's table (AC §9): moving goals, fixed noise, greedy random commands 3 %.
-# Overrides only; every other value is the documented default in pemj/config.py.
+# Overrides only; every other value is the documented default in pemj/common/config.py.
 # 5000 iterations (paper §3) is the default run.iterations.
 # goals.fixed stays false: the goal SOM learns online from observed codes (moving goals).
 monitor:

@@ -5,7 +5,7 @@
 # exp(6 * progress) (explauto "low_card" temperature 6), or a uniform goal with probability 0.1
 # (Laversanne-Finot, Pere & Oudeyer 2018: eps_random 0.1), at each switch every 51 iterations (the paper's
 # dwell; explauto chooses at every iteration). The rest is exp7 (fixed goals, fixed noise, 3 % random commands).
-# Overrides only; every other value is the documented default in pemj/config.py.
+# Overrides only; every other value is the documented default in pemj/common/config.py.
 goals:
   fixed: true
 monitor:

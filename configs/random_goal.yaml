@@ -2,7 +2,7 @@
 # goals at each switch, held for monitor.min_dwell + 1 = 51 iterations (the paper's dwell), I(goal) plus
 # fixed noise, no prediction-error dynamics. The rest is exp7 (fixed goals, fixed noise, 3 % random
 # commands), so this and exp7 differ only in how a goal is chosen.
-# Overrides only; every other value is the documented default in pemj/config.py.
+# Overrides only; every other value is the documented default in pemj/common/config.py.
 goals:
   fixed: true                 # a goal space given in advance, as the field's goal babblers have it
 monitor:

@@ -1,7 +1,7 @@
 # Baseline: random motor babbling (issue 26; docs/baselines.md). Every command uniform in [0, 1]^2; no goal
 # is pursued and no monitor is in control. The memory, the training, the world, the CAE, the models and the
 # test set are the paper's (exp7's settings below, though no goal or noise is read).
-# Overrides only; every other value is the documented default in pemj/config.py.
+# Overrides only; every other value is the documented default in pemj/common/config.py.
 goals:
   fixed: true                 # as the goal baselines (the goal SOM is trained but never used here)
 monitor:

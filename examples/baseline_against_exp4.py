@@ -19,8 +19,8 @@ import numpy as np  # noqa: E402
 import yaml  # noqa: E402
 from scipy import stats  # noqa: E402
 
-from pemj.grid import parse_seeds  # noqa: E402
-from pemj.report import visited_fraction  # noqa: E402
+from pemj.experiment.grid import parse_seeds  # noqa: E402
+from pemj.presentation.report import visited_fraction  # noqa: E402
 
 ROOT = Path(__file__).resolve().parents[1]
 FINAL_ROWS = 10

@@ -5,14 +5,13 @@ Grounded on Multi-Level Prediction Error Dynamics" (ICDL-EpiRob 2020), in which 
 authors' dataset look-up simulator is replaced by a MuJoCo gantry with a top-down camera.
 """
 
-from pemj import numerics as _numerics
-
-_numerics.pin()  # before anything imports NumPy, SciPy, numba or torch (pemj.numerics)
+from pemj.common import numerics as _numerics
+_numerics.pin()  # before anything imports NumPy, SciPy, numba or torch (pemj.common.numerics)
 
 __version__ = "0.1.0"
 
 GYMNASIUM_ENV_ID = "pemj/GantryCamera-v0"
-"""The Gymnasium id of :class:`pemj.gym_env.GantryCameraEnv`; ``import pemj`` registers it when Gymnasium is
+"""The Gymnasium id of :class:`pemj.world.gym_env.GantryCameraEnv`; ``import pemj`` registers it when Gymnasium is
 installed (``pip install 'pemj[gym]'``), so that ``gymnasium.make(GYMNASIUM_ENV_ID)`` finds it."""
 GYMNASIUM_BODY_ENV_IDS = {"pemj/Arm3Camera-v0": "scene_v3_arm3.xml", "pemj/Arm7Camera-v0": "scene_v3_arm7.xml"}
 """The Gymnasium ids of the other shipped bodies (docs/bodies.md) → their scenes: the same environment class
@@ -39,10 +38,10 @@ def _register_gymnasium_env() -> None:
     except ModuleNotFoundError:
         return
     if GYMNASIUM_ENV_ID not in registry:
-        register(id=GYMNASIUM_ENV_ID, entry_point="pemj.gym_env:GantryCameraEnv")
+        register(id=GYMNASIUM_ENV_ID, entry_point="pemj.world.gym_env:GantryCameraEnv")
     for env_id, scene in GYMNASIUM_BODY_ENV_IDS.items():
         if env_id not in registry:
-            register(id=env_id, entry_point="pemj.gym_env:body_camera_env", kwargs={"body_scene": scene})
+            register(id=env_id, entry_point="pemj.world.gym_env:body_camera_env", kwargs={"body_scene": scene})
 
 
 _register_gymnasium_env()

@@ -14,20 +14,20 @@
 
 Metrics come as a :class:`pandas.DataFrame` where pandas is installed (``pip install 'pemj[pandas]'``)
 and otherwise as a dict of numpy arrays, column name → (rows,) array; ``as_frame`` forces either.
-Columns are :func:`pemj.runlog.metric_columns` (float64; empty cells are NaN).
+Columns are :func:`pemj.experiment.runlog.metric_columns` (float64; empty cells are NaN).
 
 Overrides are dotted keys, given as a mapping (``{"monitor.min_dwell": 20}``) or as ``--set``
 strings (``["monitor.min_dwell=20"]``); they are checked like the CLI's, and bad input raises
-:class:`~pemj.errors.PemjError` with the same one-line message.
+:class:`~pemj.common.errors.PemjError` with the same one-line message.
 
 **Extension point: goal selection.** ``run_experiment(..., goal_selector=factory)`` replaces the
-paper's rule (:class:`pemj.monitor.GoalSelector`) by ``factory(n_goals, monitor_config, rng)``, an
+paper's rule (:class:`pemj.motivation.monitor.GoalSelector`) by ``factory(n_goals, monitor_config, rng)``, an
 object with ``select(slopes) -> goal``, ``state()`` and ``restore(state)``
-(:class:`pemj.monitor.GoalSelection`); ``rng`` is the run's seeded ``goals`` stream. Everything else
+(:class:`pemj.motivation.monitor.GoalSelection`); ``rng`` is the run's seeded ``goals`` stream. Everything else
 of the loop stays as it is, and run.json records the factory's name as ``goal_selector``.
 A rule may also have ``observe(goal, error)`` (every iteration's goal error, None on a random command) and
 ``wants_current_errors = True`` (``select`` then also gets ``current_errors``, every goal's error now), as the
-built-in baselines do (:mod:`pemj.selection`). ``examples/custom_goal_selection.py`` shows one. Grids run the
+built-in baselines do (:mod:`pemj.motivation.selection`). ``examples/custom_goal_selection.py`` shows one. Grids run the
 rule their configs name (``selection.goal_rule``: the paper's or a baseline's; docs/baselines.md).
 """
 
@@ -40,9 +40,9 @@ from typing import Any, Callable, Iterable, Mapping
 
 import numpy as np
 
-from pemj.config import Config, Overrides, override_sets
-from pemj.errors import PemjError
-from pemj.monitor import GoalSelectorFactory
+from pemj.common.config import Config, Overrides, override_sets
+from pemj.common.errors import PemjError
+from pemj.motivation.monitor import GoalSelectorFactory
 
 Metrics = Any
 """A :class:`pandas.DataFrame`, or a dict of column name → numpy array (see the module docstring)."""
@@ -59,7 +59,7 @@ class Run:
 
 def make_config(*files: str | Path, overrides: Overrides | None = None) -> Config:
     """The defaults, then each YAML file in order, then the overrides (``pemj --config F --set K=V``)."""
-    from pemj.config import build_config
+    from pemj.common.config import build_config
 
     return build_config(list(files), override_sets(overrides))
 
@@ -85,7 +85,8 @@ PER_GOAL_PREFIXES = ("slope_goal_", "buffer_goal_")
 
 
 def typed_metrics(columns: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """``columns`` (float64, as :meth:`pemj.runlog.RunLog.read_metrics` reads them) with counts as int64 and flags
+    """``columns`` (float64, as :meth:`pemj.experiment.runlog.RunLog.read_metrics` reads them) with counts as int64 and
+    flags
     as bool (:data:`INTEGER_COLUMNS`, :data:`BOOLEAN_COLUMNS`); the per-goal buffer lengths are counts too."""
     typed = dict(columns)
     for name, values in columns.items():
@@ -116,7 +117,7 @@ def load_metrics(run_dir: str | Path, as_frame: bool | None = None, per_goal: st
     Counts and indices are int64, flags bool, the rest float64 (empty cells, such as ``goal_error`` on random
     commands, NaN); a DataFrame is indexed by ``iteration``. ``per_goal="long"`` gives instead the per-goal
     columns in long form (:func:`long_per_goal`: one row per iteration and goal, indexed by both)."""
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     if per_goal not in ("wide", "long"):
         raise PemjError(f"per_goal must be 'wide' or 'long', not {per_goal!r}")
@@ -138,10 +139,10 @@ def run_experiment(config: Config, out: str | Path, *, goal_selector: GoalSelect
     a bar over the iterations (``tqdm.auto``: a widget in a notebook); None (default) shows one when the caller
     is interactive (a notebook or a terminal).
     """
-    from pemj.gl import ensure_backend
+    from pemj.world.gl import ensure_backend
 
-    ensure_backend(required=False)  # a world that renders requires it (pemj.loop); the look-up world does not
-    from pemj.loop import start_run
+    ensure_backend(required=False)  # a world that renders requires it (pemj.experiment.loop); look-up worlds do not
+    from pemj.experiment.loop import start_run
 
     listen, close = _bar(config.run.iterations, 0, progress, show_progress)
     try:
@@ -156,12 +157,12 @@ def resume_experiment(run_dir: str | Path, *, goal_selector: GoalSelectorFactory
                       as_frame: bool | None = None, show_progress: bool | None = None) -> Run:
     """Continue a killed run from its last checkpoint (``pemj run --resume``), with the rule it started with;
     ``show_progress`` as for :func:`run_experiment`."""
-    from pemj.gl import ensure_backend
+    from pemj.world.gl import ensure_backend
 
-    ensure_backend(required=False)  # a world that renders requires it (pemj.loop); the look-up world does not
-    from pemj.config import config_from_dict
-    from pemj.loop import resume_run
-    from pemj.runlog import RunLog
+    ensure_backend(required=False)  # a world that renders requires it (pemj.experiment.loop); look-up worlds do not
+    from pemj.common.config import config_from_dict
+    from pemj.experiment.loop import resume_run
+    from pemj.experiment.runlog import RunLog
 
     log = RunLog(run_dir)
     total = config_from_dict(log.read_config(), str(Path(run_dir) / "config.yaml")).run.iterations
@@ -193,7 +194,7 @@ def _bar(total: int, initial: int, progress: Callable[[int, dict[str, Any]], Non
 
 def _finished(folder: Path, info: dict[str, Any], plots: bool, as_frame: bool | None) -> Run:
     if plots:
-        from pemj.plots import plot_run
+        from pemj.presentation.plots import plot_run
 
         plot_run(folder)
     return Run(folder, info, load_metrics(folder, as_frame))
@@ -208,15 +209,17 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
     """Every config × seeds into ``out`` (``pemj grid``); returns grid.json's content. ``with_configs``: files
     layered on every config (``pemj grid --with``). ``seeds``: a count N
     (seeds 0..N−1), the seeds themselves (a list of ints) or a string of seeds and ranges (``"1000-1002,2000"``);
-    a ``run.seed`` among ``overrides`` is refused (:func:`pemj.grid.parse_seeds`).
+    a ``run.seed`` among ``overrides`` is refused (:func:`pemj.experiment.grid.parse_seeds`).
 
     Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
     reports ``preparing`` (before any run; ``run_name`` is then the preparation stage: ``dataset``, ``cae`` or
     ``references``), ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped``, ``failed`` and
-    ``silent`` (a worker alive but quiet for minutes: :data:`pemj.grid.SILENT_WARN_S`); ``preparing`` comes again
+    ``silent`` (a worker alive but quiet for minutes: :data:`pemj.experiment.grid.SILENT_WARN_S`); ``preparing`` comes
+    again
     with the payload (done, total) while a stage works (a scan, a CAE's training); with
     ``stream_rows`` also ``row`` after every iteration of every run, the payload that iteration's metrics row
-    (:func:`pemj.grid.run_grid`). ``show_progress``: a bar over the grid's iterations (``tqdm.auto``, a widget in
+    (:func:`pemj.experiment.grid.run_grid`). ``show_progress``: a bar over the grid's iterations (``tqdm.auto``, a
+    widget in
     a notebook); None (default) shows one when the caller is interactive (a notebook or a terminal), and into a log
     file (stderr not a terminal) writes the command line's plain progress lines instead, every 30 s and at the end.
     A SIGTERM stops the workers and marks their runs, then ends the program as SIGTERM would, with one line that
@@ -225,7 +228,7 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
     The local backend starts each worker with ``spawn``, which imports the calling script again in the worker:
     in a script, call this under ``if __name__ == "__main__":`` (a call outside it is refused in one line).
     """
-    from pemj.grid import plan_grid, run_grid as grid_run
+    from pemj.experiment.grid import plan_grid, run_grid as grid_run
 
     if backend == "local":
         _check_main_guard()
@@ -266,12 +269,12 @@ def _ended_as_terminated(grid: Callable[[], dict[str, Any]], out: str | Path) ->
     """``grid()``, where a SIGTERM, once the grid has stopped its workers and marked their runs, ends the process
     as SIGTERM ends any Python program that does not handle it: one line on stderr saying how to go on, then
     killed by the signal (exit status 143 in a shell), not a traceback through pemj's code. Where the program
-    had its own SIGTERM handler, or this is not the main thread, the :class:`~pemj.errors.Terminated` is raised
+    had its own SIGTERM handler, or this is not the main thread, the :class:`~pemj.common.errors.Terminated` is raised
     as it is."""
     import signal
     import threading
 
-    from pemj.errors import Terminated
+    from pemj.common.errors import Terminated
 
     main_thread = threading.current_thread() is threading.main_thread()
     default = main_thread and signal.getsignal(signal.SIGTERM) in (signal.SIG_DFL, None)
@@ -354,8 +357,8 @@ def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finish
     with missing values (``goal`` of a random motor babbler, which pursues none) is float64 with NaN in the
     dict, and pandas' nullable ``Int64`` or ``boolean`` in a DataFrame.
     """
-    from pemj.grid import run_folders
-    from pemj.runlog import RunLog
+    from pemj.experiment.grid import run_folders
+    from pemj.experiment.runlog import RunLog
 
     grid_dir = Path(grid_dir)
     if not grid_dir.is_dir():
@@ -391,7 +394,7 @@ def load_grid_metrics(grid_dir: str | Path, as_frame: bool | None = None, finish
 
 def build_report(grid_dir: str | Path) -> Path:
     """The grid's figures, tables, tests and markdown report (``pemj report``); returns report.md's path."""
-    from pemj.report import build_report as report
+    from pemj.presentation.report import build_report as report
 
     return report(grid_dir)
 
@@ -400,8 +403,8 @@ def build_worlds_report(worlds: Mapping[str, str | Path], out: str | Path, exper
                         seeds: int | None = None) -> Path:
     """Two worlds' grids side by side (``pemj report --worlds NAME=GRID_DIR NAME=GRID_DIR --out OUT``): ``worlds``
     maps each world's name to its grid folder; ``experiments`` and ``seeds`` (seeds 0..seeds−1) choose the runs
-    (:mod:`pemj.worlds_report`). Returns report.md's path."""
-    from pemj.worlds_report import build_worlds_report as report
+    (:mod:`pemj.presentation.worlds_report`). Returns report.md's path."""
+    from pemj.presentation.worlds_report import build_worlds_report as report
 
     return report([f"{name}={folder}" for name, folder in worlds.items()], out,
                   list(experiments) if experiments is not None else None, seeds)

@@ -1,7 +1,7 @@
 """The pemj command line: run, plot, grid, report, verify, dataset, train-cae, diagnose, config, bench.
 
 Each sub-command is one small handler that turns arguments into library calls. Bad input
-raises :class:`~pemj.errors.PemjError`; :func:`main` prints it as one line, exits 2, and never
+raises :class:`~pemj.common.errors.PemjError`; :func:`main` prints it as one line, exits 2, and never
 shows a traceback for it.
 """
 
@@ -15,8 +15,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Callable, Sequence
 
-from pemj import speed_figures
-from pemj.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, PemjError, Terminated
+from pemj.common import speed_figures
+from pemj.common.errors import EXIT_BROKEN_PIPE, EXIT_INTERRUPTED, EXIT_TERMINATED, EXIT_USAGE, PemjError, Terminated
 
 Handler = Callable[[argparse.Namespace], int]
 _HANDLERS: dict[str, Handler] = {}
@@ -71,7 +71,7 @@ class _OneLineParser(argparse.ArgumentParser):
 def _parser() -> argparse.ArgumentParser:
     from pemj import __version__
 
-    from pemj.config import RunConfig
+    from pemj.common.config import RunConfig
 
     parser = _OneLineParser(prog="pemj", description=__doc__.splitlines()[0],
                             epilog="'pemj COMMAND --help' describes one command; python -m pemj is the same as pemj.")
@@ -108,7 +108,7 @@ def _parser() -> argparse.ArgumentParser:
     bench.add_argument("--iterations", type=int, help="loop benchmark: iterations per repeat (default 200)")
     bench.add_argument("--numerics", choices=("this", "both"), default="this",
                        help="learning: time this process's numerics (default), or both the portable and the "
-                            "native numerics (pemj.numerics) in child processes, in turn, side by side")
+                            "native numerics (pemj.common.numerics) in child processes, in turn, side by side")
     bench.add_argument("--json", action="store_true", help="learning: print the rows as JSON instead of a table")
     bench.add_argument("--quick", action="store_true",
                        help="world: scan a 31x31 corner and extrapolate instead of the full scan; learning: the "
@@ -126,7 +126,7 @@ def _parser() -> argparse.ArgumentParser:
     run = command("run", "run one experiment (or resume one with --resume RUN_DIR)",
                   "It prints its plan first (dataset, CAE, iterations, cache folder), then a progress bar (a line "
                   "every 30 s into a log file), and ends with the wall time, the final MSEs against predicting "
-                  "the mean, and where the figures are. Without --config the defaults of pemj/config.py apply "
+                  "the mean, and where the figures are. Without --config the defaults of pemj/common/config.py apply "
                   "(see 'pemj config').")
     _add_config_arguments(run)
     run.add_argument("--seed", type=int, help=f"run seed (run.seed; default: the config's, {RunConfig.seed})")
@@ -275,7 +275,7 @@ RECENT_FLOOR = 50
 def _world_label(world: str, scene: str | None = None) -> str:
     """The run's world for its progress: ``sim.world`` and, in the physical world, the body's scene when it is not
     the default gantry's (an arm's run says so: "gantry world, body scene_v3_arm7.xml")."""
-    from pemj.config import SimConfig
+    from pemj.common.config import SimConfig
 
     if world == "gantry" and scene and Path(scene).name != SimConfig().scene:
         return f"{world} world, body {Path(scene).name}"
@@ -388,13 +388,14 @@ def _preparation(stage: str, label: str | None = None):
 
 
 SCAN_FRAMES_PER_S = speed_figures.SCAN_FRAMES / speed_figures.SCAN_S
-"""Frames a scan of the default scene renders and settles per second (:mod:`pemj.speed_figures`); for the plan."""
+"""Frames a scan of the default scene renders and settles per second (:mod:`pemj.common.speed_figures`); for the
+plan."""
 CAE_S_PER_FRAME_EPOCH = speed_figures.CAE_IDLE_S / (40 * (speed_figures.SCAN_FRAMES - 200))
-"""CAE pretraining seconds per training frame and epoch, idle (:mod:`pemj.speed_figures`); for the plan."""
+"""CAE pretraining seconds per training frame and epoch, idle (:mod:`pemj.common.speed_figures`); for the plan."""
 OFFLINE_UPDATE_S = speed_figures.OFFLINE_UPDATE_S
-"""Seconds of one update of F and I on 1,016 samples (:mod:`pemj.speed_figures`); for the plan."""
+"""Seconds of one update of F and I on 1,016 samples (:mod:`pemj.common.speed_figures`); for the plan."""
 ITERATION_S = speed_figures.ITERATION_S
-"""Seconds of an iteration of experiment 4 (:mod:`pemj.speed_figures`); for the plan."""
+"""Seconds of an iteration of experiment 4 (:mod:`pemj.common.speed_figures`); for the plan."""
 
 
 def _duration(seconds: float) -> str:
@@ -409,9 +410,9 @@ def _duration(seconds: float) -> str:
 
 
 def _caes_in(folder: Path, config) -> list[Path]:
-    """CAE files in ``folder`` named for this scene and these cae settings (:func:`pemj.cae.cae_cache_path`),
+    """CAE files in ``folder`` named for this scene and these cae settings (:func:`pemj.learning.cae.cae_cache_path`),
     whatever data they were trained on; any scene's for a dataset given as a file or JPEG folder."""
-    from pemj.dataset import scene_hash
+    from pemj.world.dataset import scene_hash
 
     c = config.cae
     scene = "*" if config.dataset.path or config.dataset.authors_folder else scene_hash(config.sim)
@@ -420,8 +421,7 @@ def _caes_in(folder: Path, config) -> list[Path]:
 
 def _shipped_caes(config) -> list[Path]:
     """Shipped CAE files for this scene and these cae settings (none for a dataset given as a file or folder)."""
-    from pemj import cae
-
+    from pemj.learning import cae
     if config.cae.weights or config.dataset.path or config.dataset.authors_folder:
         return []
     return _caes_in(cae.SHIPPED_DIR, config)
@@ -455,7 +455,7 @@ def _about(seconds: float) -> str:
 
 
 def _fingerprint_of(path: Path) -> str:
-    """The dataset fingerprint in a CAE file's name (:func:`pemj.cae.cae_cache_path`)."""
+    """The dataset fingerprint in a CAE file's name (:func:`pemj.learning.cae.cae_cache_path`)."""
     return path.stem.rsplit("-", 1)[-1]
 
 
@@ -463,8 +463,8 @@ def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | No
     """What ``pemj run`` is about to do, stage by stage, from what can be known before loading anything:
     the dataset (given, cached or scanned), the CAE (given, the run's own, cached or shipped when the
     dataset's fingerprint matches, else trained), the reference levels and the iterations."""
-    from pemj import dataset as ds
-    from pemj.cache import cache_dir
+    from pemj.world import dataset as ds
+    from pemj.common.cache import cache_dir
 
     c, d = config.cae, config.dataset
     if any(given and not Path(given).expanduser().is_file() for given in (d.path, c.weights)):
@@ -523,10 +523,10 @@ def _known_inputs(config) -> tuple[tuple[Path, str] | None, Path | None]:
     """((the CAE file, "cached" or "shipped with pemj"), the reference levels' cache file) that a run of
     ``config`` will take, where its scan is cached and they are there (else None each): what lets the plan
     say "cached" instead of "if none matches". Reads the cached scan's frames for their fingerprint."""
-    from pemj import dataset as ds
-    from pemj.cae import SHIPPED_DIR, FrozenEncoder, cae_cache_path, dataset_fingerprint, load_cae
-    from pemj.diagnose import references_path
-    from pemj.preparation import world_key
+    from pemj.world import dataset as ds
+    from pemj.learning.cae import SHIPPED_DIR, FrozenEncoder, cae_cache_path, dataset_fingerprint, load_cae
+    from pemj.experiment.diagnose import references_path
+    from pemj.experiment.preparation import world_key
 
     scan = ds.cache_path(config)
     if not scan.is_file():
@@ -551,9 +551,8 @@ def _known_inputs(config) -> tuple[tuple[Path, str] | None, Path | None]:
 
 
 def _numerics_line() -> str:
-    """The plan's line on the arithmetic: pinned to the portable kernels, or why not (pemj.numerics)."""
-    from pemj import numerics
-
+    """The plan's line on the arithmetic: pinned to the portable kernels, or why not (pemj.common.numerics)."""
+    from pemj.common import numerics
     pinned = numerics.state()
     if pinned.applied:
         late = f"; {', '.join(pinned.loaded_before)} loaded before pemj (run.json says which kernels ran)" \
@@ -565,7 +564,7 @@ def _numerics_line() -> str:
 
 def _training_note(config) -> str:
     """Said just before a CAE is trained: why no shipped or cached CAE could be used."""
-    from pemj.cache import cache_dir
+    from pemj.common.cache import cache_dir
 
     shipped = _shipped_caes(config)
     if shipped:
@@ -580,7 +579,7 @@ def _training_note(config) -> str:
 
 
 class _RunPreparation:
-    """The preparation callback of ``pemj run`` (:data:`pemj.loop.Preparation`): the plan, printed when the
+    """The preparation callback of ``pemj run`` (:data:`pemj.experiment.loop.Preparation`): the plan, printed when the
     first stage begins (after the run folder was checked and locked, so a refusal stays one line),
     :func:`_preparation`'s bars or log lines, a note before a CAE is trained, and the stages that did work,
     with their seconds."""
@@ -662,11 +661,12 @@ class _Doing:
 
 
 def prepare_with_progress(config, prefix: str = "pemj: preparing"):
-    """:func:`pemj.preparation.prepare` as ``pemj run`` does it, for the other commands that prepare a world (the
+    """:func:`pemj.experiment.preparation.prepare` as ``pemj run`` does it, for the other commands that prepare a world
+    (the
     benchmarks): a bar or a log line for each stage that works (scan, CAE, offline F), the note before a CAE is
     trained, and a heartbeat line every :data:`LOG_LINE_SECONDS` into a log, so that a scan of minutes is never
-    silent. Returns the :class:`pemj.preparation.RunInputs`."""
-    from pemj.preparation import prepare
+    silent. Returns the :class:`pemj.experiment.preparation.RunInputs`."""
+    from pemj.experiment.preparation import prepare
 
     preparation = _RunPreparation(config, [])
     heartbeat = _Heartbeat(preparation, prefix)
@@ -683,7 +683,7 @@ SMOKE_TEST_MAX_EPOCHS = 10
 def _smoke_test_note(config) -> str | None:
     """A note for a run in a smoke-test world (a coarser scan grid than the default 5 mm, or a CAE of a few
     epochs, as configs/tiny.yaml): its MSEs and reference levels carry no meaning; None for a real world."""
-    from pemj.config import DatasetConfig
+    from pemj.common.config import DatasetConfig
 
     d, c = config.dataset, config.cae
     coarse = d.grid_step_mm > DatasetConfig().grid_step_mm and not (d.path or d.authors_folder)
@@ -695,7 +695,7 @@ def _smoke_test_note(config) -> str | None:
 
 def _final_mse_line(folder: Path, info: dict) -> str:
     """The last metrics row's test-set MSEs beside the run's reference levels (run.json's ``reference``)."""
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     metrics = RunLog(folder).read_metrics()
     if metrics["iteration"].size == 0:
@@ -722,14 +722,15 @@ def _cmd_run(args: argparse.Namespace) -> int:
     import time
 
     began = time.monotonic()
-    from pemj.gl import ensure_backend
+    from pemj.world.gl import ensure_backend
 
-    ensure_backend(required=False)  # chosen before mujoco loads; a world that renders requires it (pemj.loop)
-    from pemj.config import build_config, config_from_dict
-    from pemj.loop import check_checkpoint, check_requirements, check_same_scene, check_world, resume_run, start_run
-    from pemj.plots import plot_run
-    from pemj.preparation import check_inputs
-    from pemj.runlog import RunLog
+    ensure_backend(required=False)  # before mujoco loads; a world that renders requires it (pemj.experiment.loop)
+    from pemj.common.config import build_config, config_from_dict
+    from pemj.experiment.loop import (check_checkpoint, check_requirements, check_same_scene, check_world, resume_run,
+                                      start_run)
+    from pemj.presentation.plots import plot_run
+    from pemj.experiment.preparation import check_inputs
+    from pemj.experiment.runlog import RunLog
 
     if args.resume:
         if (args.config or args.sets or args.seed is not None or args.iterations is not None or args.out
@@ -847,7 +848,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
 def _interrupted_line(folder: Path, terminated: bool) -> str:
     """What a stopped run says: where it stopped, what it keeps, and the command that continues it."""
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     how = "terminated (SIGTERM)" if terminated else "interrupted"
     log = RunLog(folder)
@@ -868,7 +869,7 @@ def _interrupted_line(folder: Path, terminated: bool) -> str:
 def _ready_line(folder: Path, preparation: _RunPreparation, seconds: float, start: int, total: int,
                 resumed: bool) -> str:
     """Said at the first iteration: how long the preparation took and what it did (run.json's ``cae``)."""
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     done = []
     done.append(f"dataset scanned in {_duration(preparation.worked['dataset'])}" if "dataset" in preparation.worked
@@ -885,11 +886,11 @@ def _ready_line(folder: Path, preparation: _RunPreparation, seconds: float, star
 
 @_command("plot")
 def _cmd_plot(args: argparse.Namespace) -> int:
-    from pemj.plots import plot_run
-    from pemj.runlog import RunLog
+    from pemj.presentation.plots import plot_run
+    from pemj.experiment.runlog import RunLog
 
     state = RunLog(args.run_dir).state()
-    from pemj.files import check_can_create
+    from pemj.common.files import check_can_create
 
     check_can_create(Path(args.run_dir) / "figures", "the figures' folder")
     for path in plot_run(args.run_dir):
@@ -900,7 +901,7 @@ def _cmd_plot(args: argparse.Namespace) -> int:
 
 @_command("grid")
 def _cmd_grid(args: argparse.Namespace) -> int:
-    from pemj.grid import plan_grid, run_grid
+    from pemj.experiment.grid import plan_grid, run_grid
 
     specs = plan_grid(args.configs, args.seeds, args.iterations, [*args.sets, *_shortcut_sets(args)], args.compress,
                       args.with_configs)
@@ -940,7 +941,7 @@ class _GridProgress:
     def __init__(self, specs: list) -> None:
         from tqdm import tqdm
 
-        from pemj.grid import PROGRESS_EVERY
+        from pemj.experiment.grid import PROGRESS_EVERY
 
         self._tqdm = tqdm
         self._every = PROGRESS_EVERY
@@ -1081,8 +1082,9 @@ class _GridProgress:
 
 
 def silent_run_message(name: str, payload: dict) -> str:
-    """The grid's line for a worker that is alive but quiet (the ``silent`` event of :func:`pemj.grid.run_grid`)."""
-    from pemj.grid import SILENT_STOP_S
+    """The grid's line for a worker that is alive but quiet (the ``silent`` event of
+    :func:`pemj.experiment.grid.run_grid`)."""
+    from pemj.experiment.grid import SILENT_STOP_S
 
     stacks = f"; its stacks are in {payload['stacks']}" if payload.get("stacks") else ""
     if payload.get("node"):  # a Ray task: where it runs, alive or not, the driver cannot see
@@ -1099,7 +1101,7 @@ def _iterations_of(spec) -> int:
 
 @_command("numerics")
 def _cmd_numerics(args: argparse.Namespace) -> int:
-    from pemj.numerics import shell_exports
+    from pemj.common.numerics import shell_exports
 
     print("\n".join(shell_exports()))
     return 0
@@ -1107,11 +1109,11 @@ def _cmd_numerics(args: argparse.Namespace) -> int:
 
 @_command("verify")
 def _cmd_verify(args: argparse.Namespace) -> int:
-    from pemj.gl import ensure_backend
+    from pemj.world.gl import ensure_backend
 
     ensure_backend(required=False)
-    from pemj.runlog import RunLog
-    from pemj.verify import numerics_side_by_side, rows_to_verify, verify_run, version_differences
+    from pemj.experiment.runlog import RunLog
+    from pemj.experiment.verify import numerics_side_by_side, rows_to_verify, verify_run, version_differences
 
     folder = Path(args.run_dir)
     recorded = RunLog(folder).read_info()
@@ -1150,7 +1152,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
             raise PemjError("pass GRID_DIR (a grid's report) or --worlds NAME=GRID_DIR NAME=GRID_DIR (two worlds)")
         if args.seeds is not None:
             raise PemjError("--seeds goes with --worlds; 'pemj report GRID_DIR' reports every finished seed")
-        from pemj.report import build_report, verdict_summary
+        from pemj.presentation.report import build_report, verdict_summary
 
         beside = {}
         for item in args.beside or []:
@@ -1171,7 +1173,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
         raise PemjError("--against and --beside go with GRID_DIR, not with --worlds")
     if args.out is None:
         raise PemjError("--worlds needs --out DIR, the folder the report goes to")
-    from pemj.worlds_report import build_worlds_report
+    from pemj.presentation.worlds_report import build_worlds_report
 
     print(build_worlds_report(args.worlds, args.out, args.experiments, args.seeds,
                               progress=lambda line: print(f"pemj report: {line}", file=sys.stderr, flush=True)))
@@ -1180,7 +1182,7 @@ def _cmd_report(args: argparse.Namespace) -> int:
 
 @_command("config")
 def _cmd_config(args: argparse.Namespace) -> int:
-    from pemj.config import build_config, describe_config, value_origins
+    from pemj.common.config import build_config, describe_config, value_origins
 
     config = build_config(args.config, args.sets)
     print(describe_config(config, [*args.config, *(f"--set {item}" for item in args.sets)],
@@ -1196,12 +1198,13 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
 
     import torch
 
-    from pemj.cae import FrozenEncoder, cae_cache_path, load_cae, resolve_device, train_and_save, training_threads
-    from pemj.cae_plots import plot_loss_curve, plot_reconstructions
-    from pemj.config import build_config
-    from pemj.dataset import ensure_dataset
-    from pemj.files import atomic_write_text, check_can_create
-    from pemj.runlog import command_line
+    from pemj.learning.cae import (FrozenEncoder, cae_cache_path, load_cae, resolve_device, train_and_save,
+                                   training_threads)
+    from pemj.presentation.cae_plots import plot_loss_curve, plot_reconstructions
+    from pemj.common.config import build_config
+    from pemj.world.dataset import ensure_dataset
+    from pemj.common.files import atomic_write_text, check_can_create
+    from pemj.experiment.runlog import command_line
 
     sets = list(args.sets) + _shortcut_sets(args)
     if args.epochs is not None:
@@ -1217,7 +1220,7 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
     if path.exists() and not path.is_file():
         raise PemjError(f"--weights {path} is a folder; pass a file")
     if path.is_file() and not args.force:
-        from pemj.cae import dataset_fingerprint
+        from pemj.learning.cae import dataset_fingerprint
 
         model, metadata = load_cae(path, {"architecture": config.cae.architecture, "code_size": config.cae.code_size})
         if args.weights:  # the cache's file names already say what this command would train
@@ -1261,12 +1264,12 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     import json
 
 
-    from pemj.cae import ensure_cae
-    from pemj.config import build_config
-    from pemj.dataset import ensure_dataset
-    from pemj.diagnose import World, diagnose, markdown_table
-    from pemj.diagnose_plots import plot_learnability
-    from pemj.files import atomic_write_text, check_can_create
+    from pemj.learning.cae import ensure_cae
+    from pemj.common.config import build_config
+    from pemj.world.dataset import ensure_dataset
+    from pemj.experiment.diagnose import World, diagnose, markdown_table
+    from pemj.presentation.diagnose_plots import plot_learnability
+    from pemj.common.files import atomic_write_text, check_can_create
 
     if args.updates < 1 or args.memory < 1:
         raise PemjError("--updates and --memory must be positive")
@@ -1311,15 +1314,15 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
 
 @_command("dataset")
 def _cmd_dataset(args: argparse.Namespace) -> int:
-    from pemj.gl import ensure_backend
+    from pemj.world.gl import ensure_backend
 
     backend = ensure_backend()
     import numpy as np
 
-    from pemj import dataset as ds
-    from pemj.config import build_config
+    from pemj.world import dataset as ds
+    from pemj.common.config import build_config
 
-    from pemj.files import check_can_create
+    from pemj.common.files import check_can_create
 
     config = build_config(args.config, args.sets)
     out = Path(args.out or config.dataset.path or ds.cache_path(config)).expanduser()
@@ -1365,7 +1368,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
         raise PemjError(f"--iterations is for 'bench loop', not 'bench {args.part}'")
     if args.iterations is not None and args.iterations < 1:
         raise PemjError(f"--iterations must be at least 1, not {args.iterations}")
-    name = f"pemj.bench_{args.part}"
+    name = f"pemj.bench.{args.part}"
     try:
         module = importlib.import_module(name)
     except ModuleNotFoundError as error:
@@ -1385,7 +1388,7 @@ def _write_error(error: OSError) -> str:
     are written atomically, so what was written before stays whole and a run resumes from its checkpoint."""
     import shutil
 
-    from pemj.files import mount_point
+    from pemj.common.files import mount_point
 
     name = Path(error.filename) if error.filename else None
     where = f"{name}" if name else "a file"
@@ -1436,7 +1439,7 @@ def run_console() -> None:
     interrupt outlives the handling.
 
     Output into a pipe whose reader has gone (``pemj numerics | head -1``) ends the command quietly with
-    :data:`~pemj.errors.EXIT_BROKEN_PIPE`, as a shell's own tools do, instead of a traceback.
+    :data:`~pemj.common.errors.EXIT_BROKEN_PIPE`, as a shell's own tools do, instead of a traceback.
 
     A crash in C code (MuJoCo, Mesa, BLAS, numba) prints every thread's Python stack on stderr (faulthandler)
     instead of a bare "Segmentation fault", so that it says where it happened.

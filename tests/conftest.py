@@ -11,8 +11,8 @@ import dataclasses
 
 import pytest
 
-from pemj import gl
-from pemj.config import Config, DatasetConfig, SimConfig
+from pemj.world import gl
+from pemj.common.config import Config, DatasetConfig, SimConfig
 
 gl.ensure_backend(required=False)
 
@@ -51,7 +51,7 @@ def small_config(small_dataset_config: DatasetConfig) -> Config:
 @pytest.fixture(scope="session")
 def small_dataset(small_dataset_config: DatasetConfig):
     """A real scan of the small grid (needs GL: skips without a backend). Do not modify it."""
-    from pemj.dataset import scan
+    from pemj.world.dataset import scan
 
     if not gl.backend():
         pytest.skip("no offscreen GL backend for the scan")
@@ -61,7 +61,7 @@ def small_dataset(small_dataset_config: DatasetConfig):
 @pytest.fixture(scope="session")
 def fake_dataset(small_dataset_config: DatasetConfig):
     """The small grid scanned with the fake camera (no GL needed). Do not modify it."""
-    from pemj.dataset import scan
+    from pemj.world.dataset import scan
 
     return scan(SimConfig(), small_dataset_config, fake_camera=True)
 
@@ -84,9 +84,9 @@ def tiny_cache(tmp_path_factory):
     import os
     from pathlib import Path
 
-    from pemj.cae import ensure_cae
-    from pemj.config import build_config
-    from pemj.dataset import ensure_dataset
+    from pemj.learning.cae import ensure_cae
+    from pemj.common.config import build_config
+    from pemj.world.dataset import ensure_dataset
 
     if not gl.backend():
         pytest.skip("no offscreen GL backend")
@@ -121,13 +121,13 @@ def take_sigint_as_ctrl_c():
 
 @pytest.fixture(scope="session")
 def fake_run_inputs(fake_dataset, tmp_path_factory):
-    """``inputs_for(config)``: :class:`~pemj.preparation.RunInputs` on the fake-camera scan, with a CAE of
+    """``inputs_for(config)``: :class:`~pemj.experiment.preparation.RunInputs` on the fake-camera scan, with a CAE of
     ``config.cae`` trained on it in a private cache and reference levels without the offline F; no GL."""
     import os
 
-    from pemj.cae import ensure_cae
-    from pemj.diagnose import World, run_references
-    from pemj.preparation import RunInputs
+    from pemj.learning.cae import ensure_cae
+    from pemj.experiment.diagnose import World, run_references
+    from pemj.experiment.preparation import RunInputs
 
     cache = tmp_path_factory.mktemp("fake-inputs-cache")
 

@@ -2,24 +2,23 @@
 
 Run as a script (``python tests/numerics_probe.py``) under a simulated CPU (library variables set in
 the environment) by tests/test_numerics.py: pemj is imported first, as every entry point does, so its
-pin (pemj.numerics) applies unless ``PEMJ_NUMERICS=native``. No GL; a few seconds.
+pin (pemj.common.numerics) applies unless ``PEMJ_NUMERICS=native``. No GL; a few seconds.
 """
 
 import hashlib
 import json
 
 import pemj  # noqa: F401  (first: the pin, before NumPy loads)
-from pemj import numerics
-
+from pemj.common import numerics
 import numpy as np  # noqa: E402
 import scipy.linalg.blas as scipy_blas  # noqa: E402
 import torch  # noqa: E402
 
-from pemj.cae import FrozenEncoder, build_cae  # noqa: E402
-from pemj.config import GoalsConfig, ModelsConfig  # noqa: E402
-from pemj.goals import GoalSOM  # noqa: E402
-from pemj.monitor import ols_slope  # noqa: E402
-from pemj.training import OnlineLearner, torch_kernels  # noqa: E402
+from pemj.learning.cae import FrozenEncoder, build_cae  # noqa: E402
+from pemj.common.config import GoalsConfig, ModelsConfig  # noqa: E402
+from pemj.learning.goals import GoalSOM  # noqa: E402
+from pemj.motivation.monitor import ols_slope  # noqa: E402
+from pemj.learning.training import OnlineLearner, torch_kernels  # noqa: E402
 
 
 def _md5(array) -> str:

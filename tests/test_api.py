@@ -10,10 +10,10 @@ import pytest
 
 import pemj
 from pemj import api
-from pemj.config import Config, build_config, config_to_dict
-from pemj.errors import PemjError
-from pemj.monitor import GoalSelector
-from pemj.runlog import METRIC_COLUMNS, RunLog
+from pemj.common.config import Config, build_config, config_to_dict
+from pemj.common.errors import PemjError
+from pemj.motivation.monitor import GoalSelector
+from pemj.experiment.runlog import METRIC_COLUMNS, RunLog
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
@@ -141,7 +141,7 @@ def test_load_grid_metrics_stacks_the_finished_runs_and_names_an_empty_grid(tmp_
 @pytest.mark.gl
 @pytest.mark.slow
 def test_run_experiment_with_the_default_rule_equals_the_cli_run(tmp_path, tiny_cache):
-    from pemj.loop import start_run
+    from pemj.experiment.loop import start_run
 
     config = api.make_config(TINY, overrides={"run.iterations": ITERATIONS})
     run = api.run_experiment(config, tmp_path / "api", goal_selector=GoalSelector, plots=False, as_frame=False)
@@ -177,9 +177,10 @@ def test_a_custom_goal_selector_drives_the_loop_is_recorded_and_resumes_bit_for_
     assert (tmp_path / "cut" / "metrics.csv").read_bytes() == (tmp_path / "whole" / "metrics.csv").read_bytes()
     with pytest.raises(PemjError, match="paper's goal selection"):
         api.resume_experiment(_finished_run(tmp_path / "paper"), goal_selector=ConstantGoal)
-    from pemj.verify import verify_run
+    from pemj.experiment.verify import verify_run
 
-    with pytest.raises(PemjError, match=r"verify it from Python with pemj.verify.verify_run\(folder, goal_selector="):
+    with pytest.raises(PemjError,
+                       match=r"verify it from Python with pemj.experiment.verify.verify_run\(folder, goal_selector="):
         verify_run(tmp_path / "whole", iterations=6)
     assert verify_run(tmp_path / "whole", iterations=6, goal_selector=ConstantGoal).identical  # what it points to
 

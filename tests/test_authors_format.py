@@ -11,14 +11,14 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.config import DatasetConfig
-from pemj.errors import PemjError
+from pemj.common.config import DatasetConfig
+from pemj.common.errors import PemjError
 
 ROOT = Path(__file__).resolve().parents[1]
 
 
 def test_the_authors_pickle_round_trips_frames_and_positions_exactly(fake_dataset, tmp_path):
-    from pemj.dataset import read_authors_pickle, write_authors_pickle
+    from pemj.world.dataset import read_authors_pickle, write_authors_pickle
 
     path = write_authors_pickle(fake_dataset, tmp_path / "compressed_dataset.pkl")
     back = read_authors_pickle(path, DatasetConfig(grid_step_mm=5.0, test_size=len(fake_dataset.test_indices)))
@@ -32,7 +32,7 @@ def test_the_authors_pickle_round_trips_frames_and_positions_exactly(fake_datase
 def test_the_file_loads_as_the_authors_program_loads_it(fake_dataset, tmp_path):
     """Their Cam_sim and parse_data unpickle the list with their scripts/ on the path, so ``utils.Position`` is
     their class: a stand-in with the same constructor stands for it here (theirs imports TensorFlow)."""
-    from pemj.dataset import write_authors_pickle
+    from pemj.world.dataset import write_authors_pickle
 
     path = write_authors_pickle(fake_dataset, tmp_path / "compressed_dataset.pkl")
     with gzip.open(path, "rb") as handle:
@@ -63,7 +63,7 @@ def test_the_file_loads_as_the_authors_program_loads_it(fake_dataset, tmp_path):
 
 
 def test_a_file_that_is_not_in_the_authors_format_is_refused(tmp_path):
-    from pemj.dataset import read_authors_pickle
+    from pemj.world.dataset import read_authors_pickle
 
     (tmp_path / "bad.pkl").write_bytes(gzip.compress(pickle.dumps({"not": "a list"})))
     with pytest.raises(PemjError, match="not a dataset in the authors' format"):
@@ -88,3 +88,46 @@ def test_pemj_dataset_writes_the_authors_pickle(tiny_cache, tmp_path):
     assert done.returncode == 0, done.stderr
     assert "256 frames in the authors' format" in done.stdout
     assert (tmp_path / "romi_data" / "compressed_dataset.pkl").stat().st_size > 10_000
+
+
+def test_the_authors_test_draw_is_their_legacy_numpy_draw():
+    """``dataset.test_draw: authors``: their load_data (``np.random.seed(10)``, ``np.random.choice(range(n), 200)``),
+    duplicates and all, whatever ``test_with_replacement`` says; pemj's own draw is unchanged by the key."""
+    from pemj.world.dataset import draw_test_indices
+
+    n = 24_964
+    state = np.random.get_state()
+    try:
+        np.random.seed(10)
+        theirs = np.random.choice(range(n), 200)
+    finally:
+        np.random.set_state(state)
+    for replacement in (False, True):
+        drawn = draw_test_indices(n, DatasetConfig(test_draw="authors", test_with_replacement=replacement))
+        assert drawn.dtype == np.int64 and np.array_equal(drawn, theirs)
+    assert np.array_equal(draw_test_indices(n, DatasetConfig()), draw_test_indices(n, DatasetConfig(test_draw="pemj")))
+    assert not np.array_equal(draw_test_indices(n, DatasetConfig()), theirs)
+
+
+@pytest.mark.gl
+def test_another_test_set_of_a_cached_scan_is_drawn_without_scanning_again(tiny_cache, monkeypatch):
+    """The frames of a scan do not depend on its test set: a config that differs only there takes the cached scan's
+    frames and draws its own test set, cached under its own name, and never renders."""
+    from pemj.common.config import build_config
+    from pemj.world import dataset as ds
+
+    tiny = str(ROOT / "configs" / "tiny.yaml")
+    scanned = ds.ensure_dataset(build_config([tiny]))
+    authors = build_config([tiny], ["dataset.test_draw=authors"])
+    assert not ds.cache_path(authors).exists()
+
+    def no_scan(*args, **kwargs):
+        raise AssertionError("scanned again")
+
+    monkeypatch.setattr(ds, "scan", no_scan)
+    redrawn = ds.ensure_dataset(authors)
+    assert np.array_equal(redrawn.frames, scanned.frames) and np.array_equal(redrawn.grid_mm, scanned.grid_mm)
+    assert np.array_equal(redrawn.test_indices, ds.draw_test_indices(len(scanned.frames), authors.dataset))
+    assert redrawn.manifest["test"]["draw"] == "authors" and "test_set_redrawn_from" in redrawn.manifest
+    assert ds.cache_path(authors).is_file()
+    assert np.array_equal(ds.ensure_dataset(authors).test_indices, redrawn.test_indices), "read back from its file"

@@ -116,8 +116,8 @@ def _run_folders(work: Path) -> None:
     """Run folders damaged in each way a resume, verify or plot must refuse before any work."""
     import yaml
 
-    from pemj.config import build_config, config_to_dict
-    from pemj.runlog import metric_columns
+    from pemj.common.config import build_config, config_to_dict
+    from pemj.experiment.runlog import metric_columns
 
     resolved = yaml.safe_dump(config_to_dict(build_config([TINY])), sort_keys=False)
     header = ",".join(metric_columns()) + "\n"
@@ -298,7 +298,7 @@ def test_a_killed_run_reads_as_dead_and_an_interrupted_one_says_so(tiny_cache, t
     import signal
     import time
 
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     folder = tmp_path / "killed"
     command = [sys.executable, "-m", "pemj", "run", "--config", TINY, "--out", str(folder), "--no-plots",
@@ -345,7 +345,7 @@ def test_a_checkpoint_round_trips_every_type_bit_for_bit(tmp_path):
     import numpy as np
     import torch
 
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     rng = np.random.default_rng(5)
     state = {"iteration": 7, "x": np.float64(0.1) + 1e-17, "i": np.int64(3), "big": 2**100 + 1, "none": None,
@@ -373,8 +373,8 @@ def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
 
     import numpy as np
 
-    from pemj.errors import PemjError
-    from pemj.runlog import RunLog
+    from pemj.common.errors import PemjError
+    from pemj.experiment.runlog import RunLog
 
     marker = tmp_path / "ran"
 
@@ -405,8 +405,8 @@ def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
 def test_a_resume_on_another_update_path_is_recorded(tmp_path):
     """A checkpoint written on the torch-ops path and resumed with the compiled kernel (or the reverse) is
     noted in run.json: the run goes on, no longer bit-exact."""
-    from pemj.loop import _note_update_path_change
-    from pemj.runlog import RunLog
+    from pemj.experiment.loop import _note_update_path_change
+    from pemj.experiment.runlog import RunLog
 
     class Learner:
         update_path = {"kind": "c-kernel", "build_key": "k", "cpu": "cpu A"}
@@ -435,7 +435,7 @@ def test_the_camera_gif_has_a_frame_delay(tmp_path):
     import numpy as np
     from PIL import Image
 
-    from pemj.plots import GIF_FRAME_SECONDS, write_gif
+    from pemj.presentation.plots import GIF_FRAME_SECONDS, write_gif
 
     frames = (np.arange(3 * 64 * 64) % 251).astype(np.uint8).reshape(3, 64, 64)
     path = write_gif({"frames": frames, "iterations": np.arange(3)}, tmp_path / "camera.gif")
@@ -466,8 +466,8 @@ def test_an_interrupt_that_passed_through_an_exec_still_exits_130(tmp_path):
 
 
 def test_a_corrupt_cached_scan_is_refused_before_the_plan(workdir, capsys):
-    from pemj import dataset as ds
-    from pemj.config import build_config
+    from pemj.world import dataset as ds
+    from pemj.common.config import build_config
 
     cached = ds.cache_path(build_config([TINY]))
     cached.write_bytes(b"PK\x03\x04" + bytes(64))
@@ -477,7 +477,7 @@ def test_a_corrupt_cached_scan_is_refused_before_the_plan(workdir, capsys):
 
 
 def test_an_empty_pemj_cache_counts_as_unset_and_a_read_only_complete_cache_is_used(tmp_path, monkeypatch):
-    from pemj.cache import DEFAULT_CACHE, cache_dir
+    from pemj.common.cache import DEFAULT_CACHE, cache_dir
 
     monkeypatch.setenv("HOME", str(tmp_path))
     monkeypatch.setenv("PEMJ_CACHE", "")
@@ -493,9 +493,9 @@ def test_an_empty_pemj_cache_counts_as_unset_and_a_read_only_complete_cache_is_u
 
 
 def test_a_corrupt_cached_cae_is_refused_before_the_plan(workdir, capsys):
-    from pemj import dataset as ds
-    from pemj.cache import cache_dir
-    from pemj.config import build_config
+    from pemj.world import dataset as ds
+    from pemj.common.cache import cache_dir
+    from pemj.common.config import build_config
 
     config = build_config([TINY])
     c = config.cae
@@ -515,8 +515,8 @@ def test_a_run_whose_scene_files_changed_is_not_resumed_in_another_world(tiny_ca
     refused in one line, and resumes once the files are as they were."""
     import shutil
 
-    from pemj.config import build_config
-    from pemj.loop import start_run
+    from pemj.common.config import build_config
+    from pemj.experiment.loop import start_run
 
     mjcf = tmp_path / "mjcf"
     shutil.copytree(ROOT / "mjcf", mjcf, ignore=shutil.ignore_patterns("__pycache__", "*.py"))

@@ -1,4 +1,5 @@
-"""The field's standard baselines (pemj.selection; docs/baselines.md): each rule's behaviour, and each baseline
+"""The field's standard baselines (pemj.motivation.selection; docs/baselines.md): each rule's behaviour, and each
+baseline
 config run end to end on the tiny world, deterministic from its seed and resumed bit for bit."""
 
 from pathlib import Path
@@ -6,10 +7,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.config import GOAL_RULES, MonitorConfig, SelectionConfig, build_config
-from pemj.errors import PemjError
-from pemj.runlog import RunLog
-from pemj.selection import (LearningProgressSelector, PredictionErrorSelector, RandomGoalSelector,
+from pemj.common.config import GOAL_RULES, MonitorConfig, SelectionConfig, build_config
+from pemj.common.errors import PemjError
+from pemj.experiment.runlog import RunLog
+from pemj.motivation.selection import (LearningProgressSelector, PredictionErrorSelector, RandomGoalSelector,
                             goal_selector_factory)
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -101,8 +102,8 @@ def test_each_rule_restores_its_state_and_goes_on_as_if_never_stopped(factory):
 
 
 def test_a_python_goal_selector_and_a_config_goal_rule_are_not_both_taken(tiny_cache, tmp_path):
-    from pemj.loop import start_run
-    from pemj.monitor import GoalSelector
+    from pemj.experiment.loop import start_run
+    from pemj.motivation.monitor import GoalSelector
 
     config = build_config([TINY, str(ROOT / "configs" / "random_goal.yaml")], ["run.iterations=2"])
     with pytest.raises(PemjError, match="replaces selection.goal_rule"):
@@ -110,7 +111,7 @@ def test_a_python_goal_selector_and_a_config_goal_rule_are_not_both_taken(tiny_c
 
 
 def _run(folder: Path, baseline: str, stop_at: int | None = None) -> None:
-    from pemj.loop import resume_run, start_run
+    from pemj.experiment.loop import resume_run, start_run
 
     sets = ["run.iterations=63", "run.checkpoint_every=10", "monitor.min_dwell=6", "run.video_frames=0"]
     config = build_config([TINY, str(ROOT / "configs" / f"{baseline}.yaml")], sets)

@@ -22,9 +22,9 @@ import numpy as np
 import pytest
 from scipy.optimize import minimize
 
-from pemj.assets import mjcf_dir, scene_files
-from pemj.config import SimConfig
-from pemj.sim import CAMERA_NAME, apply_camera_geometry
+from pemj.world.assets import mjcf_dir, scene_files
+from pemj.common.config import SimConfig
+from pemj.world.sim import CAMERA_NAME, apply_camera_geometry
 
 MJCF = mjcf_dir()
 BODIES = {"arm3": 3, "arm7": 7}
@@ -341,7 +341,7 @@ def test_gains_are_critically_damped_at_the_largest_inertia(name):
 
 @pytest.fixture(scope="module")
 def gantry_settle_s() -> float:
-    """The gantry's own time for its long move, (0, 0) → (0.75, 0.75) m, settled as pemj.sim settles a move
+    """The gantry's own time for its long move, (0, 0) → (0.75, 0.75) m, settled as pemj.world.sim settles a move
     (both axes within settle_position_mm of the target and slower than settle_velocity_mm_s)."""
     config = SimConfig()
     model = mujoco.MjModel.from_xml_path(str(MJCF / "scene_v3.xml"))

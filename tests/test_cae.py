@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 import torch
 
-from pemj.cae import (FrozenEncoder, build_cae, cae_cache_path, ensure_cae, frames_to_tensor, load_cae, save_cae,
-                      train_cae)
-from pemj.config import CAEConfig, Config
-from pemj.errors import PemjError
+from pemj.learning.cae import (FrozenEncoder, build_cae, cae_cache_path, ensure_cae, frames_to_tensor, load_cae,
+                               save_cae, train_cae)
+from pemj.common.config import CAEConfig, Config
+from pemj.common.errors import PemjError
 
 
 def synthetic_frames(n, seed=0):
@@ -163,7 +163,7 @@ def test_bad_weight_files_give_one_line_errors(trained, tmp_path):
 
 
 def _tiny_dataset(scene="scene-a"):
-    from pemj.dataset import Dataset
+    from pemj.world.dataset import Dataset
 
     frames = synthetic_frames(48, seed=3)
     positions = np.random.default_rng(0).random((48, 2)) * 750
@@ -241,7 +241,7 @@ def test_shipped_weights_are_used_when_the_dataset_matches_and_not_otherwise(fak
                                                                              monkeypatch):
     """With an empty cache, a shipped CAE named for this dataset is used as it is (nothing trained); one
     made for other data is not, and a CAE is trained instead."""
-    import pemj.cae as cae
+    import pemj.learning.cae as cae
 
     monkeypatch.setenv("PEMJ_CACHE", str(tmp_path / "cache"))
     config = dataclasses.replace(small_config, cae=dataclasses.replace(small_config.cae, epochs=1))
@@ -259,7 +259,7 @@ def test_shipped_weights_are_used_when_the_dataset_matches_and_not_otherwise(fak
     assert np.array_equal(encoder.encode(frames), FrozenEncoder(model).encode(frames))
 
     other = dataclasses.replace(config, dataset=dataclasses.replace(config.dataset, test_seed=11))
-    from pemj.dataset import draw_test_indices
+    from pemj.world.dataset import draw_test_indices
 
     moved = dataclasses.replace(fake_dataset, test_indices=draw_test_indices(len(fake_dataset), other.dataset))
     trained = ensure_cae(other, moved)

@@ -6,10 +6,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from pemj import gl
-from pemj.assets import scene_path
-from pemj.camera import Camera, FakeCamera, to_gray
-from pemj.errors import PemjError
+from pemj.world import gl
+from pemj.world.assets import scene_path
+from pemj.world.camera import Camera, FakeCamera, to_gray
+from pemj.common.errors import PemjError
 
 
 @pytest.fixture(scope="module")
@@ -74,8 +74,8 @@ def test_fake_camera_is_smooth_and_deterministic(model):
 def wide():
     """The wide scene's (v2, scene_wide.xml: its margin is a plane under the desk plane) gantry and poses to
     render: samples of real moves and random places."""
-    from pemj.config import SimConfig
-    from pemj.sim import Gantry
+    from pemj.common.config import SimConfig
+    from pemj.world.sim import Gantry
 
     if not gl.backend():
         pytest.skip("no GL")
@@ -94,7 +94,7 @@ def model_axis(model, axis):
 
 def _renderer_frames(model, data, poses):
     """Frames of :class:`mujoco.Renderer` (what :class:`Camera` wrapped before it made the calls itself)."""
-    from pemj.camera import GANTRY_GEOM_GROUP
+    from pemj.world.camera import GANTRY_GEOM_GROUP
 
     option = mujoco.MjvOption()
     option.geomgroup[GANTRY_GEOM_GROUP] = 0
@@ -163,7 +163,7 @@ def test_fake_camera_renders_poses(model):
 
 
 def test_covering_depth_is_the_footprint_inside_the_plane():
-    from pemj.camera import covering_depth, view_corner_rays
+    from pemj.world.camera import covering_depth, view_corner_rays
 
     down = np.eye(3)  # MuJoCo's camera frame: it looks along its −z, here world −z; image up = world +y
     rays = view_corner_rays(down, fovy_deg=90.0, size=64, guard_pixels=0.0)
@@ -239,10 +239,10 @@ def test_a_camera_left_open_at_exit_is_closed_quietly():
     import subprocess
     import sys
 
-    script = ("import pemj\n"  # first, as every entry point does (pemj.numerics)
+    script = ("import pemj\n"  # first, as every entry point does (pemj.common.numerics)
               "import mujoco\n"
-              "from pemj.assets import scene_path\n"
-              "from pemj.camera import Camera\n"
+              "from pemj.world.assets import scene_path\n"
+              "from pemj.world.camera import Camera\n"
               "camera = Camera(mujoco.MjModel.from_xml_path(str(scene_path('scene.xml'))))\n"
               "print(camera.backend)\n")
     done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=120)

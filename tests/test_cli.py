@@ -12,8 +12,8 @@ from pathlib import Path
 import pytest
 
 from pemj.cli import main
-from pemj.config import build_config
-from pemj.runlog import RunLog
+from pemj.common.config import build_config
+from pemj.experiment.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
@@ -111,7 +111,7 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
 
 @pytest.mark.gl
 def test_a_resumed_run_counts_only_the_iterations_it_ran(tiny_cache, tmp_path):
-    from pemj.loop import start_run
+    from pemj.experiment.loop import start_run
 
     folder = tmp_path / "cut"
 
@@ -137,8 +137,8 @@ def test_a_run_takes_the_shipped_cae_that_matches_and_says_why_it_trains_when_no
     """With the dataset cached and no CAE in the cache: a shipped CAE named for this dataset's fingerprint is
     used (run.json says shipped; nothing is trained or cached); one named for other data is refused, and
     the run says so, before the training starts, and trains one."""
-    import pemj.cae as cae
-    from pemj.dataset import cache_path
+    import pemj.learning.cae as cae
+    from pemj.world.dataset import cache_path
 
     config = build_config([TINY])
     dataset = cache_path(config)
@@ -178,7 +178,7 @@ def test_a_run_takes_the_shipped_cae_that_matches_and_says_why_it_trains_when_no
 def test_the_fresh_clone_check_runs_the_readmes_set_up_commands():
     """.ci/fresh-clone finds the README's two set-up commands (apt-get; venv, install and run) and swaps the
     main experiment for the README's smoke test; --as-written keeps the main experiment."""
-    from pemj.gl import PACKAGES
+    from pemj.world.gl import PACKAGES
 
     smoke = subprocess.run(["bash", ".ci/fresh-clone", "--dry-run"], cwd=ROOT, capture_output=True, text=True,
                            timeout=60)
@@ -198,26 +198,26 @@ def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_
     folder, a full disk) ends in one line that names the file, and for a full disk the free space."""
     import errno
 
-    import pemj.plots
-    import pemj.runlog
+    import pemj.presentation.plots
+    import pemj.experiment.runlog
     from pemj.cli import main
 
     folder = tmp_path / "run"
     folder.mkdir()
     config = build_config([TINY], ["run.iterations=3"])
-    from pemj.config import config_to_dict
+    from pemj.common.config import config_to_dict
 
     import yaml
 
     (folder / "config.yaml").write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
     (folder / "run.json").write_text(json.dumps({"status": "finished", "iterations_done": 3,
                                                  "reference": {"forward_mean": 1.0, "inverse_mean": 1.0}}))
-    (folder / "metrics.csv").write_text(",".join(pemj.runlog.metric_columns()) + "\n")
+    (folder / "metrics.csv").write_text(",".join(pemj.experiment.runlog.metric_columns()) + "\n")
 
     def no_lock(self):
         raise PermissionError(errno.EACCES, "Permission denied", str(self.path))
 
-    monkeypatch.setattr(pemj.runlog.RunLock, "acquire", no_lock)
+    monkeypatch.setattr(pemj.experiment.runlog.RunLock, "acquire", no_lock)
     assert main(["run", "--resume", str(folder), "--no-plots"]) == 0
     out = capsys.readouterr().out
     assert "had already finished its 3 iterations" in out
@@ -226,7 +226,7 @@ def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_
     def refused(run_dir):
         raise PermissionError(errno.EROFS, "Read-only file system", str(Path(run_dir) / "figures" / "mse.png"))
 
-    monkeypatch.setattr(pemj.plots, "plot_run", refused)
+    monkeypatch.setattr(pemj.presentation.plots, "plot_run", refused)
     assert main(["plot", str(folder)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"cannot write {folder / 'figures' / 'mse.png'} (Read-only file system)" in err[0]
@@ -234,21 +234,21 @@ def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_
     def full(run_dir):
         raise OSError(errno.ENOSPC, "No space left on device", str(Path(run_dir) / "figures" / "mse.png"))
 
-    monkeypatch.setattr(pemj.plots, "plot_run", full)
+    monkeypatch.setattr(pemj.presentation.plots, "plot_run", full)
     assert main(["plot", str(folder)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and f"no space left to write {folder / 'figures' / 'mse.png'}" in err[0]
-    from pemj.files import mount_point
+    from pemj.common.files import mount_point
 
     assert f"the file system at {mount_point(folder)} is full" in err[0] and "MB free" in err[0]
 
     def full_without_a_name(run_dir):  # a write or fsync on an open file: the OS names no file
         with open(Path(run_dir) / "figures" / "note.txt", "w") as handle:
-            raise pemj.files.naming(OSError(errno.ENOSPC, "No space left on device"), handle.name)
+            raise pemj.common.files.naming(OSError(errno.ENOSPC, "No space left on device"), handle.name)
 
-    import pemj.files
+    import pemj.common.files
 
-    monkeypatch.setattr(pemj.plots, "plot_run", full_without_a_name)
+    monkeypatch.setattr(pemj.presentation.plots, "plot_run", full_without_a_name)
     (folder / "figures").mkdir(exist_ok=True)
     assert main(["plot", str(folder)]) == 2
     err = capsys.readouterr().err.strip().splitlines()
@@ -258,14 +258,14 @@ def test_a_finished_run_resumes_without_write_access_and_refused_writes_are_one_
 def test_a_full_disk_during_an_atomic_write_names_the_file(tmp_path, monkeypatch):
     import errno
 
-    import pemj.files
+    import pemj.common.files
 
     def no_space(fd):
         raise OSError(errno.ENOSPC, "No space left on device")
 
-    monkeypatch.setattr(pemj.files.os, "fsync", no_space)
+    monkeypatch.setattr(pemj.common.files.os, "fsync", no_space)
     with pytest.raises(OSError) as raised:
-        pemj.files.atomic_write_text(tmp_path / "run.json", "{}")
+        pemj.common.files.atomic_write_text(tmp_path / "run.json", "{}")
     assert raised.value.filename == str(tmp_path / "run.json") and not list(tmp_path.iterdir())
 
 
@@ -274,19 +274,19 @@ def test_a_resume_that_finds_the_run_finished_by_another_process_says_it_ran_not
     not claim the other process's iterations as its own."""
     import yaml
 
-    import pemj.runlog
+    import pemj.experiment.runlog
     from pemj.cli import main
-    from pemj.config import config_to_dict
+    from pemj.common.config import config_to_dict
 
     folder = tmp_path / "run"
     folder.mkdir()
     config = build_config([TINY], ["run.iterations=3"])
     (folder / "config.yaml").write_text(yaml.safe_dump(config_to_dict(config), sort_keys=False))
-    (folder / "metrics.csv").write_text(",".join(pemj.runlog.metric_columns()) + "\n")
+    (folder / "metrics.csv").write_text(",".join(pemj.experiment.runlog.metric_columns()) + "\n")
     states = iter([{"status": "running", "iterations_done": 2}] * 2)
     finished = {"status": "finished", "iterations_done": 3, "reference": {"forward_mean": 1.0, "inverse_mean": 1.0}}
     (folder / "run.json").write_text(json.dumps(finished))
-    monkeypatch.setattr(pemj.runlog.RunLog, "read_info", lambda self: next(states, finished))
+    monkeypatch.setattr(pemj.experiment.runlog.RunLog, "read_info", lambda self: next(states, finished))
     assert main(["run", "--resume", str(folder), "--no-plots"]) == 0
     out = capsys.readouterr().out
     assert "finished its 3 iterations in another process while this one waited; nothing was run here" in out
@@ -299,16 +299,16 @@ def slow_references(monkeypatch):
     import time
 
     import pemj.cli
-    import pemj.diagnose
+    import pemj.experiment.diagnose
 
-    real = pemj.diagnose.cached_run_references
+    real = pemj.experiment.diagnose.cached_run_references
 
     def slow(*args, **kwargs):
         time.sleep(1.5)
         return real(*args, **kwargs)
 
     monkeypatch.setattr(pemj.cli, "LOG_LINE_SECONDS", 0.25)
-    monkeypatch.setattr(pemj.diagnose, "cached_run_references", slow)
+    monkeypatch.setattr(pemj.experiment.diagnose, "cached_run_references", slow)
 
 
 @pytest.mark.gl
@@ -375,7 +375,7 @@ def test_the_authors_config_switches_on_their_behaviours_on_top_of_an_experiment
     authors = str(ROOT / "configs" / "authors.yaml")
     for experiment, greedy, fixed in (("exp4", 0.03, False), ("exp7", 0.03, True)):
         config = build_config([str(ROOT / "configs" / f"{experiment}.yaml"), authors])
-        assert config.sim.world == "lookup" and config.dataset.test_with_replacement
+        assert config.sim.world == "lookup" and config.dataset.test_draw == "authors"
         assert config.monitor.authors_switch_bug and config.monitor.authors_skip_updates_on_random
         assert config.monitor.threshold_units == "absolute" and config.monitor.min_errors_for_slope == 4
         assert config.goals.authors_two_sample_update and config.models.learning_rate == 0.001

@@ -1,4 +1,5 @@
-"""Competence by execution (pemj.competence) and the outcome test goals (pemj.outcome_goals), docs/competence.md."""
+"""Competence by execution (pemj.experiment.competence) and the outcome test goals (pemj.world.outcome_goals),
+docs/competence.md."""
 
 import dataclasses
 import json
@@ -6,7 +7,7 @@ import json
 import numpy as np
 import pytest
 
-from pemj.config import EvaluationConfig, SimConfig, build_config
+from pemj.common.config import EvaluationConfig, SimConfig, build_config
 
 SMALL = EvaluationConfig(goals=40, candidates=4000, cell_mm=25.0, seed=3)
 """A small goal set: the arithmetic is the same as the default's, only fewer goals and candidates."""
@@ -19,15 +20,15 @@ def _flat_codes(frames):
 
 @pytest.fixture(scope="module")
 def fake_gantry():
-    from pemj.sim import Body
+    from pemj.world.sim import Body
 
     with Body(SimConfig(), fake_camera=True) as body:
         yield body
 
 
 def test_an_oracle_inverse_model_scores_zero(fake_gantry):
-    from pemj.competence import execute
-    from pemj.outcome_goals import build_test_goals
+    from pemj.experiment.competence import execute
+    from pemj.world.outcome_goals import build_test_goals
 
     goals = build_test_goals(fake_gantry, SMALL)
     codes = _flat_codes(goals.frames)
@@ -42,7 +43,7 @@ def test_an_oracle_inverse_model_scores_zero(fake_gantry):
 
 
 def test_every_goal_is_within_reach_and_the_cells_are_spread(fake_gantry):
-    from pemj.outcome_goals import build_test_goals
+    from pemj.world.outcome_goals import build_test_goals
 
     goals = build_test_goals(fake_gantry, SMALL)
     assert np.all((goals.commands >= 0.0) & (goals.commands <= 1.0)), "a goal's own command is a valid command"
@@ -59,7 +60,7 @@ def test_every_goal_is_within_reach_and_the_cells_are_spread(fake_gantry):
 
 
 def test_farthest_point_order_covers_evenly():
-    from pemj.outcome_goals import farthest_point_order
+    from pemj.world.outcome_goals import farthest_point_order
 
     grid = np.stack(np.meshgrid(np.arange(10.0), np.arange(10.0)), axis=-1).reshape(-1, 2)
     chosen = grid[farthest_point_order(grid, 4, 0)]
@@ -67,7 +68,7 @@ def test_farthest_point_order_covers_evenly():
 
 
 def test_goal_file_round_trip(fake_gantry, tmp_path):
-    from pemj.outcome_goals import build_test_goals, load_test_goals, save_test_goals
+    from pemj.world.outcome_goals import build_test_goals, load_test_goals, save_test_goals
 
     goals = build_test_goals(fake_gantry, SMALL)
     loaded = load_test_goals(save_test_goals(goals, tmp_path / "goals.npz"))
@@ -75,23 +76,23 @@ def test_goal_file_round_trip(fake_gantry, tmp_path):
         assert np.array_equal(getattr(goals, name), getattr(loaded, name))
     assert loaded.baseline_mm == goals.baseline_mm
     (tmp_path / "bad.npz").write_bytes(b"not a file of goals")
-    from pemj.errors import PemjError
+    from pemj.common.errors import PemjError
 
     with pytest.raises(PemjError, match="damaged"):
         load_test_goals(tmp_path / "bad.npz")
 
 
 def test_heading_difference_wraps():
-    from pemj.competence import heading_difference_deg
+    from pemj.experiment.competence import heading_difference_deg
 
     assert heading_difference_deg(np.array([179.0, -170.0, 10.0]), np.array([-179.0, 170.0, 10.0])).tolist() \
         == pytest.approx([2.0, 20.0, 0.0])
 
 
 def test_look_up_world_goals_reach_their_frames(fake_dataset):
-    from pemj.competence import execute
-    from pemj.lookup import LookupWorld
-    from pemj.outcome_goals import build_test_goals
+    from pemj.experiment.competence import execute
+    from pemj.world.lookup import LookupWorld
+    from pemj.world.outcome_goals import build_test_goals
 
     sim = dataclasses.replace(SimConfig(), motor_range_mm=60.0)
     world = LookupWorld(sim, fake_dataset, 5.0)
@@ -116,14 +117,14 @@ def fake_parts(fake_run_inputs):
 
 
 def _run(config, inputs, folder, **kwargs):
-    from pemj.loop import start_run
-    from pemj.sim import Gantry
+    from pemj.experiment.loop import start_run
+    from pemj.world.sim import Gantry
 
     return start_run(config, folder, inputs=inputs, gantry=Gantry(config.sim, fake_camera=True), **kwargs)
 
 
 def test_the_evaluation_leaves_metrics_byte_identical(fake_parts, tmp_path):
-    from pemj.competence import read_competence
+    from pemj.experiment.competence import read_competence
 
     config, inputs = fake_parts
     _run(config, inputs, tmp_path / "with")
@@ -138,7 +139,7 @@ def test_the_evaluation_leaves_metrics_byte_identical(fake_parts, tmp_path):
     assert samples[0] == 0 and np.all(np.diff(samples) == 200)
     observed = table["samples_observed"][table["schedule"] == "samples"]
     assert np.all(observed >= samples), "a sample-schedule point comes once its budget is spent"
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     metrics = RunLog(tmp_path / "with").read_metrics()
     done = table["schedule"] == "iterations"
@@ -147,8 +148,8 @@ def test_the_evaluation_leaves_metrics_byte_identical(fake_parts, tmp_path):
 
 
 def test_an_evaluation_draws_nothing_and_moves_nothing(fake_parts):
-    from pemj.loop import Experiment
-    from pemj.sim import Gantry
+    from pemj.experiment.loop import Experiment
+    from pemj.world.sim import Gantry
 
     config, inputs = fake_parts
     experiment = Experiment(config, inputs, Gantry(config.sim, fake_camera=True))
@@ -174,8 +175,8 @@ class Interrupt(Exception):
 
 
 def test_a_resumed_run_has_the_competence_rows_of_an_uninterrupted_one(fake_parts, tmp_path):
-    from pemj.loop import resume_run
-    from pemj.sim import Gantry
+    from pemj.experiment.loop import resume_run
+    from pemj.world.sim import Gantry
 
     config, inputs = fake_parts
     _run(config, inputs, tmp_path / "whole")
@@ -195,7 +196,7 @@ def test_a_resumed_run_has_the_competence_rows_of_an_uninterrupted_one(fake_part
 
 
 def test_a_run_from_before_the_evaluation_resumes_without_it():
-    from pemj.config import config_from_dict, config_to_dict
+    from pemj.common.config import config_from_dict, config_to_dict
 
     data = config_to_dict(build_config([], []))
     data.pop("evaluation")
@@ -210,7 +211,7 @@ def _fake_competence_run(folder, seed, level, samples_per_iteration, rng):
     falls to ``level`` mm, observed at ``samples_per_iteration``."""
     from test_report import _fake_run
 
-    from pemj.competence import CompetenceRecord, Reach
+    from pemj.experiment.competence import CompetenceRecord, Reach
 
     _fake_run(folder, seed, 2.0, 1.0, rng)
     settings = EvaluationConfig(every=100, every_samples=10_000, goals=30)
@@ -253,8 +254,8 @@ def test_pemj_report_shows_the_competence_section(tmp_path):
 
 
 def test_claim_verdicts_say_how_many_hold():
-    from pemj.statistics import claim_verdict
-    from pemj.statistics import comparison_verdict as _verdict
+    from pemj.presentation.statistics import claim_verdict
+    from pemj.presentation.statistics import comparison_verdict as _verdict
 
     assert _verdict(True, True) == "holds" and _verdict(True, False) == "direction only (not significant)"
     assert _verdict(False, False) == "not shown (wrong sign, not significant)"
@@ -270,8 +271,8 @@ def test_claim_verdicts_say_how_many_hold():
 
 
 def test_the_report_counts_the_papers_test_points_out_of_reach():
-    from pemj.config import build_config
-    from pemj.dataset import scan_test_points_mm
+    from pemj.common.config import build_config
+    from pemj.world.dataset import scan_test_points_mm
 
     points = scan_test_points_mm(build_config([], []).dataset)
     assert points.shape == (200, 2) and points.max() <= 785.0
@@ -280,7 +281,7 @@ def test_the_report_counts_the_papers_test_points_out_of_reach():
 
 
 def test_the_scans_test_points_are_the_datasets(fake_dataset, small_dataset_config):
-    from pemj.dataset import scan_test_points_mm
+    from pemj.world.dataset import scan_test_points_mm
 
     assert np.array_equal(scan_test_points_mm(small_dataset_config), fake_dataset.grid_mm[fake_dataset.test_indices])
 
@@ -288,7 +289,7 @@ def test_the_scans_test_points_are_the_datasets(fake_dataset, small_dataset_conf
 def test_a_grid_partly_rerun_with_the_evaluation_reports_the_runs_that_have_it(tmp_path):
     from test_report import _fake_run
 
-    from pemj.report import build_report
+    from pemj.presentation.report import build_report
 
     rng = np.random.default_rng(1)
     for name, level, samples in (("exp4", 60.0, 80), ("random_motor", 150.0, 400)):

@@ -4,8 +4,8 @@ from pathlib import Path
 
 import pytest
 
-from pemj.config import Config, build_config, config_from_dict, config_to_dict
-from pemj.errors import PemjError
+from pemj.common.config import Config, build_config, config_from_dict, config_to_dict
+from pemj.common.errors import PemjError
 
 
 def test_defaults_follow_the_paper():
@@ -96,7 +96,7 @@ def test_cli_config_lists_every_key_with_its_documentation_and_reads_back(tmp_pa
 
     import yaml
 
-    from pemj.config import field_docs
+    from pemj.common.config import field_docs
 
     result = subprocess.run([sys.executable, "-m", "pemj", "config", "--config", "configs/exp4.yaml", "--set",
                              "run.seed=3"], capture_output=True, text=True, timeout=60,
@@ -119,7 +119,7 @@ def test_cli_config_lists_every_key_with_its_documentation_and_reads_back(tmp_pa
 
 def test_exponent_floats_without_a_dot_are_numbers_in_files_and_sets(tmp_path):
     """PyYAML reads 1e-7 as a string (YAML 1.1 wants a dot); a config must take it as the number it is."""
-    from pemj.config import build_config
+    from pemj.common.config import build_config
 
     path = tmp_path / "eps.yaml"
     path.write_text("models:\n  epsilon: 1e-7\n  learning_rate: 5E-1\n")
@@ -133,7 +133,7 @@ def test_pemj_config_marks_each_value_an_override_set_with_its_source(tmp_path, 
     from pathlib import Path
 
     from pemj.cli import main
-    from pemj.config import build_config, load_yaml
+    from pemj.common.config import build_config, load_yaml
 
     exp4 = str(Path(__file__).resolve().parents[1] / "configs" / "exp4.yaml")
     assert main(["config", "--config", exp4, "--set", "run.seed=3"]) == 0

@@ -10,9 +10,9 @@ import imageio.v3 as iio
 import numpy as np
 import pytest
 
-from pemj import dataset as ds
-from pemj.config import DatasetConfig, SimConfig
-from pemj.errors import PemjError
+from pemj.world import dataset as ds
+from pemj.common.config import DatasetConfig, SimConfig
+from pemj.common.errors import PemjError
 
 
 def test_scan_layout_and_settled_positions(fake_dataset, small_dataset_config):
@@ -210,7 +210,7 @@ def test_cli_bench_part_that_is_missing_is_a_clean_error(capsys, monkeypatch):
     real = importlib.import_module
 
     def missing(name, *rest):
-        if name == "pemj.bench_learning":
+        if name == "pemj.bench.learning":
             raise ModuleNotFoundError(f"No module named '{name}'", name=name)
         return real(name, *rest)
 

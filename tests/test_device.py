@@ -13,11 +13,11 @@ import numpy as np
 import pytest
 import torch
 
-from pemj.cae import (DEVICES, FrozenEncoder, _training_signature, cae_cache_path, describe_device, ensure_cae,
+from pemj.learning.cae import (DEVICES, FrozenEncoder, _training_signature, cae_cache_path, describe_device, ensure_cae,
                       frames_to_tensor, load_cae, resolve_device, train_cae)
-from pemj.config import CAEConfig, Config, build_config
-from pemj.errors import PemjError
-from pemj.training import torch_threads
+from pemj.common.config import CAEConfig, Config, build_config
+from pemj.common.errors import PemjError
+from pemj.learning.training import torch_threads
 
 import test_experiment_parts as parts
 
@@ -54,7 +54,7 @@ def test_cuda_without_a_gpu_is_a_one_line_error(no_gpu):
 
 def test_an_encoder_on_the_cpu_gives_the_codes_of_before_the_switch():
     model = train_cae(CAEConfig(epochs=1, device="cpu"), FRAMES[:32], FRAMES[32:], seed=0)[0]
-    from pemj.cae import _portable_convolutions
+    from pemj.learning.cae import _portable_convolutions
 
     with torch.inference_mode(), torch_threads(1), _portable_convolutions():  # the encoder's own arithmetic
         before = model.encoder(frames_to_tensor(FRAMES)).numpy()
@@ -96,7 +96,7 @@ def test_ensure_cae_records_the_devices_in_the_file_and_the_encoder(fake_dataset
 
 
 def test_a_run_folder_from_before_the_switch_reads_as_cpu_and_without_tensorboard():
-    from pemj.config import config_from_dict, config_to_dict
+    from pemj.common.config import config_from_dict, config_to_dict
 
     data = config_to_dict(Config())
     del data["cae"]["device"], data["run"]["tensorboard"]
@@ -110,7 +110,7 @@ def test_describe_device_names_the_cpu():
 
 
 def test_run_json_records_the_setting_and_the_devices(fake_parts, tmp_path):
-    from pemj.loop import start_run
+    from pemj.experiment.loop import start_run
 
     config, inputs = fake_parts
     info = start_run(config, tmp_path / "run", inputs=inputs, gantry=parts._gantry(config))

@@ -10,8 +10,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.config import ModelsConfig
-from pemj.diagnose import MAX_FORWARD_RATIO, MIN_AFFINE_R2, World, affine_inverse, code_distance_profile, diagnose
+from pemj.common.config import ModelsConfig
+from pemj.experiment.diagnose import (MAX_FORWARD_RATIO, MIN_AFFINE_R2, World, affine_inverse, code_distance_profile,
+                                      diagnose)
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
@@ -53,7 +54,7 @@ def test_smooth_world_is_learnable():
 def test_the_final_offline_mse_never_counts_the_untrained_models():
     """With fewer updates than three scores' worth, the last three scores once included the untrained one at update
     0, and the reference level came out near the mean of trained and untrained (a 7× level read as 200×)."""
-    from pemj.diagnose import offline_forward
+    from pemj.experiment.diagnose import offline_forward
 
     world = _grid_world(_smooth)
     few = offline_forward(world, ModelsConfig(), seed=0, memory_size=100, updates=50, eval_every=50)

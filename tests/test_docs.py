@@ -151,9 +151,9 @@ def test_every_citation_names_a_section_of_authors_code():
 
 
 def test_the_readmes_time_figures_are_those_of_their_single_source():
-    """The README's first-run paragraph quotes pemj/speed_figures.py, which the plan reads too: each phrase is
+    """The README's first-run paragraph quotes pemj/common/speed_figures.py, which the plan reads too: each phrase is
     there, and none of the figures it once contradicted itself with."""
-    from pemj import speed_figures
+    from pemj.common import speed_figures
     from pemj.cli import ITERATION_S, OFFLINE_UPDATE_S, SCAN_FRAMES_PER_S
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 import torch
 
-from pemj.config import ModelsConfig, config_from_dict, config_to_dict, Config
-from pemj.training import OnlineLearner
+from pemj.common.config import ModelsConfig, config_from_dict, config_to_dict, Config
+from pemj.learning.training import OnlineLearner
 
 UNIT_ROUNDOFF = {torch.float32: 2.0 ** -24, torch.float64: 2.0 ** -53}
 """u of each dtype: a rounded operation's relative error is at most u (IEEE 754, round to nearest)."""
@@ -147,7 +147,7 @@ def test_cli_bench_learning_times_the_compiled_epoch_beside_the_reference_paths(
 def test_cli_bench_learning_compares_the_portable_and_the_native_numerics(capsys, monkeypatch):
     """--numerics both runs the benchmark in child processes, in turn, and prints the two medians side by side
     (the children are stood in for here: each full benchmark takes tens of seconds)."""
-    from pemj import bench_learning
+    from pemj.bench import learning as bench_learning
     from pemj.cli import main
 
     calls = []

@@ -1,7 +1,7 @@
 """The experiment assembled from given parts, without GL: a fake-camera dataset, encoder and gantry.
 
 These are the loop's determinism and resume guarantees again, on a machine with no offscreen GL,
-and the promise that building an :class:`~pemj.loop.Experiment` does no hidden work.
+and the promise that building an :class:`~pemj.experiment.loop.Experiment` does no hidden work.
 """
 
 import dataclasses
@@ -9,8 +9,8 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pemj.config import build_config
-from pemj.runlog import RunLog
+from pemj.common.config import build_config
+from pemj.experiment.runlog import RunLog
 
 SMALL_GRID_MAX_MM = 60.0
 SMALL_TEST_SIZE = 20
@@ -35,13 +35,13 @@ def fake_parts(fake_run_inputs):
 
 
 def _gantry(config):
-    from pemj.sim import Gantry
+    from pemj.world.sim import Gantry
 
     return Gantry(config.sim, fake_camera=True)
 
 
 def _run(config, inputs, folder, **kwargs):
-    from pemj.loop import start_run
+    from pemj.experiment.loop import start_run
 
     return start_run(config, folder, inputs=inputs, gantry=_gantry(config), **kwargs)
 
@@ -58,7 +58,7 @@ def test_same_seed_same_bytes_without_gl(fake_parts, tmp_path):
 
 
 def test_checkpoint_events_and_a_resume_match_an_uninterrupted_run(fake_parts, tmp_path):
-    from pemj.loop import resume_run
+    from pemj.experiment.loop import resume_run
 
     config, inputs = fake_parts
     _run(config, inputs, tmp_path / "whole")
@@ -93,8 +93,8 @@ def _cut_at(config, inputs, folder):
 
 
 def test_a_checkpoint_of_another_run_or_with_its_iteration_edited_is_refused_in_one_line(fake_parts, tmp_path):
-    from pemj.errors import PemjError
-    from pemj.loop import resume_run
+    from pemj.common.errors import PemjError
+    from pemj.experiment.loop import resume_run
 
     config, inputs = fake_parts
     other = dataclasses.replace(config, run=dataclasses.replace(config.run, seed=5))
@@ -109,8 +109,7 @@ def test_a_checkpoint_of_another_run_or_with_its_iteration_edited_is_refused_in_
     state = log.load_checkpoint()
     state["iteration"] = INTERRUPT_AT - CHECKPOINT_EVERY  # a valid checkpoint whose iteration was edited
     arrays = {}
-    from pemj import runlog
-
+    from pemj.experiment import runlog
     tree = runlog._encode({"format": runlog.CHECKPOINT_FORMAT,
                            "run_identity": log.identity(INTERRUPT_AT), **state}, arrays)
     import io
@@ -139,7 +138,7 @@ def test_a_resume_starts_from_the_checkpoint_even_when_run_json_lags_and_clears_
                                                                                                      tmp_path):
     """A kill between the checkpoint's rename and run.json's leaves run.json one checkpoint behind: the resume
     (and what it says) starts from the checkpoint; partial .tmp files of a killed writer are removed."""
-    from pemj.loop import resume_run
+    from pemj.experiment.loop import resume_run
 
     config, inputs = fake_parts
     _run(config, inputs, tmp_path / "whole")
@@ -156,15 +155,15 @@ def test_a_resume_starts_from_the_checkpoint_even_when_run_json_lags_and_clears_
 
 
 def test_building_an_experiment_scans_and_trains_nothing(fake_parts, monkeypatch, pemj_cache):
-    import pemj.cae
-    import pemj.dataset
-    from pemj.loop import Experiment
+    import pemj.learning.cae
+    import pemj.world.dataset
+    from pemj.experiment.loop import Experiment
 
     def forbidden(*args, **kwargs):
         raise AssertionError("an Experiment must not prepare its own inputs")
 
-    monkeypatch.setattr(pemj.dataset, "ensure_dataset", forbidden)
-    monkeypatch.setattr(pemj.cae, "ensure_cae", forbidden)
+    monkeypatch.setattr(pemj.world.dataset, "ensure_dataset", forbidden)
+    monkeypatch.setattr(pemj.learning.cae, "ensure_cae", forbidden)
     config, inputs = fake_parts
     experiment = Experiment(config, inputs, _gantry(config))
     try:
@@ -213,7 +212,7 @@ def test_a_ctrl_c_is_recorded_and_raised_between_iterations(ctrl_c_as_a_terminal
     import os
     import signal
 
-    from pemj.loop import InterruptAtIterationEnd
+    from pemj.experiment.loop import InterruptAtIterationEnd
 
     with InterruptAtIterationEnd() as interrupt:
         interrupt.check()
@@ -237,7 +236,7 @@ def test_a_ctrl_c_that_a_library_swallows_still_stops_the_run(fake_parts, tmp_pa
     import os
     import signal
 
-    from pemj.loop import Experiment, resume_run
+    from pemj.experiment.loop import Experiment, resume_run
 
     config, inputs = fake_parts
     original = Experiment.step
@@ -272,18 +271,18 @@ def test_run_json_records_the_preparation_stage_times_and_is_created_at_the_star
     import datetime
     import time
 
-    import pemj.preparation
-    from pemj.loop import start_run
+    import pemj.experiment.preparation
+    from pemj.experiment.loop import start_run
 
     config, inputs = fake_parts
-    real = pemj.preparation.prepare
+    real = pemj.experiment.preparation.prepare
 
     def slow_prepare(config, preparation=None):
         time.sleep(1.2)
         return dataclasses.replace(inputs, stage_seconds={"dataset": 1.2, "cae": 0.0, "references": 0.0})
 
-    monkeypatch.setattr(pemj.preparation, "prepare", slow_prepare)
-    monkeypatch.setattr("pemj.loop.prepare", slow_prepare)
+    monkeypatch.setattr(pemj.experiment.preparation, "prepare", slow_prepare)
+    monkeypatch.setattr("pemj.experiment.loop.prepare", slow_prepare)
     began = datetime.datetime.now(datetime.timezone.utc).replace(microsecond=0)
     info = start_run(config, tmp_path / "run", gantry=_gantry(config))
     assert info["stage_times_s"] == {"dataset": 1.2, "cae": 0.0, "references": 0.0}

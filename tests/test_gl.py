@@ -9,9 +9,7 @@ from pathlib import Path
 
 import pytest
 
-from pemj import gl
-
-
+from pemj.world import gl
 def _run(code: str, **env: str | None) -> subprocess.CompletedProcess:
     """Run ``code`` in a fresh interpreter (the backend choice is once per process)."""
     environment = dict(os.environ)
@@ -35,8 +33,8 @@ def test_backend_is_recorded_and_exported():
 
 
 def test_unsupported_value_is_a_one_line_error():
-    result = _run("from pemj import gl\n"
-                  "from pemj.errors import PemjError\n"
+    result = _run("from pemj.world import gl\n"
+                  "from pemj.common.errors import PemjError\n"
                   "try:\n    gl.ensure_backend()\nexcept PemjError as e:\n    print('ERR', e)\n",
                   MUJOCO_GL="vulkan")
     assert result.returncode == 0, result.stderr
@@ -46,13 +44,13 @@ def test_unsupported_value_is_a_one_line_error():
 
 NO_BACKEND = (
     "import os\n"
-    "from pemj import gl\n"
-    "from pemj.errors import PemjError\n"
+    "from pemj.world import gl\n"
+    "from pemj.common.errors import PemjError\n"
     "gl.probe = lambda name: 'simulated failure'\n"
     "print('OPTIONAL', repr(gl.ensure_backend(required=False)), os.environ['MUJOCO_GL'], gl.backend())\n"
     "try:\n    gl.ensure_backend()\nexcept PemjError as e:\n    print('ERR', e)\n"
-    "from pemj.config import SimConfig\n"
-    "from pemj.sim import Gantry\n"
+    "from pemj.common.config import SimConfig\n"
+    "from pemj.world.sim import Gantry\n"
     "g = Gantry(SimConfig(), render=False)\n"
     "print('PHYSICS', g.move([0.1, 0.1]).settled)\n"
     "try:\n    Gantry(SimConfig())\nexcept PemjError as e:\n    print('CAMERA', e)\n"
@@ -75,7 +73,7 @@ def test_no_backend_names_the_packages_and_keeps_physics():
 
 
 def test_broken_requested_backend_is_reported():
-    code = NO_BACKEND.split("from pemj.config")[0]
+    code = NO_BACKEND.split("from pemj.common.config")[0]
     result = _run(code, MUJOCO_GL="osmesa")
     assert result.returncode == 0, result.stderr
     assert "MUJOCO_GL=osmesa is set but no osmesa context can be created (simulated failure)" in result.stdout
@@ -87,8 +85,8 @@ def test_llvmpipe_gives_the_same_frames_on_any_number_of_rasteriser_threads():
     poses that turn the view (arm3) are the same bytes with 0, 1 and 2 threads."""
     code = ("import hashlib, os\n"
             "import numpy as np\n"
-            "from pemj.config import build_config\n"
-            "from pemj.sim import Body\n"
+            "from pemj.common.config import build_config\n"
+            "from pemj.world.sim import Body\n"
             "config = build_config([], ['sim.scene=scene_v3_arm3.xml'])\n"
             "commands = np.random.default_rng(7).random((6, 3))\n"
             "with Body(config.sim, render=True) as body:\n"

@@ -7,7 +7,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.plots import (
+from pemj.presentation.plots import (
     UNIT_SQUARE_MEAN_DISTANCE,
     _code_pair_reference,
     mean_pairwise_distance,

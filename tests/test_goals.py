@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from pemj.config import GoalsConfig
-from pemj.goals import GoalSOM
+from pemj.common.config import GoalsConfig
+from pemj.learning.goals import GoalSOM
 
 
 def _codes(n, seed=0):
@@ -117,7 +117,7 @@ def _pulls(config, codes, seed=5):
 
 
 def test_default_pull_per_iteration_equals_the_authors_two_sample_update():
-    from pemj.goals import AUTHORS_WINNER_PULL
+    from pemj.learning.goals import AUTHORS_WINNER_PULL
 
     codes, g = _clustered_window(GoalSOM(GoalsConfig(), 32, 5))
     paced = _pulls(GoalsConfig(), codes)
@@ -175,7 +175,7 @@ def test_paced_update_resumes_bit_for_bit():
 
 
 def test_old_run_configs_without_the_pace_key_keep_the_full_rate_update():
-    from pemj.config import Config, config_from_dict, config_to_dict
+    from pemj.common.config import Config, config_from_dict, config_to_dict
 
     old = config_to_dict(Config())
     del old["goals"]["pace_to_authors"]

@@ -6,10 +6,10 @@ from pathlib import Path
 
 import pytest
 
-from pemj.errors import PemjError
-from pemj.grid import plan_grid, run_grid
-from pemj.report import build_report
-from pemj.runlog import RunLog
+from pemj.common.errors import PemjError
+from pemj.experiment.grid import plan_grid, run_grid
+from pemj.presentation.report import build_report
+from pemj.experiment.runlog import RunLog
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
@@ -35,7 +35,7 @@ def test_plan_validates_before_running(tmp_path):
 
 
 def test_seeds_are_a_count_or_chosen_seeds_and_run_seed_is_refused(tmp_path):
-    from pemj.grid import parse_seeds
+    from pemj.experiment.grid import parse_seeds
 
     assert parse_seeds(3) == parse_seeds("3") == [0, 1, 2]
     assert parse_seeds("1000-1002,2000") == [1000, 1001, 1002, 2000]
@@ -87,8 +87,8 @@ def test_local_grid_runs_resumes_and_reports(tmp_path, tiny_cache):
 
 
 def test_a_killed_run_restarts_from_its_checkpoint(tmp_path, tiny_cache):
-    from pemj.loop import start_run
-    from pemj.config import build_config
+    from pemj.experiment.loop import start_run
+    from pemj.common.config import build_config
 
     spec = plan_grid([TINY], 1, iterations=ITERATIONS)[0]
     folder = tmp_path / spec.folder
@@ -197,8 +197,8 @@ def test_a_grid_killed_with_sigkill_resumes_with_nothing_lost(tmp_path, tiny_cac
     import sys
     import time
 
-    from pemj.config import build_config
-    from pemj.loop import start_run
+    from pemj.common.config import build_config
+    from pemj.experiment.loop import start_run
 
     iterations = 120
     out = tmp_path / "grid"
@@ -245,8 +245,8 @@ def test_a_worker_whose_driver_is_killed_stops_its_run_interrupted_instead_of_ru
     import sys
     import time
 
-    from pemj.grid import DRIVER_GONE
-    from pemj.runlog import RunLock
+    from pemj.experiment.grid import DRIVER_GONE
+    from pemj.experiment.runlog import RunLock
 
     iterations = 5000
     out = tmp_path / "grid"
@@ -286,7 +286,7 @@ def test_an_interrupted_grid_stops_its_workers_and_records_the_session(tmp_path,
     import sys
     import time
 
-    from pemj.runlog import RunLock
+    from pemj.experiment.runlog import RunLock
 
     out = tmp_path / "grid"
     folder = out / "tiny" / "seed0"
@@ -353,8 +353,8 @@ def test_a_sigtermed_grid_stops_its_workers_marks_its_runs_and_resumes_to_the_sa
         assert RunLog(folder).phase() == "partial"
     done = subprocess.run([*base, "--out", str(out)], capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    from pemj.config import build_config
-    from pemj.loop import start_run
+    from pemj.common.config import build_config
+    from pemj.experiment.loop import start_run
 
     for seed, folder in enumerate(folders):  # the uninterrupted runs, in this process (a grid's run is this run)
         start_run(build_config([TINY], ["run.iterations=200", f"run.seed={seed}"]), reference / folder.name)
@@ -385,8 +385,8 @@ def test_two_grids_on_one_folder_give_one_grid_and_one_refusal_that_touches_noth
 
 
 def test_a_grid_worker_never_marks_a_run_folder_another_process_holds(tmp_path, tiny_cache):
-    from pemj.grid import execute_run
-    from pemj.runlog import RunLock
+    from pemj.experiment.grid import execute_run
+    from pemj.experiment.runlog import RunLock
 
     import yaml
 

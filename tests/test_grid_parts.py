@@ -5,8 +5,8 @@ from pathlib import Path
 import pytest
 
 from pemj.cli import _GridProgress
-from pemj.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid
-from pemj.files import recover_folder_swap
+from pemj.experiment.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid
+from pemj.common.files import recover_folder_swap
 
 TINY = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
 
@@ -124,7 +124,7 @@ def _mailbox(sent: dict[str, list], left_open: tuple[str, ...] = ()):
     named in ``left_open``; returns it and the open sending ends."""
     import multiprocessing
 
-    from pemj.grid import _Mailbox, send_message
+    from pemj.experiment.grid import _Mailbox, send_message
 
     mailbox = _Mailbox(multiprocessing.get_context("spawn"))
     writers = {}
@@ -146,7 +146,7 @@ def test_a_worker_that_ends_before_its_report_is_read_loses_no_row(tmp_path):
     """A worker process can exit before the driver has read its last messages (under load it often does); the
     driver then reads its pipe to the end, relaying every row and progress before its report (they were dropped,
     and a listener such as a logger lost rows), and the live worker's messages are relayed too, in its order."""
-    from pemj.grid import _run_local_loop, send_message
+    from pemj.experiment.grid import _run_local_loop, send_message
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
@@ -180,7 +180,7 @@ def test_a_worker_dead_in_mid_message_silences_only_its_own_pipe(tmp_path):
     other worker; now a garbled message ends only its own pipe: the other's messages still come."""
     import os
 
-    from pemj.grid import _FRAME, _run_local_loop
+    from pemj.experiment.grid import _FRAME, _run_local_loop
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
@@ -200,8 +200,8 @@ def test_a_worker_dead_in_mid_message_silences_only_its_own_pipe(tmp_path):
 
 
 def test_bad_arguments_fail_before_anything_is_written(tmp_path):
-    from pemj.errors import PemjError
-    from pemj.grid import run_grid
+    from pemj.common.errors import PemjError
+    from pemj.experiment.grid import run_grid
 
     specs = plan_grid([TINY], 1, iterations=10)
     out = tmp_path / "grid"
@@ -215,8 +215,8 @@ def test_bad_arguments_fail_before_anything_is_written(tmp_path):
 @pytest.mark.ray
 def test_a_bad_ray_address_fails_before_anything_is_written(tmp_path):
     pytest.importorskip("ray")
-    from pemj.errors import PemjError
-    from pemj.grid import run_grid
+    from pemj.common.errors import PemjError
+    from pemj.experiment.grid import run_grid
 
     out = tmp_path / "grid"
     with pytest.raises(PemjError, match="--address must be HOST:PORT"):
@@ -232,8 +232,8 @@ def test_an_unreachable_ray_cluster_is_a_quick_one_line_error(tmp_path):
     import pytest
 
     pytest.importorskip("ray")
-    from pemj.errors import PemjError
-    from pemj.grid import run_grid
+    from pemj.common.errors import PemjError
+    from pemj.experiment.grid import run_grid
 
     with socket.socket() as probe:
         probe.bind(("127.0.0.1", 0))
@@ -268,13 +268,13 @@ def test_a_worker_killed_by_a_signal_leaves_its_stack_and_a_one_line_error(tmp_p
     import subprocess
     import sys
 
-    from pemj.grid import crash_log_path, worker_exit_error
+    from pemj.experiment.grid import crash_log_path, worker_exit_error
 
     folder = tmp_path / "exp0" / "seed0"
     log = crash_log_path(folder)
     assert log == tmp_path / "exp0" / "seed0.crash.log"
     crash = ("import ctypes, pathlib, sys\n"
-             "from pemj.grid import crash_log\n"
+             "from pemj.experiment.grid import crash_log\n"
              "with crash_log(pathlib.Path(sys.argv[1])):\n"
              "    ctypes.string_at(0)\n")
     ended = subprocess.run([sys.executable, "-c", crash, str(log)], capture_output=True, text=True, timeout=60)
@@ -293,7 +293,7 @@ def test_a_worker_that_ends_cleanly_leaves_no_crash_log(tmp_path):
     import faulthandler
     import signal
 
-    from pemj.grid import STACK_SIGNAL, crash_log, crash_log_path
+    from pemj.experiment.grid import STACK_SIGNAL, crash_log, crash_log_path
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     was_enabled = faulthandler.is_enabled()
@@ -310,7 +310,7 @@ def test_a_worker_that_ends_cleanly_leaves_no_crash_log(tmp_path):
 
 
 def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stack_is(tmp_path):
-    from pemj.grid import _run_local_loop, crash_log_path
+    from pemj.experiment.grid import _run_local_loop, crash_log_path
 
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
@@ -346,7 +346,7 @@ class _HungProcess:
 
 
 def _local_runs(tmp_path, active, finished=None):
-    from pemj.grid import _LocalRuns
+    from pemj.experiment.grid import _LocalRuns
 
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
@@ -362,8 +362,7 @@ def test_a_silent_worker_is_reported_once_then_stopped_as_hung_so_the_grid_ends(
     SILENT_STOP_S. The times are given, not waited for."""
     import time
 
-    from pemj import grid
-
+    from pemj.experiment import grid
     monkeypatch.setattr(grid, "STACK_WAIT_S", 0.0)
     hung = _HungProcess()
     runs, record, heard = _local_runs(tmp_path, {"tiny/seed0": (hung, time.perf_counter() - grid.SILENT_WARN_S - 1)})
@@ -381,8 +380,8 @@ def test_a_silent_worker_is_reported_once_then_stopped_as_hung_so_the_grid_ends(
 
 
 def test_a_whole_silent_loop_ends_with_the_hung_run_failed(tmp_path, monkeypatch):
-    from pemj import grid
-    from pemj.grid import _run_local_loop
+    from pemj.experiment import grid
+    from pemj.experiment.grid import _run_local_loop
 
     monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
     monkeypatch.setattr(grid, "SILENT_STOP_S", 0.0)
@@ -400,8 +399,7 @@ def test_a_whole_silent_loop_ends_with_the_hung_run_failed(tmp_path, monkeypatch
 def test_a_worker_that_reported_but_does_not_exit_is_killed_and_its_run_left_as_reported(tmp_path):
     import time
 
-    from pemj import grid
-
+    from pemj.experiment import grid
     lingering = _HungProcess()
     began = time.perf_counter() - grid.SILENT_STOP_S - 1
     runs, record, heard = _local_runs(tmp_path, {"tiny/seed0": (lingering, began)})
@@ -417,8 +415,7 @@ def test_only_a_worker_that_set_its_handler_is_sent_the_stack_signal(tmp_path, m
     a worker: the driver signals only after the worker's ``armed`` message."""
     import time
 
-    from pemj import grid
-
+    from pemj.experiment import grid
     sent = []
     monkeypatch.setattr(grid.os, "kill", lambda pid, signum: sent.append((pid, signum)))
     worker = _HungProcess(pid=4242)
@@ -440,7 +437,7 @@ def test_a_late_report_after_the_driver_ended_a_run_changes_nothing(tmp_path):
 
 
 def test_an_ended_worker_whose_run_finished_is_recorded_finished_though_its_report_was_lost(tmp_path):
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     folder = tmp_path / "tiny" / "seed0"
     folder.mkdir(parents=True)
@@ -454,7 +451,7 @@ def test_an_ended_worker_whose_run_finished_is_recorded_finished_though_its_repo
 
 
 def test_an_old_crash_log_is_not_named_for_a_new_crash(tmp_path):
-    from pemj.grid import crash_log_path, silent_worker_error, worker_exit_error
+    from pemj.experiment.grid import crash_log_path, silent_worker_error, worker_exit_error
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     log.parent.mkdir(parents=True)
@@ -469,7 +466,7 @@ def test_an_old_crash_log_is_not_named_for_a_new_crash(tmp_path):
 
 def test_the_grid_log_line_for_a_silent_worker_names_it_its_pid_and_its_stacks():
     from pemj.cli import silent_run_message
-    from pemj.grid import SILENT_STOP_S
+    from pemj.experiment.grid import SILENT_STOP_S
 
     line = silent_run_message("exp0/seed3", {"silent_s": 300.0, "pid": 4242, "stacks": "/g/exp0/seed3.crash.log"})
     assert line == ("pemj: run exp0/seed3 has sent no progress for 5.0 min; its worker (pid 4242) is alive; its "
@@ -485,11 +482,11 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
     import sys
     import time
 
-    from pemj.grid import ask_for_stacks, crash_log_path
+    from pemj.experiment.grid import ask_for_stacks, crash_log_path
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     waiting = ("import os, pathlib, signal, sys\n"
-               "from pemj.grid import STACK_SIGNAL, crash_log\n"
+               "from pemj.experiment.grid import STACK_SIGNAL, crash_log\n"
                "signal.signal(STACK_SIGNAL, signal.SIG_DFL)\n"
                "with crash_log(pathlib.Path(sys.argv[1])):\n"
                "    print('ready', flush=True)\n"
@@ -523,8 +520,8 @@ def test_a_worker_found_ended_is_failed_even_if_its_pipe_stays_open_with_half_a_
     import os
     import time
 
-    from pemj import grid
-    from pemj.grid import _FRAME, _run_local_loop
+    from pemj.experiment import grid
+    from pemj.experiment.grid import _FRAME, _run_local_loop
 
     monkeypatch.setattr(grid, "DRAIN_S", 0.2)
     specs = plan_grid([TINY], 1, iterations=10)
@@ -548,7 +545,7 @@ def test_a_stuck_driver_writes_its_threads_stacks_to_stderr():
     import time
 
     stuck = ("import time\n"
-             "from pemj import grid\n"
+             "from pemj.experiment import grid\n"
              "grid.DRIVER_SILENT_S = 0.2\n"
              "with grid._driver_watchdog() as tick:\n"
              "    tick()\n"
@@ -574,9 +571,9 @@ def test_a_finished_run_left_uncompressed_is_compressed_when_a_compressing_grid_
     finished): the next grid with --compress finds it finished and compresses it."""
     import yaml
 
-    from pemj.config import config_to_dict
-    from pemj.grid import run_grid
-    from pemj.runlog import RunLog
+    from pemj.common.config import config_to_dict
+    from pemj.experiment.grid import run_grid
+    from pemj.experiment.runlog import RunLog
 
     spec = plan_grid([TINY], 1, iterations=10, compress=True)[0]
     folder = tmp_path / spec.folder
@@ -595,8 +592,8 @@ def test_a_worker_whose_pipe_is_broken_stops_as_interrupted_by_its_drivers_end()
     the run at the end of its iteration, marked interrupted, instead of letting the worker run on orphaned."""
     import multiprocessing
 
-    from pemj.errors import Terminated
-    from pemj.grid import DRIVER_GONE, send_message
+    from pemj.common.errors import Terminated
+    from pemj.experiment.grid import DRIVER_GONE, send_message
 
     reader, writer = multiprocessing.Pipe(duplex=False)
     reader.close()
@@ -611,7 +608,7 @@ def test_a_message_larger_than_a_pipe_comes_whole_and_a_killed_workers_pipe_is_c
     it sent is relayed after its run ended."""
     import threading
 
-    from pemj.grid import send_message
+    from pemj.experiment.grid import send_message
 
     mailbox, writers = _mailbox({"tiny/seed0": [], "tiny/seed1": []}, left_open=("tiny/seed0", "tiny/seed1"))
     big = ("row", "tiny/seed0", {"goals": "g" * 200_000})
@@ -683,7 +680,7 @@ def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tm
     """The Ray backend had no silence check: a task hung on its node kept the grid waiting forever. A started
     task quiet for SILENT_WARN_S is now reported once, with its pid and node, and after SILENT_STOP_S cancelled
     (force) and its run failed; the times are given, not waited for."""
-    from pemj import grid
+    from pemj.experiment import grid
     from pemj.cli import silent_run_message
 
     monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
@@ -692,7 +689,7 @@ def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tm
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "ray", 1)
     heard = []
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     folder = tmp_path / "tiny" / "seed0"  # the driver's copy, as of the task's last checkpoint
     folder.mkdir(parents=True)
@@ -712,8 +709,8 @@ def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tm
 def test_a_ray_task_waiting_for_a_cpu_is_not_taken_for_a_hung_one():
     """Silence counts from a task's "started" message: one queued on a busy cluster has sent nothing and is left
     alone however long it waits; a started one is warned once per silence, and again after it spoke."""
-    from pemj import grid
-    from pemj.grid import _Silence
+    from pemj.experiment import grid
+    from pemj.experiment.grid import _Silence
 
     silence = _Silence()
     silence.heard("exp0/seed1", 0.0)

@@ -8,8 +8,8 @@ import numpy as np
 import pytest
 
 import pemj
-from pemj.config import SimConfig
-from pemj.errors import PemjError
+from pemj.common.config import SimConfig
+from pemj.common.errors import PemjError
 
 
 @pytest.fixture
@@ -75,7 +75,7 @@ def test_each_body_has_an_environment_that_passes_the_checker_and_is_seeded(gym,
 def test_a_body_id_refuses_another_scene_instead_of_giving_another_body(gym):
     """``gym.make("pemj/Arm3Camera-v0", scene="scene_v3.xml")`` once gave the gantry under the arm's id, and
     ``overrides={"sim.scene": …}`` was silently replaced by the arm: either is now one line naming the id to use."""
-    from pemj.errors import PemjError
+    from pemj.common.errors import PemjError
 
     for options in ({"scene": "scene_v3.xml"}, {"overrides": {"sim.scene": "scene_v3_arm7.xml"}},
                     {"overrides": ["sim.scene=scene_v3.xml"]}):
@@ -112,7 +112,7 @@ def test_the_same_seed_gives_the_same_observations_and_another_seed_others(gym):
 
 @pytest.mark.gl
 def test_a_step_ends_on_the_frame_of_the_same_move_made_with_pemjs_world(gym):
-    from pemj.sim import Gantry
+    from pemj.world.sim import Gantry
 
     start, action = np.array([0.2, 0.7]), np.array([0.65, 0.3])
     env = _make(gym, path_frames=True)
@@ -197,7 +197,7 @@ def test_another_scene_gives_another_world(gym):
     ({"reward": 3}, "reward must be a function"),
 ])
 def test_bad_arguments_are_one_line_errors(gym, kwargs, message):
-    from pemj.gym_env import GantryCameraEnv
+    from pemj.world.gym_env import GantryCameraEnv
 
     with pytest.raises(PemjError, match=message) as error:
         GantryCameraEnv(**kwargs)
@@ -220,7 +220,7 @@ def test_bad_actions_and_start_positions_are_one_line_errors(gym):
 def test_pemj_imports_without_gymnasium_and_the_env_module_names_the_extra():
     code = ("import sys; sys.modules['gymnasium'] = None\n"
             "import pemj\n"
-            "try:\n    import pemj.gym_env\nexcept ModuleNotFoundError as error:\n    print(error)\n")
+            "try:\n    import pemj.world.gym_env\nexcept ModuleNotFoundError as error:\n    print(error)\n")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert result.returncode == 0, result.stderr
     assert "pip install 'pemj[gym]'" in result.stdout

@@ -1,4 +1,4 @@
-"""The authors' look-up world (pemj.lookup, AC §2.3): its path and rounding on hand-made cases, a run in it that
+"""The authors' look-up world (pemj.world.lookup, AC §2.3): its path and rounding on hand-made cases, a run in it that
 is deterministic and resumes bit for bit, a run that needs no GL, a JPEG folder written by ``pemj dataset``
 and run on through the CLI, and the refusal of photographs in the gantry world."""
 
@@ -14,11 +14,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.config import SimConfig, build_config, config_from_dict
-from pemj.dataset import Dataset
-from pemj.errors import PemjError
-from pemj.lookup import LookupWorld, bresenham_line, round_to_grid, truncate_mm
-from pemj.runlog import RunLog
+from pemj.common.config import SimConfig, build_config, config_from_dict
+from pemj.world.dataset import Dataset
+from pemj.common.errors import PemjError
+from pemj.world.lookup import LookupWorld, bresenham_line, round_to_grid, truncate_mm
+from pemj.experiment.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
@@ -153,7 +153,7 @@ def test_samples_per_move_and_ties_on_a_coarse_grid():
 
 
 def test_command_conversion_is_the_gantrys():
-    from pemj.sim import Gantry
+    from pemj.world.sim import Gantry
 
     dataset = _grid_dataset(5.0, 785.0)
     world = LookupWorld(SimConfig(), dataset, 5.0)
@@ -194,7 +194,7 @@ class Interrupt(Exception):
 
 
 def test_a_lookup_run_is_deterministic_and_resumes_bit_for_bit(lookup_parts, tmp_path):
-    from pemj.loop import resume_run, start_run
+    from pemj.experiment.loop import resume_run, start_run
 
     config, inputs = lookup_parts
     info = start_run(config, tmp_path / "a", inputs=inputs)
@@ -223,8 +223,8 @@ def test_a_lookup_run_is_deterministic_and_resumes_bit_for_bit(lookup_parts, tmp
 def test_the_lookup_run_differs_from_the_gantry_run(lookup_parts, tmp_path):
     import dataclasses
 
-    from pemj.loop import start_run
-    from pemj.sim import Gantry
+    from pemj.experiment.loop import start_run
+    from pemj.world.sim import Gantry
 
     config, inputs = lookup_parts
     start_run(config, tmp_path / "lookup", inputs=inputs)
@@ -238,7 +238,7 @@ def test_the_lookup_run_differs_from_the_gantry_run(lookup_parts, tmp_path):
 
 
 NO_GL = ("import sys\n"
-         "from pemj import gl\n"
+         "from pemj.world import gl\n"
          "gl.probe = lambda name: 'simulated failure'\n"
          "from pemj.cli import main\n"
          "status = main(sys.argv[1:])\n"
@@ -249,7 +249,7 @@ NO_GL = ("import sys\n"
 
 @pytest.mark.parametrize("source", ["dataset.path", "dataset.authors_folder"])
 def test_a_lookup_run_on_a_dataset_file_or_folder_needs_no_gl(fake_dataset, tmp_path, source):
-    from pemj.dataset import save_dataset, write_jpeg_folder
+    from pemj.world.dataset import save_dataset, write_jpeg_folder
 
     if source == "dataset.path":
         data = save_dataset(fake_dataset, tmp_path / "data.npz")
@@ -283,7 +283,7 @@ def _pemj(*argv: str, cwd: Path) -> subprocess.CompletedProcess:
 def test_a_jpeg_folder_round_trip_runs_in_the_lookup_world(tiny_cache, tmp_path):
     """`pemj dataset --jpeg-folder` writes the authors' layout; it reads back onto the same grid and test set,
     and `pemj run` takes it through 100 iterations in the look-up world."""
-    from pemj.dataset import load_dataset, read_jpeg_folder
+    from pemj.world.dataset import load_dataset, read_jpeg_folder
 
     config = build_config([TINY])
     written = _pemj("dataset", "--config", TINY, "--out", str(tmp_path / "tiny.npz"), "--jpeg-folder",
@@ -311,7 +311,7 @@ def test_a_jpeg_folder_round_trip_runs_in_the_lookup_world(tiny_cache, tmp_path)
 @pytest.mark.parametrize("world", ["gantry", "lookup"])
 def test_bench_loop_measures_either_world(tiny_cache, world, capsys):
     from pemj.cli import main
-    from pemj.loop import TIMED_PARTS
+    from pemj.experiment.loop import TIMED_PARTS
 
     assert main(["bench", "loop", "--config", TINY, "--set", f"sim.world={world}", "--iterations", "5",
                  "--repeats", "1"]) == 0
@@ -339,7 +339,7 @@ def test_bench_loop_says_what_it_prepares_when_nothing_is_cached(pemj_cache, cap
 @pytest.mark.gl
 @pytest.mark.parametrize("world", ["gantry", "lookup"])
 def test_bench_costs_tables_cost_against_memory_size_and_amplitude(tiny_cache, world, capsys):
-    from pemj.bench_costs import AMPLITUDES_MM, MEMORY_SIZES
+    from pemj.bench.costs import AMPLITUDES_MM, MEMORY_SIZES
     from pemj.cli import main
 
     assert main(["bench", "costs", "--config", TINY, "--set", f"sim.world={world}", "--repeats", "1"]) == 0

@@ -11,8 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.config import build_config
-from pemj.runlog import METRIC_COLUMNS, RunLog
+from pemj.common.config import build_config
+from pemj.experiment.runlog import METRIC_COLUMNS, RunLog
 
 pytestmark = [pytest.mark.gl, pytest.mark.slow]
 
@@ -30,7 +30,7 @@ def _pemj(*args, cwd, check=False, timeout=300):
 
 
 def _run(folder, sets=()):
-    from pemj.loop import start_run
+    from pemj.experiment.loop import start_run
 
     return start_run(build_config([TINY], list(sets)), folder)
 
@@ -145,7 +145,7 @@ def test_random_command_at_an_mse_update_skips_it_only_with_the_authors_flag(tmp
 
 
 def test_authors_crash_flag_stops_a_run_whose_first_command_is_random(tmp_path, tiny_cache):
-    from pemj.errors import PemjError
+    from pemj.common.errors import PemjError
 
     with pytest.raises(PemjError, match="authors' code exits here"):
         _run(tmp_path / "crash", ["run.iterations=2", "run.greedy_probability=1.0",

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from pemj.config import MemoryConfig
-from pemj.memory import EpisodicMemory
+from pemj.common.config import MemoryConfig
+from pemj.learning.memory import EpisodicMemory
 
 
 def _fill(memory, n_moves, samples):

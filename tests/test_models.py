@@ -5,8 +5,8 @@ import math
 import pytest
 import torch
 
-from pemj.config import ModelsConfig
-from pemj.models import ForwardModel, InverseModel, build_models
+from pemj.common.config import ModelsConfig
+from pemj.learning.models import ForwardModel, InverseModel, build_models
 
 
 def test_forward_shapes_dtype_and_sigmoid_range():

@@ -5,9 +5,9 @@ import dataclasses
 import numpy as np
 import pytest
 
-from pemj.config import MonitorConfig
-from pemj.errors import PemjError
-from pemj.monitor import (GoalErrorBuffers, GoalSelector, MseMonitor, adaptive_sigma, next_buffer_size,
+from pemj.common.config import MonitorConfig
+from pemj.common.errors import PemjError
+from pemj.motivation.monitor import (GoalErrorBuffers, GoalSelector, MseMonitor, adaptive_sigma, next_buffer_size,
                           ols_slope, ols_t_statistic, relative_slope, scaled_slope, sigma_window,
                           switch_threshold, valence, valence_scale)
 

@@ -1,4 +1,4 @@
-"""Portable numerics (pemj.numerics): the pin, its read-back, and a simulated other CPU.
+"""Portable numerics (pemj.common.numerics): the pin, its read-back, and a simulated other CPU.
 
 One machine cannot be two CPUs, so the tests change what the libraries believe the CPU is, through the
 variables each library reads when it loads (OpenBLAS's kernel family, ATen's capability, NumPy's SIMD
@@ -14,8 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pemj import numerics
-
+from pemj.common import numerics
 ROOT = Path(__file__).resolve().parents[1]
 PROBE = ROOT / "tests" / "numerics_probe.py"
 
@@ -71,7 +70,7 @@ def test_pinned_the_bits_are_the_same_on_both_simulated_cpus(probes):
 
 
 def test_the_pin_replaces_the_variables_and_the_libraries_read_it_back():
-    code = ("import json, pemj; from pemj.loop import numerics_record; print(json.dumps(numerics_record()))")
+    code = ("import json, pemj; from pemj.experiment.loop import numerics_record; print(json.dumps(numerics_record()))")
     done = _python(code, "portable", OTHER_MACHINE)
     assert done.returncode == 0, done.stderr[-2000:]
     record = json.loads(done.stdout.strip().splitlines()[-1])
@@ -88,7 +87,7 @@ def test_the_pin_replaces_the_variables_and_the_libraries_read_it_back():
 
 
 def test_native_mode_leaves_each_library_its_own_choice():
-    code = "import json, pemj; from pemj.loop import numerics_record; print(json.dumps(numerics_record()))"
+    code = "import json, pemj; from pemj.experiment.loop import numerics_record; print(json.dumps(numerics_record()))"
     done = _python(code, "native", OTHER_MACHINE)
     record = json.loads(done.stdout.strip().splitlines()[-1])
     assert not record["pinned"] and record["mode"] == "native"
@@ -97,7 +96,7 @@ def test_native_mode_leaves_each_library_its_own_choice():
 
 
 def test_a_library_loaded_before_pemj_is_named_in_one_line_and_recorded():
-    code = ("import numpy, json, pemj; from pemj.loop import numerics_record; r = numerics_record(); "
+    code = ("import numpy, json, pemj; from pemj.experiment.loop import numerics_record; r = numerics_record(); "
             "print(json.dumps([r['loaded_before_pin'], r['pinned'], r['problems']]))")
     done = _python(code, "portable", {"OPENBLAS_CORETYPE": "SandyBridge"})
     loaded, pinned, problems = json.loads(done.stdout.strip().splitlines()[-1])
@@ -115,7 +114,7 @@ def test_a_cpu_without_avx2_and_fma_or_not_x86_is_never_pinned(monkeypatch):
 
 
 def test_this_test_process_is_pinned_and_its_record_says_so():
-    from pemj.loop import numerics_record
+    from pemj.experiment.loop import numerics_record
 
     record = numerics_record()
     assert numerics.held(record) == (numerics.requested_mode() == "portable" and not record["loaded_before_pin"])

@@ -9,10 +9,10 @@ from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.text import Text
 from PIL import Image
 
-from pemj import plots
-from pemj.config import Config, MonitorConfig, config_to_dict
-from pemj.monitor import GoalErrorBuffers, sigma_window, switch_threshold
-from pemj.plots import (
+from pemj.presentation import plots
+from pemj.common.config import Config, MonitorConfig, config_to_dict
+from pemj.motivation.monitor import GoalErrorBuffers, sigma_window, switch_threshold
+from pemj.presentation.plots import (
     GIF_CAPTION_PX,
     GIF_FRAME_SECONDS,
     GIF_SCALE,
@@ -27,7 +27,7 @@ from pemj.plots import (
     spread_labels,
     write_gif,
 )
-from pemj.runlog import GOALS_FILE, METRIC_COLUMNS, VIDEO_FILE, RunLog
+from pemj.experiment.runlog import GOALS_FILE, METRIC_COLUMNS, VIDEO_FILE, RunLog
 
 N_GOALS = 9
 

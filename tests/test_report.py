@@ -6,11 +6,12 @@ import shutil
 import numpy as np
 import pytest
 
-from pemj.config import Config, config_to_dict
-from pemj.errors import PemjError
-from pemj import report
-from pemj.report import build_report, describe_config, holm, load_grid, mean_and_halfwidth, spread_1d, visited_fraction
-from pemj.runlog import RunLog
+from pemj.common.config import Config, config_to_dict
+from pemj.common.errors import PemjError
+from pemj.presentation import report
+from pemj.presentation.report import (build_report, describe_config, holm, load_grid, mean_and_halfwidth, spread_1d,
+                                      visited_fraction)
+from pemj.experiment.runlog import RunLog
 
 ITERATIONS = 300
 
@@ -119,7 +120,7 @@ def test_report_tests_whether_mse_falls_or_rises(grid):
     changes = json.loads((grid / "report" / "report.json").read_text())["changes"]["forward_mse"]
     rows = {row["experiment"]: row for row in changes}
     assert rows["exp3"]["change"] > 0 and rows["exp3"]["rising_runs"] == 4
-    from pemj.report import FINAL_WINDOW, INITIAL_WINDOW
+    from pemj.presentation.report import FINAL_WINDOW, INITIAL_WINDOW
 
     mean_end = 0.5 + 0.02 * 1.5
     final_t, initial_t = ITERATIONS - (FINAL_WINDOW + 1) / 2, (INITIAL_WINDOW - 1) / 2
@@ -164,7 +165,7 @@ def test_exploration_leaves_random_command_endpoints_out(tmp_path):
 
 
 def test_hedges_g_of_known_groups():
-    from pemj.report import hedges_g
+    from pemj.presentation.report import hedges_g
 
     x, y = np.array([1.0, 2.0, 3.0]), np.array([3.0, 4.0, 5.0])
     assert hedges_g(x, y) == pytest.approx(-2.0 * (1 - 3 / (4 * 6 - 9)))
@@ -370,7 +371,7 @@ def test_a_run_that_pursues_no_goal_counts_every_move_as_its_exploration(tmp_pat
 def test_memory_coverage_is_left_out_for_a_body_other_than_the_gantry(tmp_path):
     """An arm's run measures its memory coverage between 7-D commands (motor units, not the desk): the report gives
     NaN for it and says why, and keeps the figure of a gantry run (which names x and y, or no motors at all)."""
-    from pemj.report import _summary_lines
+    from pemj.presentation.report import _summary_lines
 
     rng = np.random.default_rng(8)
     for name, motors in {"gantry": ["x", "y"], "arm": [f"j{i}" for i in range(1, 8)]}.items():
@@ -451,7 +452,7 @@ def test_a_report_of_short_runs_says_its_windows_overlap():
     """Runs shorter than the initial and final windows together (a 40-iteration smoke grid, a 200-iteration
     example) have a final MSE that overlaps their initial one: the report says so instead of reading "0 ± 0"
     changes as a result."""
-    from pemj.report import FINAL_WINDOW, INITIAL_WINDOW, Experiment, short_runs_note
+    from pemj.presentation.report import FINAL_WINDOW, INITIAL_WINDOW, Experiment, short_runs_note
 
     def runs(length):
         return {"exp0": Experiment("exp0", [0, 1], {"forward_mse": np.ones((2, length))})}

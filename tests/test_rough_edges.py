@@ -35,7 +35,7 @@ def tiny_run(tiny_cache, tmp_path, capsys):
 
 @pytest.mark.gl
 def test_a_checkpoint_without_its_fields_is_refused_before_the_plan(tiny_run, capsys):
-    from pemj.runlog import CHECKPOINT_FORMAT, _TREE_KEY
+    from pemj.experiment.runlog import CHECKPOINT_FORMAT, _TREE_KEY
 
     info = json.loads((tiny_run / "run.json").read_text())
     info["status"] = "interrupted"
@@ -51,7 +51,7 @@ def test_a_checkpoint_without_its_fields_is_refused_before_the_plan(tiny_run, ca
 
 @pytest.mark.gl
 def test_a_cae_of_another_code_size_is_refused_before_the_plan(tiny_cache, tmp_path, capsys):
-    from pemj.cae import build_cae, save_cae
+    from pemj.learning.cae import build_cae, save_cae
 
     weights = save_cae(build_cae("light", code_size=16), tmp_path / "small.pt")
     status, out, err = _cli(["run", "--config", TINY, "--set", f"cae.weights={weights}", "--set",
@@ -78,8 +78,8 @@ def test_report_names_a_damaged_run_as_damaged_on_the_console_too(tmp_path, caps
 
 @pytest.mark.gl
 def test_a_coarse_jpeg_folder_names_the_grid_step_that_fits_it(tiny_cache, tmp_path, capsys):
-    from pemj.config import build_config
-    from pemj.dataset import ensure_dataset, write_jpeg_folder
+    from pemj.common.config import build_config
+    from pemj.world.dataset import ensure_dataset, write_jpeg_folder
 
     folder = write_jpeg_folder(ensure_dataset(build_config([TINY])), tmp_path / "jpegs")
     status, out, err = _cli(["run", "--set", "sim.world=lookup", "--set", f"dataset.authors_folder={folder}",
@@ -103,7 +103,7 @@ def test_pemj_numerics_gives_a_program_that_imports_numpy_first_the_portable_ker
     import subprocess
     import sys
 
-    from pemj.numerics import _unsupported_reason
+    from pemj.common.numerics import _unsupported_reason
 
     exports = subprocess.run([sys.executable, "-m", "pemj", "numerics"], capture_output=True, text=True, timeout=120)
     assert exports.returncode == 0, exports.stderr
@@ -114,7 +114,7 @@ def test_pemj_numerics_gives_a_program_that_imports_numpy_first_the_portable_ker
     for line in exports.stdout.splitlines():
         name, value = line.removeprefix("export ").split("=", 1)
         environment[name] = value.strip("'")
-    program = "import numpy, scipy.linalg\nimport pemj\nfrom pemj import numerics\nprint(numerics.record()['pinned'])"
+    program = "import numpy, scipy.linalg\nimport pemj\nfrom pemj.common import numerics\nprint(numerics.record()['pinned'])"
     done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=300,
                           env=environment, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
@@ -126,7 +126,7 @@ def test_pemj_numerics_gives_a_program_that_imports_numpy_first_the_portable_ker
 
 
 def test_run_json_records_which_cpu_ran_it():
-    from pemj.numerics import cpu_info
+    from pemj.common.numerics import cpu_info
 
     info = cpu_info()
     for field in ("vendor", "model", "family", "model_number", "stepping", "microcode"):
@@ -193,7 +193,7 @@ def test_pemj_dataset_into_a_log_file_writes_plain_lines(tmp_path):
 
 def test_a_run_preparation_says_what_it_does_once_a_stage_reached_100_percent():
     from pemj.cli import _RunPreparation
-    from pemj.config import build_config
+    from pemj.common.config import build_config
 
     preparation = _RunPreparation(build_config([TINY]), [])
     progress = preparation("dataset")
@@ -245,7 +245,7 @@ def test_a_resume_keeps_the_runs_no_plots_and_drawing_is_said(tiny_cache, tmp_pa
 
 SLOW_PROBE = """
 import os, sys, warnings
-import pemj.gl as gl
+import pemj.world.gl as gl
 
 gl._PROBE = "import time\\ntime.sleep(30)\\n"
 gl.PROBE_TIMEOUTS_S = (0.3, 0.6)
@@ -279,7 +279,8 @@ def test_a_gl_probe_that_does_not_answer_is_not_taken_for_a_missing_library(tmp_
 def test_grid_workers_stop_within_an_iteration_of_their_driver_being_killed(tiny_cache, tmp_path):
     """Iterations of seconds (every sample of a random motor move, one every 0.25 mm, rendered and offered to the
     memory): before, a worker noticed its driver's death at its next progress message, up to 10 iterations later;
-    now within :data:`pemj.grid.DRIVER_WATCH_S`, and it stops at the end of the iteration under way (the bound
+    now within :data:`pemj.experiment.grid.DRIVER_WATCH_S`, and it stops at the end of the iteration under way (the
+    bound
     allows that iteration, the next one if the kill came as one ended, and the process's exit)."""
     import os
     import signal
@@ -287,8 +288,8 @@ def test_grid_workers_stop_within_an_iteration_of_their_driver_being_killed(tiny
     import sys
     import time
 
-    from pemj.grid import DRIVER_GONE
-    from pemj.runlog import RunLog
+    from pemj.experiment.grid import DRIVER_GONE
+    from pemj.experiment.runlog import RunLog
 
     out = tmp_path / "grid"
     driver = subprocess.Popen([sys.executable, "-m", "pemj", "grid", "--configs", TINY, "--seeds", "1",
@@ -332,7 +333,7 @@ def test_the_plan_says_when_the_machine_is_loaded(monkeypatch, tmp_path):
     import os
 
     from pemj import cli
-    from pemj.config import build_config
+    from pemj.common.config import build_config
 
     monkeypatch.setattr(os, "getloadavg", lambda: (16.0, 12.0, 8.0))
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
@@ -365,15 +366,15 @@ def test_a_grids_frame_keeps_the_types_and_the_index_of_a_runs(tmp_path):
 
 
 def test_goal_slope_ticks_are_plain_numbers_around_the_threshold():
-    from pemj.plots import symlog_ticks
+    from pemj.presentation.plots import symlog_ticks
 
     assert symlog_ticks(2.0, 11.0) == [-10.0, -2.0, 0.0, 2.0, 10.0]
     assert symlog_ticks(0.001, 0.05) == [-0.01, -0.001, 0.0, 0.001, 0.01]
 
 
 def test_a_run_made_on_another_node_records_the_grids_command_and_the_drivers_cae_path(tmp_path, monkeypatch):
-    from pemj.grid import RunSpec, record_driver
-    from pemj.runlog import RunLog
+    from pemj.experiment.grid import RunSpec, record_driver
+    from pemj.experiment.runlog import RunLog
 
     node_cache = tmp_path / "node-cache"
     monkeypatch.setenv("PEMJ_CACHE", str(node_cache))
@@ -393,8 +394,8 @@ def test_a_run_made_on_another_node_records_the_grids_command_and_the_drivers_ca
 
 
 def test_a_local_grid_plans_its_command_and_cache(tmp_path):
-    from pemj.cache import cache_path
-    from pemj.grid import plan_grid
+    from pemj.common.cache import cache_path
+    from pemj.experiment.grid import plan_grid
 
     spec = plan_grid([TINY], 1)[0]
     assert spec.driver_cache == str(cache_path()) and spec.command

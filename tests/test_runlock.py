@@ -1,4 +1,4 @@
-"""The run lock (pemj.runlog.RunLock): one writer for certain, under a stress of processes released at once,
+"""The run lock (pemj.experiment.runlog.RunLock): one writer for certain, under a stress of processes released at once,
 with no lock before and with a stale lock file before; and a killed holder's lock free at once."""
 
 import json
@@ -11,8 +11,8 @@ import time
 
 import pytest
 
-from pemj.errors import PemjError
-from pemj.runlog import LOCK_FILE, RunLock
+from pemj.common.errors import PemjError
+from pemj.experiment.runlog import LOCK_FILE, RunLock
 
 PROCESSES = 6
 TRIALS = 30
@@ -69,7 +69,7 @@ def test_processes_released_at_once_never_hold_the_lock_together(tmp_path, befor
 
 
 def test_a_killed_holder_leaves_a_lock_that_reads_dead_and_is_free_at_once(tmp_path):
-    code = ("import sys, time; from pathlib import Path; from pemj.runlog import RunLock; "
+    code = ("import sys, time; from pathlib import Path; from pemj.experiment.runlog import RunLock; "
             "RunLock(Path(sys.argv[1])).acquire(); print('held', flush=True); time.sleep(60)")
     holder = subprocess.Popen([sys.executable, "-c", code, str(tmp_path)], stdout=subprocess.PIPE, text=True)
     try:

@@ -6,10 +6,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from pemj import gl
-from pemj.assets import mjcf_dir, scene_files, scene_path
-from pemj.config import SimConfig
-from pemj.dataset import scene_hash
+from pemj.world import gl
+from pemj.world.assets import mjcf_dir, scene_files, scene_path
+from pemj.common.config import SimConfig
+from pemj.world.dataset import scene_hash
 
 NARROW_SCENE_HASH = "d1630c0a726ed0e7"
 """scene.xml's hash since the first version: results/cae/weights.pt and every run under results/grid-v1
@@ -47,7 +47,7 @@ def test_editing_a_texture_changes_the_hash(tmp_path):
 def test_camera_geometry_comes_from_the_scene(scene, height_mm, fovy_deg):
     import mujoco
 
-    from pemj.sim import Gantry
+    from pemj.world.sim import Gantry
 
     with Gantry(SimConfig(scene=scene), render=False) as gantry:
         mujoco.mj_kinematics(gantry.model, gantry.data)
@@ -59,8 +59,8 @@ def test_camera_geometry_comes_from_the_scene(scene, height_mm, fovy_deg):
 def test_an_impossible_camera_geometry_is_refused(tmp_path):
     import shutil
 
-    from pemj.errors import PemjError
-    from pemj.sim import Gantry
+    from pemj.common.errors import PemjError
+    from pemj.world.sim import Gantry
 
     copy = tmp_path / "mjcf"
     shutil.copytree(mjcf_dir(), copy)
@@ -75,8 +75,8 @@ def test_hiding_the_gantry_changes_no_frame_of_the_narrow_scene():
     """The narrow scene's camera flies below the gantry, so hiding its parts must leave its frames as they were."""
     import mujoco
 
-    from pemj.camera import to_gray
-    from pemj.sim import Gantry
+    from pemj.world.camera import to_gray
+    from pemj.world.sim import Gantry
 
     if not gl.backend():
         pytest.skip("no GL")
@@ -91,7 +91,7 @@ def test_hiding_the_gantry_changes_no_frame_of_the_narrow_scene():
 
 @pytest.mark.gl
 def test_the_wide_camera_sees_the_desk_not_the_carriage():
-    from pemj.sim import Gantry
+    from pemj.world.sim import Gantry
 
     with Gantry(SimConfig(scene="scene_wide.xml")) as gantry:
         frames = []
@@ -107,7 +107,7 @@ def test_v3_frames_differ_from_v2_by_at_most_one_gray_level_across_the_desk_and_
     """World v3 draws the desk and its margin as boxes instead of plane grids: the same poses, inside the
     desk and along the travel's border (where the view reaches past the desk onto the margin), give frames
     within 1 gray level of scene_wide.xml's."""
-    from pemj.sim import Gantry
+    from pemj.world.sim import Gantry
 
     rng = np.random.default_rng(3)
     along = np.linspace(0.0, 0.785, 12)

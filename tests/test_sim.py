@@ -9,10 +9,10 @@ import mujoco
 import numpy as np
 import pytest
 
-from pemj.assets import scene_path
-from pemj.config import SimConfig
-from pemj.errors import PemjError
-from pemj.sim import Gantry
+from pemj.world.assets import scene_path
+from pemj.common.config import SimConfig
+from pemj.common.errors import PemjError
+from pemj.world.sim import Gantry
 
 NAMED = {"BODY": "nbody", "GEOM": "ngeom", "JOINT": "njnt", "ACTUATOR": "nu", "SENSOR": "nsensor",
          "CAMERA": "ncam", "LIGHT": "nlight", "MATERIAL": "nmat", "TEXTURE": "ntex"}
@@ -188,7 +188,7 @@ def test_bad_scene_is_reported(tmp_path):
 
 
 def test_the_gantrys_look_point_is_its_carriage_position_bit_for_bit():
-    """Where the camera looks (pemj.sim.look_point_mm) is, on the gantry, exactly the carriage position the runs
+    """Where the camera looks (pemj.world.sim.look_point_mm) is, on the gantry, exactly the carriage position the runs
     logged before the bodies: so path_mm, the coverage and the figures of gantry runs did not change a bit."""
     gantry = Gantry(SimConfig(), render=False)
     rng = np.random.default_rng(3)
@@ -222,7 +222,7 @@ def test_an_arm_maps_commands_onto_its_ctrlranges_and_its_view_turns_with_the_jo
 
 
 def test_the_motor_sample_is_seeded_and_fills_the_command_box():
-    from pemj.dataset import motor_sample
+    from pemj.world.dataset import motor_sample
 
     a, b, other = motor_sample(3, 4096, 0), motor_sample(3, 4096, 0), motor_sample(3, 4096, 1)
     assert np.array_equal(a, b) and not np.array_equal(a, other)

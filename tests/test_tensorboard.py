@@ -22,8 +22,8 @@ from tensorboard.backend.event_processing.event_accumulator import EventAccumula
 from tensorboard.backend.event_processing.event_file_loader import EventFileLoader  # noqa: E402
 import test_experiment_parts as parts  # noqa: E402
 
-from pemj.runlog import RunLog  # noqa: E402
-from pemj.tensorboard import FOLDER, SCALARS, ScalarWriter, event_files, scalar_tags  # noqa: E402
+from pemj.experiment.runlog import RunLog  # noqa: E402
+from pemj.experiment.tensorboard import FOLDER, SCALARS, ScalarWriter, event_files, scalar_tags  # noqa: E402
 
 fake_parts = parts.fake_parts
 """The fake-camera dataset, CAE and references of test_experiment_parts (a fixture: no GL)."""
@@ -45,7 +45,7 @@ def _with_tensorboard(config):
 
 
 def _run(config, inputs, folder, **kwargs):
-    from pemj.loop import start_run
+    from pemj.experiment.loop import start_run
 
     return start_run(config, folder, inputs=inputs, gantry=_gantry(config), **kwargs)
 
@@ -93,7 +93,7 @@ def test_events_hold_every_scalar_of_every_row_and_leave_the_metrics_alone(fake_
 
 
 def test_a_resumed_run_continues_the_scalars_with_every_step_once(fake_parts, tmp_path):
-    from pemj.loop import resume_run
+    from pemj.experiment.loop import resume_run
 
     config, inputs = _with_tensorboard(fake_parts[0]), fake_parts[1]
     _run(config, inputs, tmp_path / "whole")
@@ -179,8 +179,8 @@ def _pemj(*args, cwd, timeout=600):
 @pytest.mark.gl
 @pytest.mark.slow
 def test_cli_run_with_tensorboard_and_the_cpu_device(tmp_path, tiny_cache):
-    from pemj.config import build_config
-    from pemj.loop import start_run
+    from pemj.common.config import build_config
+    from pemj.experiment.loop import start_run
 
     out = tmp_path / "live"
     _pemj("run", "--config", TINY, "--iterations", "12", "--tensorboard", "--device", "cpu", "--out", str(out),

@@ -7,9 +7,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.config import Config, MonitorConfig, config_to_dict
-from pemj.plots import goal_visits, monitor_config_of, plot_run, plot_thresholds
-from pemj.runlog import LEGACY_METRIC_COLUMNS, METRIC_COLUMNS, METRICS_FILE, RunLog, metric_columns
+from pemj.common.config import Config, MonitorConfig, config_to_dict
+from pemj.presentation.plots import goal_visits, monitor_config_of, plot_run, plot_thresholds
+from pemj.experiment.runlog import LEGACY_METRIC_COLUMNS, METRIC_COLUMNS, METRICS_FILE, RunLog, metric_columns
 
 COMMITTED_RUN = Path(__file__).resolve().parents[1] / "results" / "grid-v1" / "exp0" / "seed0"
 

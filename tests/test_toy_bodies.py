@@ -16,11 +16,11 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from pemj.assets import mjcf_dir
+from pemj.world.assets import mjcf_dir
 from pemj.cli import main
-from pemj.config import SimConfig
-from pemj.errors import PemjError
-from pemj.runlog import RunLog
+from pemj.common.config import SimConfig
+from pemj.common.errors import PemjError
+from pemj.experiment.runlog import RunLog
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
@@ -102,8 +102,8 @@ def test_a_toy_body_runs_end_to_end_through_the_cli_and_resumes(toy_folder, join
     for figure in ("exploration.png", "goal_spread.png", "mse.png", "dynamics.png", "camera.gif"):
         assert (out / "figures" / figure).is_file(), figure
 
-    from pemj.config import config_from_dict
-    from pemj.loop import start_run
+    from pemj.common.config import config_from_dict
+    from pemj.experiment.loop import start_run
 
     cut = tmp_path / "cut"
 
@@ -161,7 +161,7 @@ MALFORMED = {
 
 @pytest.mark.parametrize("fault", sorted(MALFORMED))
 def test_a_malformed_body_gets_one_line(toy_folder, fault, tmp_path, monkeypatch, capsys):
-    from pemj.sim import Body
+    from pemj.world.sim import Body
 
     text, expected = MALFORMED[fault]
     scene = toy_folder / f"bad_{fault.replace(' ', '_')}.xml"
@@ -205,7 +205,7 @@ MORE_MALFORMED = {
 
 @pytest.mark.parametrize("fault", sorted(MORE_MALFORMED))
 def test_more_malformed_actuators_get_one_line(toy_folder, fault):
-    from pemj.sim import Body
+    from pemj.world.sim import Body
 
     actuators, expected = MORE_MALFORMED[fault]
     scene = toy_folder / f"bad_{fault.replace(' ', '_')}.xml"

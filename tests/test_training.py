@@ -7,8 +7,8 @@ import numpy as np
 import pytest
 import torch
 
-from pemj.config import ModelsConfig
-from pemj.training import OnlineLearner, adadelta_kernel
+from pemj.common.config import ModelsConfig
+from pemj.learning.training import OnlineLearner, adadelta_kernel
 
 
 class Reference:

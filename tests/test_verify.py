@@ -14,8 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from pemj import numerics
-
+from pemj.common import numerics
 ROOT = Path(__file__).resolve().parents[1]
 TINY = str(ROOT / "configs" / "tiny.yaml")
 ITERATIONS = 12

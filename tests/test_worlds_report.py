@@ -13,10 +13,10 @@ import numpy as np
 import pytest
 
 from pemj.cli import main
-from pemj.config import Config, config_from_dict, config_to_dict
-from pemj.replay import fresh_world, replay_moves
-from pemj.report import FINAL_WINDOW
-from pemj.runlog import RunLog
+from pemj.common.config import Config, config_from_dict, config_to_dict
+from pemj.experiment.replay import fresh_world, replay_moves
+from pemj.presentation.report import FINAL_WINDOW
+from pemj.experiment.runlog import RunLog
 from test_bad_input import _assert_refused, _run_cli, _tree
 from test_report import PAPER_FACTORS
 

@@ -30,9 +30,10 @@ import numpy as np
 
 def compare(committed: Path, rerun: Path) -> dict:
     """Compare the committed run's metrics with the rerun's in the committed run's columns, as text
-    (:func:`pemj.verify.compare_metrics`, which reads a run recorded before columns were added on its own)."""
-    from pemj.errors import PemjError
-    from pemj.verify import _metrics_text, compare_metrics
+    (:func:`pemj.experiment.verify.compare_metrics`, which reads a run recorded before columns were added on its
+    own)."""
+    from pemj.common.errors import PemjError
+    from pemj.experiment.verify import _metrics_text, compare_metrics
 
     header, ours = _metrics_text(committed)
     their_header, theirs = _metrics_text(rerun)
@@ -50,7 +51,7 @@ def compare(committed: Path, rerun: Path) -> dict:
 
 
 def _bytes(folder: Path) -> bytes:
-    from pemj.runlog import RunLog
+    from pemj.experiment.runlog import RunLog
 
     path = RunLog(folder).metrics_path()
     return gzip.decompress(path.read_bytes()) if path.suffix == ".gz" else path.read_bytes()
@@ -58,14 +59,14 @@ def _bytes(folder: Path) -> bytes:
 
 def _goal_arrays(rerun: Path) -> dict[str, np.ndarray]:
     """The goals' look points and the trivial policies' errors, from the body's cached goal set."""
-    from pemj.config import config_from_dict
-    from pemj.outcome_goals import cache_path, load_test_goals
-    from pemj.runlog import RunLog
+    from pemj.common.config import config_from_dict
+    from pemj.world.outcome_goals import cache_path, load_test_goals
+    from pemj.experiment.runlog import RunLog
 
     config = config_from_dict(RunLog(rerun).read_config())
     if config.sim.world != "gantry":
         raise SystemExit("only runs of the gantry world are merged by this script")
-    from pemj.dataset import scene_hash
+    from pemj.world.dataset import scene_hash
 
     goals = load_test_goals(cache_path(config, scene_hash(config.sim)))
     return {"goal_look_mm": goals.look_mm, **{f"baseline_{name}_mm": np.float64(value)
@@ -88,7 +89,7 @@ def _evaluation_settings(rerun: Path, target: Path) -> None:
 
 
 def _competence_files(rerun: Path, target: Path) -> None:
-    from pemj.competence import COMPETENCE_FILE, COMPETENCE_GZ_FILE, PER_GOAL_FILE
+    from pemj.experiment.competence import COMPETENCE_FILE, COMPETENCE_GZ_FILE, PER_GOAL_FILE
 
     source = rerun / COMPETENCE_GZ_FILE
     data = source.read_bytes() if source.is_file() else gzip.compress((rerun / COMPETENCE_FILE).read_bytes(),

@@ -74,7 +74,7 @@ def dense_to_chw(weight: np.ndarray, bias: np.ndarray, channels: int, side: int)
 
 
 def light_autoencoder(params: dict[str, np.ndarray], code_size: int):
-    """pemj's ``light`` CAE (pemj/cae.py ``_light``) as a Keras chain with its weights."""
+    """pemj's ``light`` CAE (pemj/learning/cae.py ``_light``) as a Keras chain with its weights."""
     from tf_keras import layers, models
 
     encoder_convs = [("encoder.0", 8), ("encoder.2", 16), ("encoder.4", 32)]
@@ -105,7 +105,7 @@ def light_autoencoder(params: dict[str, np.ndarray], code_size: int):
 
 
 def paper_autoencoder(params: dict[str, np.ndarray], code_size: int):
-    """pemj's ``paper`` CAE (their layers, pemj/cae.py ``_paper``) as a Keras chain with its weights."""
+    """pemj's ``paper`` CAE (their layers, pemj/learning/cae.py ``_paper``) as a Keras chain with its weights."""
     from tf_keras import layers, models
 
     image = layers.Input(shape=(FRAME_SIDE, FRAME_SIDE, 1), name="input")

@@ -8,7 +8,8 @@ Writes ``WORK/pemj_cae.npz``, read by ``convert_cae.py`` in the harness's own vi
   ``convert_cae.py``'s business, so this file knows nothing of Keras);
 - ``architecture``, ``code_size``, ``cae_file`` (the weights file the config's run takes) and ``dataset_sha256``
   (of ``WORK/romi_data/compressed_dataset.pkl``, whose frames were encoded);
-- ``codes32``: (N, code_size) float32, pemj's :class:`pemj.cae.FrozenEncoder` on the N frames of that file in its
+- ``codes32``: (N, code_size) float32, pemj's :class:`pemj.learning.cae.FrozenEncoder` on the N frames of that file in
+its
   order, as every pemj run encodes;
 - ``codes64``: (N, code_size) float64, the same weights evaluated in float64: the reference that says how large
   float32 rounding is.
@@ -44,9 +45,9 @@ def main() -> int:
     import torch
 
     from pemj.api import make_config
-    from pemj.cae import FrozenEncoder, ensure_cae, frames_to_tensor
-    from pemj.dataset import ensure_dataset, read_authors_pickle
-    from pemj.errors import PemjError
+    from pemj.learning.cae import FrozenEncoder, ensure_cae, frames_to_tensor
+    from pemj.world.dataset import ensure_dataset, read_authors_pickle
+    from pemj.common.errors import PemjError
 
     pickle_path = args.work / "romi_data" / "compressed_dataset.pkl"
     try:
