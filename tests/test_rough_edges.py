@@ -114,7 +114,8 @@ def test_pemj_numerics_gives_a_program_that_imports_numpy_first_the_portable_ker
     for line in exports.stdout.splitlines():
         name, value = line.removeprefix("export ").split("=", 1)
         environment[name] = value.strip("'")
-    program = "import numpy, scipy.linalg\nimport pemj\nfrom pemj.common import numerics\nprint(numerics.record()['pinned'])"
+    program = ("import numpy, scipy.linalg\nimport pemj\nfrom pemj.common import numerics\n"
+               "print(numerics.record()['pinned'])")
     done = subprocess.run([sys.executable, "-c", program], capture_output=True, text=True, timeout=300,
                           env=environment, cwd=tmp_path)
     assert done.returncode == 0, done.stderr
