@@ -235,7 +235,7 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
     specs = plan_grid([str(path) for path in configs], seeds, iterations, override_sets(overrides), compress,
                       [str(path) for path in with_configs])
     if show_progress is None and not _wants_progress(None) and not sys.stderr.isatty():
-        from pemj.cli import _GridProgress
+        from pemj.cli.progress import _GridProgress
 
         with _GridProgress(specs) as lines:  # into a log file: the CLI's plain lines, every 30 s and at the end
             def log(kind: str, name: str, payload: Any) -> None:

@@ -450,12 +450,13 @@ def test_an_interrupt_that_passed_through_an_exec_still_exits_130(tmp_path):
     program handled it (``raise SystemExit(main())`` exits by SIGINT here); ``pemj`` exits with 130 all
     the same and says it was interrupted."""
     (tmp_path / "interrupted_pemj.py").write_text(
-        "import pemj.cli as cli\n"
+        "import pemj.cli.registry as registry\n"
+        "from pemj.cli import run_console\n"
         "def interrupted(args):\n"
         "    exec('raise KeyboardInterrupt')\n"
-        "cli._HANDLERS['config'] = interrupted\n"
+        "registry._HANDLERS['config'] = interrupted\n"
         "if __name__ == '__main__':\n"
-        "    cli.run_console()\n")
+        "    run_console()\n")
     done = subprocess.run([sys.executable, "-m", "interrupted_pemj", "config"], capture_output=True, text=True,
                           timeout=120, cwd=tmp_path)
     assert done.returncode == 130, done.stderr

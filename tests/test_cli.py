@@ -34,7 +34,8 @@ def _help(argv, capsys) -> str:
 
 
 def test_every_help_is_plain_text_and_explains_every_argument(capsys):
-    from pemj.cli import _HANDLERS, _parser
+    from pemj.cli.arguments import _parser
+    from pemj.cli.registry import _HANDLERS
 
     for command in ([], *([name] for name in sorted(_HANDLERS))):
         text = _help(command, capsys)
@@ -60,7 +61,7 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
     MSEs beside run.json's predict-the-mean references, and the figures' folder. A resume of the finished
     run runs nothing, says so, and changes nothing."""
     folder = tmp_path / "run"
-    from pemj.cli import _known_inputs
+    from pemj.cli.plan import _known_inputs
 
     known_references = _known_inputs(build_config([TINY], ["run.iterations=12"]))[1]
     result = _pemj("run", "--config", TINY, "--iterations", "12", "--out", str(folder), cwd=tmp_path)
@@ -88,7 +89,7 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
             f" x predicting the mean position, {reference['inverse_mean']:.4f})") in out
     assert f"pemj: figures in {folder / 'figures'}; redraw them with 'pemj plot {folder}'" in out
     assert "pemj: note: this is a smoke-test world (a 50 mm scan grid, a 2-epoch CAE)" in out
-    from pemj.cli import _smoke_test_note
+    from pemj.cli.plan import _smoke_test_note
 
     assert _smoke_test_note(build_config([])) is None, "the default world is a real one"
     assert (folder / "figures" / "mse.png").stat().st_size > 5_000
@@ -298,7 +299,7 @@ def slow_references(monkeypatch):
     """The reference-level stage slowed by 1.5 s, and heartbeat lines every 0.25 s instead of LOG_LINE_SECONDS."""
     import time
 
-    import pemj.cli
+    import pemj.cli.progress
     import pemj.experiment.diagnose
 
     real = pemj.experiment.diagnose.cached_run_references
@@ -307,7 +308,7 @@ def slow_references(monkeypatch):
         time.sleep(1.5)
         return real(*args, **kwargs)
 
-    monkeypatch.setattr(pemj.cli, "LOG_LINE_SECONDS", 0.25)
+    monkeypatch.setattr(pemj.cli.progress, "LOG_LINE_SECONDS", 0.25)
     monkeypatch.setattr(pemj.experiment.diagnose, "cached_run_references", slow)
 
 
@@ -327,7 +328,7 @@ def test_a_run_into_a_log_file_never_goes_quiet_while_it_prepares(tiny_cache, tm
 def test_the_time_left_follows_the_cost_model_not_the_mean_so_far():
     """An iteration costs more as the memory fills: 100 ms at memory 0 rising by 0.06 ms a sample (the 115 ->
     166 ms of a run at 5 %); the estimate projects the fill to the capacity instead of extending the mean."""
-    from pemj.cli import remaining_seconds
+    from pemj.cli.progress import remaining_seconds
 
     memory = [2.0 * t for t in range(250)]  # 2 samples an iteration into a 1000-slot memory
     durations = [0.100 + 0.00006 * m for m in memory]

@@ -154,7 +154,7 @@ def test_the_readmes_time_figures_are_those_of_their_single_source():
     """The README's first-run paragraph quotes pemj/common/speed_figures.py, which the plan reads too: each phrase is
     there, and none of the figures it once contradicted itself with."""
     from pemj.common import speed_figures
-    from pemj.cli import ITERATION_S, OFFLINE_UPDATE_S, SCAN_FRAMES_PER_S
+    from pemj.cli.plan import ITERATION_S, OFFLINE_UPDATE_S, SCAN_FRAMES_PER_S
 
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     paragraph = " ".join(readme.split("**What the first run does, and how long it takes.**")[1]

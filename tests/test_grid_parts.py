@@ -4,7 +4,7 @@ from pathlib import Path
 
 import pytest
 
-from pemj.cli import _GridProgress
+from pemj.cli.progress import _GridProgress
 from pemj.experiment.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid
 from pemj.common.files import recover_folder_swap
 
@@ -465,7 +465,7 @@ def test_an_old_crash_log_is_not_named_for_a_new_crash(tmp_path):
 
 
 def test_the_grid_log_line_for_a_silent_worker_names_it_its_pid_and_its_stacks():
-    from pemj.cli import silent_run_message
+    from pemj.cli.progress import silent_run_message
     from pemj.experiment.grid import SILENT_STOP_S
 
     line = silent_run_message("exp0/seed3", {"silent_s": 300.0, "pid": 4242, "stacks": "/g/exp0/seed3.crash.log"})
@@ -681,7 +681,7 @@ def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tm
     task quiet for SILENT_WARN_S is now reported once, with its pid and node, and after SILENT_STOP_S cancelled
     (force) and its run failed; the times are given, not waited for."""
     from pemj.experiment import grid
-    from pemj.cli import silent_run_message
+    from pemj.cli.progress import silent_run_message
 
     monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
     monkeypatch.setattr(grid, "SILENT_STOP_S", 0.3)

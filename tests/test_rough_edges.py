@@ -193,7 +193,7 @@ def test_pemj_dataset_into_a_log_file_writes_plain_lines(tmp_path):
 
 
 def test_a_run_preparation_says_what_it_does_once_a_stage_reached_100_percent():
-    from pemj.cli import _RunPreparation
+    from pemj.cli.progress import _RunPreparation
     from pemj.common.config import build_config
 
     preparation = _RunPreparation(build_config([TINY]), [])
@@ -323,7 +323,7 @@ def test_grid_workers_stop_within_an_iteration_of_their_driver_being_killed(tiny
 
 
 def test_the_time_left_follows_a_pace_that_slows_down():
-    from pemj.cli import remaining_seconds
+    from pemj.cli.progress import remaining_seconds
 
     durations = [0.05] * 400 + [0.5] * 60  # the load rose: iterations ten times slower lately
     memory = [1000.0] * 460  # a full memory: the cost model has nothing to fit
@@ -333,7 +333,7 @@ def test_the_time_left_follows_a_pace_that_slows_down():
 def test_the_plan_says_when_the_machine_is_loaded(monkeypatch, tmp_path):
     import os
 
-    from pemj import cli
+    from pemj.cli import plan as cli
     from pemj.common.config import build_config
 
     monkeypatch.setattr(os, "getloadavg", lambda: (16.0, 12.0, 8.0))

@@ -125,7 +125,7 @@ def main(args: argparse.Namespace) -> int:
 
     backend = ensure_backend(required=False)
     from pemj.experiment.loop import check_world, needs_gl
-    from pemj.cli import prepare_with_progress
+    from pemj.cli.progress import prepare_with_progress
 
     config = build_config(args.config, list(args.sets))
     check_world(config)

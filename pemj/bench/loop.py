@@ -29,7 +29,7 @@ def main(args: argparse.Namespace) -> int:
     backend = ensure_backend(required=False)
     from pemj.common.config import config_to_dict
     from pemj.experiment.loop import TIMED_PARTS, Experiment, build_world, check_world, needs_gl, run_experiment
-    from pemj.cli import prepare_with_progress
+    from pemj.cli.progress import prepare_with_progress
     from pemj.experiment.runlog import RunLog
 
     iterations = args.iterations or 200
