@@ -214,7 +214,8 @@ def run_grid(configs: Iterable[str | Path], out: str | Path, *, seeds: int | str
     Resumable like the CLI's: finished runs are skipped. ``on_event(kind, run_name, payload)``
     reports ``preparing`` (before any run; ``run_name`` is then the preparation stage: ``dataset``, ``cae`` or
     ``references``), ``start``, ``progress`` (payload: the iteration), ``finished``, ``skipped``, ``failed`` and
-    ``silent`` (a worker alive but quiet for minutes: :data:`pemj.experiment.grid.SILENT_WARN_S`); ``preparing`` comes
+    ``silent`` (a worker alive but quiet for minutes: :data:`pemj.experiment.grid.runs.SILENT_WARN_S`); ``preparing``
+    comes
     again
     with the payload (done, total) while a stage works (a scan, a CAE's training); with
     ``stream_rows`` also ``row`` after every iteration of every run, the payload that iteration's metrics row

@@ -245,7 +245,7 @@ def test_a_worker_whose_driver_is_killed_stops_its_run_interrupted_instead_of_ru
     import sys
     import time
 
-    from pemj.experiment.grid import DRIVER_GONE
+    from pemj.experiment.grid.runs import DRIVER_GONE
     from pemj.experiment.runlog import RunLock
 
     iterations = 5000
@@ -385,7 +385,7 @@ def test_two_grids_on_one_folder_give_one_grid_and_one_refusal_that_touches_noth
 
 
 def test_a_grid_worker_never_marks_a_run_folder_another_process_holds(tmp_path, tiny_cache):
-    from pemj.experiment.grid import execute_run
+    from pemj.experiment.grid.runs import execute_run
     from pemj.experiment.runlog import RunLock
 
     import yaml

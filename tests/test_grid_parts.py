@@ -5,7 +5,9 @@ from pathlib import Path
 import pytest
 
 from pemj.cli.progress import _GridProgress
-from pemj.experiment.grid import PROGRESS_EVERY, GridRecord, _replace_folder, _tar_folder, plan_grid
+from pemj.experiment.grid import GridRecord, plan_grid
+from pemj.experiment.grid.ray_tasks import _replace_folder, _tar_folder
+from pemj.experiment.grid.runs import PROGRESS_EVERY
 from pemj.common.files import recover_folder_swap
 
 TINY = str(Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml")
@@ -124,7 +126,7 @@ def _mailbox(sent: dict[str, list], left_open: tuple[str, ...] = ()):
     named in ``left_open``; returns it and the open sending ends."""
     import multiprocessing
 
-    from pemj.experiment.grid import _Mailbox, send_message
+    from pemj.experiment.grid.local import _Mailbox, send_message
 
     mailbox = _Mailbox(multiprocessing.get_context("spawn"))
     writers = {}
@@ -146,7 +148,7 @@ def test_a_worker_that_ends_before_its_report_is_read_loses_no_row(tmp_path):
     """A worker process can exit before the driver has read its last messages (under load it often does); the
     driver then reads its pipe to the end, relaying every row and progress before its report (they were dropped,
     and a listener such as a logger lost rows), and the live worker's messages are relayed too, in its order."""
-    from pemj.experiment.grid import _run_local_loop, send_message
+    from pemj.experiment.grid.local import _run_local_loop, send_message
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
@@ -180,7 +182,7 @@ def test_a_worker_dead_in_mid_message_silences_only_its_own_pipe(tmp_path):
     other worker; now a garbled message ends only its own pipe: the other's messages still come."""
     import os
 
-    from pemj.experiment.grid import _FRAME, _run_local_loop
+    from pemj.experiment.grid.local import _FRAME, _run_local_loop
 
     specs = plan_grid([TINY], 2, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 2)
@@ -268,13 +270,13 @@ def test_a_worker_killed_by_a_signal_leaves_its_stack_and_a_one_line_error(tmp_p
     import subprocess
     import sys
 
-    from pemj.experiment.grid import crash_log_path, worker_exit_error
+    from pemj.experiment.grid.runs import crash_log_path, worker_exit_error
 
     folder = tmp_path / "exp0" / "seed0"
     log = crash_log_path(folder)
     assert log == tmp_path / "exp0" / "seed0.crash.log"
     crash = ("import ctypes, pathlib, sys\n"
-             "from pemj.experiment.grid import crash_log\n"
+             "from pemj.experiment.grid.runs import crash_log\n"
              "with crash_log(pathlib.Path(sys.argv[1])):\n"
              "    ctypes.string_at(0)\n")
     ended = subprocess.run([sys.executable, "-c", crash, str(log)], capture_output=True, text=True, timeout=60)
@@ -293,7 +295,7 @@ def test_a_worker_that_ends_cleanly_leaves_no_crash_log(tmp_path):
     import faulthandler
     import signal
 
-    from pemj.experiment.grid import STACK_SIGNAL, crash_log, crash_log_path
+    from pemj.experiment.grid.runs import STACK_SIGNAL, crash_log, crash_log_path
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     was_enabled = faulthandler.is_enabled()
@@ -310,7 +312,8 @@ def test_a_worker_that_ends_cleanly_leaves_no_crash_log(tmp_path):
 
 
 def test_the_driver_marks_a_worker_killed_by_a_signal_failed_with_where_its_stack_is(tmp_path):
-    from pemj.experiment.grid import _run_local_loop, crash_log_path
+    from pemj.experiment.grid.local import _run_local_loop
+    from pemj.experiment.grid.runs import crash_log_path
 
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
@@ -346,7 +349,7 @@ class _HungProcess:
 
 
 def _local_runs(tmp_path, active, finished=None):
-    from pemj.experiment.grid import _LocalRuns
+    from pemj.experiment.grid.local import _LocalRuns
 
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
@@ -363,14 +366,15 @@ def test_a_silent_worker_is_reported_once_then_stopped_as_hung_so_the_grid_ends(
     import time
 
     from pemj.experiment import grid
-    monkeypatch.setattr(grid, "STACK_WAIT_S", 0.0)
+    monkeypatch.setattr(grid.runs, "STACK_WAIT_S", 0.0)
     hung = _HungProcess()
-    runs, record, heard = _local_runs(tmp_path, {"tiny/seed0": (hung, time.perf_counter() - grid.SILENT_WARN_S - 1)})
+    quiet_since = time.perf_counter() - grid.runs.SILENT_WARN_S - 1
+    runs, record, heard = _local_runs(tmp_path, {"tiny/seed0": (hung, quiet_since)})
     for _ in range(3):
         runs.watch_silent()
     assert [(kind, name) for kind, name, _ in heard] == [("silent", "tiny/seed0")]
-    assert heard[0][2]["stacks"] is None and heard[0][2]["silent_s"] > grid.SILENT_WARN_S
-    runs.heard["tiny/seed0"] = time.perf_counter() - grid.SILENT_STOP_S - 1
+    assert heard[0][2]["stacks"] is None and heard[0][2]["silent_s"] > grid.runs.SILENT_WARN_S
+    runs.heard["tiny/seed0"] = time.perf_counter() - grid.runs.SILENT_STOP_S - 1
     runs.watch_silent()
     assert [(kind, name) for kind, name, _ in heard] == [("silent", "tiny/seed0"), ("failed", "tiny/seed0")]
     assert not hung.alive and not runs.active
@@ -381,11 +385,11 @@ def test_a_silent_worker_is_reported_once_then_stopped_as_hung_so_the_grid_ends(
 
 def test_a_whole_silent_loop_ends_with_the_hung_run_failed(tmp_path, monkeypatch):
     from pemj.experiment import grid
-    from pemj.experiment.grid import _run_local_loop
+    from pemj.experiment.grid.local import _run_local_loop
 
-    monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
-    monkeypatch.setattr(grid, "SILENT_STOP_S", 0.0)
-    monkeypatch.setattr(grid, "STACK_WAIT_S", 0.0)
+    monkeypatch.setattr(grid.runs, "SILENT_WARN_S", 0.0)
+    monkeypatch.setattr(grid.runs, "SILENT_STOP_S", 0.0)
+    monkeypatch.setattr(grid.runs, "STACK_WAIT_S", 0.0)
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
     mailbox, writers = _mailbox({"tiny/seed0": []}, left_open=("tiny/seed0",))  # alive, silent
@@ -401,7 +405,7 @@ def test_a_worker_that_reported_but_does_not_exit_is_killed_and_its_run_left_as_
 
     from pemj.experiment import grid
     lingering = _HungProcess()
-    began = time.perf_counter() - grid.SILENT_STOP_S - 1
+    began = time.perf_counter() - grid.runs.SILENT_STOP_S - 1
     runs, record, heard = _local_runs(tmp_path, {"tiny/seed0": (lingering, began)})
     runs.take("done", "tiny/seed0", {"status": "finished", "error": None, "wall_s": 1.0, "iterations": 10})
     runs.heard["tiny/seed0"] = began
@@ -419,13 +423,13 @@ def test_only_a_worker_that_set_its_handler_is_sent_the_stack_signal(tmp_path, m
     sent = []
     monkeypatch.setattr(grid.os, "kill", lambda pid, signum: sent.append((pid, signum)))
     worker = _HungProcess(pid=4242)
-    runs, _, heard = _local_runs(tmp_path, {"tiny/seed0": (worker, time.perf_counter() - grid.SILENT_WARN_S - 1)})
+    runs, _, heard = _local_runs(tmp_path, {"tiny/seed0": (worker, time.perf_counter() - grid.runs.SILENT_WARN_S - 1)})
     runs.watch_silent()
     assert sent == [] and heard[-1][2]["stacks"] is None
     runs.take("armed", "tiny/seed0", 4242)
-    runs.heard["tiny/seed0"] = time.perf_counter() - grid.SILENT_WARN_S - 1
+    runs.heard["tiny/seed0"] = time.perf_counter() - grid.runs.SILENT_WARN_S - 1
     runs.watch_silent()
-    assert sent == [(4242, grid.STACK_SIGNAL)] and heard[-1][2]["stacks"].endswith("seed0.crash.log")
+    assert sent == [(4242, grid.runs.STACK_SIGNAL)] and heard[-1][2]["stacks"].endswith("seed0.crash.log")
 
 
 def test_a_late_report_after_the_driver_ended_a_run_changes_nothing(tmp_path):
@@ -451,7 +455,7 @@ def test_an_ended_worker_whose_run_finished_is_recorded_finished_though_its_repo
 
 
 def test_an_old_crash_log_is_not_named_for_a_new_crash(tmp_path):
-    from pemj.experiment.grid import crash_log_path, silent_worker_error, worker_exit_error
+    from pemj.experiment.grid.runs import crash_log_path, silent_worker_error, worker_exit_error
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     log.parent.mkdir(parents=True)
@@ -466,7 +470,7 @@ def test_an_old_crash_log_is_not_named_for_a_new_crash(tmp_path):
 
 def test_the_grid_log_line_for_a_silent_worker_names_it_its_pid_and_its_stacks():
     from pemj.cli.progress import silent_run_message
-    from pemj.experiment.grid import SILENT_STOP_S
+    from pemj.experiment.grid.runs import SILENT_STOP_S
 
     line = silent_run_message("exp0/seed3", {"silent_s": 300.0, "pid": 4242, "stacks": "/g/exp0/seed3.crash.log"})
     assert line == ("pemj: run exp0/seed3 has sent no progress for 5.0 min; its worker (pid 4242) is alive; its "
@@ -482,11 +486,11 @@ def test_asked_for_its_stacks_a_worker_writes_them_into_its_crash_log_and_goes_o
     import sys
     import time
 
-    from pemj.experiment.grid import ask_for_stacks, crash_log_path
+    from pemj.experiment.grid.runs import ask_for_stacks, crash_log_path
 
     log = crash_log_path(tmp_path / "exp0" / "seed0")
     waiting = ("import os, pathlib, signal, sys\n"
-               "from pemj.experiment.grid import STACK_SIGNAL, crash_log\n"
+               "from pemj.experiment.grid.runs import STACK_SIGNAL, crash_log\n"
                "signal.signal(STACK_SIGNAL, signal.SIG_DFL)\n"
                "with crash_log(pathlib.Path(sys.argv[1])):\n"
                "    print('ready', flush=True)\n"
@@ -521,9 +525,9 @@ def test_a_worker_found_ended_is_failed_even_if_its_pipe_stays_open_with_half_a_
     import time
 
     from pemj.experiment import grid
-    from pemj.experiment.grid import _FRAME, _run_local_loop
+    from pemj.experiment.grid.local import _FRAME, _run_local_loop
 
-    monkeypatch.setattr(grid, "DRAIN_S", 0.2)
+    monkeypatch.setattr(grid.runs, "DRAIN_S", 0.2)
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "local", 1)
     mailbox, writers = _mailbox({"tiny/seed0": [("progress", "tiny/seed0", 10)]}, left_open=("tiny/seed0",))
@@ -546,8 +550,8 @@ def test_a_stuck_driver_writes_its_threads_stacks_to_stderr():
 
     stuck = ("import time\n"
              "from pemj.experiment import grid\n"
-             "grid.DRIVER_SILENT_S = 0.2\n"
-             "with grid._driver_watchdog() as tick:\n"
+             "grid.runs.DRIVER_SILENT_S = 0.2\n"
+             "with grid.local._driver_watchdog() as tick:\n"
              "    tick()\n"
              "    time.sleep(120)\n")
     driver = subprocess.Popen([sys.executable, "-c", stuck], stderr=subprocess.PIPE, text=True)
@@ -593,7 +597,8 @@ def test_a_worker_whose_pipe_is_broken_stops_as_interrupted_by_its_drivers_end()
     import multiprocessing
 
     from pemj.common.errors import Terminated
-    from pemj.experiment.grid import DRIVER_GONE, send_message
+    from pemj.experiment.grid.local import send_message
+    from pemj.experiment.grid.runs import DRIVER_GONE
 
     reader, writer = multiprocessing.Pipe(duplex=False)
     reader.close()
@@ -608,7 +613,7 @@ def test_a_message_larger_than_a_pipe_comes_whole_and_a_killed_workers_pipe_is_c
     it sent is relayed after its run ended."""
     import threading
 
-    from pemj.experiment.grid import send_message
+    from pemj.experiment.grid.local import send_message
 
     mailbox, writers = _mailbox({"tiny/seed0": [], "tiny/seed1": []}, left_open=("tiny/seed0", "tiny/seed1"))
     big = ("row", "tiny/seed0", {"goals": "g" * 200_000})
@@ -683,8 +688,8 @@ def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tm
     from pemj.experiment import grid
     from pemj.cli.progress import silent_run_message
 
-    monkeypatch.setattr(grid, "SILENT_WARN_S", 0.0)
-    monkeypatch.setattr(grid, "SILENT_STOP_S", 0.3)
+    monkeypatch.setattr(grid.runs, "SILENT_WARN_S", 0.0)
+    monkeypatch.setattr(grid.runs, "SILENT_STOP_S", 0.3)
     cancelled = _fake_ray(monkeypatch, [("started", "tiny/seed0", {"pid": 4242, "node": "node-7"})])
     specs = plan_grid([TINY], 1, iterations=10)
     record = GridRecord(tmp_path, specs, "ray", 1)
@@ -695,7 +700,7 @@ def test_a_silent_ray_task_is_reported_once_then_cancelled_and_its_run_failed(tm
     folder.mkdir(parents=True)
     (folder / "config.yaml").write_text("{}\n")
     RunLog(folder).write_info({"status": "running", "iterations_done": 5})
-    grid.run_ray(specs, tmp_path, {}, record, lambda kind, name, payload: heard.append((kind, name, payload)))
+    grid.ray_tasks.run_ray(specs, tmp_path, {}, record, lambda kind, name, payload: heard.append((kind, name, payload)))
     assert RunLog(folder).read_info()["status"] == "failed"
     assert [(kind, name) for kind, name, _ in heard] == [("start", "tiny/seed0"), ("silent", "tiny/seed0"),
                                                          ("failed", "tiny/seed0")]
@@ -710,15 +715,15 @@ def test_a_ray_task_waiting_for_a_cpu_is_not_taken_for_a_hung_one():
     """Silence counts from a task's "started" message: one queued on a busy cluster has sent nothing and is left
     alone however long it waits; a started one is warned once per silence, and again after it spoke."""
     from pemj.experiment import grid
-    from pemj.experiment.grid import _Silence
+    from pemj.experiment.grid.ray_tasks import _Silence
 
     silence = _Silence()
     silence.heard("exp0/seed1", 0.0)
-    late = grid.SILENT_WARN_S + 1
+    late = grid.runs.SILENT_WARN_S + 1
     running = ["exp0/seed0", "exp0/seed1"]  # seed0 never started
     assert silence.check(late, running) == (["exp0/seed1"], [])
     assert silence.check(late + 1, running) == ([], [])  # once per silence
     silence.heard("exp0/seed1", late + 2)
     assert silence.check(2 * late + 2, running) == (["exp0/seed1"], [])  # a new silence, warned again
-    assert silence.check(late + 2 + grid.SILENT_STOP_S, running) == ([], ["exp0/seed1"])
+    assert silence.check(late + 2 + grid.runs.SILENT_STOP_S, running) == ([], ["exp0/seed1"])
     assert silence.check(1e9, ["exp0/seed0"]) == ([], [])

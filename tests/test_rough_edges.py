@@ -280,7 +280,7 @@ def test_a_gl_probe_that_does_not_answer_is_not_taken_for_a_missing_library(tmp_
 def test_grid_workers_stop_within_an_iteration_of_their_driver_being_killed(tiny_cache, tmp_path):
     """Iterations of seconds (every sample of a random motor move, one every 0.25 mm, rendered and offered to the
     memory): before, a worker noticed its driver's death at its next progress message, up to 10 iterations later;
-    now within :data:`pemj.experiment.grid.DRIVER_WATCH_S`, and it stops at the end of the iteration under way (the
+    now within :data:`pemj.experiment.grid.runs.DRIVER_WATCH_S`, and it stops at the end of the iteration under way (the
     bound
     allows that iteration, the next one if the kill came as one ended, and the process's exit)."""
     import os
@@ -289,7 +289,7 @@ def test_grid_workers_stop_within_an_iteration_of_their_driver_being_killed(tiny
     import sys
     import time
 
-    from pemj.experiment.grid import DRIVER_GONE
+    from pemj.experiment.grid.runs import DRIVER_GONE
     from pemj.experiment.runlog import RunLog
 
     out = tmp_path / "grid"
@@ -374,7 +374,8 @@ def test_goal_slope_ticks_are_plain_numbers_around_the_threshold():
 
 
 def test_a_run_made_on_another_node_records_the_grids_command_and_the_drivers_cae_path(tmp_path, monkeypatch):
-    from pemj.experiment.grid import RunSpec, record_driver
+    from pemj.experiment.grid import RunSpec
+    from pemj.experiment.grid.records import record_driver
     from pemj.experiment.runlog import RunLog
 
     node_cache = tmp_path / "node-cache"

@@ -296,7 +296,7 @@ class _GridProgress:
     def __init__(self, specs: list) -> None:
         from tqdm import tqdm
 
-        from pemj.experiment.grid import PROGRESS_EVERY
+        from pemj.experiment.grid.runs import PROGRESS_EVERY
 
         self._tqdm = tqdm
         self._every = PROGRESS_EVERY
@@ -439,7 +439,7 @@ class _GridProgress:
 def silent_run_message(name: str, payload: dict) -> str:
     """The grid's line for a worker that is alive but quiet (the ``silent`` event of
     :func:`pemj.experiment.grid.run_grid`)."""
-    from pemj.experiment.grid import SILENT_STOP_S
+    from pemj.experiment.grid.runs import SILENT_STOP_S
 
     stacks = f"; its stacks are in {payload['stacks']}" if payload.get("stacks") else ""
     if payload.get("node"):  # a Ray task: where it runs, alive or not, the driver cannot see

@@ -19,7 +19,7 @@ class Terminated(KeyboardInterrupt):
     """SIGTERM, raised where pemj's own code can stop cleanly: a KeyboardInterrupt, so that every path that
     stops a run or a grid on Ctrl-C (the run marked interrupted and resumable, the grid's workers stopped)
     does the same for it. Its message, if any, names another cause of the same clean stop (a grid worker whose
-    driver is gone, :data:`pemj.experiment.grid.DRIVER_GONE`)."""
+    driver is gone, :data:`pemj.experiment.grid.runs.DRIVER_GONE`)."""
 
 
 class PemjError(Exception):

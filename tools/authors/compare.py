@@ -61,8 +61,9 @@ def pemj_runs(grid: Path, experiment: int) -> list[dict[str, np.ndarray]]:
     from pemj.experiment.runlog import RunLog
 
     runs = []
-    for folder in sorted((grid / f"exp{experiment}").glob("seed*"), key=lambda p: int(p.name[4:])):
-        if not folder.is_dir() or RunLog(folder).phase() != "finished":
+    seeds = [p for p in (grid / f"exp{experiment}").glob("seed*") if p.is_dir() and p.name[4:].isdigit()]
+    for folder in sorted(seeds, key=lambda p: int(p.name[4:])):
+        if RunLog(folder).phase() != "finished":
             continue
         m = load_metrics(folder, as_frame=False)
         updated = m["mse_updated"].astype(bool)
