@@ -120,6 +120,8 @@ def main() -> int:
             continue
         target = Path(targets[experiment]) / rerun.name
         key = f"{experiment}/{rerun.name}"
+        if key in record and (target / "run.json").is_file():
+            continue  # merged before (a new run's folder is the rerun's own: comparing it with itself proves nothing)
         timings = info.get("timings_s", {})
         share = timings.get("competence", 0.0) / max(sum(timings.values()), 1e-9)
         entry = {"target": str(target), "rerun_cpu": (info.get("numerics") or {}).get("cpu", {}).get("model"),
