@@ -97,7 +97,7 @@ def two_sample(x: np.ndarray, y: np.ndarray) -> dict[str, float]:
                 "difference": out["mean_theirs"] - out["mean_pemj"], "difference_ci95": [float("nan")] * 2}
     if np.ptp(np.concatenate([x, y])) == 0:  # one constant on both sides (e.g. a fixed σ): nothing to test
         return {**out, "welch_p": 1.0, "mann_whitney_p": 1.0, "hedges_g": 0.0, "difference": 0.0,
-                "difference_ci95": [0.0, 0.0]}
+                "difference_ci95": [0.0, 0.0], "constant": True}
     welch = stats.ttest_ind(x, y, equal_var=False)
     interval = welch.confidence_interval(0.95)
     return {**out, "welch_p": float(welch.pvalue), "mann_whitney_p": float(stats.mannwhitneyu(x, y).pvalue),
@@ -123,8 +123,16 @@ def compare(theirs: list[dict], pemj: list[dict], length: int) -> dict[str, dict
         "memory_at_end": lambda r: float(r["memory"][length]),
         "samples_per_iteration": lambda r: float(r["samples"][length] / length),
     }
-    return {name: two_sample(np.array([f(r) for r in theirs]), np.array([f(r) for r in pemj]))
-            for name, f in measures.items()}
+    from pemj.presentation.statistics import holm
+
+    results = {name: two_sample(np.array([f(r) for r in theirs]), np.array([f(r) for r in pemj]))
+               for name, f in measures.items()}
+    tested = [name for name, r in results.items() if np.isfinite(r["welch_p"]) and not r.get("constant")]
+    for name, p_holm in zip(tested, holm([results[name]["welch_p"] for name in tested]) if tested else []):
+        results[name]["welch_p_holm"] = p_holm
+    for r in results.values():
+        r.setdefault("welch_p_holm", float("nan"))
+    return results
 
 
 def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -192,17 +200,18 @@ def draw(sides: dict[int, tuple[list, list]], length: int, out: Path) -> list[Pa
 
 def markdown(results: dict, length: int) -> str:
     lines = [f"# Theirs against pemj at {length} iterations", "",
-             "Means ± sd over runs; p: Welch's t-test, and Mann-Whitney U; g: Hedges' g (theirs − pemj over the "
-             "pooled sd); Δ: theirs − pemj with its 95 % Welch interval.", ""]
+             "Means ± sd over runs; p: Welch's t-test (and Holm-corrected over the measures of an experiment), and "
+             "Mann-Whitney U; g: Hedges' g (theirs − pemj over the pooled sd); Δ: theirs − pemj with its 95 % Welch "
+             "interval.", ""]
     for experiment, measures in results.items():
-        lines += [f"## {experiment}", "", "| measure | theirs | pemj | Δ [95 % CI] | g | Welch p | M-W p |",
-                  "|---|---|---|---|---|---|---|"]
+        lines += [f"## {experiment}", "", "| measure | theirs | pemj | Δ [95 % CI] | g | Welch p | Holm | M-W p |",
+                  "|---|---|---|---|---|---|---|---|"]
         for name, r in measures.items():
             low, high = r["difference_ci95"]
             lines.append(f"| {name} | {r['mean_theirs']:.4g} ± {r['sd_theirs']:.2g} (n={r['n_theirs']}) | "
                          f"{r['mean_pemj']:.4g} ± {r['sd_pemj']:.2g} (n={r['n_pemj']}) | {r['difference']:.3g} "
                          f"[{low:.3g}, {high:.3g}] | {r['hedges_g']:.2f} | {r['welch_p']:.3g} | "
-                         f"{r['mann_whitney_p']:.3g} |")
+                         f"{r['welch_p_holm']:.3g} | {r['mann_whitney_p']:.3g} |")
         lines.append("")
     return "\n".join(lines) + "\n"
 
