@@ -137,6 +137,9 @@ def run_one(program: types.ModuleType, work: Path, experiment: int, run: int, it
         parameters.set(key, value)
     parameters.set("single_run_duration", iterations)
     pretrained = work / "pretrained_models"
+    som_trained_here = PAPER_EXPERIMENTS[experiment]["fixed_goal_som"] and not (pretrained / "goal_som.h5").is_file()
+    if som_trained_here:  # their repository ships no goal_som.h5; their own offline path makes it (AC §4.2)
+        parameters.set("train_som_offline", True)
     pretrained.mkdir(exist_ok=True)  # their initialise draws decoded test frames there
     for name in ("autoencoder.h5", "encoder.h5", "decoder.h5", "goal_som.h5"):
         if (pretrained / name).is_file():
@@ -161,7 +164,7 @@ def run_one(program: types.ModuleType, work: Path, experiment: int, run: int, it
     babbling.clear_session()
     done = observer.rows[-1][0]
     return {"experiment": experiment, "run": run, "iterations": iterations, "iterations_done": done,
-            "exited": exit_code,
+            "exited": exit_code, "goal_som_trained_offline_here": som_trained_here,
             "numpy_seed_after_initialise": {"key_head": [int(k) for k in seed_state[1][:4]], "pos": int(seed_state[2])},
             "wall_s": {"loading": round(prepared - started, 3), "initialise": round(began - prepared, 3),
                        "iterations": round(ended - began, 3)},
