@@ -143,6 +143,13 @@ def band(curves: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     return mean, mean - half, mean + half
 
 
+def draw_band(ax, x: np.ndarray, curves: list[np.ndarray], colour: str, label: str) -> None:
+    """The curves' mean as a line and its 95 % t-band, on ``ax``."""
+    mean, low, high = band(curves)
+    ax.plot(x, mean, color=colour, label=label)
+    ax.fill_between(x, low, high, color=colour, alpha=0.25, linewidth=0)
+
+
 def draw(sides: dict[int, tuple[list, list]], length: int, out: Path) -> list[Path]:
     import matplotlib
 
@@ -159,9 +166,7 @@ def draw(sides: dict[int, tuple[list, list]], length: int, out: Path) -> list[Pa
             for label, runs in (("theirs", theirs), ("pemj", pemj)):
                 if not runs:
                     continue
-                mean, low, high = band([r[key][:length] for r in runs])
-                ax.plot(x, mean, color=colours[label], label=f"{label} ({len(runs)} runs)")
-                ax.fill_between(x, low, high, color=colours[label], alpha=0.25, linewidth=0)
+                draw_band(ax, x, [r[key][:length] for r in runs], colours[label], f"{label} ({len(runs)} runs)")
             reference = (pemj[0]["reference"] if pemj else {}).get(
                 "forward_mean" if key == "forward_mse" else "inverse_mean")
             if reference is not None:
@@ -185,9 +190,7 @@ def draw(sides: dict[int, tuple[list, list]], length: int, out: Path) -> list[Pa
                 if not usable or n == 0:
                     continue
                 x = (np.arange(n) + 1) * MSE_UPDATE_PERIOD if per_update else np.arange(n)
-                mean, low, high = band(usable)
-                ax.plot(x, mean, color=colours[label], label=f"{label} ({len(usable)})")
-                ax.fill_between(x, low, high, color=colours[label], alpha=0.25, linewidth=0)
+                draw_band(ax, x, usable, colours[label], f"{label} ({len(usable)})")
             ax.set_title(f"exp{experiment}: {title}")
             ax.set_xlabel("iteration")
             ax.legend(fontsize=8)
