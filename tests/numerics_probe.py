@@ -27,8 +27,8 @@ def _md5(array) -> str:
     return hashlib.md5(np.ascontiguousarray(array).tobytes()).hexdigest()[:12]
 
 
-def _learner(compiled: bool) -> OnlineLearner:
-    learner = OnlineLearner(ModelsConfig(compiled_epoch=compiled), seed=3)
+def _learner(gradients: str) -> OnlineLearner:
+    learner = OnlineLearner(ModelsConfig(gradients=gradients), seed=3)
     for epoch, n in enumerate((300, 57, 300)):
         rng = np.random.default_rng(epoch)
         learner.update(rng.random((n, 2)), rng.random((n, 32)).astype(np.float32))
@@ -47,8 +47,8 @@ def main() -> None:
         "torch aten sigmoid/sum": _md5(torch.cat([torch.sigmoid(torch.from_numpy(x)),
                                                   torch.from_numpy(a).sum(dim=0)])),
     }
-    for compiled, name in ((True, "compiled epoch (numba + openblas)"), (False, "torch-ops epoch (mkl + aten)")):
-        learner = _learner(compiled)
+    for gradients, name in (("hand", "compiled epoch (numba + openblas)"), ("autograd", "autograd epoch (mkl + aten)")):
+        learner = _learner(gradients)
         hashes[name] = _md5(torch.cat([learner.flat, learner.acc_delta]))
         hashes[name + " predictions"] = _md5(learner.predict_forward(rng.random((40, 2))))
     frames = (rng.random((40, 64, 64)) * 255).astype(np.uint8)

@@ -403,13 +403,13 @@ def test_a_crafted_checkpoint_cannot_run_code(tmp_path):
 
 
 def test_a_resume_on_another_update_path_is_recorded(tmp_path):
-    """A checkpoint written on the torch-ops path and resumed with the compiled kernel (or the reverse) is
-    noted in run.json: the run goes on, no longer bit-exact."""
+    """A checkpoint written on one update path (or CPU) and resumed on another is noted in run.json: the run
+    goes on, no longer bit-exact."""
     from pemj.experiment.loop import _note_update_path_change
     from pemj.experiment.runlog import RunLog
 
     class Learner:
-        update_path = {"kind": "c-kernel", "build_key": "k", "cpu": "cpu A"}
+        update_path = {"kind": "compiled-epoch", "numba": "0.6", "cpu": "cpu A"}
 
     class Experiment:
         learner = Learner()
@@ -417,11 +417,11 @@ def test_a_resume_on_another_update_path_is_recorded(tmp_path):
 
     log = RunLog(tmp_path)
     (tmp_path / "run.json").write_text("{}")
-    _note_update_path_change(log, {"kind": "c-kernel", "build_key": "k", "cpu": "cpu A"}, Experiment())
+    _note_update_path_change(log, {"kind": "compiled-epoch", "numba": "0.6", "cpu": "cpu A"}, Experiment())
     assert "update_path_changes" not in log.read_info()
-    _note_update_path_change(log, {"kind": "torch", "reason": "no C compiler", "cpu": "cpu B"}, Experiment())
+    _note_update_path_change(log, {"kind": "autograd", "torch": "2.13.0", "cpu": "cpu B"}, Experiment())
     change = log.read_info()["update_path_changes"][0]
-    assert change["at_iteration"] == 250 and change["from"]["kind"] == "torch" and change["to"]["cpu"] == "cpu A"
+    assert change["at_iteration"] == 250 and change["from"]["kind"] == "autograd" and change["to"]["cpu"] == "cpu A"
 
 
 def test_version_through_the_cli():
@@ -542,3 +542,27 @@ def test_a_run_whose_scene_files_changed_is_not_resumed_in_another_world(tiny_ca
     assert (folder / "metrics.csv").read_bytes() == rows
     body.write_text(original)
     assert main(["run", "--resume", str(folder), "--no-plots"]) == 0
+
+
+@pytest.mark.parametrize("command", ["verify", "resume"])
+def test_an_archived_run_on_the_removed_update_path_is_refused_with_the_tag(workdir, capsys, command):
+    """results/grid-v2 ran on the torch-ops path (before models.compiled_epoch existed); this version has no such
+    path, so verifying or resuming one names the tag that has it, before any scan or file."""
+    import shutil
+
+    archived = ROOT / "results" / "grid-v2" / "exp4" / "seed0"
+    folder = workdir / "archived"
+    shutil.copytree(archived, folder)
+    if command == "resume":  # cut to 10 rows: unfinished, so that resuming would run
+        import gzip
+        import json
+
+        rows = gzip.decompress((folder / "metrics.csv.gz").read_bytes()).decode().splitlines(keepends=True)
+        (folder / "metrics.csv.gz").unlink()
+        (folder / "metrics.csv").write_text("".join(rows[:11]))
+        info = json.loads((folder / "run.json").read_text())
+        (folder / "run.json").write_text(json.dumps({**info, "status": "stopped", "iterations_done": 10}))
+    before = _tree(workdir)
+    argv = ["verify", str(folder)] if command == "verify" else ["run", "--resume", str(folder)]
+    status, err = _run_cli(argv, capsys)
+    _assert_refused(status, err, "git checkout last-torch-ops-path", workdir, before)

@@ -1,4 +1,4 @@
-"""The compiled epoch (``models.compiled_epoch``) against the torch-ops reference path, on the same draws."""
+"""The compiled epoch (``models.gradients: hand``) against the autograd reference path, on the same draws."""
 
 import dataclasses
 import json
@@ -9,21 +9,24 @@ import pytest
 import torch
 
 from pemj.common.config import ModelsConfig, config_from_dict, config_to_dict, Config
+from pemj.common.errors import PemjError
 from pemj.learning.training import OnlineLearner
 
 UNIT_ROUNDOFF = {torch.float32: 2.0 ** -24, torch.float64: 2.0 ** -53}
 """u of each dtype: a rounded operation's relative error is at most u (IEEE 754, round to nearest)."""
-LONGEST_SUM = 320
-"""Terms in the longest sum of either path: the widest layer's fan-in (``inverse_hidden`` 320); the batch
-sums of the weight gradients (16 rows) and the code inputs (32) are shorter."""
+LONGEST_SUM = 640
+"""Terms in the longest chain of sums that the two paths round in different orders: the widest layer's fan-in
+(``inverse_hidden`` 320), twice where the compiled epoch contracts the linear tail through W4 @ W3 (a sum of 320
+products of 320-term sums, where autograd sums 320 and then 320); the batch sums of the weight gradients
+(16 rows) and the code inputs (32) are shorter."""
 
 
 def agreement(dtype: torch.dtype, sizes, batch_size: int = 16, longest_sum: int = LONGEST_SUM) -> float:
-    """The bound on max |compiled − torch ops| / max |torch ops| after epochs over ``sizes`` samples.
+    """The bound on max |compiled − autograd| / max |autograd| after epochs over ``sizes`` samples.
 
-    The paths differ only in the order they sum products; for a sum of K products two orders round apart by at
-    most 2γ_K of Σ|x·y|, γ_K = Ku/(1 − Ku) (Higham, Accuracy and Stability of Numerical Algorithms, 2nd ed.,
-    section 3.1).
+    The paths differ only in the order they sum products (the same maths, the same draws); for a sum of K
+    products two orders round apart by at most 2γ_K of Σ|x·y|, γ_K = Ku/(1 − Ku) (Higham, Accuracy and
+    Stability of Numerical Algorithms, 2nd ed., section 3.1).
     """
     u, k = UNIT_ROUNDOFF[dtype], longest_sum
     gamma = k * u / (1 - k * u)
@@ -39,8 +42,8 @@ def _data(n, seed=0, motor_size=2):
 
 
 def _pair(seed=3, dtype=torch.float32, motor_size=2, **models):
-    compiled = OnlineLearner(ModelsConfig(compiled_epoch=True, **models), seed=seed, dtype=dtype, motor_size=motor_size)
-    reference = OnlineLearner(ModelsConfig(compiled_epoch=False, **models), seed=seed, dtype=dtype,
+    compiled = OnlineLearner(ModelsConfig(gradients="hand", **models), seed=seed, dtype=dtype, motor_size=motor_size)
+    reference = OnlineLearner(ModelsConfig(gradients="autograd", **models), seed=seed, dtype=dtype,
                               motor_size=motor_size)
     assert torch.equal(compiled.flat, reference.flat)
     return compiled, reference
@@ -61,7 +64,7 @@ def _epochs(learners, sizes, dtype):
 @pytest.mark.parametrize("activation", ["linear", "relu", "tanh"])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
 @pytest.mark.parametrize("sizes", [(1016, 41, 1016), (5, 16, 33)], ids=["full memory", "small and partial batches"])
-def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, sizes):
+def test_compiled_epoch_agrees_with_the_autograd_path(activation, dtype, sizes):
     """In float64 the bound (about 2e-11 for the full memory) lies far below any change of the maths, so the
     maths is checked there; in float32 the bound checks that the rounding stays within its worst case."""
     bound = agreement(dtype, sizes)
@@ -73,7 +76,7 @@ def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, sizes)
     for name in ("flat", "acc_grad", "acc_delta"):
         a, b = getattr(compiled, name), getattr(reference, name)
         relative = (a - b).abs().max().item() / b.abs().max().item()
-        assert relative < bound, f"{name}: max |compiled - torch ops| / max |torch ops| = {relative:.2g} > {bound:.2g}"
+        assert relative < bound, f"{name}: max |compiled - autograd| / max |autograd| = {relative:.2g} > {bound:.2g}"
     assert (compiled.flat - reference.flat).abs().max().item() / scale < bound
     for fast, slow in losses:
         assert fast["batches"] == slow["batches"]
@@ -83,9 +86,9 @@ def test_compiled_epoch_agrees_with_the_torch_ops_path(activation, dtype, sizes)
 
 @pytest.mark.parametrize("motor_size", [1, 3, 7])
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64], ids=["float32", "float64"])
-def test_compiled_epoch_agrees_with_the_torch_ops_path_for_any_number_of_actuators(motor_size, dtype):
+def test_compiled_epoch_agrees_with_the_autograd_path_for_any_number_of_actuators(motor_size, dtype):
     """A body with N ≠ 2 actuators (docs/bodies.md): the fused tail's W3 gradient has rank N, which the compiled
-    epoch sums term by term (the C rank-2 kernel is the gantry's only); the bound is the same rounding bound."""
+    epoch sums term by term; the bound is the same rounding bound."""
     sizes = (1016, 41)
     compiled, reference = _pair(dtype=dtype, motor_size=motor_size)
     _epochs([compiled, reference], sizes, dtype)
@@ -122,15 +125,18 @@ def test_compiled_epoch_handles_other_widths_and_batch_sizes():
         assert relative < agreement(torch.float32, (30, 50), batch_size=7, longest_sum=32)  # 32 code inputs
 
 
-def test_the_update_path_names_the_compiled_epoch_and_old_runs_keep_the_torch_path():
+def test_the_update_path_names_the_path_and_old_runs_name_the_tag_that_has_theirs():
     learner = OnlineLearner(ModelsConfig(), seed=0)
     assert learner.update_path["kind"] == "compiled-epoch" and learner.uses_compiled_kernels
-    assert OnlineLearner(ModelsConfig(compiled_epoch=False), seed=0).update_path["kind"] in ("c-kernel", "torch")
     autograd = OnlineLearner(ModelsConfig(gradients="autograd"), seed=0)
-    assert autograd.update_path["gradients"] == "autograd" and autograd.update_path["kind"] != "compiled-epoch"
+    assert autograd.update_path["kind"] == "autograd" and not autograd.uses_compiled_kernels
     saved = config_to_dict(Config())
     del saved["models"]["compiled_epoch"]  # a config.yaml written before the key existed
-    assert config_from_dict(saved).models.compiled_epoch is False
+    saved["models"]["compiled_adadelta"] = True  # and one written before the key was removed
+    old = config_from_dict(saved)  # still read (reports and plots of the archived grids)
+    assert old.models.compiled_epoch is False
+    with pytest.raises(PemjError, match="git checkout last-torch-ops-path"):
+        OnlineLearner(old.models, seed=0)  # but not resumed on other arithmetic
     assert dataclasses.replace(Config().models).compiled_epoch is True
 
 
@@ -139,7 +145,7 @@ def test_cli_bench_learning_times_the_compiled_epoch_beside_the_reference_paths(
 
     assert main(["bench", "learning", "--repeats", "1", "--quick"]) == 0
     out = capsys.readouterr().out
-    for row in ("compiled epoch", "torch ops + kernel", "torch ops only", "naive autograd loop"):
+    for row in ("compiled epoch", "autograd path", "naive autograd loop"):
         assert f"1016 samples, {row}" in out
     assert "x faster (medians, timed in rotation)" in out
 

@@ -179,7 +179,7 @@ def test_autograd_gradients_run_end_to_end_and_are_recorded(fake_parts, tmp_path
     hand = _run(config, inputs, tmp_path / "hand")
     auto_config = dataclasses.replace(config, models=dataclasses.replace(config.models, gradients="autograd"))
     auto = _run(auto_config, inputs, tmp_path / "auto")
-    assert auto["update_path"]["gradients"] == "autograd" and "gradients" not in hand["update_path"]
+    assert auto["update_path"]["kind"] == "autograd" and hand["update_path"]["kind"] == "compiled-epoch"
     a, b = RunLog(tmp_path / "hand").read_metrics(), RunLog(tmp_path / "auto").read_metrics()
     assert a["forward_mse"][1:] == pytest.approx(b["forward_mse"][1:], rel=1e-3)
     assert RunLog(tmp_path / "auto").read_config()["models"]["gradients"] == "autograd"

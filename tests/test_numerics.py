@@ -25,7 +25,7 @@ OTHER_MACHINE = {"OPENBLAS_CORETYPE": "SandyBridge", "ATEN_CPU_CAPABILITY": "def
 """Another kernel family for every library that lets its choice be changed (this CPU can run them all)."""
 LIBRARY_OF = {"numpy openblas sgemm": "OpenBLAS", "scipy openblas sgemm": "OpenBLAS",
               "numpy simd exp/tanh/sin": "NumPy SIMD", "torch aten sigmoid/sum": "ATen",
-              "compiled epoch (numba + openblas)": "OpenBLAS", "torch-ops epoch (mkl + aten)": "MKL and ATen",
+              "compiled epoch (numba + openblas)": "OpenBLAS", "autograd epoch (mkl + aten)": "MKL and ATen",
               "encoder (convolutions)": "oneDNN", "goal som": "NumPy"}
 """Probe computations that each simulated change must move when unpinned, and the library behind each."""
 

@@ -1,14 +1,14 @@
 """The fast online learner: same parameters as autograd + torch.optim.Adadelta, fits, resumes, evaluates."""
 
 import copy
-import shutil
 
 import numpy as np
 import pytest
 import torch
 
 from pemj.common.config import ModelsConfig
-from pemj.learning.training import OnlineLearner, adadelta_kernel
+from pemj.common.errors import PemjError
+from pemj.learning.training import OnlineLearner
 
 
 class Reference:
@@ -54,18 +54,15 @@ def _data(n, seed=0):
     return rng.random((n, 2)), rng.random((n, 32)).astype(np.float32)
 
 
-PATHS = {"compiled epoch": {"compiled_epoch": True},
-         "torch ops + C kernel": {"compiled_epoch": False, "compiled_adadelta": True},
-         "torch ops": {"compiled_epoch": False, "compiled_adadelta": False}}
-"""The update paths of :class:`OnlineLearner` (``models.compiled_epoch``, ``models.compiled_adadelta``)."""
+PATHS = {"compiled epoch": {"gradients": "hand"}, "autograd": {"gradients": "autograd"}}
+"""The two update paths of :class:`OnlineLearner` (``models.gradients``)."""
 
 
 @pytest.mark.parametrize("activation", ["linear", "relu", "tanh"])
 @pytest.mark.parametrize("path,dtype,tol", [("compiled epoch", torch.float64, 1e-10),
                                             ("compiled epoch", torch.float32, 2e-5),
-                                            ("torch ops", torch.float64, 1e-10),
-                                            ("torch ops + C kernel", torch.float32, 2e-5),
-                                            ("torch ops", torch.float32, 2e-5)])
+                                            ("autograd", torch.float64, 1e-10),
+                                            ("autograd", torch.float32, 2e-5)])
 def test_fast_update_matches_autograd_adadelta(activation, path, dtype, tol):
     config = ModelsConfig(inverse_activation=activation, **PATHS[path])
     learner = OnlineLearner(config, seed=3, dtype=dtype)
@@ -82,10 +79,13 @@ def test_fast_update_matches_autograd_adadelta(activation, path, dtype, tol):
     assert diff < tol, f"max |fast - reference| = {diff:.3g}"
 
 
-@pytest.mark.skipif(shutil.which("cc") is None and shutil.which("gcc") is None, reason="no C compiler")
-def test_compiled_kernel_builds_where_a_compiler_exists():
-    """Without a compiler the learner falls back to torch ops (tested above with compiled=False)."""
-    assert adadelta_kernel() is not None
+def test_the_removed_torch_ops_path_is_refused_in_one_line():
+    """``compiled_epoch: false`` (every run made before 2026-12-13) names a path that no longer exists: the
+    learner says which tag has it instead of running other arithmetic."""
+    with pytest.raises(PemjError, match="last-torch-ops-path"):
+        OnlineLearner(ModelsConfig(compiled_epoch=False), seed=0)
+    assert OnlineLearner(ModelsConfig(compiled_epoch=False, gradients="autograd"), seed=0).update_path["kind"] == \
+        "autograd"
 
 
 def test_forward_and_inverse_fit_a_small_known_mapping():
@@ -160,15 +160,12 @@ def test_shapes_are_validated():
 
 
 @pytest.mark.parametrize("activation", ["linear", "relu"])
-@pytest.mark.parametrize("path,dtype,tol", [("torch ops", torch.float64, 1e-10),
-                                            ("torch ops + C kernel", torch.float32, 2e-5),
-                                            ("compiled epoch", torch.float32, 2e-5)])
-def test_autograd_gradients_match_the_derived_ones(activation, path, dtype, tol):
-    hand = OnlineLearner(ModelsConfig(inverse_activation=activation, **PATHS[path]), seed=5, dtype=dtype)
-    auto = OnlineLearner(ModelsConfig(inverse_activation=activation, compiled_adadelta=PATHS[path].get(
-        "compiled_adadelta", True), gradients="autograd"), seed=5, dtype=dtype)
-    assert not auto._fuse_tail and auto.update_path["gradients"] == "autograd"
-    assert "gradients" not in hand.update_path
+@pytest.mark.parametrize("dtype,tol", [(torch.float64, 1e-10), (torch.float32, 2e-5)])
+def test_autograd_gradients_match_the_derived_ones(activation, dtype, tol):
+    hand = OnlineLearner(ModelsConfig(inverse_activation=activation), seed=5, dtype=dtype)
+    auto = OnlineLearner(ModelsConfig(inverse_activation=activation, gradients="autograd"), seed=5, dtype=dtype)
+    assert not auto._fuse_tail and auto.update_path["kind"] == "autograd"
+    assert hand.update_path["kind"] == "compiled-epoch"
     for update in range(3):
         motor, codes = _data(41 + 30 * update, seed=update)
         m, c = torch.as_tensor(motor, dtype=dtype), torch.as_tensor(codes, dtype=dtype)

@@ -4,7 +4,7 @@ Two tables, in Markdown, for the configured world and update path:
 
 * **memory size** (:data:`MEMORY_SIZES` slots, full): the online epoch over the recent window plus the
   memory (``models.recent_samples`` + M samples), timed alone with the configured update path and, for
-  comparison, the torch-ops path (``models.compiled_epoch: false``); the rest of an iteration does not
+  comparison, the autograd reference path (``models.gradients: autograd``); the rest of an iteration does not
   depend on M;
 * **movement amplitude** (:data:`AMPLITUDES_MM`): moves of that length in random directions across the
   travel, and what the loop does with each: the samples recorded along the move, the frames it renders
@@ -48,17 +48,17 @@ def _median_ms(function: Callable[[], object], repeats: int) -> float:
 
 
 def memory_rows(config, repeats: int) -> list[tuple[int, int, float, float]]:
-    """(memory size, training samples, update ms on the configured path, update ms on the torch-ops path)."""
+    """(memory size, training samples, update ms on the configured path, update ms on the autograd path)."""
     from pemj.learning.training import OnlineLearner
 
     rng = np.random.default_rng(0)
-    torch_ops = dataclasses.replace(config.models, compiled_epoch=False)
+    autograd = dataclasses.replace(config.models, gradients="autograd")
     rows = []
     for size in MEMORY_SIZES:
         n = config.models.recent_samples + size
         motor, codes = rng.random((n, 2)), rng.random((n, 32)).astype(np.float32)
         configured = OnlineLearner(config.models, seed=0)
-        reference = OnlineLearner(torch_ops, seed=0)
+        reference = OnlineLearner(autograd, seed=0)
         rows.append((size, n, _median_ms(lambda: configured.update(motor, codes), repeats),
                      _median_ms(lambda: reference.update(motor, codes), repeats)))
     return rows
@@ -140,8 +140,8 @@ def main(args: argparse.Namespace) -> int:
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend or 'none'}; "
           f"world: {config.sim.world}; config: {' '.join(args.config) or 'defaults'}; medians of {repeats}")
     print()
-    print(f"| memory size | training samples | online epoch, ms (compiled_epoch: {config.models.compiled_epoch}) "
-          "| online epoch, ms (torch ops) |")
+    print(f"| memory size | training samples | online epoch, ms (gradients: {config.models.gradients}) "
+          "| online epoch, ms (autograd) |")
     print("|---|---|---|---|")
     for size, n, configured, reference in memory_rows(config, repeats):
         print(f"| {size} | {n} | {configured:.1f} | {reference:.1f} |")

@@ -2,8 +2,8 @@
 
 Medians over ``--repeats`` repetitions (short operations are timed over an inner loop and
 divided): encoding one frame and a batch of 20 (each precision; with the cost per frame), one
-online update of F and I on 1,016 samples (the compiled epoch, the torch-ops path with and without
-its C Adadelta kernel, and a plain autograd + ``torch.optim.Adadelta`` loop for comparison), one
+online update of F and I on 1,016 samples (the compiled epoch, the autograd reference path, and a plain
+autograd + ``torch.optim.Adadelta`` loop for comparison), one
 goal-SOM update from a 16-code window, one test-set (200 samples) MSE evaluation, and one CAE
 training step (batch 32) per architecture.
 The precision check reports the largest code difference from float32 on real frames with the
@@ -33,7 +33,7 @@ from pemj.common.config import Config, GoalsConfig, build_config
 from pemj.common.errors import PemjError
 from pemj.learning.goals import GoalSOM
 from pemj.learning.epoch import numba_version
-from pemj.learning.training import UPDATE_THREADS, OnlineLearner, adadelta_kernel, torch_threads
+from pemj.learning.training import UPDATE_THREADS, OnlineLearner, torch_threads
 
 UPDATE_SAMPLES = 1016
 """16 recent samples + a full 1000-slot memory (AC §3.6)."""
@@ -197,30 +197,25 @@ def main(args: argparse.Namespace) -> int:
             add(f"encode 1 frame, {architecture}, {precision}", one)
             add(f"encode 20 frames, {architecture}, {precision}", twenty, note)
 
-    # --- online update of F and I: the four paths timed in rotation, so that a drift of the machine's
-    # speed (a shared CPU) moves them all alike and the ratios hold
+    # --- online update of F and I: the paths timed in rotation, so that a drift of the machine's speed (a
+    # shared CPU) moves them all alike and the ratios hold
     motor, codes = rng.random((UPDATE_SAMPLES, 2)), rng.random((UPDATE_SAMPLES, 32)).astype(np.float32)
-    fast = OnlineLearner(dataclasses.replace(config.models, compiled_epoch=True), seed=0)
-    ops_config = dataclasses.replace(config.models, compiled_epoch=False)
-    ops = OnlineLearner(ops_config, seed=0)
-    fallback = OnlineLearner(dataclasses.replace(ops_config, compiled_adadelta=False), seed=0)
+    fast = OnlineLearner(dataclasses.replace(config.models, gradients="hand"), seed=0)
+    reference = OnlineLearner(dataclasses.replace(config.models, gradients="autograd"), seed=0)
     naive = _naive_update(fast)
 
     def naive_update() -> None:
         with torch_threads(UPDATE_THREADS):
             naive(motor, codes)
 
-    paths = [lambda: fast.update(motor, codes), lambda: ops.update(motor, codes),
-             lambda: fallback.update(motor, codes), naive_update]
-    fast_seconds, ops_seconds, fallback_seconds, naive_seconds = _rotated_seconds(paths, repeats)
-    kernel = "C Adadelta kernel" if adadelta_kernel() is not None else "no C compiler: torch ops"
+    paths = [lambda: fast.update(motor, codes), lambda: reference.update(motor, codes), naive_update]
+    fast_seconds, reference_seconds, naive_seconds = _rotated_seconds(paths, repeats)
     add(f"update F+I, {UPDATE_SAMPLES} samples, compiled epoch", fast_seconds,
-        f"one numba call per epoch (models.compiled_epoch, numba {numba_version()})")
-    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops + kernel", ops_seconds,
-        f"compiled_epoch: false; {kernel}; {UPDATE_THREADS} torch thread(s)")
-    add(f"update F+I, {UPDATE_SAMPLES} samples, torch ops only", fallback_seconds)
+        f"one numba call per epoch (models.gradients: hand, numba {numba_version()})")
+    add(f"update F+I, {UPDATE_SAMPLES} samples, autograd path", reference_seconds,
+        f"models.gradients: autograd, the reference; {UPDATE_THREADS} torch thread(s)")
     add(f"update F+I, {UPDATE_SAMPLES} samples, naive autograd loop", naive_seconds,
-        f"{UPDATE_THREADS} torch thread(s), for comparison; compiled epoch "
+        f"torch.optim.Adadelta, {UPDATE_THREADS} torch thread(s), for comparison; compiled epoch "
         f"{naive_seconds[0] / fast_seconds[0]:.1f}x faster (medians, timed in rotation)")
 
     # --- goal SOM, evaluation

@@ -136,10 +136,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         heartbeat.stop()
         close()
     ran = time.monotonic() - began
-    path = info.get("update_path", {})
-    if path.get("kind") == "torch" and path.get("reason") != "models.compiled_adadelta is false":
-        print(f"pemj: note: the updates ran on torch ops, not the compiled kernel ({path.get('reason')}); "
-              "slower, and equal to kernel runs only up to the last bits", file=sys.stderr)
     for change in info.get("update_path_changes", []):
         print(f"pemj: note: resumed at iteration {change['at_iteration']} on another update path "
               f"({change['from'].get('kind')} on {change['from'].get('cpu')} -> {change['to'].get('kind')} on "

@@ -19,9 +19,13 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from pemj.experiment.runlog import RunLog
     from pemj.experiment.verify import numerics_side_by_side, rows_to_verify, verify_run, version_differences
 
+    from pemj.common.config import config_from_dict
+    from pemj.experiment.loop import check_requirements
+
     folder = Path(args.run_dir)
     recorded = RunLog(folder).read_info()
     rows = rows_to_verify(folder, args.iterations)
+    check_requirements(config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml")))
     for change in version_differences(recorded):
         print(f"pemj: warning: {change} since the run was made; its bits may differ for that alone "
               "(install the run's versions with pip install -c constraints.txt, README)", file=sys.stderr)

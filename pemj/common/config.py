@@ -141,17 +141,14 @@ class ModelsConfig:
     inverse_dropout: float = 0.1
     """Dropout after I's first two hidden layers (AC §3.4)."""
     compiled_epoch: bool = True
-    """Run each online epoch (forward, backward and Adadelta of every minibatch of F and I) as one
-    numba-compiled call (``pemj.learning.epoch``), ~2x faster than the torch-ops path. False: the torch-ops path,
-    whose matrix products sum in the BLAS's order, so the two agree up to rounding; runs made before this
-    key existed ran the torch-ops path. Applies to ``gradients: hand``; ``autograd`` always runs on torch."""
-    compiled_adadelta: bool = True
-    """On the torch-ops path (``compiled_epoch: false``), use the one-pass C Adadelta kernel (built once with
-    the system C compiler); false or no compiler: torch ops."""
+    """Must be true (the default): the compiled epoch runs ``gradients: hand`` (``pemj.learning.epoch``). False
+    named the torch-ops path, removed after tag ``last-torch-ops-path``; a run folder whose config.yaml says
+    false (or predates the key: ``results/grid-v1``, ``grid-v2``, ``worlds-v2``, ``thresholds``) is read,
+    plotted and reported as before, but resuming or verifying it needs that tag."""
     gradients: str = "hand"
-    """How the online update gets F's and I's gradients: ``hand`` (the derived backward pass, fast) or
-    ``autograd`` (torch's autograd through the modules' forward: for changed models, whose gradients
-    nobody derived; slower, and equal to ``hand`` only up to rounding)."""
+    """The update path: ``hand`` (the derived backward pass in the compiled epoch, fast) or ``autograd`` (torch's
+    autograd through the modules' forward, and Adadelta as torch ops: the reference, for changed models whose
+    gradients nobody derived; slower, and equal to ``hand`` only up to rounding)."""
 
 
 @dataclass(frozen=True)
@@ -479,6 +476,9 @@ def _apply(node: Any, overrides: Mapping[str, Any], prefix: str, source: str) ->
     for key, value in overrides.items():
         dotted = f"{prefix}{key}"
         if key not in names:
+            removed = REMOVED_KEYS.get(tuple(dotted.split(".")))
+            if removed:
+                raise PemjError(f"'{dotted}' in {source} was removed: {removed}")
             raise PemjError(f"unknown key '{dotted}' in {source}; valid keys here: {', '.join(names)}")
         current = getattr(node, key)
         if dataclasses.is_dataclass(current):
@@ -639,6 +639,19 @@ def override_sets(overrides: Overrides | None) -> list[str]:
     return [str(item) for item in overrides]
 
 
+REMOVED_PATH_MESSAGE = (
+    "models.compiled_epoch: false asks for the torch-ops update path, removed after tag last-torch-ops-path "
+    "(commit 0b45a5e), which runs made before 2026-12-13 used: to resume or verify one, check out that tag "
+    "(git checkout last-torch-ops-path); for a new run drop the key, or set models.gradients: autograd")
+"""The one-line error for a config (or a run folder's config.yaml) that selects a removed update path."""
+REMOVED_KEYS: dict[tuple[str, str], str] = {
+    ("models", "compiled_adadelta"): "it chose the C Adadelta kernel of the torch-ops update path, removed after "
+                                     "tag last-torch-ops-path; drop the key",
+}
+"""Keys that no longer exist, with why: a YAML file that sets one gets this hint; a run folder's config.yaml that
+holds one is read without it (the key is dropped)."""
+
+
 def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
     """Defaults, then each YAML file in order, then each ``--set`` assignment."""
     config = Config()
@@ -651,6 +664,8 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
             nested = {key: nested}
         config = _apply(config, nested, "", f"--set {assignment}")
     _check_consistency(config, "the configuration")
+    if config.models.gradients == "hand" and not config.models.compiled_epoch:
+        raise PemjError(REMOVED_PATH_MESSAGE)
     return config
 
 
@@ -683,6 +698,9 @@ def config_from_dict(data: Mapping[str, Any], source: str = "a resolved config")
     for (name, key), value in LEGACY_DEFAULTS.items():
         if isinstance(data.get(name), dict):
             data[name].setdefault(key, value)
+    for name, key in REMOVED_KEYS:
+        if isinstance(data.get(name), dict):
+            data[name].pop(key, None)
     config = _apply(Config(), data, "", source)
     _check_consistency(config, source)
     return config

@@ -602,10 +602,14 @@ def _note_encode_device_change(log: RunLog, experiment: Experiment) -> None:
 
 
 def check_requirements(config: Config) -> None:
-    """Fail at once, before any work or file, where this machine cannot run ``config``: ``cae.device``
-    is cuda and torch sees no GPU, or ``run.tensorboard`` is on and the tensorboard package is missing."""
+    """Fail at once, before any work or file, where this machine or this version cannot run ``config``:
+    ``cae.device`` is cuda and torch sees no GPU, ``run.tensorboard`` is on and the tensorboard package is missing,
+    or the config (an archived run's) asks for the torch-ops update path, which this version no longer has."""
+    from pemj.common.config import REMOVED_PATH_MESSAGE
     from pemj.learning.cae import resolve_device
 
+    if config.models.gradients == "hand" and not config.models.compiled_epoch:
+        raise PemjError(REMOVED_PATH_MESSAGE)
     resolve_device(config.cae.device)
     if config.run.tensorboard:
         from pemj.experiment.tensorboard import require_tensorboard
@@ -614,9 +618,9 @@ def check_requirements(config: Config) -> None:
 
 
 def _note_update_path_change(log: RunLog, before: dict | None, experiment: Experiment) -> None:
-    """Record in run.json's ``update_path_changes`` a resume whose update arithmetic (C kernel or torch
-    ops, build, CPU) differs from the checkpoint's: the run goes on, but is no longer bit-exact with an
-    uninterrupted one. Checkpoints from before this record carry none and are not compared."""
+    """Record in run.json's ``update_path_changes`` a resume whose update arithmetic (compiled epoch or
+    autograd, numba or torch version, CPU) differs from the checkpoint's: the run goes on, but is no longer
+    bit-exact with an uninterrupted one. Checkpoints from before this record carry none and are not compared."""
     now = experiment.learner.update_path
     if before is None or before == now:
         return

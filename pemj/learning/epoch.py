@@ -1,19 +1,20 @@
 """One online epoch of F and I in one compiled call: forward, backward and Adadelta for every minibatch.
 
-:func:`run_epoch` is the ``models.compiled_epoch`` path of :class:`pemj.learning.training.OnlineLearner`. It is
+:func:`run_epoch` is the default update path of :class:`pemj.learning.training.OnlineLearner`. It is
 compiled by numba (no system compiler: numba brings LLVM; the machine code is cached next to this
 file after the first call) and works on numpy arrays only, so this module knows nothing of torch.
 Matrix products call BLAS through numba's ``np.dot`` (SciPy's OpenBLAS), single-threaded at these
 sizes; everything else (gathers, activations, bias sums, Adadelta) is compiled loops. So one epoch is
 one call from Python instead of ~30 torch calls per minibatch and model.
 
-The maths is the one of the torch-ops path (``pemj.learning.training``): Keras-1 minibatch Adadelta on the
-Keras MSE loss, F's and I's k-th steps interleaved, the linear inverse model's last two dense layers
-contracted through ``W4 @ W3``, the same Adadelta formula as the C kernel (no fast-math, no FMA
-contraction). Each layer's parameters are stepped right after its gradient, once the gradient passed
-to the layer below has been formed with the old weights. What differs from the torch path is the
-rounding of the matrix products (OpenBLAS here, torch's BLAS there): the same inputs give the same
-bits on the same machine, and the two paths agree to rounding (``tests/test_epoch.py`` measures it).
+The maths is Keras-1 minibatch Adadelta on the Keras MSE loss, F's and I's k-th steps interleaved, with the
+backward pass derived by hand, the linear inverse model's last two dense layers contracted through
+``W4 @ W3``, and Adadelta in IEEE arithmetic (no fast-math, no FMA contraction). Each layer's parameters are
+stepped right after its gradient, once the gradient passed to the layer below has been formed with the old
+weights. The reference is the autograd path of ``pemj.learning.training`` (``models.gradients: autograd``):
+the same draws give the same maths there, rounded in another order (torch's autograd and BLAS, no fused
+tail), and ``tests/test_epoch.py`` bounds the difference from the arithmetic. The same inputs give the same
+bits here on any x86-64 CPU with portable numerics.
 
 Parameter layout: every layer is a row ``(weight offset, bias offset, outputs, inputs)`` of an int64
 array into the flat parameter buffer (torch's Linear layout: weight (out, in) row-major, then bias).
@@ -29,8 +30,8 @@ ACTIVATIONS = {"linear": 0, "relu": 1, "tanh": 2}
 """Codes of I's hidden activation (``models.inverse_activation``); F's hidden layers are always ReLU."""
 RHO, KEEP, EPS, LR, ONE, ZERO, KEEP_SCALE = range(7)
 """Indices into the ``constants`` array (the parameters' dtype, so that no arithmetic widens to double):
-ρ, 1 − ρ (rounded once, as the C kernel does), ε, the learning rate, 1, 0 and the dropout's
-1/(1 − rate) (rounded once, as the torch paths' masks hold it)."""
+ρ, 1 − ρ (rounded once), ε, the learning rate, 1, 0 and the dropout's
+1/(1 − rate) (rounded once, as the autograd path's masks hold it)."""
 
 _JIT = {"cache": True, "nogil": True, "error_model": "numpy"}
 """numba options: cache the machine code on disk; numpy's error model (no Python division checks, which
@@ -41,7 +42,8 @@ would keep the loops from vectorising)."""
 def _adadelta(param, acc_g, acc_d, grad, constants):
     """Keras-1 Adadelta in place on the 1-D views ``param``, ``acc_g``, ``acc_d`` with gradient ``grad``.
 
-    a ← ρa + (1−ρ)g²; Δ = g·sqrt((d+ε)/(a+ε)); d ← ρd + (1−ρ)Δ²; p ← p − lr·Δ (the C kernel's order)."""
+    a ← ρa + (1−ρ)g²; Δ = g·sqrt((d+ε)/(a+ε)); d ← ρd + (1−ρ)Δ²; p ← p − lr·Δ
+    (the order of the autograd path's torch ops)."""
     rho, keep, eps, lr = constants[RHO], constants[KEEP], constants[EPS], constants[LR]
     for i in range(param.shape[0]):
         g = grad[i]
@@ -56,7 +58,7 @@ def _adadelta(param, acc_g, acc_d, grad, constants):
 def _adadelta_rank2(param, acc_g, acc_d, u, v, constants):
     """Adadelta on a (rows, cols) block (flat views) whose gradient is g[i, j] = Σₐ u[a, i] v[a, j], a < N (the
     body's motor size, ``u.shape[0]``), formed row by row (the fused tail's ∂L/∂W3 = W4ᵀ (δᵀh)) and stepped by
-    :func:`_adadelta`, as the C rank-2 kernel does for N = 2; other N sum the terms in the order a = 0, 1, …"""
+    :func:`_adadelta`; the terms are summed in the order a = 0, 1, …"""
     rank, rows, cols = u.shape[0], u.shape[1], v.shape[1]
     grad = np.empty(cols, param.dtype)
     for i in range(rows):
