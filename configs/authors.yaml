@@ -10,10 +10,11 @@ dataset:
   test_draw: authors                   # row 7: their own draw, np.random.seed(10); np.random.choice(range(N), 200),
                                        # duplicates possible: on the same file order, their 200 test frames
 cae:
-  # The CAE the v3 scan ships with, named, because the test set drawn with replacement changes the training
-  # split that names a cached CAE (else one would be trained anew, 40 epochs). Its training split held out
-  # pemj's own test draw, so some of this test set's frames were seen in training; both sides share it.
-  weights: pemj/data/cae-light-e40-s0-2fe7763c560503db-f737ea0988e65201.pt
+  # The CAE the v3 scan ships with, named by its file name (a shipped CAE: found from any folder), because the
+  # test set drawn with replacement changes the training split that names a cached CAE (else one would be
+  # trained anew, 40 epochs). Its training split held out pemj's own test draw, so some of this test set's
+  # frames were seen in training; both sides share it.
+  weights: cae-light-e40-s0-2fe7763c560503db-f737ea0988e65201.pt
 models:
   learning_rate: 0.001                 # row 9: Adadelta's default in the Keras their program runs on here
                                        # (tf-keras 2.21, tools/authors/requirements.txt); 1.0 was Keras 1's
