@@ -86,7 +86,7 @@ def tiny_cache(tmp_path_factory):
 
     from pemj.learning.cae import ensure_cae
     from pemj.common.config import build_config
-    from pemj.world.dataset import ensure_dataset
+    from pemj.world.sources import dataset_of
 
     if not gl.backend():
         pytest.skip("no offscreen GL backend")
@@ -94,7 +94,7 @@ def tiny_cache(tmp_path_factory):
     previous = os.environ.get("PEMJ_CACHE")
     os.environ["PEMJ_CACHE"] = str(folder)
     config = build_config([Path(__file__).resolve().parents[1] / "configs" / "tiny.yaml"])
-    ensure_cae(config, ensure_dataset(config))
+    ensure_cae(config, dataset_of(config))
     yield folder
     if previous is None:
         os.environ.pop("PEMJ_CACHE", None)

@@ -65,3 +65,16 @@ def test_same_program_twice_is_no_difference_and_a_shifted_one_is(compare):
     assert alike["difference_ci95"][0] < 0 < alike["difference_ci95"][1] and alike["welch_p"] > 0.01
     assert apart["welch_p"] < 1e-6 and apart["difference"] == pytest.approx(-0.5, abs=0.01)
     assert compare.compare(theirs, same, 200)["samples_per_iteration"]["mean_pemj"] == 80.0
+
+
+def test_the_papers_claim_is_judged_inside_each_program(compare):
+    """exp4 against exp7 within one side: a lower exp4 gives a negative g and a small one-sided p; equal programs
+    give neither."""
+    rng = np.random.default_rng(2)
+    sides = {4: ([_pemj_like(200, 2.0, rng) for _ in range(5)], [_pemj_like(200, 2.0, rng) for _ in range(10)]),
+             7: ([_pemj_like(200, 2.5, rng) for _ in range(5)], [_pemj_like(200, 2.0, rng) for _ in range(10)])}
+    claims = compare.claim(sides, 200)
+    assert claims["theirs_forward"]["hedges_g"] < -5 and claims["theirs_forward"]["welch_p_exp4_lower"] < 1e-6
+    assert claims["pemj_forward"]["welch_p_exp4_lower"] > 0.01
+    assert compare.claim({4: sides[4]}, 200) == {}
+    assert "exp4 ends lower than exp7" in compare.markdown({}, 200, claims)

@@ -115,19 +115,20 @@ def test_another_test_set_of_a_cached_scan_is_drawn_without_scanning_again(tiny_
     frames and draws its own test set, cached under its own name, and never renders."""
     from pemj.common.config import build_config
     from pemj.world import dataset as ds
+    from pemj.world.sources import dataset_of, resolve_world
 
     tiny = str(ROOT / "configs" / "tiny.yaml")
-    scanned = ds.ensure_dataset(build_config([tiny]))
+    scanned = dataset_of(build_config([tiny]))
     authors = build_config([tiny], ["dataset.test_draw=authors"])
-    assert not ds.cache_path(authors).exists()
+    assert not resolve_world(authors).dataset_path.exists()
 
     def no_scan(*args, **kwargs):
         raise AssertionError("scanned again")
 
     monkeypatch.setattr(ds, "scan", no_scan)
-    redrawn = ds.ensure_dataset(authors)
+    redrawn = dataset_of(authors)
     assert np.array_equal(redrawn.frames, scanned.frames) and np.array_equal(redrawn.grid_mm, scanned.grid_mm)
     assert np.array_equal(redrawn.test_indices, ds.draw_test_indices(len(scanned.frames), authors.dataset))
     assert redrawn.manifest["test"]["draw"] == "authors" and "test_set_redrawn_from" in redrawn.manifest
-    assert ds.cache_path(authors).is_file()
-    assert np.array_equal(ds.ensure_dataset(authors).test_indices, redrawn.test_indices), "read back from its file"
+    assert resolve_world(authors).dataset_path.is_file()
+    assert np.array_equal(dataset_of(authors).test_indices, redrawn.test_indices), "read back from its file"

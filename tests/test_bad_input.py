@@ -467,10 +467,10 @@ def test_an_interrupt_that_passed_through_an_exec_still_exits_130(tmp_path):
 
 
 def test_a_corrupt_cached_scan_is_refused_before_the_plan(workdir, capsys):
-    from pemj.world import dataset as ds
     from pemj.common.config import build_config
+    from pemj.world.sources import resolve_world
 
-    cached = ds.cache_path(build_config([TINY]))
+    cached = resolve_world(build_config([TINY])).dataset_path
     cached.write_bytes(b"PK\x03\x04" + bytes(64))
     before = _tree(workdir)
     status, err = _run_cli(RUN, capsys)
@@ -494,15 +494,16 @@ def test_an_empty_pemj_cache_counts_as_unset_and_a_read_only_complete_cache_is_u
 
 
 def test_a_corrupt_cached_cae_is_refused_before_the_plan(workdir, capsys):
-    from pemj.world import dataset as ds
     from pemj.common.cache import cache_dir
     from pemj.common.config import build_config
+    from pemj.world.sources import resolve_world
 
     config = build_config([TINY])
+    scene_hash = resolve_world(config).scene_hash
     c = config.cae
     folder = cache_dir() / "cae"
     folder.mkdir(parents=True)
-    (folder / f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{ds.scene_hash(config.sim)}-0123456789abcdef.pt"
+    (folder / f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{scene_hash}-0123456789abcdef.pt"
      ).write_bytes(b"not a torch file")
     before = _tree(workdir)
     status, err = _run_cli(RUN, capsys)

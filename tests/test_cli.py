@@ -62,8 +62,9 @@ def test_a_run_prints_its_plan_and_ends_with_what_it_did(tiny_cache, tmp_path):
     run runs nothing, says so, and changes nothing."""
     folder = tmp_path / "run"
     from pemj.cli.plan import _known_inputs
+    from pemj.experiment.preparation import resolve
 
-    known_references = _known_inputs(build_config([TINY], ["run.iterations=12"]))[1]
+    known_references = _known_inputs(resolve(build_config([TINY], ["run.iterations=12"])))[1]
     result = _pemj("run", "--config", TINY, "--iterations", "12", "--out", str(folder), cwd=tmp_path)
     assert result.returncode == 0, result.stderr
     err, out = result.stderr, result.stdout
@@ -139,10 +140,10 @@ def test_a_run_takes_the_shipped_cae_that_matches_and_says_why_it_trains_when_no
     used (run.json says shipped; nothing is trained or cached); one named for other data is refused, and
     the run says so, before the training starts, and trains one."""
     import pemj.learning.cae as cae
-    from pemj.world.dataset import cache_path
+    from pemj.world.sources import resolve_world
 
     config = build_config([TINY])
-    dataset = cache_path(config)
+    dataset = resolve_world(config).dataset_path
     made = next((tiny_cache / "cae").glob(f"cae-light-e{config.cae.epochs}-s0-*.pt"))
     cache = tmp_path / "cache"
     cache.mkdir()
@@ -373,6 +374,8 @@ def test_grid_with_layers_a_config_on_every_experiment(tiny_cache, tmp_path):
 def test_the_authors_config_switches_on_their_behaviours_on_top_of_an_experiment():
     """configs/authors.yaml (issue 37) after exp4 or exp7: the look-up world with the authors' flags of
     docs/fidelity.md, the experiment's own factors untouched."""
+    from pemj.learning.cae import SHIPPED_DIR, weights_file
+
     authors = str(ROOT / "configs" / "authors.yaml")
     for experiment, greedy, fixed in (("exp4", 0.03, False), ("exp7", 0.03, True)):
         config = build_config([str(ROOT / "configs" / f"{experiment}.yaml"), authors])
@@ -380,5 +383,23 @@ def test_the_authors_config_switches_on_their_behaviours_on_top_of_an_experiment
         assert config.monitor.authors_switch_bug and config.monitor.authors_skip_updates_on_random
         assert config.monitor.threshold_units == "absolute" and config.monitor.min_errors_for_slope == 4
         assert config.goals.authors_two_sample_update and config.models.learning_rate == 0.001
-        assert (ROOT / config.cae.weights).is_file(), "the shipped CAE it names"
+        assert weights_file(config.cae.weights).parent == SHIPPED_DIR, "the shipped CAE it names, by file name"
         assert config.run.greedy_probability == greedy and config.goals.fixed == fixed
+
+
+def test_a_shipped_cae_named_by_its_file_name_is_found_from_any_folder(tmp_path, monkeypatch):
+    """cae.weights may name a CAE shipped with pemj by its file name (configs/authors.yaml does), so a shipped
+    config runs outside a checkout; a path that exists wins, and a name that is neither is refused in one line."""
+    from pemj.common.errors import PemjError
+    from pemj.experiment.preparation import resolve
+    from pemj.learning.cae import SHIPPED_DIR, weights_file
+
+    monkeypatch.chdir(tmp_path)
+    shipped = SHIPPED_DIR / build_config(["authors"]).cae.weights
+    assert shipped.is_file() and weights_file(shipped.name) == shipped
+    (tmp_path / shipped.name).write_bytes(shipped.read_bytes())
+    assert weights_file(shipped.name) == tmp_path / shipped.name, "a file in the working folder comes first"
+    (tmp_path / shipped.name).unlink()
+    assert resolve(build_config(["exp4", "authors"])).cae_weights == shipped
+    with pytest.raises(PemjError, match="no-such-cae.pt does not exist"):
+        resolve(build_config(["exp4", "authors"], ["cae.weights=no-such-cae.pt"]))

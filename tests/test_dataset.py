@@ -11,8 +11,9 @@ import numpy as np
 import pytest
 
 from pemj.world import dataset as ds
-from pemj.common.config import DatasetConfig, SimConfig
+from pemj.common.config import Config, DatasetConfig, SimConfig
 from pemj.common.errors import PemjError
+from pemj.world.sources import dataset_of, resolve_world
 
 
 def test_scan_layout_and_settled_positions(fake_dataset, small_dataset_config):
@@ -36,7 +37,7 @@ def test_real_scan_frames_distinct_and_manifest(small_dataset):
     manifest = small_dataset.manifest
     assert manifest["camera"] == {"name": "down", "size": 64, "fovy_deg": 53.0, "height_mm": 600.0}
     assert manifest["gl_backend"] in ("egl", "osmesa", "glfw")
-    assert manifest["scene_hash"] == ds.scene_hash(SimConfig())
+    assert manifest["scene_hash"] == resolve_world(Config()).scene_hash
     assert set(manifest["versions"]) == {"mujoco", "numpy", "pemj"}
     assert manifest["grid"]["points_per_axis"] == 13
 
@@ -142,29 +143,30 @@ def test_ensure_dataset_uses_path_folder_then_cache(small_config, fake_dataset, 
                                                      monkeypatch):
     calls = []
 
-    def fake_scan(sim_config, dataset_config, progress=None):
+    def fake_scan(sim_config, dataset_config, progress=None, scene_hash=None):
         calls.append(1)
         if progress is not None:
             progress(1, 1)
         return fake_dataset
 
     monkeypatch.setattr(ds, "scan", fake_scan)
-    first = ds.ensure_dataset(small_config)
-    path = ds.cache_path(small_config)
+    first = dataset_of(small_config)
+    sources = resolve_world(small_config)
+    path = sources.dataset_path
     assert path.parent == pemj_cache and path.is_file() and len(calls) == 1
-    assert ds.scene_hash(small_config.sim) in path.name and "grid5x60" in path.name
-    second = ds.ensure_dataset(small_config)
+    assert sources.scene_hash in path.name and "grid5x60" in path.name
+    second = dataset_of(small_config)
     assert len(calls) == 1 and np.array_equal(second.frames, first.frames), "loaded from the cache"
     explicit = dataclasses.replace(small_config, dataset=dataclasses.replace(small_config.dataset,
                                                                              path=str(tmp_path / "x.npz")))
     with pytest.raises(PemjError, match="x.npz does not exist"):
-        ds.ensure_dataset(explicit)
+        dataset_of(explicit)
     ds.save_dataset(fake_dataset, tmp_path / "x.npz")
-    assert len(ds.ensure_dataset(explicit)) == len(fake_dataset)
+    assert len(dataset_of(explicit)) == len(fake_dataset)
     folder = ds.write_jpeg_folder(fake_dataset, tmp_path / "authors")
     authors = dataclasses.replace(small_config, dataset=dataclasses.replace(small_config.dataset,
                                                                             authors_folder=str(folder)))
-    assert ds.ensure_dataset(authors).manifest["source"] == "jpeg-folder"
+    assert dataset_of(authors).manifest["source"] == "jpeg-folder"
     assert len(calls) == 1
 
 

@@ -277,7 +277,7 @@ def test_run_json_records_the_preparation_stage_times_and_is_created_at_the_star
     config, inputs = fake_parts
     real = pemj.experiment.preparation.prepare
 
-    def slow_prepare(config, preparation=None):
+    def slow_prepare(resolved, preparation=None):
         time.sleep(1.2)
         return dataclasses.replace(inputs, stage_seconds={"dataset": 1.2, "cae": 0.0, "references": 0.0})
 

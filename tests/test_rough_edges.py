@@ -79,9 +79,10 @@ def test_report_names_a_damaged_run_as_damaged_on_the_console_too(tmp_path, caps
 @pytest.mark.gl
 def test_a_coarse_jpeg_folder_names_the_grid_step_that_fits_it(tiny_cache, tmp_path, capsys):
     from pemj.common.config import build_config
-    from pemj.world.dataset import ensure_dataset, write_jpeg_folder
+    from pemj.world.dataset import write_jpeg_folder
+    from pemj.world.sources import dataset_of
 
-    folder = write_jpeg_folder(ensure_dataset(build_config([TINY])), tmp_path / "jpegs")
+    folder = write_jpeg_folder(dataset_of(build_config([TINY])), tmp_path / "jpegs")
     status, out, err = _cli(["run", "--set", "sim.world=lookup", "--set", f"dataset.authors_folder={folder}",
                              "--iterations", "5", "--out", str(tmp_path / "out")], capsys)
     assert status == 2, err
@@ -338,11 +339,14 @@ def test_the_plan_says_when_the_machine_is_loaded(monkeypatch, tmp_path):
 
     monkeypatch.setattr(os, "getloadavg", lambda: (16.0, 12.0, 8.0))
     monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    plan = cli._plan(build_config([TINY]), tmp_path / "run", 0, True)
+    from pemj.experiment.preparation import resolve
+
+    plan = cli._plan(resolve(build_config([TINY])), tmp_path / "run", 0, True)
     line = next(line for line in plan if line.startswith("pemj:   load"))
     assert "load average is 16.0 on 2 cores" in line and "expect about 8× longer" in line
     monkeypatch.setattr(os, "getloadavg", lambda: (0.5, 0.5, 0.5))
-    assert not any(line.startswith("pemj:   load") for line in cli._plan(build_config([TINY]), tmp_path / "r", 0, True))
+    quiet = cli._plan(resolve(build_config([TINY])), tmp_path / "r", 0, True)
+    assert not any(line.startswith("pemj:   load") for line in quiet)
 
 
 def test_a_grids_frame_keeps_the_types_and_the_index_of_a_runs(tmp_path):

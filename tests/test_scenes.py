@@ -8,8 +8,15 @@ import pytest
 
 from pemj.world import gl
 from pemj.world.assets import mjcf_dir, scene_files, scene_path
+from pemj.world.assets import scene_hash as files_hash
 from pemj.common.config import SimConfig
-from pemj.world.dataset import scene_hash
+from pemj.world.sources import existing_scene
+
+
+def scene_hash(sim_config):
+    """The hash a run resolves for its scene (pemj.world.sources.resolve_world)."""
+    return files_hash(existing_scene(sim_config.scene))
+
 
 NARROW_SCENE_HASH = "d1630c0a726ed0e7"
 """scene.xml's hash since the first version: results/cae/weights.pt and every run under results/grid-v1

@@ -66,9 +66,9 @@ def _goal_arrays(rerun: Path) -> dict[str, np.ndarray]:
     config = config_from_dict(RunLog(rerun).read_config())
     if config.sim.world != "gantry":
         raise SystemExit("only runs of the gantry world are merged by this script")
-    from pemj.world.dataset import scene_hash
+    from pemj.world.sources import resolve_world
 
-    goals = load_test_goals(cache_path(config, scene_hash(config.sim)))
+    goals = load_test_goals(cache_path(config, resolve_world(config).scene_hash))
     return {"goal_look_mm": goals.look_mm, **{f"baseline_{name}_mm": np.float64(value)
                                               for name, value in goals.baseline_mm.items()}}
 

@@ -124,18 +124,19 @@ def main(args: argparse.Namespace) -> int:
     from pemj.world.gl import ensure_backend
 
     backend = ensure_backend(required=False)
-    from pemj.experiment.loop import check_world, needs_gl
+    from pemj.experiment.loop import needs_gl
+    from pemj.experiment.preparation import resolve
     from pemj.cli.progress import prepare_with_progress
 
     config = build_config(args.config, list(args.sets))
-    check_world(config)
+    resolved = resolve(config)
     if config.sim.world == "gantry":
         from pemj.world.sim import require_gantry
 
         require_gantry(config.sim, "pemj bench costs")
     if needs_gl(config):
         backend = ensure_backend()
-    inputs = prepare_with_progress(config, "pemj: bench: preparing")
+    inputs = prepare_with_progress(resolved, "pemj: bench: preparing")
     repeats = int(args.repeats)
     print(f"machine: {platform.processor() or platform.machine()}, {os.cpu_count()} cores, GL {backend or 'none'}; "
           f"world: {config.sim.world}; config: {' '.join(args.config) or 'defaults'}; medians of {repeats}")

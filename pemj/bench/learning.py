@@ -99,11 +99,13 @@ def _real_frames_and_cae(config: Config):
     """(test frames, trained CAE) from the caches when both exist, else (None, None); never trains."""
     try:
         from pemj.learning.cae import cae_cache_path, load_cae
-        from pemj.world.dataset import cache_path, load_dataset
+        from pemj.world.dataset import load_dataset
+        from pemj.world.sources import resolve_world
 
-        if not cache_path(config).is_file():
+        world = resolve_world(config)
+        if not (world.scanned and world.scan_cached):
             return None, None
-        dataset = load_dataset(cache_path(config))
+        dataset = load_dataset(world.dataset_path)
         weights = cae_cache_path(config, dataset)
         if not weights.is_file():
             return None, None

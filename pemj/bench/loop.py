@@ -28,7 +28,8 @@ def main(args: argparse.Namespace) -> int:
 
     backend = ensure_backend(required=False)
     from pemj.common.config import config_to_dict
-    from pemj.experiment.loop import TIMED_PARTS, Experiment, build_world, check_world, needs_gl, run_experiment
+    from pemj.experiment.loop import TIMED_PARTS, Experiment, build_world, needs_gl, run_experiment
+    from pemj.experiment.preparation import resolve
     from pemj.cli.progress import prepare_with_progress
     from pemj.experiment.runlog import RunLog
 
@@ -36,10 +37,10 @@ def main(args: argparse.Namespace) -> int:
     config = build_config(args.config, list(args.sets) + [f"run.iterations={iterations}",
                                                           f"run.checkpoint_every={iterations}"])
     full = build_config(args.config, list(args.sets)).run.iterations
-    check_world(config)
+    resolved = resolve(config)
     if needs_gl(config):
         backend = ensure_backend()
-    inputs = prepare_with_progress(config, "pemj: bench: preparing")
+    inputs = prepare_with_progress(resolved, "pemj: bench: preparing")
     per_iteration, parts = [], []
     for repeat in range(args.repeats):
         experiment = Experiment(config, inputs, build_world(config, inputs.dataset))

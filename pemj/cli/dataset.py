@@ -19,9 +19,12 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
     from pemj.common.config import build_config
     from pemj.common.files import check_can_create
     from pemj.world import dataset as ds
+    from pemj.world.assets import scene_hash
+    from pemj.world.sources import existing_scene
 
     config = build_config(args.config, args.sets)
-    out = Path(args.out or config.dataset.path or ds.cache_path(config)).expanduser()
+    hashed = scene_hash(existing_scene(config.sim.scene))  # once: the cache name, a kept file's check, the manifest
+    out = Path(args.out or config.dataset.path or ds.scan_cache_file(config.dataset, hashed)).expanduser()
     check_can_create(out, "--out", "file")
     if args.jpeg_folder:
         check_can_create(args.jpeg_folder, "--jpeg-folder")
@@ -30,10 +33,11 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         if value:
             check_can_create(value, option, "file")
     if out.exists() and not args.force:
-        data = ds.load_dataset(out, expected_scene_hash=ds.scene_hash(config.sim))
+        data = ds.load_dataset(out, expected_scene_hash=hashed)
         print(f"pemj: {out} exists and matches the scene; kept it (--force rescans)")
     else:
-        data = ds.scan(config.sim, config.dataset, progress=_preparation("dataset", f"scanning ({backend})"))
+        data = ds.scan(config.sim, config.dataset, progress=_preparation("dataset", f"scanning ({backend})"),
+                       scene_hash=hashed)
         ds.save_dataset(data, out)
         print(f"pemj: wrote {out} ({len(data):,} frames, test set of {len(data.test_indices)}, "
               f"scan {data.manifest['scan_wall_s']:.1f} s, {out.stat().st_size / 1e6:.1f} MB)")

@@ -20,7 +20,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     from pemj.experiment.diagnose import World, diagnose, markdown_table
     from pemj.learning.cae import ensure_cae
     from pemj.presentation.diagnose_plots import plot_learnability
-    from pemj.world.dataset import ensure_dataset
+    from pemj.world.sources import dataset_of
 
     if args.updates < 1 or args.memory < 1:
         raise PemjError("--updates and --memory must be positive")
@@ -37,7 +37,7 @@ def _cmd_diagnose(args: argparse.Namespace) -> int:
     stem = "-".join(Path(path).stem for path in args.config) or Path(config.sim.scene).stem
     out = Path(args.out) if args.out else Path("runs") / "diagnose" / stem
     check_can_create(out, "--out")
-    dataset = ensure_dataset(config, _preparation("dataset"))
+    dataset = dataset_of(config, _preparation("dataset"))
     encoder = ensure_cae(config, dataset, _preparation("cae"))
     world = World.of(dataset, encoder.encode, config.sim.motor_range_mm)
     result = diagnose(world, config.models, args.seed, args.memory, args.updates, progress=_preparation("offline"))

@@ -26,22 +26,22 @@ ITERATION_S = speed_figures.ITERATION_S
 """Seconds of an iteration of experiment 4 (:mod:`pemj.common.speed_figures`); for the plan."""
 
 
-def _caes_in(folder: Path, config) -> list[Path]:
-    """CAE files in ``folder`` named for this scene and these cae settings (:func:`pemj.learning.cae.cae_cache_path`),
-    whatever data they were trained on; any scene's for a dataset given as a file or JPEG folder."""
-    from pemj.world.dataset import scene_hash
-
-    c = config.cae
-    scene = "*" if config.dataset.path or config.dataset.authors_folder else scene_hash(config.sim)
+def _caes_in(folder: Path, resolved) -> list[Path]:
+    """CAE files in ``folder`` named for the resolved run's scene and cae settings
+    (:func:`pemj.learning.cae.cae_cache_path`), whatever data they were trained on; any scene's for a dataset given
+    as a file or JPEG folder."""
+    c = resolved.config.cae
+    scene = resolved.world.scene_hash if resolved.world.scanned else "*"
     return sorted(folder.glob(f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{scene}-*.pt"))
 
 
-def _shipped_caes(config) -> list[Path]:
-    """Shipped CAE files for this scene and these cae settings (none for a dataset given as a file or folder)."""
+def _shipped_caes(resolved) -> list[Path]:
+    """Shipped CAE files for the resolved run's scene and cae settings (none for given weights, or a dataset given
+    as a file or folder)."""
     from pemj.learning import cae
-    if config.cae.weights or config.dataset.path or config.dataset.authors_folder:
+    if resolved.cae_weights is not None or not resolved.world.scanned:
         return []
-    return _caes_in(cae.SHIPPED_DIR, config)
+    return _caes_in(cae.SHIPPED_DIR, resolved)
 
 
 LOADED_FACTOR = 1.5
@@ -71,36 +71,36 @@ def _fingerprint_of(path: Path) -> str:
     return path.stem.rsplit("-", 1)[-1]
 
 
-def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | None = None) -> list[str]:
-    """What ``pemj run`` is about to do, stage by stage, from what can be known before loading anything:
+def _plan(resolved, folder: Path, start: int, plots: bool, previous_cae: dict | None = None) -> list[str]:
+    """What ``pemj run`` is about to do, stage by stage, from its resolved inputs
+    (:class:`pemj.experiment.preparation.ResolvedRun`, all checked) and what can be known before loading anything:
     the dataset (given, cached or scanned), the CAE (given, the run's own, cached or shipped when the
     dataset's fingerprint matches, else trained), the reference levels and the iterations."""
     from pemj.common.cache import cache_dir
     from pemj.world import dataset as ds
 
+    config, world = resolved.config, resolved.world
     c, d = config.cae, config.dataset
-    if any(given and not Path(given).expanduser().is_file() for given in (d.path, c.weights)):
-        return []  # the run stops at once with the one-line error that names the missing file
     cache = cache_dir()
-    if d.path:
-        dataset_line = f"given: {d.path} (dataset.path)"
-    elif d.authors_folder:
-        dataset_line = f"read from the JPEG folder {d.authors_folder} (dataset.authors_folder)"
-    elif ds.cache_path(config).is_file():
-        dataset_line = f"cached: {ds.cache_path(config)}"
+    if world.dataset == "file":
+        dataset_line = f"given: {world.dataset_path} (dataset.path)"
+    elif world.dataset == "photographs":
+        dataset_line = f"read from the JPEG folder {world.dataset_path} (dataset.authors_folder)"
+    elif world.scan_cached:
+        dataset_line = f"cached: {world.dataset_path}"
     else:
         frames = len(ds.grid_axis(d)) ** 2
-        dataset_line = (f"scan {frames:,} frames of {Path(config.sim.scene).name} into {ds.cache_path(config)} "
+        dataset_line = (f"scan {frames:,} frames of {world.scene_file.name} into {world.dataset_path} "
                         f"({_about(frames / SCAN_FRAMES_PER_S)} on a quiet 2-core machine)")
     frames = len(ds.grid_axis(d)) ** 2 - d.test_size
     training = (f"trained now ({c.epochs} epochs, {_about(frames * c.epochs * CAE_S_PER_FRAME_EPOCH)} on a "
                 f"quiet 2-core machine) and cached in {cache / 'cae'}")
-    candidates = [f"{_fingerprint_of(path)} (cached)" for path in _caes_in(cache / "cae", config)]
-    candidates += [f"{_fingerprint_of(path)} (shipped with pemj)" for path in _shipped_caes(config)]
-    given = c.weights or d.path or d.authors_folder
-    known_cae, known_references = (None, None) if given else _known_inputs(config)
-    if c.weights:
-        cae_line = f"given: {c.weights} (cae.weights)"
+    candidates = [f"{_fingerprint_of(path)} (cached)" for path in _caes_in(cache / "cae", resolved)]
+    candidates += [f"{_fingerprint_of(path)} (shipped with pemj)" for path in _shipped_caes(resolved)]
+    given = resolved.cae_weights is not None or not world.scanned
+    known_cae, known_references = (None, None) if given else _known_inputs(resolved)
+    if resolved.cae_weights is not None:
+        cae_line = f"given: {resolved.cae_weights} (cae.weights)"
     elif previous_cae and previous_cae.get("cae_file") and Path(previous_cae["cae_file"]).is_file():
         cae_line = f"the run's own, {previous_cae['cae_file']} ({previous_cae.get('cae_source')} when it started)"
     elif known_cae is not None:
@@ -131,20 +131,20 @@ def _plan(config, folder: Path, start: int, plots: bool, previous_cae: dict | No
             f"pemj:   figures     {figures_line}"]
 
 
-def _known_inputs(config) -> tuple[tuple[Path, str] | None, Path | None]:
-    """((the CAE file, "cached" or "shipped with pemj"), the reference levels' cache file) that a run of
-    ``config`` will take, where its scan is cached and they are there (else None each): what lets the plan
+def _known_inputs(resolved) -> tuple[tuple[Path, str] | None, Path | None]:
+    """((the CAE file, "cached" or "shipped with pemj"), the reference levels' cache file) that a resolved run
+    will take, where its scan is cached and they are there (else None each): what lets the plan
     say "cached" instead of "if none matches". Reads the cached scan's frames for their fingerprint."""
     from pemj.experiment.diagnose import references_path
     from pemj.experiment.preparation import world_key
     from pemj.learning.cae import SHIPPED_DIR, FrozenEncoder, cae_cache_path, dataset_fingerprint, load_cae
     from pemj.world import dataset as ds
 
-    scan = ds.cache_path(config)
-    if not scan.is_file():
+    config, world = resolved.config, resolved.world
+    if not (world.scanned and world.scan_cached):
         return None, None
     try:
-        dataset = ds.load_dataset(scan, ds.scene_hash(config.sim))
+        dataset = ds.load_dataset(world.dataset_path, world.scene_hash)
     except PemjError:
         return None, None  # the run's own check names the problem
     fingerprint = dataset_fingerprint(dataset)
@@ -174,11 +174,12 @@ def _numerics_line() -> str:
     return f"this CPU's own kernels ({pinned.reason}): the same bits only on this CPU kind"
 
 
-def _training_note(config) -> str:
-    """Said just before a CAE is trained: why no shipped or cached CAE could be used."""
+def _training_note(resolved) -> str:
+    """Said just before a resolved run's CAE is trained: why no shipped or cached CAE could be used."""
     from pemj.common.cache import cache_dir
 
-    shipped = _shipped_caes(config)
+    config = resolved.config
+    shipped = _shipped_caes(resolved)
     if shipped:
         fingerprints = ", ".join(_fingerprint_of(path) for path in shipped)
         why = (f"the shipped CAE for this scene ({', '.join(path.name for path in shipped)}) was made from a dataset "

@@ -192,8 +192,9 @@ class _RunPreparation:
                  "cae": "saving the trained CAE into the cache", "offline": "caching the reference levels"}
     """What a stage does once its progress reached 100 % (a 24,964-frame scan takes a while to compress)."""
 
-    def __init__(self, config, plan: list[str]) -> None:
-        self.config = config
+    def __init__(self, resolved, plan: list[str]) -> None:
+        self.resolved = resolved
+        """The run's :class:`pemj.experiment.preparation.ResolvedRun`."""
         self.plan = plan
         self.worked: dict[str, float] = {}
         self.doing = "checking the inputs"
@@ -213,7 +214,7 @@ class _RunPreparation:
             if not began:
                 began.append(time.monotonic())
                 if stage == "cae":
-                    print(_training_note(self.config), file=sys.stderr, flush=True)
+                    print(_training_note(self.resolved), file=sys.stderr, flush=True)
             self.worked[stage] = time.monotonic() - began[0]
             progress(done, total)
             if done >= total:
@@ -260,18 +261,17 @@ class _Doing:
     doing: str
 
 
-def prepare_with_progress(config, prefix: str = "pemj: preparing"):
-    """:func:`pemj.experiment.preparation.prepare` as ``pemj run`` does it, for the other commands that prepare a world
-    (the
-    benchmarks): a bar or a log line for each stage that works (scan, CAE, offline F), the note before a CAE is
-    trained, and a heartbeat line every :data:`LOG_LINE_SECONDS` into a log, so that a scan of minutes is never
-    silent. Returns the :class:`pemj.experiment.preparation.RunInputs`."""
+def prepare_with_progress(resolved, prefix: str = "pemj: preparing"):
+    """:func:`pemj.experiment.preparation.prepare` of a resolved run as ``pemj run`` does it, for the other commands
+    that prepare a world (the benchmarks): a bar or a log line for each stage that works (scan, CAE, offline F), the
+    note before a CAE is trained, and a heartbeat line every :data:`LOG_LINE_SECONDS` into a log, so that a scan of
+    minutes is never silent. Returns the :class:`pemj.experiment.preparation.RunInputs`."""
     from pemj.experiment.preparation import prepare
 
-    preparation = _RunPreparation(config, [])
+    preparation = _RunPreparation(resolved, [])
     heartbeat = _Heartbeat(preparation, prefix)
     try:
-        return prepare(config, preparation)
+        return prepare(resolved, preparation)
     finally:
         heartbeat.stop()
 

@@ -54,15 +54,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     ensure_backend(required=False)  # before mujoco loads; a world that renders requires it (pemj.experiment.loop)
     from pemj.common.config import build_config, config_from_dict
-    from pemj.experiment.loop import (
-        check_checkpoint,
-        check_requirements,
-        check_same_scene,
-        check_world,
-        resume_run,
-        start_run,
-    )
-    from pemj.experiment.preparation import check_inputs
+    from pemj.experiment.loop import check_checkpoint, check_same_scene, resume_run, start_run
+    from pemj.experiment.preparation import resolve
     from pemj.experiment.runlog import RunLog
     from pemj.presentation.plots import plot_run
 
@@ -91,7 +84,6 @@ def _cmd_run(args: argparse.Namespace) -> int:
         if RunLog(folder).phase() != "new":
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        check_world(config)
         info, start, finished_before = {}, 0, False
     if finished_before:  # a finished run is left as it is: nothing is written, the figures are not redrawn
         figures = (f"its figures are in {folder / 'figures'}; redraw them with 'pemj plot {folder}'"
@@ -100,13 +92,12 @@ def _cmd_run(args: argparse.Namespace) -> int:
               "longer, start a new run with --iterations N and another --out)")
         print(_final_mse_line(folder, info))
         return 0
-    check_requirements(config)
-    check_inputs(config)
+    resolved = resolve(config)  # every input checked once, before the plan, and handed down
     if args.resume:  # refused before the plan: a damaged metrics file, a checkpoint that does not fit it, a scene
         RunLog(folder).read_metrics()  # changed since the run began
         check_checkpoint(folder, config)
-        check_same_scene(config, info, folder)
-    preparation = _RunPreparation(config, _plan(config, folder, start, not args.no_plots, info.get("cae")))
+        check_same_scene(resolved, info, folder)
+    preparation = _RunPreparation(resolved, _plan(resolved, folder, start, not args.no_plots, info.get("cae")))
     close, update = _progress_bar(config.run.iterations, start, _world_label(config.sim.world, config.sim.scene),
                                   config.memory.capacity)
     prepared: list[float] = []
@@ -125,9 +116,9 @@ def _cmd_run(args: argparse.Namespace) -> int:
 
     try:
         if args.resume:
-            info = resume_run(folder, first_then_update, preparation)
+            info = resume_run(folder, first_then_update, preparation, resolved=resolved)
         else:
-            info = start_run(config, folder, first_then_update, preparation)
+            info = start_run(config, folder, first_then_update, preparation, resolved=resolved)
     except KeyboardInterrupt as stop:
         heartbeat.stop()
         close()

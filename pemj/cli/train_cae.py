@@ -31,7 +31,7 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
         training_threads,
     )
     from pemj.presentation.cae_plots import plot_loss_curve, plot_reconstructions
-    from pemj.world.dataset import ensure_dataset
+    from pemj.world.sources import dataset_of
 
     sets = list(args.sets) + _shortcut_sets(args)
     if args.epochs is not None:
@@ -42,7 +42,7 @@ def _cmd_train_cae(args: argparse.Namespace) -> int:
     check_can_create(out, "--out")
     if args.weights:
         check_can_create(args.weights, "--weights", "file")
-    dataset = ensure_dataset(config, _preparation("dataset"))
+    dataset = dataset_of(config, _preparation("dataset"))
     path = Path(args.weights) if args.weights else cae_cache_path(config, dataset)
     if path.exists() and not path.is_file():
         raise PemjError(f"--weights {path} is a folder; pass a file")

@@ -17,15 +17,15 @@ def _cmd_verify(args: argparse.Namespace) -> int:
 
     ensure_backend(required=False)
     from pemj.experiment.runlog import RunLog
-    from pemj.experiment.verify import numerics_side_by_side, rows_to_verify, verify_run, version_differences
+    from pemj.experiment.verify import (numerics_side_by_side, rerun_config, rows_to_verify, verify_run,
+                                        version_differences)
 
-    from pemj.common.config import config_from_dict
-    from pemj.experiment.loop import check_requirements
+    from pemj.experiment.preparation import resolve
 
     folder = Path(args.run_dir)
     recorded = RunLog(folder).read_info()
     rows = rows_to_verify(folder, args.iterations)
-    check_requirements(config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml")))
+    resolved = resolve(rerun_config(folder, rows))  # every input checked before the rerun is announced
     for change in version_differences(recorded):
         print(f"pemj: warning: {change} since the run was made; its bits may differ for that alone "
               "(install the run's versions with pip install -c constraints.txt, README)", file=sys.stderr)
@@ -34,7 +34,7 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     sim = RunLog(folder).read_config().get("sim", {})
     close, update = _progress_bar(rows, 0, _world_label(sim.get("world", "gantry"), sim.get("scene")))
     try:
-        result = verify_run(folder, rows, update, _preparation)
+        result = verify_run(folder, rows, update, _preparation, resolved=resolved)
     finally:
         close()
     competence = f" and {result.competence_rows} competence rows" if result.competence_rows else ""

@@ -103,7 +103,9 @@ class CAEConfig:
     code_size: int = 32
     """Dimension of the sigmoid code (AC §3.2)."""
     weights: str = ""
-    """CAE weights file; empty: the cache, trained when missing."""
+    """CAE weights file: a path (as given, relative to the working folder), or the file name of a CAE shipped with
+    pemj (``pemj/data/``, as ``configs/authors.yaml`` names the default one); empty: the cache, trained when
+    missing."""
     precision: str = "float32"
     """Encoder arithmetic on the hot path: ``float32``, ``channels_last`` or ``bfloat16``."""
     seed: int = 0

@@ -42,7 +42,7 @@ from pemj.common.config import Config, config_to_dict
 from pemj.common.errors import PemjError, Terminated
 from pemj.motivation.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
                           valence_scale)
-from pemj.experiment.preparation import Preparation, RunInputs, check_inputs, prepare
+from pemj.experiment.preparation import Preparation, ResolvedRun, RunInputs, prepare, resolve
 from pemj.common.files import prepare_folder
 from pemj.experiment.runlog import GANTRY_AXES, GOALS_FILE, MEMORY_FAR_SPACE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
 from pemj.common.seeding import Seeds
@@ -601,22 +601,6 @@ def _note_encode_device_change(log: RunLog, experiment: Experiment) -> None:
                                                       "to": now}])
 
 
-def check_requirements(config: Config) -> None:
-    """Fail at once, before any work or file, where this machine or this version cannot run ``config``:
-    ``cae.device`` is cuda and torch sees no GPU, ``run.tensorboard`` is on and the tensorboard package is missing,
-    or the config (an archived run's) asks for the torch-ops update path, which this version no longer has."""
-    from pemj.common.config import REMOVED_PATH_MESSAGE
-    from pemj.learning.cae import resolve_device
-
-    if config.models.gradients == "hand" and not config.models.compiled_epoch:
-        raise PemjError(REMOVED_PATH_MESSAGE)
-    resolve_device(config.cae.device)
-    if config.run.tensorboard:
-        from pemj.experiment.tensorboard import require_tensorboard
-
-        require_tensorboard()
-
-
 def _note_update_path_change(log: RunLog, before: dict | None, experiment: Experiment) -> None:
     """Record in run.json's ``update_path_changes`` a resume whose update arithmetic (compiled epoch or
     autograd, numba or torch version, CPU) differs from the checkpoint's: the run goes on, but is no longer
@@ -683,28 +667,6 @@ def needs_gl(config: Config) -> bool:
     return config.sim.world == "gantry"
 
 
-def check_world(config: Config) -> None:
-    """Refuse a world that does not fit the data (docs/worlds.md): photographs (``dataset.authors_folder``)
-    only go with the look-up world, which shows them; the gantry would render pemj's scene instead. The
-    look-up world is 2-D: a scene whose body has N ≠ 2 actuators is refused here when its scan is still to be
-    made (which loads MuJoCo anyway), and by :class:`~pemj.world.lookup.LookupWorld` from a dataset that exists."""
-    if config.dataset.authors_folder and config.sim.world != "lookup":
-        raise PemjError(f"dataset.authors_folder ({config.dataset.authors_folder}) holds photographs, which the "
-                        f"{config.sim.world} world cannot render; add --set sim.world=lookup to run the authors' "
-                        "look-up world on them, or clear dataset.authors_folder to run on the scan")
-    if config.sim.world == "lookup" and not config.dataset.authors_folder and not config.dataset.path:
-        from pemj.world.dataset import cache_path
-
-        if not cache_path(config).is_file():
-            from pemj.world.sim import Body
-
-            with Body(config.sim, render=False) as body:
-                if body.motor_size != 2:
-                    raise PemjError(f"the look-up world is the authors' 2-axis rig; the body of {config.sim.scene} "
-                                    f"has {body.motor_size} actuators: set sim.world=gantry (the MuJoCo world runs "
-                                    "every body)")
-
-
 def build_world(config: Config, dataset: Any) -> Any:
     """The world ``sim.world`` names: the scene's body (:class:`~pemj.world.sim.Body`, the gantry by default) with the
     GL camera, or a :class:`~pemj.world.lookup.LookupWorld` over ``dataset`` (no GL)."""
@@ -717,15 +679,16 @@ def build_world(config: Config, dataset: Any) -> Any:
     return Body(config.sim, render=True)
 
 
-def _assemble(config: Config, preparation: Preparation | None, inputs: RunInputs | None,
+def _assemble(resolved: ResolvedRun, preparation: Preparation | None, inputs: RunInputs | None,
               gantry: Any | None, goal_selector: GoalSelectorFactory | None) -> Experiment:
     """An :class:`Experiment` from the given parts; the missing ones are prepared (:func:`prepare`)
     or built (:func:`build_world`). A world that renders needs GL, checked before anything is prepared."""
+    config = resolved.config
     if gantry is None and needs_gl(config):
         from pemj.world.gl import ensure_backend
 
         ensure_backend()
-    inputs = inputs if inputs is not None else prepare(config, preparation)
+    inputs = inputs if inputs is not None else prepare(resolved, preparation)
     return Experiment(config, inputs, gantry if gantry is not None else build_world(config, inputs.dataset),
                       goal_selector)
 
@@ -740,14 +703,16 @@ def goal_selector_name(factory: GoalSelectorFactory | None) -> str | None:
 def start_run(config: Config, folder: str | Path, progress: Progress | None = None,
               preparation: Preparation | None = None, *, inputs: RunInputs | None = None,
               gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None,
-              goal_selector: GoalSelectorFactory | None = None) -> dict[str, Any]:
+              goal_selector: GoalSelectorFactory | None = None, resolved: ResolvedRun | None = None) -> dict[str, Any]:
     """Assemble an experiment, create its run folder, and run it from iteration 0.
 
     ``inputs`` and ``gantry``: the parts to assemble it from (default: :func:`pemj.experiment.preparation.prepare`
     and the world ``sim.world`` names, :func:`build_world`); ``on_checkpoint``: see :func:`run_experiment`;
     ``goal_selector`` replaces the paper's goal-selection rule (:class:`Experiment`), and run.json then
     records its name as ``goal_selector`` (absent for the paper's rule).
-    A world that does not fit the data is refused first (:func:`check_world`); run.json records ``world``.
+    ``resolved``: the run's inputs as :func:`pemj.experiment.preparation.resolve` gave them for ``config`` (a caller
+    that printed a plan from them hands them down); None resolves them here. Either way every input is checked
+    before the folder is made; run.json records ``world`` and the scene's hash.
     The folder is locked (:class:`~pemj.experiment.runlog.RunLock`) before anything else, so two runs started on
     one folder at once give one run and one refusal. If the run cannot start, a folder this call
     created is removed again: bad input leaves nothing behind.
@@ -757,11 +722,8 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
     from pemj.world.gl import backend
 
     created_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
-    check_world(config)
+    resolved = resolved if resolved is not None else resolve(config)
     folder = Path(folder)
-    check_requirements(config)
-    if inputs is None:
-        check_inputs(config)
     created = prepare_folder(folder)
     lock = RunLock(folder)
     lock.acquire()
@@ -770,7 +732,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         if (folder / RUN_FILE).exists():
             raise PemjError(f"{folder} already holds a run; continue it with 'pemj run --resume {folder}' "
                             f"or pass another --out")
-        experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
+        experiment = _assemble(resolved, preparation, inputs, gantry, goal_selector)
         selector_name = goal_selector_name(goal_selector)
         try:
             log = RunLog(folder)
@@ -782,7 +744,7 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
                 "motor_names": list(experiment.motor_names),
                 "gl_backend": backend() if needs_gl(config) else None,
                 "dataset_scene_hash": experiment.dataset.manifest.get("scene_hash"),
-                "scene_hash": _current_scene_hash(config),
+                "scene_hash": resolved.world.scene_hash,
                 "compiled_adadelta": experiment.learner.uses_compiled_kernels,
                 "update_path": experiment.learner.update_path,
                 "numerics": numerics_record(),
@@ -804,55 +766,31 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
         lock.release()
 
 
-def _dataset_given(config: Config) -> bool:
-    """Whether the run's frames come from a dataset file or the authors' folder, not a scan of its scene."""
-    return bool(config.dataset.path or config.dataset.authors_folder)
-
-
-def _scene_matters(config: Config) -> bool:
-    """Whether the run's world comes from its scene files: the physical world simulates the scene's body, and a
-    scanned dataset is the scene's frames."""
-    return config.sim.world == "gantry" or not _dataset_given(config)
-
-
-def _current_scene_hash(config: Config) -> str | None:
-    """The hash of the run's scene files as they are now (:func:`pemj.world.dataset.scene_hash`), where they matter."""
-    if not _scene_matters(config):
-        return None
-    from pemj.world.dataset import scene_hash
-
-    return scene_hash(config.sim)
-
-
-def check_same_scene(config: Config, info: dict[str, Any], folder: str | Path) -> None:
+def check_same_scene(resolved: ResolvedRun, info: dict[str, Any], folder: str | Path) -> None:
     """Refuse, in one line, to resume a run whose scene files changed since it started (an edited MJCF, a gain
     changed): the rest of the run would go on in another world, with a rescan and a new CAE, and say nothing.
-    Compared with run.json's ``scene_hash``; a run made before that field with its scanned dataset's."""
-    if not _scene_matters(config):
+    Compared with run.json's ``scene_hash``; a run made before that field with its scanned dataset's. Nothing to
+    compare where the scene does not matter (the look-up world over given frames)."""
+    now = resolved.world.scene_hash
+    if now is None:
         return
     recorded = info.get("scene_hash")
-    if recorded is None and not _dataset_given(config):
+    if recorded is None and resolved.world.scanned:
         recorded = info.get("dataset_scene_hash")
-    if recorded is None:
-        return
-    try:
-        now = _current_scene_hash(config)
-    except OSError:  # a scene file gone: the world's own check says so, in its words
-        return
-    if now != recorded:
-        raise PemjError(f"the files of {config.sim.scene} changed since {folder} started (scene hash {recorded} "
-                        f"then, {now} now), so resuming would go on in another world; restore them as they were, "
-                        "or start a new run")
+    if recorded is not None and now != recorded:
+        raise PemjError(f"the files of {resolved.config.sim.scene} changed since {folder} started (scene hash "
+                        f"{recorded} then, {now} now), so resuming would go on in another world; restore them as they "
+                        "were, or start a new run")
 
 
 def resume_run(folder: str | Path, progress: Progress | None = None,
                preparation: Preparation | None = None, *, inputs: RunInputs | None = None,
                gantry: Any | None = None, on_checkpoint: CheckpointListener | None = None,
-               goal_selector: GoalSelectorFactory | None = None) -> dict[str, Any]:
+               goal_selector: GoalSelectorFactory | None = None, resolved: ResolvedRun | None = None) -> dict[str, Any]:
     """Continue the run in ``folder`` from its last checkpoint (or from the start if it has none),
     holding its lock; ``resumed`` in run.json counts the resumes that got going. The other
-    arguments are those of :func:`start_run`; ``goal_selector`` must be the rule the run was
-    started with (run.json's ``goal_selector``)."""
+    arguments are those of :func:`start_run` (``resolved``, if given, was resolved from the folder's
+    config.yaml); ``goal_selector`` must be the rule the run was started with (run.json's ``goal_selector``)."""
     from pemj.common.config import config_from_dict
 
     log = RunLog(folder)
@@ -871,9 +809,9 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
         info = log.read_info()
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return {**info, "ran": False}  # it finished while this call waited for its lock
-        check_requirements(config)
-        check_same_scene(config, info, folder)
-        experiment = _assemble(config, preparation, inputs, gantry, goal_selector)
+        resolved = resolved if resolved is not None else resolve(config)
+        check_same_scene(resolved, info, folder)
+        experiment = _assemble(resolved, preparation, inputs, gantry, goal_selector)
         log.update_info(stage_times_s_last_session=dict(experiment.stage_seconds))
         try:
             return run_experiment(experiment, log, progress, resuming=True, on_checkpoint=on_checkpoint)

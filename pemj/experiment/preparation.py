@@ -1,7 +1,11 @@
-"""What a run reads and never changes, built (or taken from the cache) before the run is assembled.
+"""What a run reads and never changes: resolved and checked once, then built (or taken from the cache) before the
+run is assembled.
 
-:func:`prepare` is the slow, cached part of starting a run: the dataset (a scan of the scene), the
-frozen CAE encoder, and the reference levels that the run's MSE figures are read against. An
+:func:`resolve` is the fast part, before a run's plan is printed: where each input comes from (the world, the
+scene file and its hash, the dataset, the CAE file), with every check that needs no frames, into a
+:class:`ResolvedRun` that is handed down. :func:`prepare` is the slow, cached part of starting a run: the dataset
+(a scan of the scene), the frozen CAE encoder, and the reference levels that the run's MSE figures are read
+against. An
 :class:`~pemj.experiment.loop.Experiment` is then assembled from these inputs and a gantry, and does no hidden
 work of its own, so that tests can hand it a small dataset and a gantry with a fake camera.
 """
@@ -57,73 +61,94 @@ def world_key(dataset: Any, encoder: Any) -> str:
     return digest.hexdigest()[:16]
 
 
-def check_inputs(config: Config) -> None:
-    """Fail in one line, before a run's plan and before any work, on each input that can be checked without
-    building anything: the scene file and its body (for the gantry world or a scan), the test set against the
-    scan's size, a given dataset file and CAE weights file (they exist and parse), the cached scan when there is
-    one, and the cached CAEs of this scene and these settings (one of them is the run's)."""
-    from pemj.world import dataset as ds
-    from pemj.world.assets import scene_path
+@dataclass(frozen=True)
+class ResolvedRun:
+    """A run's inputs, resolved once from its config before its plan is printed, and handed down.
 
-    d, c = config.dataset, config.cae
-    scanning = not d.path and not d.authors_folder
-    if config.sim.world == "gantry" or scanning:
-        scene = scene_path(config.sim.scene)
-        if not scene.is_file():
-            raise PemjError(f"scene file {scene} does not exist; set sim.scene to a file in mjcf/ (the default is "
-                            f"scene_v3.xml) or to a path")
-        from pemj.world.sim import Body
+    ``config``: the run's :class:`~pemj.common.config.Config`. ``world``:
+    :class:`pemj.world.sources.WorldSources` (the world, the scene file and its hash, the dataset: a file, the
+    photographs or the scan and its cache file). ``cae_weights``: the CAE file ``cae.weights`` names (a path,
+    or a shipped CAE's file name: :func:`pemj.learning.cae.weights_file`), absolute (checked: it loads, with this
+    architecture and code size), or None: the run takes the CAE
+    cached, shipped or trained for its dataset (:func:`pemj.learning.cae.ensure_cae`), whose name holds the
+    dataset's fingerprint and so is known once the frames are read. The reference levels and the outcome test
+    goals are likewise cached by what they are computed from (the dataset and the CAE), so :func:`prepare`
+    finds them from the dataset and encoder it builds.
+    """
 
-        with Body(config.sim, render=False):  # a body that breaks the convention is refused here (docs/bodies.md)
-            pass
-    if scanning:
-        points = len(ds.grid_axis(d)) ** 2
-        if d.test_size >= points:
-            raise PemjError(f"dataset.test_size {d.test_size:,} must be smaller than the scan's {points:,} frames "
-                            f"(a {d.grid_step_mm:g} mm grid up to {d.grid_max_mm:g} mm)")
-        cached = ds.cache_path(config)
-        if cached.is_file():
-            ds.check_dataset_file(cached, ds.scene_hash(config.sim))
-    from pemj.learning.cae import load_cae
+    config: Config
+    world: Any
+    cae_weights: Path | None
 
-    if d.path:
-        ds.check_dataset_file(d.path)
-    elif d.authors_folder:
-        import warnings
 
-        with warnings.catch_warnings():  # the read says it again, once, when the frames are loaded
-            warnings.simplefilter("ignore")
-            ds.check_jpeg_folder(d.authors_folder)
+def check_requirements(config: Config) -> None:
+    """Fail at once, before any work or file, where this machine or this version cannot run ``config``:
+    ``cae.device`` is cuda and torch sees no GPU, ``run.tensorboard`` is on and the tensorboard package is missing,
+    or the config (an archived run's) asks for the torch-ops update path, which this version no longer has."""
+    from pemj.common.config import REMOVED_PATH_MESSAGE
+    from pemj.learning.cae import resolve_device
+
+    if config.models.gradients == "hand" and not config.models.compiled_epoch:
+        raise PemjError(REMOVED_PATH_MESSAGE)
+    resolve_device(config.cae.device)
+    if config.run.tensorboard:
+        from pemj.experiment.tensorboard import require_tensorboard
+
+        require_tensorboard()
+
+
+def resolve(config: Config) -> ResolvedRun:
+    """The :class:`ResolvedRun` of ``config``, with every check of its inputs that needs no frames, in one line
+    each, before any work or file: what this machine can run (:func:`check_requirements`), the frames fit the
+    world (photographs only in the look-up world, which shows them), the world and its data
+    (:func:`pemj.world.sources.resolve_world`), the given CAE weights (they exist and parse, with this
+    architecture, code size and, for a scan, this scene), and the cached CAEs of this scene and these settings
+    (one of them is the run's)."""
+    from pemj.learning.cae import load_cae, weights_file
+    from pemj.world.sources import resolve_world
+
+    check_requirements(config)
+    if config.dataset.authors_folder and config.sim.world != "lookup":  # a run's world must show its frames
+        raise PemjError(f"dataset.authors_folder ({config.dataset.authors_folder}) holds photographs, which the "
+                        f"{config.sim.world} world cannot render; add --set sim.world=lookup to run the authors' "
+                        "look-up world on them, or clear dataset.authors_folder to run on the scan")
+    world = resolve_world(config)
+    c = config.cae
+    weights = None
     if c.weights:
+        weights = weights_file(c.weights)
         expected: dict[str, Any] = {"architecture": c.architecture, "code_size": c.code_size}
-        if scanning:  # the scan's scene is known now; a given dataset's is checked once it is read
-            expected["scene_hash"] = ds.scene_hash(config.sim)
-        load_cae(c.weights, expected)
-    elif scanning:
+        if world.scanned:  # the scan's scene is known now; a given dataset's is checked once it is read
+            expected["scene_hash"] = world.scene_hash
+        load_cae(weights, expected)
+    elif world.scanned:
         from pemj.common.cache import cache_dir
 
-        pattern = f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{ds.scene_hash(config.sim)}-*.pt"
+        pattern = f"cae-{c.architecture}-e{c.epochs}-s{c.seed}-{world.scene_hash}-*.pt"
         for cached_cae in sorted((cache_dir() / "cae").glob(pattern)):  # the candidates the run may take
             load_cae(cached_cae)
+    return ResolvedRun(config, world, weights)
 
 
-def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs:
-    """The dataset, encoder and reference levels of ``config``'s world, from the cache where it has them.
+def prepare(resolved: ResolvedRun, preparation: Preparation | None = None) -> RunInputs:
+    """The dataset, encoder and reference levels of a resolved run's world (:func:`resolve`), from the cache where
+    it has them.
 
     Scans the scene when its dataset is not cached (needs GL), pretrains the CAE when no cached or
     shipped weights match, and trains the offline reference F for ``run.reference_updates`` updates
     when its levels are not cached; ``preparation(stage)`` gives each such stage a progress callback.
     """
     from pemj.learning.cae import cae_cache_path, ensure_cae
-    from pemj.world.dataset import cache_path, ensure_dataset
+    from pemj.world.dataset import ensure_dataset
     from pemj.experiment.diagnose import World, cached_run_references, references_path
 
+    config = resolved.config
     stage = preparation or (lambda name: None)
     seconds: dict[str, float] = {}
     began = time.perf_counter()
-    dataset = ensure_dataset(config, stage("dataset"))
+    dataset = ensure_dataset(config, resolved.world, stage("dataset"))
     seconds["dataset"] = time.perf_counter() - began
-    encoder = ensure_cae(config, dataset, stage("cae"))
+    encoder = ensure_cae(config, dataset, stage("cae"), weights=resolved.cae_weights)
     key = world_key(dataset, encoder)
     seconds["cae"] = time.perf_counter() - began - seconds["dataset"]
     settings = (config.models, config.memory.capacity, config.run.reference_updates)
@@ -134,33 +159,33 @@ def prepare(config: Config, preparation: Preparation | None = None) -> RunInputs
     stage("references")
     reference = cached_run_references(world, *settings, key)
     seconds["references"] = time.perf_counter() - began - seconds["dataset"] - seconds["cae"]
-    scanned = not (config.dataset.path or config.dataset.authors_folder)
-    candidates = ((cache_path(config),) if scanned else ()) + (
+    candidates = ((resolved.world.dataset_path,) if resolved.world.scanned else ()) + (
         Path(encoder.metadata.get("cae_file") or cae_cache_path(config, dataset)), references_path(*settings, key))
     goals = None
     if config.evaluation.competence:
         stage("test_goals")
         began_goals = time.perf_counter()
-        goals, goals_file = prepare_test_goals(config, dataset)
+        goals, goals_file = prepare_test_goals(resolved, dataset)
         candidates += (goals_file,)
         seconds["test_goals"] = time.perf_counter() - began_goals
     return RunInputs(dataset, encoder, reference, tuple(path for path in candidates if path.is_file()),
                      {name: round(value, 3) for name, value in seconds.items()}, goals)
 
 
-def prepare_test_goals(config: Config, dataset: Any) -> tuple[Any, Path]:
-    """The outcome test goals of ``config``'s world (:mod:`pemj.world.outcome_goals`) and their cache file: in the
-    gantry world, the body's (keyed by its scene files' hash; built on a body of its own, which needs GL); in
+def prepare_test_goals(resolved: ResolvedRun, dataset: Any) -> tuple[Any, Path]:
+    """The outcome test goals of a resolved run's world (:mod:`pemj.world.outcome_goals`) and their cache file: in
+    the gantry world, the body's (keyed by its scene files' hash; built on a body of its own, which needs GL); in
     the look-up world, those of a :class:`~pemj.world.lookup.LookupWorld` over ``dataset`` (keyed by its
     fingerprint)."""
     from pemj.world import outcome_goals
+
+    config = resolved.config
     if config.sim.world == "lookup":
         from pemj.learning.cae import dataset_fingerprint
         from pemj.world.lookup import LookupWorld
 
         return outcome_goals.ensure_test_goals(
             config, lambda: LookupWorld(config.sim, dataset, config.dataset.grid_step_mm), dataset_fingerprint(dataset))
-    from pemj.world.dataset import scene_hash
     from pemj.world.sim import Body
 
-    return outcome_goals.ensure_test_goals(config, lambda: Body(config.sim, render=True), scene_hash(config.sim))
+    return outcome_goals.ensure_test_goals(config, lambda: Body(config.sim, render=True), resolved.world.scene_hash)

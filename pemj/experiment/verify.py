@@ -143,16 +143,30 @@ def rows_to_verify(folder: str | Path, iterations: int = DEFAULT_ITERATIONS) -> 
     return min(int(iterations), len(rows), config.run.iterations)
 
 
+def rerun_config(folder: str | Path, rows: int) -> Any:
+    """The config that reruns the first ``rows`` iterations of the run in ``folder``: its own config.yaml, with
+    ``run.iterations`` = ``rows`` and no TensorBoard events."""
+    from pemj.common.config import config_from_dict
+    from pemj.experiment.runlog import RunLog
+
+    folder = Path(folder)
+    config = config_from_dict(RunLog(folder).read_config(), str(folder / "config.yaml"))
+    return dataclasses.replace(config, run=dataclasses.replace(config.run, iterations=rows, tensorboard=False))
+
+
 def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
                progress: Callable[[int, dict], None] | None = None, preparation: Any | None = None,
-               workdir: str | Path | None = None, goal_selector: Any | None = None) -> Verification:
+               workdir: str | Path | None = None, goal_selector: Any | None = None,
+               resolved: Any | None = None) -> Verification:
     """Rerun the first ``iterations`` iterations of the run in ``folder`` (at most as many as it holds rows)
     with its own settings, in a temporary folder under ``workdir`` (default: the system's), and compare the
     metrics row by row. ``progress``, ``preparation`` and ``goal_selector`` are
     :func:`pemj.experiment.loop.start_run`'s:
-    a run made with a Python goal selector is verified with the same factory (run.json's ``goal_selector``)."""
-    from pemj.common.config import config_from_dict
+    a run made with a Python goal selector is verified with the same factory (run.json's ``goal_selector``).
+    ``resolved``: :func:`pemj.experiment.preparation.resolve` of :func:`rerun_config` (a caller that checked the
+    inputs before saying what it does hands them down); None resolves them here."""
     from pemj.experiment.loop import goal_selector_name, start_run
+    from pemj.experiment.preparation import resolve
     from pemj.experiment.runlog import RunLog
 
     folder = Path(folder)
@@ -164,11 +178,11 @@ def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
         raise PemjError(f"{folder} was run with the Python goal selector {recorded['goal_selector']}; verify it "
                         "from Python with pemj.experiment.verify.verify_run(folder, goal_selector=<that factory>)")
     count = rows_to_verify(folder, iterations)
-    config = config_from_dict(log.read_config(), str(folder / "config.yaml"))
-    config = dataclasses.replace(config, run=dataclasses.replace(config.run, iterations=count, tensorboard=False))
+    resolved = resolved if resolved is not None else resolve(rerun_config(folder, count))
     scratch = Path(tempfile.mkdtemp(prefix="pemj-verify-", dir=workdir))
     try:
-        rerun = start_run(config, scratch / "run", progress, preparation, goal_selector=goal_selector)
+        rerun = start_run(resolved.config, scratch / "run", progress, preparation, goal_selector=goal_selector,
+                          resolved=resolved)
         identical, first, largest = compare_metrics(folder, scratch / "run", count)
         competence_rows, competence_first = compare_competence(folder, scratch / "run", count)
     finally:

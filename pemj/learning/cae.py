@@ -511,9 +511,24 @@ SHIPPED_DIR = Path(__file__).resolve().parents[1] / "data"
 scene's default CAE, so that a first run need not pretrain one (results/cae-wide/)."""
 
 
-def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None) -> FrozenEncoder:
+def weights_file(name: str | Path) -> Path:
+    """The CAE weights file ``cae.weights`` names, absolute: the path as given when it exists, else the shipped CAE
+    of that file name (:data:`SHIPPED_DIR`) when there is one, else the path as given (which :func:`load_cae`
+    then names as missing). So a config that names a shipped CAE by its file name runs from any folder."""
+    given = Path(name).expanduser()
+    if given.is_file():
+        return given.resolve()
+    shipped = SHIPPED_DIR / given.name
+    if given.name == str(name) and shipped.is_file():
+        return shipped
+    return given.resolve()
+
+
+def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None,
+               weights: Path | None = None) -> FrozenEncoder:
     """The frozen encoder a run uses.
 
+    ``weights`` (the run's resolved ``cae.weights``, :func:`pemj.experiment.preparation.resolve`) or else
     ``cae.weights`` set: that file, checked against the architecture, code size and the dataset's
     scene hash. Otherwise the cache file :func:`cae_cache_path`; else the shipped file of the same name
     (:data:`SHIPPED_DIR`: same architecture, epochs, seed, scene and dataset fingerprint); else one
@@ -526,11 +541,12 @@ def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None) -
     device = resolve_device(c.device)
     scene = dataset.manifest.get("scene_hash")
     expected: dict[str, Any] = {"architecture": c.architecture, "code_size": c.code_size}
-    if c.weights:
+    given = weights if weights is not None else weights_file(c.weights) if c.weights else None
+    if given:
         if scene:
             expected["scene_hash"] = scene
-        model, metadata = load_cae(c.weights, expected)
-        return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(c.weights), "cae_source": "given"},
+        model, metadata = load_cae(given, expected)
+        return FrozenEncoder(model, c.precision, {**metadata, "cae_file": str(given), "cae_source": "given"},
                              device)
     fingerprint = dataset_fingerprint(dataset)
     path = cae_cache_path(config, dataset, fingerprint)

@@ -177,23 +177,20 @@ def _versions() -> dict[str, str]:
     return {"mujoco": mujoco_version, "numpy": np.__version__, "pemj": getattr(pemj, "__version__", "unknown")}
 
 
-def scene_hash(sim_config: SimConfig) -> str:
-    """The hash of the scene file, the MJCF it includes and the textures it names
-    (:func:`pemj.world.assets.scene_hash`)."""
-    from pemj.world.assets import scene_hash as files_hash
-    from pemj.world.assets import scene_path
-
-    return files_hash(scene_path(sim_config.scene))
-
-
 def scan(sim_config: SimConfig, dataset_config: DatasetConfig, progress: Progress | None = None,
-         fake_camera: bool = False) -> Dataset:
+         fake_camera: bool = False, scene_hash: str | None = None) -> Dataset:
     """The dataset of ``sim_config``'s body: the raster scan of a two-slide body (the gantry), else the motor
     sample; one settled frame per point (module doc).
 
     ``fake_camera``: frames from :class:`pemj.world.camera.FakeCamera` (no GL; for tests of other modules).
+    ``scene_hash``: the hash of the scene's files for the manifest, as the run resolved it
+    (:class:`pemj.world.sources.WorldSources`); hashed here only when the scan is made on its own.
     """
+    from pemj.world.assets import scene_hash as files_hash
+    from pemj.world.assets import scene_path
     from pemj.world.sim import Body
+
+    scene_hash = scene_hash or files_hash(scene_path(sim_config.scene))
 
     axis = grid_axis(dataset_config)
     n = len(axis)
@@ -239,7 +236,7 @@ def scan(sim_config: SimConfig, dataset_config: DatasetConfig, progress: Progres
             "format_version": FORMAT_VERSION,
             "source": "scan" if grid_scan else "motor-sample",
             "scene": str(sim_config.scene),
-            "scene_hash": scene_hash(sim_config),
+            "scene_hash": scene_hash,
             "body": {"actuators": list(body.motor_names), "units": list(body.joint_units),
                      "command_range": body.command_range.tolist()},
             "camera": {"name": camera.name, "size": camera.size, "fovy_deg": camera.fovy_deg,
@@ -595,25 +592,27 @@ def read_jpeg_folder(folder: str | Path, dataset_config: DatasetConfig) -> Datas
                    test_indices=draw_test_indices(len(entries), dataset_config), manifest=manifest)
 
 
-def cache_path(config: Config) -> Path:
-    """Where :func:`ensure_dataset` keeps the scan of this scene, grid and test set."""
-    d = config.dataset
+def scan_cache_file(dataset_config: DatasetConfig, scene_hash: str) -> Path:
+    """Where :func:`ensure_dataset` keeps the scan of the scene whose files hash to ``scene_hash``, with this grid,
+    motor sample and test set (named by :func:`pemj.world.sources.resolve_world`, once per run)."""
+    d = dataset_config
     replacement = "a" if d.test_draw == "authors" else "r" if d.test_with_replacement else ""
     sample = f"-sample{d.sample_seed}" if d.sample_seed != DatasetConfig.sample_seed else ""
-    name = (f"dataset-{scene_hash(config.sim)}-grid{d.grid_step_mm:g}x{d.grid_max_mm:g}"
+    name = (f"dataset-{scene_hash}-grid{d.grid_step_mm:g}x{d.grid_max_mm:g}"
             f"-test{d.test_size}s{d.test_seed}{replacement}{sample}.npz")
     return cache_dir() / name
 
 
-def ensure_dataset(config: Config, progress: Progress | None = None) -> Dataset:
-    """The dataset a run uses: ``dataset.path`` if set, else ``dataset.authors_folder`` if set,
-    else the cached scan (:func:`cache_path`), scanned and written first when missing."""
-    if config.dataset.path:
-        return load_dataset(config.dataset.path)
-    if config.dataset.authors_folder:
-        return read_jpeg_folder(config.dataset.authors_folder, config.dataset)
-    path = cache_path(config)
-    expected = scene_hash(config.sim)
+def ensure_dataset(config: Config, sources: Any, progress: Progress | None = None) -> Dataset:
+    """The dataset a run uses: the given file, the authors' photographs, or the cached scan, scanned and written
+    first when missing. ``sources``: the run's :class:`pemj.world.sources.WorldSources`, which name the file and
+    the scene's hash (a run resolves them once, before its plan; :func:`pemj.world.sources.dataset_of` resolves
+    and reads in one call, for a caller outside a run)."""
+    if sources.dataset == "file":
+        return load_dataset(sources.dataset_path)
+    if sources.dataset == "photographs":
+        return read_jpeg_folder(sources.dataset_path, config.dataset)
+    path, expected = sources.dataset_path, sources.scene_hash
     if path.is_file():
         return load_dataset(path, expected_scene_hash=expected)
     sibling = _same_scan_other_test_set(path)
@@ -626,7 +625,7 @@ def ensure_dataset(config: Config, progress: Progress | None = None) -> Dataset:
         dataset = dataclasses.replace(dataset, test_indices=draw_test_indices(len(dataset.frames), config.dataset),
                                       manifest=manifest)
     else:
-        dataset = scan(config.sim, config.dataset, progress=progress)
+        dataset = scan(config.sim, config.dataset, progress=progress, scene_hash=expected)
     save_dataset(dataset, path)
     return dataset
 

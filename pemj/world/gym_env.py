@@ -80,34 +80,34 @@ def _gantry_world(config: Config) -> Body:
 
 
 def _lookup_world(config: Config) -> Any:
-    """The authors' look-up world (:mod:`pemj.world.lookup`) over the scan of ``config`` (or its JPEG folder)."""
-    from pemj.world.dataset import cache_path, ensure_dataset
+    """The authors' look-up world (:mod:`pemj.world.lookup`) over the scan of ``config`` (or its JPEG folder), its
+    inputs resolved and checked once (:func:`pemj.world.sources.resolve_world`: a body with other than 2 actuators
+    is refused there)."""
+    from pemj.world.dataset import ensure_dataset
     from pemj.world.lookup import LookupWorld
+    from pemj.world.sources import resolve_world
 
-    if not (config.dataset.path or config.dataset.authors_folder or cache_path(config).is_file()):
-        with Body(config.sim, render=False) as body:  # the scan to be made loads MuJoCo anyway
-            if body.motor_size != LookupWorld.motor_size:
-                raise PemjError(f"the look-up world is the authors' 2-axis rig; the body of {config.sim.scene} has "
-                                f"{body.motor_size} actuators: use world='gantry' (the MuJoCo world runs every body)")
-        return LookupWorld(config.sim, _scan_announced(config), config.dataset.grid_step_mm)
-    return LookupWorld(config.sim, ensure_dataset(config), config.dataset.grid_step_mm)
+    sources = resolve_world(config)
+    if not sources.scan_cached:
+        return LookupWorld(config.sim, _scan_announced(config, sources), config.dataset.grid_step_mm)
+    return LookupWorld(config.sim, ensure_dataset(config, sources), config.dataset.grid_step_mm)
 
 
-def _scan_announced(config: Config) -> Any:
-    """The scan a look-up world reads, made now (it is not cached): said first as a warning, with its size, the
-    time it takes and how to avoid it, and its progress logged to the ``pemj`` logger (INFO, every
-    :data:`SCAN_LOG_SECONDS`), as a library says what it does."""
+def _scan_announced(config: Config, sources: Any) -> Any:
+    """The scan a look-up world reads, made now (it is not cached: ``sources`` name its cache file): said first as a
+    warning, with its size, the time it takes and how to avoid it, and its progress logged to the ``pemj`` logger
+    (INFO, every :data:`SCAN_LOG_SECONDS`), as a library says what it does."""
     import logging
     import time
     import warnings
 
-    from pemj.world.dataset import cache_path, ensure_dataset, grid_axis
+    from pemj.world.dataset import ensure_dataset, grid_axis
     from pemj.common.speed_figures import SCAN_FRAMES, SCAN_S
 
     frames = len(grid_axis(config.dataset)) ** 2
     warnings.warn(f"pemj: the look-up world reads the scan of {config.sim.scene}, which is not cached yet: scanning "
                   f"its {frames:,} frames now (about {frames * SCAN_S / SCAN_FRAMES / 60:.0f} min on a quiet 2-core "
-                  f"machine, once; then cached in {cache_path(config)}); to use frames you have, pass "
+                  f"machine, once; then cached in {sources.dataset_path}); to use frames you have, pass "
                   "overrides={'dataset.path': FILE} or {'dataset.authors_folder': DIR}", stacklevel=4)
     logger = logging.getLogger("pemj")
     last = [time.monotonic()]
@@ -118,7 +118,7 @@ def _scan_announced(config: Config) -> Any:
             logger.info("scanning %s for the look-up world: %d/%d frames (%.0f%%)", config.sim.scene, done, total,
                         100.0 * done / max(total, 1))
 
-    return ensure_dataset(config, progress)
+    return ensure_dataset(config, sources, progress)
 
 
 SCAN_LOG_SECONDS = 30.0

@@ -201,7 +201,34 @@ def draw(sides: dict[int, tuple[list, list]], length: int, out: Path) -> list[Pa
     return paths
 
 
-def markdown(results: dict, length: int) -> str:
+def claim(sides: dict[int, tuple[list, list]], length: int) -> dict[str, dict]:
+    """The paper's main claim inside each program: exp4 (moving goals, adaptive σ) ends with a lower MSE than exp7
+    (fixed goals, fixed σ), over each side's own runs at ``length`` iterations. Per side and model: both means and
+    sds, Welch's two-sided p and its one-sided p for "exp4 lower", Mann-Whitney's two-sided p and Hedges' g
+    (exp4 − exp7 over the pooled sd; negative: exp4 lower). Empty when one of the two experiments is missing."""
+    from scipy import stats
+
+    from pemj.presentation.statistics import hedges_g
+
+    if 4 not in sides or 7 not in sides:
+        return {}
+    out: dict[str, dict] = {}
+    for index, side in enumerate(("theirs", "pemj")):
+        for model in ("forward", "inverse"):
+            x = np.array([final(r[f"{model}_mse"], length) for r in sides[4][index]])
+            y = np.array([final(r[f"{model}_mse"], length) for r in sides[7][index]])
+            welch = stats.ttest_ind(x, y, equal_var=False)
+            one_sided = stats.ttest_ind(x, y, equal_var=False, alternative="less")
+            out[f"{side}_{model}"] = {"exp4_mean": float(np.mean(x)), "exp4_sd": float(np.std(x, ddof=1)),
+                                      "exp7_mean": float(np.mean(y)), "exp7_sd": float(np.std(y, ddof=1)),
+                                      "n_exp4": len(x), "n_exp7": len(y), "welch_p": float(welch.pvalue),
+                                      "welch_p_exp4_lower": float(one_sided.pvalue),
+                                      "mann_whitney_p": float(stats.mannwhitneyu(x, y).pvalue),
+                                      "hedges_g": hedges_g(x, y)}
+    return out
+
+
+def markdown(results: dict, length: int, claims: dict | None = None) -> str:
     lines = [f"# Theirs against pemj at {length} iterations", "",
              "Means ± sd over runs; p: Welch's t-test (and Holm-corrected over the measures of an experiment), and "
              "Mann-Whitney U; g: Hedges' g (theirs − pemj over the pooled sd); Δ: theirs − pemj with its 95 % Welch "
@@ -215,6 +242,16 @@ def markdown(results: dict, length: int) -> str:
                          f"{r['mean_pemj']:.4g} ± {r['sd_pemj']:.2g} (n={r['n_pemj']}) | {r['difference']:.3g} "
                          f"[{low:.3g}, {high:.3g}] | {r['hedges_g']:.2f} | {r['welch_p']:.3g} | "
                          f"{r['welch_p_holm']:.3g} | {r['mann_whitney_p']:.3g} |")
+        lines.append("")
+    if claims:
+        lines += ["## The paper's claim inside each program: exp4 ends lower than exp7", "",
+                  "Final MSE (mean of the last 10 %) over each side's own runs; g: Hedges' g of exp4 − exp7 "
+                  "(negative: exp4 lower); one-sided p: Welch's for \"exp4 lower\".", "",
+                  "| side, model | exp4 | exp7 | g | Welch p | one-sided p | M-W p |", "|---|---|---|---|---|---|---|"]
+        for name, r in claims.items():
+            lines.append(f"| {name.replace('_', ', ')} | {r['exp4_mean']:.4g} ± {r['exp4_sd']:.2g} (n={r['n_exp4']}) | "
+                         f"{r['exp7_mean']:.4g} ± {r['exp7_sd']:.2g} (n={r['n_exp7']}) | {r['hedges_g']:.2f} | "
+                         f"{r['welch_p']:.3g} | {r['welch_p_exp4_lower']:.3g} | {r['mann_whitney_p']:.3g} |")
         lines.append("")
     return "\n".join(lines) + "\n"
 
@@ -235,10 +272,12 @@ def main() -> int:
     length = min(length, args.iterations or length)
     args.out.mkdir(parents=True, exist_ok=True)
     results = {f"exp{e}": compare(theirs, pemj, length) for e, (theirs, pemj) in sides.items()}
+    claims = claim(sides, length)
     seconds = {f"exp{e}": [r["harness"]["s_per_iteration"] for r in theirs] for e, (theirs, _) in sides.items()}
     (args.out / "comparison.json").write_text(json.dumps({"iterations": length, "measures": results,
+                                                          "exp4_against_exp7": claims,
                                                           "their_s_per_iteration": seconds}, indent=2) + "\n")
-    (args.out / "comparison.md").write_text(markdown(results, length))
+    (args.out / "comparison.md").write_text(markdown(results, length, claims))
     figures = draw(sides, length, args.out)
     print(f"compare: {', '.join(f'exp{e}: {len(t)} runs of theirs, {len(p)} of pemj' for e, (t, p) in sides.items())}"
           f"; at {length} iterations; {args.out / 'comparison.md'}, {', '.join(str(f) for f in figures)}")

@@ -46,7 +46,8 @@ def main() -> int:
 
     from pemj.api import make_config
     from pemj.learning.cae import FrozenEncoder, ensure_cae, frames_to_tensor
-    from pemj.world.dataset import ensure_dataset, read_authors_pickle
+    from pemj.world.dataset import read_authors_pickle
+    from pemj.world.sources import dataset_of
     from pemj.common.errors import PemjError
 
     pickle_path = args.work / "romi_data" / "compressed_dataset.pkl"
@@ -54,7 +55,7 @@ def main() -> int:
         config = make_config(args.config)
         if not pickle_path.is_file():
             raise PemjError(f"{pickle_path} is missing; write it with: pemj dataset --authors-pickle {pickle_path}")
-        encoder: FrozenEncoder = ensure_cae(config, ensure_dataset(config))
+        encoder: FrozenEncoder = ensure_cae(config, dataset_of(config))
         frames = read_authors_pickle(pickle_path, config.dataset).frames
     except PemjError as error:
         print(f"export_cae: {error}", file=sys.stderr)

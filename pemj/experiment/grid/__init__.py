@@ -57,9 +57,11 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
     :data:`pemj.experiment.grid.runs.DRIVER_SILENT_S`, its stacks go to stderr (:func:`_driver_watchdog`: it takes
     faulthandler's one timer).
 
-    Bad arguments, a run this machine cannot do (:func:`pemj.experiment.loop.check_requirements`: ``cae.device``
-    cuda without a GPU, ``run.tensorboard`` without the package) and an unreachable Ray cluster fail
-    before anything is written. With ``run.tensorboard``, each run writes its events into its own folder
+    Bad arguments and an unreachable Ray cluster fail before anything is written; a run this machine cannot do
+    or whose inputs are wrong (:func:`pemj.experiment.preparation.resolve`: ``cae.device`` cuda without a GPU,
+    ``run.tensorboard`` without the package, a missing scene or dataset) was refused by :func:`plan_grid`, which
+    made ``specs``; each worker resolves its own run again where it runs (its cache folder may be another).
+    With ``run.tensorboard``, each run writes its events into its own folder
     (``GRID_DIR/<experiment>/seed<N>/``), so ``tensorboard --logdir GRID_DIR`` shows them all.
     """
     out = Path(out)
@@ -77,13 +79,6 @@ def run_grid(specs: list[RunSpec], out: str | Path, workers: int | None = None, 
     finished = {spec.name for spec in specs if RunLog(out / spec.folder).phase() == "finished"}
     todo = [spec for spec in specs if spec.name not in finished]
     check_coherent(specs, out)
-    if todo:
-        from pemj.experiment.loop import check_requirements
-        from pemj.experiment.preparation import check_inputs
-
-        for spec in todo:
-            check_requirements(spec.config())
-            check_inputs(spec.config())
     connection = ray_connection(address) if backend == "ray" and todo else contextlib.nullcontext()
     with connection, _grid_lock(out):
         record = GridRecord(out, specs, backend, workers)

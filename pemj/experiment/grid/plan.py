@@ -106,7 +106,9 @@ def parse_seeds(seeds: int | str | Iterable[int]) -> list[int]:
 
 def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], iterations: int | None = None,
               sets: Iterable[str] = (), compress: bool = False, with_configs: Iterable[str] = ()) -> list[RunSpec]:
-    """The runs of a grid, validated up front so that a bad config fails before anything runs.
+    """The runs of a grid, validated up front so that a bad config fails before anything runs: each config is
+    built, and each distinct set of inputs (world, dataset, CAE, update path) resolved and checked once
+    (:func:`pemj.experiment.preparation.resolve`).
 
     ``with_configs``: config files layered on every experiment's own, in order (``pemj grid --with``, as
     ``pemj run --config EXP --config WITH``), e.g. ``configs/authors.yaml``; the experiment is still named
@@ -130,15 +132,19 @@ def plan_grid(config_files: Iterable[str], seeds: int | str | Iterable[int], ite
     if len(set(stems)) != len(stems):
         raise PemjError("two --configs files share a name; experiment folders are named after the files")
     from pemj.common.cache import cache_path
-    from pemj.experiment.loop import check_world
+    from pemj.experiment.preparation import resolve
 
     driver_cache = cache_path()  # named, not made: a plan that is refused leaves nothing behind
     specs = []
+    checked: set[tuple] = set()
     for seed in chosen:
         for path, stem in zip(config_files, stems):
             sets_of_run = tuple(extra + [f"run.seed={seed}"])
             config = build_config([path, *shared], list(sets_of_run))
-            check_world(config)
+            inputs_key = (config.sim, config.dataset, config.cae, config.models, config.run.tensorboard)
+            if inputs_key not in checked:  # the seeds of one experiment share their inputs: resolved once
+                resolve(config)
+                checked.add(inputs_key)
             resolved = config_to_dict(config)
             specs.append(RunSpec(stem, (path, *shared), sets_of_run, seed, run_folder_name(stem, seed), resolved,
                                  compress, command_line(), str(driver_cache)))

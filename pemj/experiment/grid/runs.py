@@ -225,7 +225,7 @@ def prepare_inputs(specs: list[RunSpec], on_event: Callable[[str, str, Any], Non
 
     ensure_backend(required=any(needs_gl(spec.config()) for spec in specs))
     from pemj.common.cache import cache_dir
-    from pemj.experiment.preparation import prepare
+    from pemj.experiment.preparation import prepare, resolve
 
     worlds = {}
     for spec in specs:
@@ -235,7 +235,7 @@ def prepare_inputs(specs: list[RunSpec], on_event: Callable[[str, str, Any], Non
         worlds.setdefault(key, config)
     files: dict[str, Path] = {}
     for config in worlds.values():
-        for path in prepare(config, stage).files:
+        for path in prepare(resolve(config), stage).files:
             if path.is_relative_to(cache_dir()):
                 files[path.relative_to(cache_dir()).as_posix()] = path
     return files
