@@ -138,7 +138,7 @@ def prepare(resolved: ResolvedRun, preparation: Preparation | None = None) -> Ru
     shipped weights match, and trains the offline reference F for ``run.reference_updates`` updates
     when its levels are not cached; ``preparation(stage)`` gives each such stage a progress callback.
     """
-    from pemj.learning.cae import cae_cache_path, ensure_cae
+    from pemj.learning.cae import ensure_cae
     from pemj.world.dataset import ensure_dataset
     from pemj.experiment.diagnose import World, cached_run_references, references_path
 
@@ -160,7 +160,7 @@ def prepare(resolved: ResolvedRun, preparation: Preparation | None = None) -> Ru
     reference = cached_run_references(world, *settings, key)
     seconds["references"] = time.perf_counter() - began - seconds["dataset"] - seconds["cae"]
     candidates = ((resolved.world.dataset_path,) if resolved.world.scanned else ()) + (
-        Path(encoder.metadata.get("cae_file") or cae_cache_path(config, dataset)), references_path(*settings, key))
+        Path(encoder.metadata["cae_file"]), references_path(*settings, key))  # ensure_cae names the file it took
     goals = None
     if config.evaluation.competence:
         stage("test_goals")
