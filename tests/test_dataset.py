@@ -219,3 +219,22 @@ def test_cli_bench_part_that_is_missing_is_a_clean_error(capsys, monkeypatch):
     monkeypatch.setattr(importlib, "import_module", missing)
     assert main(["bench", "learning"]) == 2
     assert "benchmark 'learning' is not part of this pemj yet" in capsys.readouterr().err
+
+
+def test_a_test_set_file_holds_the_test_rows_and_names_the_whole_scans_cae(fake_dataset, tmp_path):
+    """The test rows in test order, duplicates kept, test indices 0…k−1, and the whole scan's fingerprint, so that
+    :func:`pemj.learning.cae.dataset_fingerprint` (the CAE's name) is the scan's; found beside the scan."""
+    from pemj.learning.cae import dataset_fingerprint
+
+    scan = dataclasses.replace(fake_dataset, test_indices=np.array([3, 1, 3, 0], dtype=np.int64))
+    scan_file = tmp_path / "dataset-0123456789abcdef-grid5x60-test4s10r.npz"
+    ds.save_dataset(scan, scan_file)
+    written = ds.save_test_set(scan, scan_file)
+    assert written.name == "testset-0123456789abcdef-grid5x60-test4s10r.npz"
+    found = ds.find_test_set(scan_file, scan.manifest.get("scene_hash"))
+    assert np.array_equal(found.frames, scan.frames[[3, 1, 3, 0]])
+    assert np.array_equal(found.positions_mm, scan.positions_mm[[3, 1, 3, 0]])
+    assert found.test_indices.tolist() == [0, 1, 2, 3]
+    assert dataset_fingerprint(found) == dataset_fingerprint(scan) != dataset_fingerprint(
+        dataclasses.replace(found, manifest={}))
+    assert ds.find_test_set(tmp_path / "dataset-fedcba9876543210-grid5x60-test4s10r.npz", None) is None

@@ -104,3 +104,27 @@ def test_a_tiny_run_differs_across_simulated_cpus_unpinned_and_not_pinned(tiny_c
             digests[mode, name] = _metrics_md5(folder)
     assert digests["native", "avx2"] != digests["native", "other"]
     assert digests["portable", "avx2"] == digests["portable", "other"]
+
+
+@pytest.mark.gl
+def test_verify_reads_the_scans_test_set_file_where_the_scan_is_not_cached(tiny_cache, tmp_path, monkeypatch):
+    """Issue 38, item 20: a gantry-world run is verified from its scan's test-set file (the test frames; the CAE,
+    reference levels and fixed goals as the run recorded them) on a machine whose cache holds no scan, and the
+    metrics are identical. Fixed goals, so that the recorded iteration-0 goals stand in for the pretraining."""
+    folder = tmp_path / "fixed"
+    done = _pemj("run", "--config", TINY, "--set", "goals.fixed=true", "--iterations", "8", "--out", str(folder),
+                 "--no-plots", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    fresh = tmp_path / "fresh-cache"
+    (fresh / "cae").mkdir(parents=True)
+    for path in Path(tiny_cache).glob("testset-*.npz"):
+        shutil.copy(path, fresh / path.name)
+    for path in (Path(tiny_cache) / "cae").glob("*.pt"):
+        shutil.copy(path, fresh / "cae" / path.name)
+    assert list(fresh.glob("testset-*.npz")) and not list(fresh.glob("dataset-*.npz"))
+    monkeypatch.setenv("PEMJ_CACHE", str(fresh))
+    done = _pemj("verify", str(folder), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().startswith("identical: 8 rows"), done.stdout
+    assert "the rerun read its test-set file testset-" in done.stderr
+    assert not list(fresh.glob("dataset-*.npz")), "no scan was made"

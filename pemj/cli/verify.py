@@ -37,6 +37,9 @@ def _cmd_verify(args: argparse.Namespace) -> int:
         result = verify_run(folder, rows, update, _preparation, resolved=resolved)
     finally:
         close()
+    if result.test_set_file:
+        print(f"pemj: verify: the scan is not cached here; the rerun read its test-set file {result.test_set_file} "
+              "(the test frames; the CAE, reference levels and goals as recorded) instead", file=sys.stderr)
     competence = f" and {result.competence_rows} competence rows" if result.competence_rows else ""
     if result.identical:
         print(f"identical: {result.rows} rows{competence}")

@@ -163,7 +163,10 @@ class Experiment:
         self.gantry.reset()
         self.learner = OnlineLearner(config.models, seeds.torch_seed("models"), motor_size=self.motor_size)
         self.goal_som = GoalSOM(config.goals, config.cae.code_size, seeds.torch_seed("som"))
-        if config.goals.fixed:
+        if config.goals.fixed and inputs.initial_goals is not None:  # a rerun from a test-set file
+            self.goal_som.restore({"weights": np.asarray(inputs.initial_goals, dtype=np.float64).reshape(
+                config.goals.grid, config.goals.grid, config.cae.code_size), "pretrained": True})
+        elif config.goals.fixed:
             train = self.dataset.train_indices()
             self.goal_som.pretrain(self.encoder.encode(self.dataset.frames[train]))
         self.n_goals = config.goals.grid ** 2

@@ -47,6 +47,10 @@ class RunInputs:
     test_goals: Any = None
     """:class:`pemj.world.outcome_goals.TestGoals` of the world, with ``evaluation.competence`` (None: the experiment
     builds them from the world it is given, uncached)."""
+    initial_goals: Any = None
+    """With fixed goals, the goal SOM's weights at iteration 0 ((grid², code_size) float64, a run's ``goals.npz``
+    first row) to start from instead of pretraining on the scan's training frames: how a run is rerun from its
+    scan's test-set file alone (:func:`prepare_from_test_set`); None: pretrain."""
 
 
 def world_key(dataset: Any, encoder: Any) -> str:
@@ -170,6 +174,37 @@ def prepare(resolved: ResolvedRun, preparation: Preparation | None = None) -> Ru
         seconds["test_goals"] = time.perf_counter() - began_goals
     return RunInputs(dataset, encoder, reference, tuple(path for path in candidates if path.is_file()),
                      {name: round(value, 3) for name, value in seconds.items()}, goals)
+
+
+def prepare_from_test_set(resolved: ResolvedRun, test_set: Any, reference: dict[str, Any], initial_goals: Any,
+                          preparation: Preparation | None = None) -> RunInputs:
+    """The inputs of a rerun of a recorded run of the gantry world, from its scan's test-set file
+    (:func:`pemj.world.dataset.find_test_set`) instead of the whole scan: the test frames, the CAE the scan names
+    (cached or shipped; never trained here), the run's recorded ``reference`` levels (run.json; no offline F) and,
+    with fixed goals, its recorded ``initial_goals``. What the run computes from them is what it computes from the
+    scan: the test codes, the goals, the outcome test goals (built from the body). For :func:`pemj.experiment.verify
+    .verify_run`, which checks the rerun's metrics against the recorded ones."""
+    from pemj.learning.cae import ensure_cae
+
+    config = resolved.config
+    if config.sim.world != "gantry":
+        raise PemjError("a test-set file stands in for the scan only in the gantry world (the look-up world shows the "
+                        "scan's frames themselves)")
+    if config.goals.fixed and initial_goals is None:
+        raise PemjError("a fixed-goal run rerun from a test-set file needs its recorded goals (goals.npz)")
+    stage = preparation or (lambda name: None)
+    began = time.perf_counter()
+    encoder = ensure_cae(config, test_set, stage("cae"), weights=resolved.cae_weights)
+    seconds = {"dataset": 0.0, "cae": round(time.perf_counter() - began, 3), "references": 0.0}
+    goals, files = None, (Path(encoder.metadata["cae_file"]),)
+    if config.evaluation.competence:
+        stage("test_goals")
+        began = time.perf_counter()
+        goals, goals_file = prepare_test_goals(resolved, test_set)
+        files += (goals_file,)
+        seconds["test_goals"] = round(time.perf_counter() - began, 3)
+    return RunInputs(test_set, encoder, dict(reference), tuple(path for path in files if path.is_file()), seconds,
+                     goals, initial_goals)
 
 
 def prepare_test_goals(resolved: ResolvedRun, dataset: Any) -> tuple[Any, Path]:

@@ -46,6 +46,9 @@ class Verification:
     """competence.csv rows compared (0: the run has none, made before the evaluation or with it off)."""
     competence_first: tuple[int, str, str, str] | None = None
     """The first differing competence cell: (iteration, column, run's value, rerun's value)."""
+    test_set_file: str | None = None
+    """The name of the scan's test-set file the rerun read instead of the whole scan (a gantry-world run whose
+    scan is not cached here: :func:`inputs_from_test_set`); None: the rerun read the scan."""
 
 
 def _metrics_text(folder: Path) -> tuple[list[str], list[list[str]]]:
@@ -154,6 +157,37 @@ def rerun_config(folder: str | Path, rows: int) -> Any:
     return dataclasses.replace(config, run=dataclasses.replace(config.run, iterations=rows, tensorboard=False))
 
 
+def inputs_from_test_set(folder: Path, resolved: Any, preparation: Any | None = None) -> Any | None:
+    """The rerun's inputs from its scan's test-set file (:func:`pemj.world.dataset.find_test_set`, cached or shipped)
+    and the run's own records, where its world is the gantry's, its frames a scan that is not cached here, and the
+    file exists: the 200 test frames instead of the 24,964-frame scan (a 1.6 h scan of an arm on a loaded 2-core
+    machine), the CAE named by the scan's fingerprint, the reference levels of run.json and, with fixed goals,
+    the goals of goals.npz at iteration 0. None: the rerun prepares from the scan as a run does."""
+    import numpy as np
+
+    from pemj.experiment.preparation import prepare_from_test_set
+    from pemj.experiment.runlog import GOALS_FILE, RunLog
+    from pemj.world.dataset import find_test_set
+
+    world = resolved.world
+    if world.world != "gantry" or not world.scanned or world.scan_cached:
+        return None
+    test_set = find_test_set(world.dataset_path, world.scene_hash)
+    if test_set is None:
+        return None
+    initial_goals = None
+    if resolved.config.goals.fixed:
+        goals_file = folder / GOALS_FILE
+        if not goals_file.is_file():
+            return None
+        with np.load(goals_file) as recorded_goals:
+            if len(recorded_goals["iterations"]) == 0 or recorded_goals["iterations"][0] != 0:
+                return None
+            initial_goals = recorded_goals["goals"][0].copy()
+    reference = RunLog(folder).read_info().get("reference") or {}
+    return prepare_from_test_set(resolved, test_set, reference, initial_goals, preparation)
+
+
 def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
                progress: Callable[[int, dict], None] | None = None, preparation: Any | None = None,
                workdir: str | Path | None = None, goal_selector: Any | None = None,
@@ -164,7 +198,8 @@ def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
     :func:`pemj.experiment.loop.start_run`'s:
     a run made with a Python goal selector is verified with the same factory (run.json's ``goal_selector``).
     ``resolved``: :func:`pemj.experiment.preparation.resolve` of :func:`rerun_config` (a caller that checked the
-    inputs before saying what it does hands them down); None resolves them here."""
+    inputs before saying what it does hands them down); None resolves them here. A gantry-world run whose scan is
+    not cached here is rerun from the scan's test-set file where there is one (:func:`inputs_from_test_set`)."""
     from pemj.experiment.loop import goal_selector_name, start_run
     from pemj.experiment.preparation import resolve
     from pemj.experiment.runlog import RunLog
@@ -179,16 +214,22 @@ def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
                         "from Python with pemj.experiment.verify.verify_run(folder, goal_selector=<that factory>)")
     count = rows_to_verify(folder, iterations)
     resolved = resolved if resolved is not None else resolve(rerun_config(folder, count))
+    inputs = inputs_from_test_set(folder, resolved, preparation)
     scratch = Path(tempfile.mkdtemp(prefix="pemj-verify-", dir=workdir))
     try:
         rerun = start_run(resolved.config, scratch / "run", progress, preparation, goal_selector=goal_selector,
-                          resolved=resolved)
+                          resolved=resolved, inputs=inputs)
         identical, first, largest = compare_metrics(folder, scratch / "run", count)
         competence_rows, competence_first = compare_competence(folder, scratch / "run", count)
     finally:
         shutil.rmtree(scratch, ignore_errors=True)
+    test_set_file = None
+    if inputs is not None:
+        from pemj.world.dataset import test_set_file_name
+
+        test_set_file = test_set_file_name(resolved.world.dataset_path)
     return Verification(folder, count, identical and competence_first is None, first, largest, recorded, rerun,
-                        competence_rows, competence_first)
+                        competence_rows, competence_first, test_set_file)
 
 
 def numerics_side_by_side(recorded: dict[str, Any], rerun: dict[str, Any]) -> list[str]:

@@ -27,7 +27,6 @@ from __future__ import annotations
 
 import contextlib
 import copy
-import hashlib
 import time
 from pathlib import Path
 from typing import Any, Callable, Iterator, Mapping
@@ -37,6 +36,7 @@ import torch
 from torch import nn
 
 from pemj.common.files import atomic_writer
+from pemj.common.fingerprint import frames_fingerprint
 from pemj.common.config import CAEConfig, Config
 from pemj.common import numerics
 from pemj.common.errors import PemjError
@@ -456,11 +456,13 @@ def load_cae(path: str | Path, expected: Mapping[str, Any] | None = None) -> tup
 # ------------------------------------------------------------------------------------------- cache
 
 def dataset_fingerprint(dataset: Any) -> str:
-    """SHA-256 (16 hex) of the frames and test indices: which data a CAE was trained on."""
-    digest = hashlib.sha256()
-    digest.update(np.ascontiguousarray(dataset.frames).tobytes())
-    digest.update(np.ascontiguousarray(dataset.test_indices, dtype=np.int64).tobytes())
-    return digest.hexdigest()[:16]
+    """SHA-256 (16 hex) of the frames and test indices: which data a CAE was trained on
+    (:func:`pemj.common.fingerprint.frames_fingerprint`); for a test-set file, the whole scan's, which it records
+    (``manifest["test_set_of"]``)."""
+    whole = (getattr(dataset, "manifest", None) or {}).get("test_set_of")
+    if whole:
+        return str(whole["fingerprint"])
+    return frames_fingerprint(dataset.frames, dataset.test_indices)
 
 
 def cae_cache_path(config: Config, dataset: Any, fingerprint: str | None = None) -> Path:
@@ -557,6 +559,9 @@ def ensure_cae(config: Config, dataset: Any, progress: Progress | None = None,
     elif shipped.is_file():
         model, metadata = load_cae(shipped, {**expected, "dataset_fingerprint": fingerprint})
         path, source = shipped, "shipped"
+    elif dataset.manifest.get("test_set_of"):
+        raise PemjError(f"no CAE {path.name} is cached or shipped, and a scan's test-set file cannot train one; "
+                        "make the scan first (pemj dataset with the run's config), which trains it on the next run")
     else:
         model, _, metadata = train_and_save(config, dataset, path, progress, fingerprint)
         source = "trained"

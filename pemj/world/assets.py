@@ -13,6 +13,11 @@ def mjcf_dir() -> Path:
     return Path(str(resources.files("pemj.mjcf")))
 
 
+def shipped_data_dir() -> Path:
+    """The folder of the files that ship with pemj beside its code (``pemj/data``: CAE weights, test-set files)."""
+    return Path(__file__).resolve().parents[1] / "data"
+
+
 def scene_path(name: str = "scene.xml") -> Path:
     """Resolve a scene: an existing path as given, else a file name inside :func:`mjcf_dir`."""
     candidate = Path(name).expanduser()

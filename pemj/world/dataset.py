@@ -34,6 +34,7 @@ bilinear interpolation with half-pixel centres and no antialiasing, which is wha
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import os
@@ -53,6 +54,7 @@ from pemj.common.files import atomic_writer
 from pemj.common.cache import cache_dir
 from pemj.common.config import Config, DatasetConfig, SimConfig
 from pemj.common.errors import PemjError
+from pemj.common.fingerprint import frames_fingerprint
 from pemj.common.seeding import Seeds
 
 FORMAT = "pemj-dataset"
@@ -603,6 +605,47 @@ def scan_cache_file(dataset_config: DatasetConfig, scene_hash: str) -> Path:
     return cache_dir() / name
 
 
+TEST_SET_PREFIX = "testset-"
+"""A test-set file is named as the scan it comes from, with this prefix for ``dataset-``."""
+
+
+def test_set_file_name(scan_file: Path) -> str:
+    """The name of the test-set file of the scan cached as ``scan_file`` (``dataset-…npz`` → ``testset-…npz``)."""
+    return TEST_SET_PREFIX + scan_file.name.removeprefix("dataset-")
+
+
+def test_set_only(dataset: Dataset) -> Dataset:
+    """The test rows of ``dataset`` as a dataset of their own, in test order (duplicates kept), with
+    ``test_indices`` 0…k−1: what a run reads of a scan apart from its CAE, its reference levels and (with fixed
+    goals) its training frames. Its manifest records the whole scan's fingerprint, size and test indices
+    (``test_set_of``), so that it names the scan's CAE (:func:`pemj.learning.cae.dataset_fingerprint`)."""
+    test = np.asarray(dataset.test_indices, dtype=np.int64)
+    views = ({} if dataset.look_mm is None else
+             {"look_mm": dataset.look_mm[test], "heading_deg": dataset.heading_deg[test]})
+    manifest = dict(dataset.manifest, test_set_of={"fingerprint": frames_fingerprint(dataset.frames, test),
+                                                   "frames": len(dataset.frames), "test_indices": test.tolist()})
+    return Dataset(frames=dataset.frames[test], positions_mm=dataset.positions_mm[test], grid_mm=dataset.grid_mm[test],
+                   test_indices=np.arange(len(test), dtype=np.int64), manifest=manifest, **views)
+
+
+def save_test_set(dataset: Dataset, scan_file: Path) -> Path:
+    """Write :func:`test_set_only` of the scan cached as ``scan_file`` beside it (:func:`test_set_file_name`);
+    200 frames, about 0.3 MB."""
+    return save_dataset(test_set_only(dataset), scan_file.with_name(test_set_file_name(scan_file)))
+
+
+def find_test_set(scan_file: Path, scene_hash: str) -> Dataset | None:
+    """The test-set file of the scan ``scan_file`` names, from the cache beside it or shipped with pemj
+    (:func:`pemj.world.assets.shipped_data_dir`), checked against ``scene_hash``; None where there is none."""
+    from pemj.world.assets import shipped_data_dir
+
+    name = test_set_file_name(scan_file)
+    for candidate in (scan_file.with_name(name), shipped_data_dir() / name):
+        if candidate.is_file():
+            return load_dataset(candidate, expected_scene_hash=scene_hash)
+    return None
+
+
 def ensure_dataset(config: Config, sources: Any, progress: Progress | None = None) -> Dataset:
     """The dataset a run uses: the given file, the authors' photographs, or the cached scan, scanned and written
     first when missing. ``sources``: the run's :class:`pemj.world.sources.WorldSources`, which name the file and
@@ -614,7 +657,11 @@ def ensure_dataset(config: Config, sources: Any, progress: Progress | None = Non
         return read_jpeg_folder(sources.dataset_path, config.dataset)
     path, expected = sources.dataset_path, sources.scene_hash
     if path.is_file():
-        return load_dataset(path, expected_scene_hash=expected)
+        dataset = load_dataset(path, expected_scene_hash=expected)
+        if not path.with_name(test_set_file_name(path)).is_file():  # a scan cached before test-set files
+            with contextlib.suppress(OSError):  # a read-only shared cache is still read
+                save_test_set(dataset, path)
+        return dataset
     sibling = _same_scan_other_test_set(path)
     if sibling is not None:  # the frames do not depend on the test set: draw it anew, no rescan
         dataset = load_dataset(sibling, expected_scene_hash=expected)
@@ -627,6 +674,7 @@ def ensure_dataset(config: Config, sources: Any, progress: Progress | None = Non
     else:
         dataset = scan(config.sim, config.dataset, progress=progress, scene_hash=expected)
     save_dataset(dataset, path)
+    save_test_set(dataset, path)
     return dataset
 
 
