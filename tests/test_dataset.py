@@ -238,3 +238,15 @@ def test_a_test_set_file_holds_the_test_rows_and_names_the_whole_scans_cae(fake_
     assert dataset_fingerprint(found) == dataset_fingerprint(scan) != dataset_fingerprint(
         dataclasses.replace(found, manifest={}))
     assert ds.find_test_set(tmp_path / "dataset-fedcba9876543210-grid5x60-test4s10r.npz", None) is None
+
+
+def test_a_test_set_file_is_refused_as_a_dataset_to_run_on(fake_dataset, tmp_path):
+    """It holds 200 frames and names the whole scan's CAE and reference levels: run on, it would train and cache
+    under the scan's names. pemj verify reads it; dataset.path does not take it."""
+    scan_file = tmp_path / "dataset-0123456789abcdef-grid5x60-test4s10.npz"
+    written = ds.save_test_set(fake_dataset, scan_file)
+    config = Config()
+    config = dataclasses.replace(config, sim=dataclasses.replace(config.sim, world="lookup"),
+                                 dataset=dataclasses.replace(config.dataset, path=str(written)))
+    with pytest.raises(PemjError, match="is a scan's test-set file"):
+        resolve_world(config)

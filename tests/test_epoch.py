@@ -177,3 +177,15 @@ def test_cli_bench_learning_json_rows_name_the_numerics(capsys):
     printed = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert printed["numerics"] in ("portable", "native")
     assert any(row[0].endswith("compiled epoch") for row in printed["rows"])
+
+
+def test_a_recorded_run_on_the_c_kernel_is_refused_whatever_its_config_says():
+    """An autograd run made with models.compiled_adadelta: true (the default then) stepped Adadelta in the C kernel
+    and recorded update_path c-kernel; its config.yaml reads as today's autograd path, so run.json decides."""
+    from pemj.experiment.preparation import check_recorded_update_path
+
+    with pytest.raises(PemjError, match="C Adadelta kernel"):
+        check_recorded_update_path({"update_path": {"kind": "c-kernel", "gradients": "autograd"}})
+    check_recorded_update_path({"update_path": {"kind": "torch", "gradients": "autograd"}})
+    check_recorded_update_path({"update_path": {"kind": "compiled-epoch"}})
+    check_recorded_update_path({})

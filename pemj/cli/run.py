@@ -55,7 +55,7 @@ def _cmd_run(args: argparse.Namespace) -> int:
     ensure_backend(required=False)  # before mujoco loads; a world that renders requires it (pemj.experiment.loop)
     from pemj.common.config import build_config, config_from_dict
     from pemj.experiment.loop import check_checkpoint, check_same_scene, resume_run, start_run
-    from pemj.experiment.preparation import resolve
+    from pemj.experiment.preparation import check_recorded_update_path, resolve
     from pemj.experiment.runlog import RunLog
     from pemj.presentation.plots import plot_run
 
@@ -94,7 +94,8 @@ def _cmd_run(args: argparse.Namespace) -> int:
         return 0
     resolved = resolve(config)  # every input checked once, before the plan, and handed down
     if args.resume:  # refused before the plan: a damaged metrics file, a checkpoint that does not fit it, a scene
-        RunLog(folder).read_metrics()  # changed since the run began
+        RunLog(folder).read_metrics()  # changed since the run began, arithmetic this version no longer has
+        check_recorded_update_path(info)
         check_checkpoint(folder, config)
         check_same_scene(resolved, info, folder)
     preparation = _RunPreparation(resolved, _plan(resolved, folder, start, not args.no_plots, info.get("cae")))

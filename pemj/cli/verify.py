@@ -20,11 +20,12 @@ def _cmd_verify(args: argparse.Namespace) -> int:
     from pemj.experiment.verify import (numerics_side_by_side, rerun_config, rows_to_verify, verify_run,
                                         version_differences)
 
-    from pemj.experiment.preparation import resolve
+    from pemj.experiment.preparation import check_recorded_update_path, resolve
 
     folder = Path(args.run_dir)
     recorded = RunLog(folder).read_info()
     rows = rows_to_verify(folder, args.iterations)
+    check_recorded_update_path(recorded)
     resolved = resolve(rerun_config(folder, rows))  # every input checked before the rerun is announced
     for change in version_differences(recorded):
         print(f"pemj: warning: {change} since the run was made; its bits may differ for that alone "

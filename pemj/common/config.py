@@ -143,8 +143,9 @@ class ModelsConfig:
     inverse_dropout: float = 0.1
     """Dropout after I's first two hidden layers (AC §3.4)."""
     compiled_epoch: bool = True
-    """Must be true (the default): the compiled epoch runs ``gradients: hand`` (``pemj.learning.epoch``). False
-    named the torch-ops path, removed after tag ``last-torch-ops-path``; a run folder whose config.yaml says
+    """Must be true (the default) with ``gradients: hand``, which the compiled epoch runs (``pemj.learning.epoch``);
+    ``autograd`` ignores it. False named the torch-ops path, removed after tag ``last-torch-ops-path``, and is refused
+    before a run's plan; a run folder whose config.yaml says
     false (or predates the key: ``results/grid-v1``, ``grid-v2``, ``worlds-v2``, ``thresholds``) is read,
     plotted and reported as before, but resuming or verifying it needs that tag."""
     gradients: str = "hand"
@@ -646,6 +647,14 @@ REMOVED_PATH_MESSAGE = (
     "(commit 0b45a5e), which runs made before 2026-12-13 used: to resume or verify one, check out that tag "
     "(git checkout last-torch-ops-path); for a new run drop the key, or set models.gradients: autograd")
 """The one-line error for a config (or a run folder's config.yaml) that selects a removed update path."""
+REMOVED_KERNEL_MESSAGE = (
+    "this run's updates ran on the C Adadelta kernel (run.json's update_path is c-kernel), removed after tag "
+    "last-torch-ops-path (commit 0b45a5e): to resume or verify it, check out that tag (git checkout "
+    "last-torch-ops-path)")
+"""The one-line error for a recorded run whose arithmetic this version no longer has, whatever its config says
+(an autograd run made with ``models.compiled_adadelta: true`` records ``c-kernel``)."""
+
+
 REMOVED_KEYS: dict[tuple[str, str], str] = {
     ("models", "compiled_adadelta"): "it chose the C Adadelta kernel of the torch-ops update path, removed after "
                                      "tag last-torch-ops-path; drop the key",
@@ -666,8 +675,6 @@ def build_config(files: list[str | Path] = (), sets: list[str] = ()) -> Config:
             nested = {key: nested}
         config = _apply(config, nested, "", f"--set {assignment}")
     _check_consistency(config, "the configuration")
-    if config.models.gradients == "hand" and not config.models.compiled_epoch:
-        raise PemjError(REMOVED_PATH_MESSAGE)
     return config
 
 

@@ -42,7 +42,8 @@ from pemj.common.config import Config, config_to_dict
 from pemj.common.errors import PemjError, Terminated
 from pemj.motivation.monitor import (GoalErrorBuffers, GoalSelector, GoalSelectorFactory, MseMonitor, valence,
                           valence_scale)
-from pemj.experiment.preparation import Preparation, ResolvedRun, RunInputs, prepare, resolve
+from pemj.experiment.preparation import (Preparation, ResolvedRun, RunInputs, check_recorded_update_path, prepare,
+                                         resolve)
 from pemj.common.files import prepare_folder
 from pemj.experiment.runlog import GANTRY_AXES, GOALS_FILE, MEMORY_FAR_SPACE, RUN_FILE, VIDEO_FILE, RunLock, RunLog
 from pemj.common.seeding import Seeds
@@ -726,6 +727,8 @@ def start_run(config: Config, folder: str | Path, progress: Progress | None = No
 
     created_at = datetime.now(timezone.utc).isoformat(timespec="seconds")
     resolved = resolved if resolved is not None else resolve(config)
+    if resolved.config != config:
+        raise ValueError("start_run's resolved= was resolved from another config than the one it is to run")
     folder = Path(folder)
     created = prepare_folder(folder)
     lock = RunLock(folder)
@@ -813,6 +816,7 @@ def resume_run(folder: str | Path, progress: Progress | None = None,
         if info.get("status") == "finished" and info.get("iterations_done") == config.run.iterations:
             return {**info, "ran": False}  # it finished while this call waited for its lock
         resolved = resolved if resolved is not None else resolve(config)
+        check_recorded_update_path(info)
         check_same_scene(resolved, info, folder)
         experiment = _assemble(resolved, preparation, inputs, gantry, goal_selector)
         log.update_info(stage_times_s_last_session=dict(experiment.stage_seconds))

@@ -101,6 +101,17 @@ def check_requirements(config: Config) -> None:
         require_tensorboard()
 
 
+def check_recorded_update_path(info: dict[str, Any]) -> None:
+    """Refuse, in one line, to go on with a recorded run (run.json ``info``) whose update arithmetic this version no
+    longer has: the C Adadelta kernel (``update_path.kind`` ``c-kernel``), which any config could have used before
+    tag ``last-torch-ops-path``. The torch-ops path without it is refused from the config (:func:`check_requirements`);
+    an autograd run without it (``torch``) is the autograd path of today."""
+    from pemj.common.config import REMOVED_KERNEL_MESSAGE
+
+    if (info.get("update_path") or {}).get("kind") == "c-kernel":
+        raise PemjError(REMOVED_KERNEL_MESSAGE)
+
+
 def resolve(config: Config) -> ResolvedRun:
     """The :class:`ResolvedRun` of ``config``, with every check of its inputs that needs no frames, in one line
     each, before any work or file: what this machine can run (:func:`check_requirements`), the frames fit the
@@ -192,6 +203,9 @@ def prepare_from_test_set(resolved: ResolvedRun, test_set: Any, reference: dict[
                         "scan's frames themselves)")
     if config.goals.fixed and initial_goals is None:
         raise PemjError("a fixed-goal run rerun from a test-set file needs its recorded goals (goals.npz)")
+    from pemj.world.gl import ensure_backend
+
+    ensure_backend()  # the outcome test goals and the run render (MUJOCO_GL chosen before mujoco loads)
     stage = preparation or (lambda name: None)
     began = time.perf_counter()
     encoder = ensure_cae(config, test_set, stage("cae"), weights=resolved.cae_weights)

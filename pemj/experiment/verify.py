@@ -175,6 +175,16 @@ def inputs_from_test_set(folder: Path, resolved: Any, preparation: Any | None = 
     test_set = find_test_set(world.dataset_path, world.scene_hash)
     if test_set is None:
         return None
+    from pemj.learning.cae import SHIPPED_DIR, cae_cache_path, dataset_fingerprint
+
+    info = RunLog(folder).read_info()
+    cae = info.get("cae") or {}
+    if cae.get("cae_source") != "given" and cae.get("dataset_fingerprint") not in (None, dataset_fingerprint(test_set)):
+        return None  # another scan's test set (a rescan since): the run's own scan is needed
+    if resolved.cae_weights is None:
+        named = cae_cache_path(resolved.config, test_set)
+        if not (named.is_file() or (SHIPPED_DIR / named.name).is_file()):
+            return None  # no CAE to take without the scan: scanning (and training) is the way
     initial_goals = None
     if resolved.config.goals.fixed:
         goals_file = folder / GOALS_FILE
@@ -184,7 +194,7 @@ def inputs_from_test_set(folder: Path, resolved: Any, preparation: Any | None = 
             if len(recorded_goals["iterations"]) == 0 or recorded_goals["iterations"][0] != 0:
                 return None
             initial_goals = recorded_goals["goals"][0].copy()
-    reference = RunLog(folder).read_info().get("reference") or {}
+    reference = info.get("reference") or {}
     return prepare_from_test_set(resolved, test_set, reference, initial_goals, preparation)
 
 
@@ -201,7 +211,7 @@ def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
     inputs before saying what it does hands them down); None resolves them here. A gantry-world run whose scan is
     not cached here is rerun from the scan's test-set file where there is one (:func:`inputs_from_test_set`)."""
     from pemj.experiment.loop import goal_selector_name, start_run
-    from pemj.experiment.preparation import resolve
+    from pemj.experiment.preparation import check_recorded_update_path, resolve
     from pemj.experiment.runlog import RunLog
 
     folder = Path(folder)
@@ -213,6 +223,7 @@ def verify_run(folder: str | Path, iterations: int = DEFAULT_ITERATIONS,
         raise PemjError(f"{folder} was run with the Python goal selector {recorded['goal_selector']}; verify it "
                         "from Python with pemj.experiment.verify.verify_run(folder, goal_selector=<that factory>)")
     count = rows_to_verify(folder, iterations)
+    check_recorded_update_path(recorded)
     resolved = resolved if resolved is not None else resolve(rerun_config(folder, count))
     inputs = inputs_from_test_set(folder, resolved, preparation)
     scratch = Path(tempfile.mkdtemp(prefix="pemj-verify-", dir=workdir))

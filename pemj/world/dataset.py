@@ -630,8 +630,19 @@ def test_set_only(dataset: Dataset) -> Dataset:
 
 def save_test_set(dataset: Dataset, scan_file: Path) -> Path:
     """Write :func:`test_set_only` of the scan cached as ``scan_file`` beside it (:func:`test_set_file_name`);
-    200 frames, about 0.3 MB."""
+    200 frames, 0.3–0.7 MB."""
     return save_dataset(test_set_only(dataset), scan_file.with_name(test_set_file_name(scan_file)))
+
+
+def refresh_test_set(dataset: Dataset, scan_file: Path) -> None:
+    """Write the test-set file of the scan ``dataset`` cached as ``scan_file`` where there is none (a scan cached
+    before test-set files) or where it is another scan's (a rescan, ``pemj dataset --force``)."""
+    target = scan_file.with_name(test_set_file_name(scan_file))
+    if target.is_file():
+        recorded = check_dataset_file(target).get("test_set_of") or {}
+        if recorded.get("fingerprint") == frames_fingerprint(dataset.frames, dataset.test_indices):
+            return
+    save_test_set(dataset, scan_file)
 
 
 def find_test_set(scan_file: Path, scene_hash: str) -> Dataset | None:
@@ -658,9 +669,8 @@ def ensure_dataset(config: Config, sources: Any, progress: Progress | None = Non
     path, expected = sources.dataset_path, sources.scene_hash
     if path.is_file():
         dataset = load_dataset(path, expected_scene_hash=expected)
-        if not path.with_name(test_set_file_name(path)).is_file():  # a scan cached before test-set files
-            with contextlib.suppress(OSError):  # a read-only shared cache is still read
-                save_test_set(dataset, path)
+        with contextlib.suppress(OSError):  # a read-only shared cache is still read
+            refresh_test_set(dataset, path)
         return dataset
     sibling = _same_scan_other_test_set(path)
     if sibling is not None:  # the frames do not depend on the test set: draw it anew, no rescan

@@ -100,7 +100,9 @@ def resolve_world(config: Config) -> WorldSources:
             ds.check_dataset_file(path, hashed)
     elif kind == "file":
         path = Path(d.path).expanduser().resolve()
-        ds.check_dataset_file(path)
+        if ds.check_dataset_file(path).get("test_set_of"):
+            raise PemjError(f"dataset.path {path} is a scan's test-set file (its 200 test frames, which pemj verify "
+                            "reads); give the scan itself, or clear dataset.path to use the cached scan")
     else:
         path = Path(d.authors_folder).expanduser().resolve()
         with warnings.catch_warnings():  # the read says it again, once, when the frames are loaded
