@@ -250,3 +250,18 @@ def test_a_test_set_file_is_refused_as_a_dataset_to_run_on(fake_dataset, tmp_pat
                                  dataset=dataclasses.replace(config.dataset, path=str(written)))
     with pytest.raises(PemjError, match="is a scan's test-set file"):
         resolve_world(config)
+
+
+def test_a_stale_test_set_file_is_rewritten_and_a_fresh_one_left_alone(fake_dataset, tmp_path):
+    """Beside a rescanned scan (another manifest) the old test-set file would name the old scan's CAE."""
+    scan_file = tmp_path / "dataset-0123456789abcdef-grid5x60-test4s10.npz"
+    ds.save_dataset(fake_dataset, scan_file)
+    loaded = ds.load_dataset(scan_file)
+    ds.refresh_test_set(loaded, scan_file)
+    target = scan_file.with_name(ds.test_set_file_name(scan_file))
+    before = target.stat().st_mtime_ns
+    ds.refresh_test_set(loaded, scan_file)
+    assert target.stat().st_mtime_ns == before, "the same scan's file is kept"
+    rescanned = dataclasses.replace(loaded, manifest={**loaded.manifest, "created": "later"})
+    ds.refresh_test_set(rescanned, scan_file)
+    assert ds.check_dataset_file(target)["created"] == "later"

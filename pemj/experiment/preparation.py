@@ -20,6 +20,7 @@ from typing import Any, Callable
 
 from pemj.common.config import Config
 from pemj.common.errors import PemjError
+from pemj.world.sources import WorldSources
 
 Preparation = Callable[[str], Callable[[int, int], None] | None]
 """``preparation(stage)`` → a ``progress(done, total)`` callback for building the dataset or the
@@ -81,7 +82,7 @@ class ResolvedRun:
     """
 
     config: Config
-    world: Any
+    world: WorldSources
     cae_weights: Path | None
 
 

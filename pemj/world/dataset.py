@@ -636,11 +636,13 @@ def save_test_set(dataset: Dataset, scan_file: Path) -> Path:
 
 def refresh_test_set(dataset: Dataset, scan_file: Path) -> None:
     """Write the test-set file of the scan ``dataset`` cached as ``scan_file`` where there is none (a scan cached
-    before test-set files) or where it is another scan's (a rescan, ``pemj dataset --force``)."""
+    before test-set files) or where it is another scan's (a rescan, ``pemj dataset --force``: its manifest, which
+    the test-set file copies, differs at least in ``created``). Reads one manifest; hashes nothing unless it writes."""
     target = scan_file.with_name(test_set_file_name(scan_file))
     if target.is_file():
-        recorded = check_dataset_file(target).get("test_set_of") or {}
-        if recorded.get("fingerprint") == frames_fingerprint(dataset.frames, dataset.test_indices):
+        recorded = dict(check_dataset_file(target))
+        recorded.pop("test_set_of", None)
+        if recorded == dataset.manifest:
             return
     save_test_set(dataset, scan_file)
 
