@@ -204,6 +204,23 @@ def test_cli_dataset_writes_file_sheet_frame_and_jpegs(tmp_path, capsys):
     assert error.startswith("pemj: error: dataset file") and "--force" in error and "\n" not in error
 
 
+@pytest.mark.gl
+def test_cli_dataset_writes_the_test_set_file_beside_a_cached_scan_it_keeps(tmp_path, capsys):
+    """A scan cached before test-set files existed (or whose file was removed) gets one from ``pemj dataset``."""
+    from pemj.cli import main
+
+    out = tmp_path / "dataset-0123456789abcdef-grid5x60-test10s10.npz"
+    assert main(["dataset", *SMALL_CLI, "--out", str(out)]) == 0
+    test_set_file = out.with_name(ds.test_set_file_name(out))
+    assert test_set_file.is_file()
+    test_set_file.unlink()
+    assert main(["dataset", *SMALL_CLI, "--out", str(out)]) == 0
+    assert "kept it" in capsys.readouterr().out
+    written = ds.load_dataset(test_set_file)
+    scan = ds.load_dataset(out)
+    assert np.array_equal(written.frames, scan.frames[scan.test_indices])
+
+
 def test_cli_bench_part_that_is_missing_is_a_clean_error(capsys, monkeypatch):
     import importlib
 

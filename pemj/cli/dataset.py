@@ -39,10 +39,10 @@ def _cmd_dataset(args: argparse.Namespace) -> int:
         data = ds.scan(config.sim, config.dataset, progress=_preparation("dataset", f"scanning ({backend})"),
                        scene_hash=hashed)
         ds.save_dataset(data, out)
-        if out.name.startswith("dataset-"):  # a scan named as the cache names it: its test-set file beside it
-            ds.save_test_set(data, out)
         print(f"pemj: wrote {out} ({len(data):,} frames, test set of {len(data.test_indices)}, "
               f"scan {data.manifest['scan_wall_s']:.1f} s, {out.stat().st_size / 1e6:.1f} MB)")
+    if out.name.startswith("dataset-"):  # a scan named as the cache names it: its test-set file beside it
+        ds.refresh_test_set(data, out)
     sheet = Path(args.contact_sheet) if args.contact_sheet else out.with_name(out.stem + "-contact.png")
     print(f"pemj: wrote {ds.contact_sheet(data, sheet)} (contact sheet)")
     if args.frame:
