@@ -25,6 +25,7 @@ import shutil
 import sys
 from pathlib import Path
 
+import pemj  # noqa: F401  (first: pemj pins the numerical kernels before NumPy loads; pemj.common.numerics)
 import numpy as np
 
 
