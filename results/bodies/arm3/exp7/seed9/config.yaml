@@ -102,3 +102,11 @@ run:
   video_frames: 200
   reference_updates: 1500
   tensorboard: false
+evaluation:
+  competence: true
+  every: 100
+  every_samples: 40000
+  goals: 300
+  cell_mm: 25.0
+  candidates: 200000
+  seed: 36
