@@ -320,6 +320,8 @@ def test_bench_loop_measures_either_world(tiny_cache, world, capsys):
     assert all(f"  {part}" in out for part in TIMED_PARTS)
     counts = re.search(r"([\d.]+) samples along the move, ([\d.]+) frames rendered, (\d+) training samples", out)
     assert counts and float(counts[1]) >= 2 and 1 <= float(counts[2]) <= float(counts[1])
+    projection = re.search(r"competence: \d+ goals, \d+ ms a measurement; a 40-iteration run .* of its time(.*)", out)
+    assert projection and "at these 5 iterations' cost and pace" in projection[1]  # a short bench says so
 
 
 @pytest.mark.gl

@@ -84,6 +84,7 @@ def _competence_projection(config, experiment, parts, median, full, work) -> Non
     e = config.evaluation
     print(f"competence: {len(experiment.test_goals)} goals, {per_measurement * 1e3:.0f} ms a measurement; a "
           f"{full}-iteration run at {work['move_samples']:.0f} samples an iteration makes {count:.0f} (every "
-          f"{e.every} iterations and every {e.every_samples:,} samples): {100 * share:.1f} % of its time, at these "
-          f"{iterations} iterations' cost and pace (a whole run's later iterations train on a full memory and cost "
-          "more, so its share is lower; a finished run's run.json timings_s has it)")
+          f"{e.every} iterations and every {e.every_samples:,} samples): {100 * share:.1f} % of its time"
+          + ("" if iterations >= full else
+             f", at these {iterations} iterations' cost and pace (a whole run's later iterations train on a full "
+             "memory and cost more, so its share is lower; a finished run's run.json timings_s has it)"))
