@@ -253,6 +253,29 @@ def test_pemj_report_shows_the_competence_section(tmp_path):
     assert iqm["exp4"]["low"] <= iqm["exp4"]["iqm"] <= iqm["exp4"]["high"] < iqm["random_motor"]["low"]
 
 
+def test_the_bootstrap_intervals_are_the_same_every_time_and_leave_numpys_generator_alone():
+    """rliable's stratified bootstrap resamples from NumPy's global generator; pemj seeds it for the call and puts
+    it back, so a report recomputes exactly (in this process and in another) and the caller's stream is untouched."""
+    import subprocess
+    import sys
+
+    from pemj.presentation.statistics import iqm_intervals, probability_better
+
+    values = {"a": np.arange(10.0) * 1.3 + np.sin(np.arange(10.0)), "b": np.arange(10.0) ** 1.1}
+    np.random.seed(7)
+    before = np.random.get_state()[1].copy()
+    first = iqm_intervals(values), probability_better(values["a"], values["b"])
+    assert np.array_equal(np.random.get_state()[1], before)
+    np.random.random(3)
+    assert (iqm_intervals(values), probability_better(values["a"], values["b"])) == first
+    listed = json.dumps({k: v.tolist() for k, v in values.items()})
+    code = ("import pemj, json, numpy as np\n"
+            "from pemj.presentation.statistics import iqm_intervals\n"
+            f"print(json.dumps(iqm_intervals({{k: np.array(v) for k, v in {listed}.items()}})))")
+    other = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
+    assert json.loads(other.stdout) == first[0]
+
+
 def test_claim_verdicts_say_how_many_hold():
     from pemj.presentation.statistics import claim_verdict
     from pemj.presentation.statistics import comparison_verdict as _verdict

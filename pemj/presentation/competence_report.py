@@ -270,7 +270,7 @@ def plot_desk_map(runs: dict[str, CompetenceRuns], path: Path) -> Path | None:
         axis.set_visible(False)
     figure.colorbar(image, ax=axes.ravel().tolist(), shrink=0.85, label="reach error at the end, mm (mean over seeds)")
     figure.suptitle("Where each method's reach error is large (each square: one test goal, where it looks)")
-    return _save(figure, path)
+    return _save_whole(figure, path)  # equal-aspect panels leave margins that a fixed layout cannot size
 
 
 def plot_rliable(budgets: dict[str, dict[str, np.ndarray]], path: Path) -> Path:

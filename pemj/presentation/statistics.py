@@ -145,15 +145,25 @@ def _bootstrap_generator() -> np.random.RandomState:
 
 def _interval_estimates(scores: dict[str, Any], function: Any) -> tuple[dict[str, Any], dict[str, Any]]:
     """``rliable.library.get_interval_estimates`` with pemj's repetitions and seed, arch's FutureWarning about the
-    RandomState rliable passes it hidden (the intervals are the same)."""
+    RandomState rliable passes it hidden (the intervals are the same).
+
+    rliable 1.2's ``StratifiedBootstrap.update_indices`` draws its resamples with ``np.random.choice``, NumPy's global
+    generator, not from the ``random_state`` it is given, so that generator is seeded here too (the same
+    :data:`BOOTSTRAP_SEED`) and put back as it was afterwards: the same runs give the same intervals, in any process,
+    and the caller's global stream is not moved."""
     import warnings
 
     from rliable import library
 
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
-        return library.get_interval_estimates(scores, function, reps=BOOTSTRAP_REPS,
-                                              random_state=_bootstrap_generator())
+    state = np.random.get_state()
+    np.random.seed(BOOTSTRAP_SEED)
+    try:
+        with warnings.catch_warnings():
+            warnings.filterwarnings("ignore", category=FutureWarning, module="arch")
+            return library.get_interval_estimates(scores, function, reps=BOOTSTRAP_REPS,
+                                                  random_state=_bootstrap_generator())
+    finally:
+        np.random.set_state(state)
 
 
 def iqm_intervals(values: Mapping[str, np.ndarray]) -> dict[str, dict[str, float]]:
