@@ -254,7 +254,8 @@ def plot_desk_map(runs: dict[str, CompetenceRuns], path: Path) -> Path | None:
     plt = _pyplot_()
     columns = min(4, len(shown))
     rows = int(np.ceil(len(shown) / columns))
-    figure, axes = plt.subplots(rows, columns, figsize=(3.6 * columns + 1.2, 3.5 * rows + 0.6), squeeze=False)
+    figure, axes = plt.subplots(rows, columns, figsize=(3.6 * columns + 1.2, 3.5 * rows + 0.6), squeeze=False,
+                                layout="constrained")
     high = max(float(np.percentile(r.final_per_goal.mean(axis=0), 95)) for r in shown.values())
     image = None
     for axis, (name, r) in zip(axes.flat, shown.items()):
