@@ -274,6 +274,11 @@ def plot_desk_map(runs: dict[str, CompetenceRuns], path: Path) -> Path | None:
     return _save_whole(figure, path)  # equal-aspect panels leave margins that a fixed layout cannot size
 
 
+MIN_IQM_FIGURE_HEIGHT_IN = 3.2
+"""The least height of the IQM figure, inches: rliable sizes it by rows (``row_height`` each) and places its title and
+x label at fixed offsets, which overlap the panels' titles and ticks below about three inches (four methods)."""
+
+
 def plot_rliable(budgets: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
     """rliable's interval-estimate figure: the IQM reach error with stratified bootstrap 95 % intervals, one panel
     per budget (equal iterations, equal samples)."""
@@ -292,7 +297,8 @@ def plot_rliable(budgets: dict[str, dict[str, np.ndarray]], path: Path) -> Path:
     point_estimates = {name: np.array(points[name]) for name in names}
     interval_estimates = {name: np.stack(intervals[name], axis=1) for name in names}
     figure, _ = plot_utils.plot_interval_estimates(point_estimates, interval_estimates, metric_names=list(budgets),
-                                                   algorithms=names, subfigure_width=4.6, row_height=0.45,
+                                                   algorithms=names, subfigure_width=4.6,
+                                                   row_height=max(0.45, MIN_IQM_FIGURE_HEIGHT_IN / len(names)),
                                                    xlabel="IQM reach error over seeds, mm (lower is better)")
     figure.suptitle("rliable: interquartile mean with stratified bootstrap 95 % intervals", fontsize=11, y=1.04)
     return _save_whole(figure, path)
@@ -314,7 +320,8 @@ def plot_improvement(pairs: dict[str, dict[str, float]], path: Path) -> Path:
     intervals = {pair: np.array([value["low"], value["high"]]) for pair, value in pairs.items()}
     axis = plot_utils.plot_probability_of_improvement(estimates, intervals, figsize=(5, 0.45 * len(pairs) + 1.2),
                                                       xlabel="P(X has the lower reach error than Y)")
-    axis.figure.suptitle("rliable: probability of improvement at the run's end, 95 % intervals", fontsize=10, y=1.06)
+    axis.figure.suptitle("rliable: probability of improvement at the run's end, 95 % intervals", fontsize=10,
+                         y=1.0 + 0.3 / axis.figure.get_figheight())  # clear of rliable's column headers
     return _save_whole(axis.figure, path)
 
 
